@@ -1,0 +1,31 @@
+# Two commands for a fresh machine:
+#   make demo   set up the environment and register a simulated pair with the bundled weights
+#   make test   set up the environment and run the test suite
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+
+.PHONY: setup demo test clean
+
+$(VENV)/.installed: pyproject.toml
+	@# Open3D needs libusb-1.0 at import time (Debian: libusb-1.0-0).
+	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then \
+		if [ "$$(id -u)" = "0" ]; then (apt-get update -qq && apt-get install -y -qq libusb-1.0-0) >/dev/null; \
+		else echo "Open3D needs libusb-1.0: run 'sudo apt-get install libusb-1.0-0'"; exit 2; fi; fi
+	$(PYTHON) -m venv $(VENV)
+	@# The CPU build of torch first: a plain range would pull a multi-GB CUDA build.
+	$(PIP) install -q "torch==2.13.0" || $(PIP) install -q "torch>=2.3" --index-url https://download.pytorch.org/whl/cpu
+	$(PIP) install -q -e ".[dev]"
+	touch $@
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(VENV)/bin/bufferx demo
+
+test: setup
+	$(PY) -m pytest -q -x --durations=15 tests
+
+clean:
+	rm -rf $(VENV) build *.egg-info

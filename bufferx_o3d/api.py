@@ -1,0 +1,174 @@
+"""The Open3D-facing API: Open3D types in, Open3D types out.
+
+* :func:`registration_bufferx` — the zero-shot one-call form (no voxel size, no radius).
+* :func:`compute_bufferx_feature` — a drop-in for ``compute_fpfh_feature``: keypoints plus an
+  ``o3d.pipelines.registration.Feature`` that Open3D's own
+  ``registration_ransac_based_on_feature_matching`` accepts unchanged.
+* :func:`registration_bufferx_based_on_feature_matching` — the same parameters, in the same order,
+  as Open3D's ``registration_ransac_based_on_feature_matching``, with BUFFER-X's hierarchical
+  inlier search in front of the RANSAC.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any, Optional, Sequence, Union
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from .bootstrapping import estimate
+from .config import BufferXConfig
+from .io import as_points, to_open3d
+from .pipeline import MIN_POINTS, BufferX, BufferXResult, check_geometry
+from .sampling import voxel_down
+
+reg = o3d.pipelines.registration
+
+
+@lru_cache(maxsize=4)
+def _cached_registrar(config_json: str, device: str, weights: Optional[str]) -> BufferX:
+    return BufferX(BufferXConfig.model_validate_json(config_json), device=device, weights=weights)
+
+
+def _registrar(config: Optional[BufferXConfig], device: Any, weights: Optional[str]) -> BufferX:
+    cfg = config if config is not None else BufferXConfig()
+    dev = "auto" if device is None else str(device)
+    return _cached_registrar(cfg.model_dump_json(), dev, None if weights is None else str(weights))
+
+
+def to_registration_result(
+    result: BufferXResult, source: Any, target: Any, max_correspondence_distance: Optional[float] = None
+) -> reg.RegistrationResult:
+    """An Open3D ``RegistrationResult`` whose fitness, inlier RMSE and correspondences are measured
+    on the caller's clouds under the found transformation (Open3D's ``evaluate_registration``).
+
+    A failed registration (``result.success`` False) gives identity with fitness 0 and no
+    correspondences.
+    """
+    if not result.success:
+        return reg.RegistrationResult()
+    dist = max_correspondence_distance if max_correspondence_distance is not None else 1.5 * result.voxel_size
+    src = source if isinstance(source, o3d.geometry.PointCloud) else to_open3d(as_points(source, "source"))
+    tgt = target if isinstance(target, o3d.geometry.PointCloud) else to_open3d(as_points(target, "target"))
+    return reg.evaluate_registration(src, tgt, float(dist), result.transformation)
+
+
+def registration_bufferx(
+    source: Any,
+    target: Any,
+    *,
+    config: Optional[BufferXConfig] = None,
+    device: Union[str, torch.device, None] = None,
+    weights: Optional[str] = None,
+) -> reg.RegistrationResult:
+    """Register ``source`` onto ``target`` with BUFFER-X: no voxel size, radius or threshold to choose.
+
+    Clouds may be ``o3d.geometry.PointCloud`` or ``(N, 3)`` numpy arrays. Returns an Open3D
+    ``RegistrationResult``: ``transformation`` maps source into the target frame; ``fitness`` and
+    ``inlier_rmse`` are measured on the inputs within 1.5 voxels. When no pose can be trusted the
+    result is identity with ``fitness == 0`` (never a silent wrong pose); use
+    :class:`bufferx_o3d.pipeline.BufferX` for the reason and per-stage timings.
+    """
+    result = _registrar(config, device, weights).register(source, target)
+    return to_registration_result(result, source, target)
+
+
+def compute_bufferx_feature(
+    pcd: Any,
+    *,
+    voxel_size: Optional[float] = None,
+    radius: Optional[float] = None,
+    scale: str = "middle",
+    config: Optional[BufferXConfig] = None,
+    device: Union[str, torch.device, None] = None,
+    weights: Optional[str] = None,
+    viewpoint: Optional[Sequence[float]] = None,
+) -> tuple[o3d.geometry.PointCloud, reg.Feature]:
+    """BUFFER-X descriptors of one cloud, as a replacement for ``compute_fpfh_feature``.
+
+    Returns ``(keypoints, feature)``: an ``o3d.geometry.PointCloud`` of FPS keypoints and an
+    ``o3d.pipelines.registration.Feature`` with one D-dim column per keypoint (Open3D's layout,
+    ``feature.data`` is ``(D, K)``). Pass both clouds' keypoints and features to Open3D's
+    ``registration_ransac_based_on_feature_matching``. ``voxel_size`` and ``radius`` default to
+    geometric bootstrapping on this cloud alone (``scale`` picks global / middle / local); give
+    the same values for both clouds of a pair, e.g. from :func:`bufferx_o3d.bootstrapping.estimate`
+    on the pair. ``viewpoint`` is the sensor position (default: the origin, as for sensor-frame scans).
+    """
+    registrar = _registrar(config, device, weights)
+    cfg = registrar.config
+    pts = as_points(pcd, "pcd", MIN_POINTS)
+    check_geometry(pts, "pcd")
+    rng = np.random.default_rng(cfg.seed)
+    mu = pts.mean(axis=0)
+    centred = pts - mu
+    if voxel_size is None or radius is None:
+        boot = estimate(centred, centred, cfg.bootstrapping, rng)
+        voxel_size = boot.voxel_size if voxel_size is None else voxel_size
+        if scale not in boot.radii:
+            raise ValueError(f"scale must be one of {sorted(boot.radii)}, got {scale!r}")
+        radius = boot.radii[scale] if radius is None else radius
+        gravity = boot.gravity_aligned
+    else:
+        gravity = False
+    if voxel_size <= 0 or radius <= 0:
+        raise ValueError(f"voxel_size and radius must be positive, got {voxel_size} and {radius}")
+    down = voxel_down(centred, float(voxel_size))
+    vp = (np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float)) - mu
+    feats = registrar.compute_features(down, float(radius), scale, rng, gravity, vp, {})
+    keypoints = to_open3d(feats.keypoints + mu)
+    feature = reg.Feature()
+    feature.data = feats.descriptors.cpu().numpy().astype(np.float64).T
+    return keypoints, feature
+
+
+def registration_bufferx_based_on_feature_matching(
+    source: Any,
+    target: Any,
+    source_feature: Optional[reg.Feature] = None,
+    target_feature: Optional[reg.Feature] = None,
+    mutual_filter: bool = True,
+    max_correspondence_distance: Optional[float] = None,
+    estimation_method: Optional[reg.TransformationEstimation] = None,
+    ransac_n: int = 3,
+    checkers: Optional[list] = None,
+    criteria: Optional[reg.RANSACConvergenceCriteria] = None,
+    *,
+    config: Optional[BufferXConfig] = None,
+    device: Union[str, torch.device, None] = None,
+    weights: Optional[str] = None,
+) -> reg.RegistrationResult:
+    """Open3D's ``registration_ransac_based_on_feature_matching`` signature, BUFFER-X inside.
+
+    * With ``source_feature`` / ``target_feature`` given (e.g. from :func:`compute_bufferx_feature`,
+      ``source`` / ``target`` being the returned keypoint clouds) this is feature matching followed
+      by Open3D RANSAC with your parameters (``max_correspondence_distance`` is required then).
+    * With features left ``None`` it runs the full BUFFER-X pipeline (multi-scale features,
+      hierarchical inlier search) on ``source`` / ``target``; ``criteria.max_iteration`` and
+      ``max_correspondence_distance`` (evaluation distance of the result) are honoured when given;
+      the matching is always mutual and the solver is the one in ``config.matching``.
+    """
+    if (source_feature is None) != (target_feature is None):
+        raise ValueError("give both source_feature and target_feature, or neither")
+    if source_feature is not None:
+        if max_correspondence_distance is None:
+            raise ValueError("max_correspondence_distance is required when features are given")
+        src = source if isinstance(source, o3d.geometry.PointCloud) else to_open3d(as_points(source, "source"))
+        tgt = target if isinstance(target, o3d.geometry.PointCloud) else to_open3d(as_points(target, "target"))
+        for name, cloud, feat in (("source", src, source_feature), ("target", tgt, target_feature)):
+            if feat.num() != len(cloud.points):
+                raise ValueError(f"{name}_feature has {feat.num()} columns but the {name} cloud has {len(cloud.points)} points")
+        return reg.registration_ransac_based_on_feature_matching(
+            src, tgt, source_feature, target_feature, mutual_filter, float(max_correspondence_distance),
+            estimation_method or reg.TransformationEstimationPointToPoint(False), ransac_n,
+            checkers or [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                         reg.CorrespondenceCheckerBasedOnDistance(float(max_correspondence_distance))],
+            criteria or reg.RANSACConvergenceCriteria(100000, 0.999),
+        )
+    cfg = (config if config is not None else BufferXConfig()).model_copy(deep=True)
+    if criteria is not None:
+        cfg.matching.ransac_iterations = int(criteria.max_iteration)
+        cfg.matching.ransac_confidence = float(min(criteria.confidence, 0.999999))
+    result = _registrar(cfg, device, weights).register(source, target)
+    return to_registration_result(result, source, target, max_correspondence_distance)

@@ -1,0 +1,1 @@
+"""The generalization benchmark: methods behind one interface, metrics, a resumable runner and reports."""

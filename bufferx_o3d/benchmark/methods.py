@@ -1,0 +1,310 @@
+"""Registration methods behind one interface: BUFFER-X (ours, and two variants) and the classical baselines.
+
+Every method maps ``register(source, target)`` on ``(N, 3)`` arrays to a :class:`MethodResult` with the 4x4
+estimate, whether the method itself found a pose, and its time per stage. Baselines need a voxel size: a fixed
+default for all datasets, or the per-dataset "oracle" value chosen by :mod:`bufferx_o3d.benchmark.oracle`.
+
+Baseline settings follow Open3D's global registration tutorial: voxel ``v``, normals within ``2v`` (30
+neighbours), FPFH within ``5v`` (100 neighbours); RANSAC on feature matches without mutual filter, inlier distance
+``1.5v``, edge-length (0.9) and distance checkers, 50k iterations (the paper's cap) at confidence 0.999; FGR with
+correspondence distance ``0.5v``. KISS-Matcher (Lim et al., pip ``kiss-matcher``) runs its own FasterPFH
+pipeline at resolution ``v``.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Optional
+
+import numpy as np
+import open3d as o3d
+
+from bufferx_o3d.io import as_points, to_open3d
+
+BUFFERX_METHODS = ("bufferx", "bufferx-rm", "bufferx-km")
+BASELINES = ("fpfh-ransac", "fpfh-fgr", "kiss-matcher")
+ORACLE_SUFFIX = "+oracle"
+ALL_METHODS = BUFFERX_METHODS + BASELINES + tuple(b + ORACLE_SUFFIX for b in BASELINES)
+LABELS = {
+    "bufferx": "BUFFER-X (ours)",
+    "bufferx-rm": "BUFFER-X, only r_m",
+    "bufferx-km": "BUFFER-X + KISS-Matcher solver",
+    "fpfh-ransac": "FPFH + RANSAC",
+    "fpfh-fgr": "FPFH + FGR",
+    "kiss-matcher": "KISS-Matcher",
+}
+
+
+class MethodUnavailable(RuntimeError):
+    """The method cannot run here (a missing optional package, no trained weights); the message says why."""
+
+
+@dataclass
+class MethodResult:
+    """What one registration returned. ``found``: the method reports a pose (right or wrong)."""
+
+    transformation: np.ndarray
+    found: bool
+    timings: dict[str, float]
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+class Method(ABC):
+    """A registration method with fixed settings."""
+
+    name: str
+
+    @abstractmethod
+    def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult: ...
+
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
+
+
+def compute_fpfh(points: np.ndarray, voxel_size: float) -> tuple[o3d.geometry.PointCloud, Any]:
+    """Voxel-downsampled cloud and its FPFH features with the tutorial's radii (normals 2v, features 5v)."""
+    pcd = to_open3d(points).voxel_down_sample(voxel_size)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_size, max_nn=30))
+    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_size, max_nn=100)
+    )
+    return pcd, fpfh
+
+
+def _check_voxel(voxel_size: float) -> float:
+    if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
+        raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size!r}")
+    return float(voxel_size)
+
+
+class _FpfhMethod(Method):
+    MIN_POINTS = 10
+
+    def __init__(self, voxel_size: float, seed: int = 0):
+        self.voxel_size = _check_voxel(voxel_size)
+        self.seed = int(seed)
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult:
+        src, tgt = as_points(source, "source"), as_points(target, "target")
+        timings: dict[str, float] = {}
+        with _timed(timings, "features"):
+            ps, fs = compute_fpfh(src, self.voxel_size)
+            pt, ft = compute_fpfh(tgt, self.voxel_size)
+        details: dict[str, Any] = {"voxel_size": self.voxel_size, "points": [len(ps.points), len(pt.points)]}
+        if min(len(ps.points), len(pt.points)) < self.MIN_POINTS:
+            details["message"] = f"fewer than {self.MIN_POINTS} points left at voxel {self.voxel_size:g} m"
+            return MethodResult(np.eye(4), False, timings, details)
+        o3d.utility.random.seed(self.seed)
+        with _timed(timings, "solver"):
+            result = self._solve(ps, pt, fs, ft)
+        details["num_inliers"] = len(result.correspondence_set)
+        return MethodResult(np.asarray(result.transformation).copy(), len(result.correspondence_set) >= 3,
+                            timings, details)
+
+    @abstractmethod
+    def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any: ...
+
+
+class FpfhRansac(_FpfhMethod):
+    """Open3D FPFH + RANSAC (tutorial settings; ``iterations`` defaults to the paper's 50k)."""
+
+    def __init__(self, voxel_size: float, iterations: int = 50_000, confidence: float = 0.999, seed: int = 0):
+        super().__init__(voxel_size, seed)
+        if iterations < 1:
+            raise ValueError(f"iterations must be positive, got {iterations}")
+        self.iterations = int(iterations)
+        self.confidence = float(confidence)
+        self.name = "fpfh-ransac"
+
+    def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any:
+        reg = o3d.pipelines.registration
+        distance = 1.5 * self.voxel_size
+        return reg.registration_ransac_based_on_feature_matching(
+            ps, pt, fs, ft, False, distance,
+            reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+            reg.RANSACConvergenceCriteria(self.iterations, self.confidence),
+        )
+
+
+class FpfhFgr(_FpfhMethod):
+    """Open3D FPFH + Fast Global Registration (tutorial settings)."""
+
+    def __init__(self, voxel_size: float, seed: int = 0):
+        super().__init__(voxel_size, seed)
+        self.name = "fpfh-fgr"
+
+    def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any:
+        reg = o3d.pipelines.registration
+        option = reg.FastGlobalRegistrationOption(maximum_correspondence_distance=0.5 * self.voxel_size)
+        return reg.registration_fgr_based_on_feature_matching(ps, pt, fs, ft, option)
+
+
+def kiss_matcher_module() -> Any:
+    """The ``kiss_matcher`` module, or :class:`MethodUnavailable` saying how to install it."""
+    try:
+        import kiss_matcher
+    except ImportError:
+        raise MethodUnavailable("KISS-Matcher is not installed: pip install 'bufferx-o3d[matcher]'") from None
+    return kiss_matcher
+
+
+class KissMatcher(Method):
+    """KISS-Matcher end to end (its own voxelization, FasterPFH, graph pruning and GNC solver) at ``voxel_size``."""
+
+    def __init__(self, voxel_size: float):
+        self.km = kiss_matcher_module()
+        self.voxel_size = _check_voxel(voxel_size)
+        self.name = "kiss-matcher"
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult:
+        src = as_points(source, "source").astype(np.float32)
+        tgt = as_points(target, "target").astype(np.float32)
+        matcher = self.km.KISSMatcher(self.km.KISSMatcherConfig(voxel_size=self.voxel_size))
+        t0 = time.perf_counter()
+        solution = matcher.estimate(src, tgt)
+        wall = time.perf_counter() - t0
+        T = np.eye(4)
+        T[:3, :3] = np.asarray(solution.rotation, dtype=np.float64)
+        T[:3, 3] = np.asarray(solution.translation, dtype=np.float64).ravel()
+        timings = {
+            "voxelization": matcher.get_processing_time(),
+            "features": matcher.get_extraction_time(),
+            "matching": matcher.get_matching_time(),
+            "pruning": matcher.get_rejection_time(),
+            "solver": matcher.get_solver_time(),
+        }
+        timings["other"] = max(wall - sum(timings.values()), 0.0)
+        inliers = int(matcher.get_num_final_inliers())
+        found = bool(solution.valid) and inliers >= 3
+        return MethodResult(T if found else np.eye(4), found, timings,
+                            {"voxel_size": self.voxel_size, "num_inliers": inliers})
+
+
+class BufferXMethod(Method):
+    """BUFFER-X through :class:`bufferx_o3d.pipeline.BufferX` (no voxel size or radius asked).
+
+    ``weights``: a checkpoint path, default the bundled weights. Without either, :class:`MethodUnavailable` unless
+    ``allow_untrained`` (a randomly initialised network: only for exercising the harness).
+    """
+
+    def __init__(self, config: Any, name: str = "bufferx", weights: Optional[str] = None,
+                 allow_untrained: bool = False, device: str = "cpu"):
+        from bufferx_o3d import weights as bx_weights
+        from bufferx_o3d.pipeline import BufferX
+
+        if config.matching.solver == "kiss_matcher":
+            kiss_matcher_module()
+        network = None
+        self.trained = weights is not None or bx_weights.bundled_weights_available()
+        if not self.trained:
+            if not allow_untrained:
+                raise MethodUnavailable("no trained BUFFER-X weights: train them ('bufferx train') or pass weights")
+            network = bx_weights.untrained_network(config, device, seed=config.seed)
+        self.engine = BufferX(config, device=device, weights=weights, network=network)
+        self.name = name
+
+    def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult:
+        r = self.engine.register(source, target)
+        details = {
+            "voxel_size": float(r.voxel_size),
+            "radii": {k: float(v) for k, v in r.radii.items()},
+            "num_inliers": int(r.num_inliers),
+            "num_matches": int(r.num_matches),
+            "scales_used": list(r.scales_used),
+            "trained_weights": self.trained,
+        }
+        if r.message:
+            details["message"] = r.message
+        return MethodResult(np.asarray(r.transformation, dtype=np.float64), bool(r.success),
+                            {k: float(v) for k, v in r.timings.items()}, details)
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A method of the benchmark: ``key`` as given on the command line (``'fpfh-ransac+oracle'``)."""
+
+    key: str
+    base: str
+    oracle: bool
+
+    @property
+    def label(self) -> str:
+        return LABELS[self.base] + (" + oracle" if self.oracle else "")
+
+
+def parse_method(key: str) -> MethodSpec:
+    """``'bufferx'``, ``'fpfh-ransac'``, ``'fpfh-ransac+oracle'``, ... (see :data:`ALL_METHODS`)."""
+    key = key.strip()
+    if key not in ALL_METHODS:
+        raise ValueError(f"unknown method {key!r}; choose from {', '.join(ALL_METHODS)}")
+    oracle = key.endswith(ORACLE_SUFFIX)
+    return MethodSpec(key, key[: -len(ORACLE_SUFFIX)] if oracle else key, oracle)
+
+
+def parse_methods(keys: str) -> list[MethodSpec]:
+    """A comma-separated list of methods, or ``'all'``; repeated names raise."""
+    names = list(ALL_METHODS) if keys.strip() == "all" else [k for k in keys.split(",") if k.strip()]
+    if not names:
+        raise ValueError("no methods given")
+    specs = [parse_method(k) for k in names]
+    if len({s.key for s in specs}) != len(specs):
+        raise ValueError(f"methods repeat: {keys}")
+    return specs
+
+
+@dataclass(frozen=True)
+class MethodOptions:
+    """Settings shared by every method of a run."""
+
+    default_voxel: float = 0.05
+    """fixed baseline voxel [m] for every dataset: the value of Open3D's tutorial"""
+    ransac_iterations: int = 50_000
+    seed: int = 0
+    weights: Optional[str] = None
+    allow_untrained: bool = False
+    device: str = "cpu"
+    bufferx_overrides: tuple = ()
+    """(section, field, value) triples applied to ``BufferXConfig()``, e.g. ``(('patch', 'num_keypoints', 500),)``"""
+
+
+def bufferx_config(base: str, options: MethodOptions) -> Any:
+    """The :class:`~bufferx_o3d.config.BufferXConfig` of a BUFFER-X variant under ``options``."""
+    from bufferx_o3d.config import BufferXConfig
+
+    cfg = BufferXConfig().model_dump()
+    for section, key, value in options.bufferx_overrides:
+        if section not in cfg or not isinstance(cfg[section], dict) or key not in cfg[section]:
+            raise ValueError(f"unknown BUFFER-X setting {section}.{key}")
+        cfg[section][key] = value
+    cfg["matching"]["ransac_iterations"] = options.ransac_iterations
+    cfg["seed"] = options.seed
+    if base == "bufferx-rm":
+        cfg["scales"] = ("middle",)
+    elif base == "bufferx-km":
+        cfg["matching"]["solver"] = "kiss_matcher"
+    return BufferXConfig.model_validate(cfg)
+
+
+def build_method(spec: MethodSpec, options: MethodOptions, voxel_size: Optional[float] = None) -> Method:
+    """Instantiate ``spec``; baselines use ``voxel_size`` (required for oracle specs) or the default voxel."""
+    if spec.base in BUFFERX_METHODS:
+        return BufferXMethod(bufferx_config(spec.base, options), spec.key, options.weights,
+                             options.allow_untrained, options.device)
+    if spec.oracle and voxel_size is None:
+        raise ValueError(f"{spec.key}: the oracle voxel size has not been chosen")
+    v = options.default_voxel if voxel_size is None else voxel_size
+    if spec.base == "fpfh-ransac":
+        return FpfhRansac(v, options.ransac_iterations, seed=options.seed)
+    if spec.base == "fpfh-fgr":
+        return FpfhFgr(v, seed=options.seed)
+    return KissMatcher(v)

@@ -1,0 +1,141 @@
+"""The ``bufferx`` command line.
+
+Exit codes: 0 a pose was found, 1 registration ran but found no pose, 2 bad input or usage.
+Errors go to stderr on one line.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="BUFFER-X zero-shot point cloud registration.")
+
+EXIT_OK, EXIT_NO_POSE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"bufferx-o3d {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True, help="Print the version."),
+) -> None:
+    """BUFFER-X: register point clouds from any sensor with no parameter to tune."""
+
+
+def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[dict] = None) -> None:
+    info = {
+        "success": bool(result.success),
+        "transformation": np.asarray(transformation).tolist(),
+        "num_inliers": int(result.num_inliers),
+        "num_matches": int(result.num_matches),
+        "voxel_size": float(result.voxel_size),
+        "radii": result.radii,
+        "gravity_aligned": bool(result.gravity_aligned),
+        "scales_used": list(result.scales_used),
+        "timings": {k: round(v, 4) for k, v in result.timings.items()},
+        "message": result.message,
+        **(extra or {}),
+    }
+    if as_json:
+        typer.echo(json.dumps(info))
+        return
+    np.set_printoptions(precision=6, suppress=True)
+    typer.echo("transformation (source -> target):")
+    typer.echo(str(np.asarray(transformation)))
+    typer.echo(
+        f"success: {info['success']}  inliers: {info['num_inliers']}/{info['num_matches']}  "
+        f"voxel: {info['voxel_size']:.4f} m  radii: " + ", ".join(f"{k} {v:.3f} m" for k, v in result.radii.items())
+    )
+    if extra:
+        typer.echo("  ".join(f"{k}: {v}" for k, v in extra.items()))
+    typer.echo("time: " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()) + f"  total {sum(result.timings.values()):.2f}s")
+    if not result.success:
+        typer.echo(f"no pose found: {result.message}", err=True)
+
+
+@app.command()
+def register(
+    source: Path = typer.Argument(..., help="Source cloud (.ply .pcd .xyz .bin .npy .txt)."),
+    target: Path = typer.Argument(..., help="Target cloud."),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the 4x4 pose here (text)."),
+    device: str = typer.Option("auto", help="cpu, cuda or auto."),
+    preset: str = typer.Option("accurate", help="accurate (paper defaults), balanced or fast."),
+    weights: Optional[Path] = typer.Option(None, help="Checkpoint file (default: the bundled weights)."),
+    visualize: Optional[Path] = typer.Option(None, "--visualize", help="Write a before/after PNG here."),
+    seed: int = typer.Option(0, help="Random seed (results are reproducible for a seed)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of text."),
+) -> None:
+    """Register SOURCE onto TARGET and print the 4x4 transformation."""
+    from .config import BufferXConfig
+    from .io import read_point_cloud
+    from .pipeline import BufferX
+
+    try:
+        src = read_point_cloud(source)
+        tgt = read_point_cloud(target)
+        cfg = BufferXConfig.preset(preset)
+        cfg.seed = seed
+        result = BufferX(cfg, device=device, weights=weights).register(src, tgt)
+    except (ValueError, FileNotFoundError, ImportError) as exc:
+        _fail(str(exc).replace("\n", " "))
+    _report(result, result.transformation, as_json)
+    if output is not None:
+        np.savetxt(output, result.transformation, fmt="%.9f")
+    if visualize is not None:
+        from .visualize import render_registration
+
+        render_registration(src, tgt, result.transformation, visualize, title=f"{source.name} -> {target.name}")
+    raise typer.Exit(EXIT_OK if result.success else EXIT_NO_POSE)
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("out/demo"), help="Folder for the generated pair, pose and picture."),
+    preset: str = typer.Option("3dmatch-like", help="Simulator preset of the pair."),
+    seed: int = typer.Option(424242, help="Scene seed (not one the bundled weights were trained on)."),
+    device: str = typer.Option("auto", help="cpu, cuda or auto."),
+) -> None:
+    """Simulate a scan pair, register it with the bundled weights and compare with the ground truth."""
+    from .config import BufferXConfig
+    from .io import write_point_cloud
+    from .pipeline import BufferX
+    from .sim import generate_pairs
+    from .visualize import render_registration
+
+    pair = generate_pairs(preset, 1, seed)[0]
+    out.mkdir(parents=True, exist_ok=True)
+    write_point_cloud(out / "source.ply", pair.source)
+    write_point_cloud(out / "target.ply", pair.target)
+    np.savetxt(out / "gt.txt", pair.T_gt, fmt="%.9f")
+    result = BufferX(BufferXConfig(), device=device).register(pair.source, pair.target)
+    T = result.transformation
+    rte = float(np.linalg.norm(T[:3, 3] - pair.T_gt[:3, 3]))
+    cos = (np.trace(T[:3, :3].T @ pair.T_gt[:3, :3]) - 1) / 2
+    rre = float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    ok = result.success and rte < pair.criteria["rte"] and rre < pair.criteria["rre"]
+    _report(result, T, False, {"RTE [m]": f"{rte:.3f}", "RRE [deg]": f"{rre:.2f}", "within criteria": ok})
+    np.savetxt(out / "pose.txt", T, fmt="%.9f")
+    png = render_registration(pair.source, pair.target, T, out / "before_after.png", title=f"{preset} seed {seed}")
+    typer.echo(f"wrote {out / 'source.ply'}, {out / 'target.ply'}, {out / 'pose.txt'}, {png}")
+    raise typer.Exit(EXIT_OK if ok else EXIT_NO_POSE)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

@@ -1,0 +1,140 @@
+"""One pydantic config for the whole pipeline; defaults are the paper's Table A1.
+
+Where the official code and the paper disagree, the choice is written next to the field.
+Every module receives this object (or a sub-model of it); none reads globals or environment variables.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class BootstrappingConfig(_Section):
+    """Sec. 4.1 geometric bootstrapping (Table A1, first block)."""
+
+    voxel_rule: Literal["paper", "official"] = Field(
+        "official",
+        description=(
+            "'paper': v = kappa * sqrt(s) with kappa 0.10 (spheric) / 0.15 (disc), Eq. 3. "
+            "'official': v = alpha * sqrt(s) / 100 with alpha 1.5 (spheric) / 1.0 (disc), the public code's rule. "
+            "The paper's kappa is ten times the code's and gives 0.24 m voxels on a 3DMatch fragment, where "
+            "0.025 m is usual; the code's rule reproduces the usual voxel sizes, so it is the default."
+        ),
+    )
+    kappa_spheric: float = Field(0.10, gt=0)
+    kappa_disc: float = Field(0.15, gt=0)
+    official_alpha_spheric: float = Field(1.5, gt=0)
+    official_alpha_disc: float = Field(1.0, gt=0)
+    tau_v: float = Field(0.05, gt=0, lt=1, description="sphericity threshold lambda3/lambda1")
+    delta_v: float = Field(0.10, gt=0, le=1, description="share of points sampled for the PCA")
+    min_voxel_size: float = Field(0.001, gt=0)
+    # Density-aware radius (Eq. 5). Fractions, processed global scale first as in the official code.
+    tau_radius: tuple[float, ...] = Field(
+        (0.05, 0.02, 0.005), description="desired neighbour share per scale: global, middle, local"
+    )
+    num_radius_points: int = Field(2000, ge=10, description="N_r query points for the radius estimate")
+    max_radius_support: int = Field(200_000, ge=100, description="at most this many cloud points counted")
+    r_max: float = Field(5.0, gt=0, description="radii are truncated at r_max (paper: min(r, r_max))")
+    radius_tolerance: float = Field(1e-4, gt=0, description="bisection stops at this share tolerance")
+    # Gravity alignment (official code, not in the paper): use global z as patch reference axis
+    # when both clouds' smallest PCA axes point along z.
+    gravity_alignment: bool = True
+    gravity_axis_dot: float = Field(0.98, gt=0, le=1)
+    gravity_agreement_dot: float = Field(0.96, gt=0, le=1)
+
+
+class PatchConfig(_Section):
+    """Sec. 4.2 multi-scale patch embedder (Table A1, second block)."""
+
+    num_keypoints: int = Field(1500, ge=4, description="N_FPS keypoints per scale and cloud")
+    num_patch_points: int = Field(512, ge=16, description="N_patch points per patch")
+    height: int = Field(7, ge=3, description="H: elevation bins of the cylindrical map")
+    sectors: int = Field(20, ge=4, description="W: azimuth sectors of the cylindrical map")
+    radial: int = Field(3, ge=1, description="radial shells of the spherical voxelization")
+    points_per_cell: int = Field(10, ge=1, description="points gathered around each spherical cell centre")
+    cell_delta: float = Field(0.8, gt=0, description="cell gathering radius = delta / radial (normalized units)")
+    descriptor_dim: int = Field(32, ge=4, description="D")
+    chunk_size: int = Field(512, ge=1, description="patches per network forward (bounds memory)")
+
+
+class MatchingConfig(_Section):
+    """Sec. 4.3 hierarchical inlier search and the final solver."""
+
+    mutual: bool = True
+    inlier_factor: float = Field(
+        1.0, gt=0, description="consensus threshold at the pivot = inlier_factor * the RANSAC distance"
+    )
+    range_factor: float = Field(
+        0.5, ge=0, description="consensus threshold growth per metre from the pivot, in sectors (pi / W each)"
+    )
+    solver: Literal["ransac", "kiss_matcher", "consensus"] = "ransac"
+    ransac_iterations: int = Field(50_000, ge=1)
+    ransac_confidence: float = Field(0.999, gt=0, lt=1)
+    ransac_distance_factor: float = Field(3.0, gt=0, description="RANSAC distance >= factor * voxel size")
+    spacing_factor: float = Field(
+        0.5, gt=0, description="RANSAC distance >= factor * keypoint spacing (FPS keypoints of two clouds are "
+        "sampled independently, so true matches sit up to about half a spacing apart)"
+    )
+    min_inliers: int = Field(6, ge=3, description="fewer consensus inliers than this: no pose found")
+
+
+class BufferXConfig(_Section):
+    """Everything BUFFER-X needs; `BufferXConfig()` is the paper's zero-shot setting."""
+
+    bootstrapping: BootstrappingConfig = Field(default_factory=BootstrappingConfig)
+    patch: PatchConfig = Field(default_factory=PatchConfig)
+    matching: MatchingConfig = Field(default_factory=MatchingConfig)
+    scales: tuple[Literal["global", "middle", "local"], ...] = ("global", "middle", "local")
+    early_exit_inliers: Optional[int] = Field(
+        None, description="BUFFER-X++: stop after a scale once the consensus has this many inliers"
+    )
+    bf16: bool = Field(True, description="bf16 autocast for the networks on CPUs with AMX/AVX-512 bf16")
+    max_points: int = Field(2_000_000, ge=100, description="larger inputs are randomly subsampled first")
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _check(self) -> "BufferXConfig":
+        if len(self.scales) == 0:
+            raise ValueError("at least one scale is needed")
+        if len(set(self.scales)) != len(self.scales):
+            raise ValueError(f"scales repeat: {self.scales}")
+        if len(self.bootstrapping.tau_radius) != 3:
+            raise ValueError("tau_radius needs three values: global, middle, local")
+        return self
+
+    def network_signature(self) -> dict:
+        """The settings a checkpoint depends on; stored with weights and checked at load."""
+        p = self.patch
+        return {
+            "height": p.height,
+            "sectors": p.sectors,
+            "radial": p.radial,
+            "points_per_cell": p.points_per_cell,
+            "descriptor_dim": p.descriptor_dim,
+        }
+
+    def network_hash(self) -> str:
+        blob = json.dumps(self.network_signature(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    @classmethod
+    def preset(cls, name: str) -> "BufferXConfig":
+        """Named presets: 'accurate' (paper), 'balanced', 'fast'."""
+        if name == "accurate":
+            return cls()
+        if name == "balanced":
+            return cls(patch=PatchConfig(num_keypoints=1000), early_exit_inliers=50)
+        if name == "fast":
+            return cls(scales=("middle",), patch=PatchConfig(num_keypoints=1000))
+        raise ValueError(f"unknown preset {name!r}; choose accurate, balanced or fast")
+
+
+SCALE_INDEX = {"global": 0, "middle": 1, "local": 2}

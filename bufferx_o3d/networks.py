@@ -1,0 +1,156 @@
+"""The two networks (nn.Modules only; they take normalized patch tensors and know nothing of clouds).
+
+``MiniSpinNet``: spherical voxelization -> shared point layer with max-pool per cell -> one 3-D
+conv collapsing the radial axis -> 2-D cylindrical convolutions (circular along azimuth, zero
+padded along elevation) -> an H x W x D cylindrical map (L2-normalized per cell) and a D-dim
+descriptor (attention-weighted mean of the map, L2-normalized). Every layer commutes with a
+circular shift along azimuth, and the attention pooling is shift invariant, so rotating a patch
+about its reference axis by k sectors shifts the map by k and leaves the descriptor unchanged.
+
+``CostVolumeNet`` (3DCCN): for a pair of maps, the 4-D cost volume of all W circular shifts
+(difference of the shifted source map and the target map, inner elevation rows), reduced by 3-D
+convolutions (circular along the shift and azimuth axes) to a score per shift; the yaw offset d
+is the soft-argmax of the scores (Eq. 8).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .config import PatchConfig
+from .patch_embedder import spherical_voxelize
+
+
+class CircularConv2d(nn.Module):
+    """3x3 conv over (elevation, azimuth): zero padding along elevation, circular along azimuth."""
+
+    def __init__(self, cin: int, cout: int, norm: bool = True):
+        super().__init__()
+        self.conv = nn.Conv2d(cin, cout, kernel_size=3, padding=0, bias=not norm)
+        self.bn = nn.BatchNorm2d(cout) if norm else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = F.pad(x, (1, 1, 0, 0), mode="circular")
+        x = F.pad(x, (0, 0, 1, 1))
+        x = self.conv(x)
+        return F.relu(self.bn(x)) if self.bn is not None else x
+
+
+class MiniSpinNet(nn.Module):
+    """Patch -> (descriptor (B, D), cylindrical map (B, D, H, W))."""
+
+    def __init__(self, cfg: PatchConfig, point_channels: int = 16, widths: tuple[int, ...] = (32, 64, 64, 32)):
+        super().__init__()
+        self.cfg = cfg
+        c0 = point_channels
+        self.point_layer = nn.Sequential(nn.Linear(3, c0), nn.LayerNorm(c0), nn.ReLU(), nn.Linear(c0, c0), nn.ReLU())
+        self.radial_conv = nn.Conv3d(c0, widths[0], kernel_size=(cfg.radial, 3, 3), bias=False)
+        self.radial_bn = nn.BatchNorm2d(widths[0])
+        layers = []
+        for cin, cout in zip(widths[:-1], widths[1:]):
+            layers.append(CircularConv2d(cin, cout))
+        layers.append(CircularConv2d(widths[-1], cfg.descriptor_dim, norm=False))
+        self.cyl_convs = nn.Sequential(*layers)
+        self.attention = nn.Sequential(
+            nn.Conv2d(cfg.descriptor_dim, 16, 1), nn.ReLU(), nn.Conv2d(16, 1, 1)
+        )
+
+    def forward(self, patch_points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.cfg
+        B = patch_points.shape[0]
+        R, H, W = cfg.radial, cfg.height, cfg.sectors
+        cell, local = spherical_voxelize(patch_points, cfg)
+        feats = self.point_layer(local)  # (B, N, C), >= 0 after ReLU
+        C = feats.shape[-1]
+        grid = feats.new_zeros(B, R * H * W, C)
+        grid = grid.scatter_reduce(1, cell[..., None].expand(-1, -1, C), feats, reduce="amax", include_self=True)
+        grid = grid.view(B, R, H, W, C).permute(0, 4, 1, 2, 3)  # (B, C, R, H, W)
+        grid = F.pad(grid, (1, 1, 0, 0, 0, 0), mode="circular")
+        grid = F.pad(grid, (0, 0, 1, 1, 0, 0))
+        x = self.radial_conv(grid).squeeze(2)  # (B, C1, H, W)
+        x = F.relu(self.radial_bn(x))
+        cmap = self.cyl_convs(x)  # (B, D, H, W)
+        cmap = F.normalize(cmap.float(), dim=1)
+        att = self.attention(cmap.to(x.dtype)).float().flatten(1).softmax(dim=1)  # (B, H*W)
+        desc = (cmap.flatten(2) * att[:, None, :]).sum(-1)
+        return F.normalize(desc, dim=1), cmap
+
+
+class CostVolumeNet(nn.Module):
+    """3DCCN: pair of cylindrical maps -> W yaw scores (logits over circular shifts)."""
+
+    def __init__(self, cfg: PatchConfig, width: int = 8):
+        super().__init__()
+        self.cfg = cfg
+        D = cfg.descriptor_dim
+        self.reduce = nn.Conv3d(D, width, kernel_size=1, bias=False)
+        self.conv1 = nn.Conv3d(width, width, kernel_size=3)
+        self.bn1 = nn.BatchNorm3d(width)
+        self.conv2 = nn.Conv3d(width, width, kernel_size=3)
+        self.bn2 = nn.BatchNorm3d(width)
+        self.score = nn.Conv1d(width, 1, kernel_size=1)
+
+    @staticmethod
+    def _pad(x: torch.Tensor) -> torch.Tensor:
+        # x: (B, C, S, H, W): circular along S (shift) and W (azimuth), none along H.
+        x = F.pad(x, (1, 1, 0, 0, 1, 1), mode="circular")
+        return x
+
+    def cost_volume(self, map_p: torch.Tensor, map_q: torch.Tensor) -> torch.Tensor:
+        """(B, D, W_shift, H-2, W): shifted source map minus target map, inner elevation rows."""
+        W = map_p.shape[-1]
+        rows = slice(1, map_p.shape[-2] - 1)
+        shifted = torch.stack([torch.roll(map_p, s, dims=-1) for s in range(W)], dim=2)
+        return shifted[..., rows, :] - map_q[:, :, None, rows, :]
+
+    def forward(self, map_p: torch.Tensor, map_q: torch.Tensor) -> torch.Tensor:
+        # The 1x1x1 reduction is linear, so it is applied to the maps before the W shifts are
+        # built (the bias cancels in the difference): W times fewer channels in the volume.
+        reduce_p = F.conv2d(map_p, self.reduce.weight.squeeze(-1))
+        reduce_q = F.conv2d(map_q, self.reduce.weight.squeeze(-1))
+        v = self.cost_volume(reduce_p, reduce_q)
+        v = F.relu(self.bn1(self.conv1(self._pad(v))))
+        v = F.relu(self.bn2(self.conv2(self._pad(v))))
+        v = v.amax(dim=(3, 4))  # (B, C, S)
+        return self.score(v).squeeze(1)  # (B, S)
+
+
+def soft_argmax_offset(scores: torch.Tensor, window: int = 2) -> torch.Tensor:
+    """Eq. 8 on the circle: the expected shift over a window around the best one, in sectors.
+
+    A plain expectation over all W shifts is pulled toward W/2 whenever the mass sits near shift 0
+    (the wrap-around); taking the expectation over the +-window neighbours of the argmax keeps
+    Eq. 8's soft, differentiable offset without that bias.
+    """
+    W = scores.shape[-1]
+    best = scores.argmax(dim=-1, keepdim=True)
+    ks = torch.arange(-window, window + 1, device=scores.device)
+    idx = (best + ks[None, :]) % W
+    p = scores.gather(-1, idx).float().softmax(dim=-1)
+    return best.squeeze(-1).float() + (p * ks[None, :].float()).sum(-1)
+
+
+def yaw_rotation(offset: torch.Tensor, sectors: int) -> torch.Tensor:
+    """R_yaw (B, 3, 3) for offsets d in sectors: yaw = 2 pi d / W (Eq. 9)."""
+    yaw = offset.double() * (2 * torch.pi / sectors)
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    r = torch.zeros(offset.shape[0], 3, 3, dtype=torch.float64, device=offset.device)
+    r[:, 0, 0], r[:, 0, 1], r[:, 1, 0], r[:, 1, 1], r[:, 2, 2] = c, -s, s, c, 1.0
+    return r
+
+
+class BufferXNet(nn.Module):
+    """Both networks in one module, so a checkpoint is one state dict."""
+
+    def __init__(self, cfg: PatchConfig):
+        super().__init__()
+        self.descriptor = MiniSpinNet(cfg)
+        self.pose = CostVolumeNet(cfg)
+
+    def num_parameters(self) -> dict[str, int]:
+        return {
+            "descriptor": sum(p.numel() for p in self.descriptor.parameters()),
+            "pose": sum(p.numel() for p in self.pose.parameters()),
+        }

@@ -1,0 +1,125 @@
+"""Sec. 4.2 multi-scale patch embedder: patches, local reference axes, normalization, spherical voxelization.
+
+A patch is the set of ``N_patch`` points within radius ``r`` of a keypoint. It is centred on the
+keypoint, rotated so that its local reference axis (PCA v3, or gravity) becomes +z, and divided by
+``r`` so that every patch, at every scale and in every dataset, lies in the unit ball.
+The spherical voxelization then bins each point into a (radial x elevation x azimuth) cell and
+expresses it relative to its cell centre in a frame turned by the cell's azimuth; rotating a
+patch about z by k sectors therefore moves every point to the cell k sectors on with identical
+local coordinates, which makes the cylindrical maps built on top exactly SO(2)-equivariant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import torch
+
+from .config import PatchConfig
+from .sampling import ball_query
+
+
+@dataclass
+class Patches:
+    """Normalized patches of one cloud at one scale."""
+
+    points: torch.Tensor  # (B, N_patch, 3) in the local frame, divided by the radius
+    rotations: torch.Tensor  # (B, 3, 3) R_p: local = R_p (x - keypoint)
+    keypoints: np.ndarray  # (B, 3) in the cloud's frame
+    counts: np.ndarray  # (B,) distinct neighbours found in the ball
+    radius: float
+
+
+def rotation_to_z(axis: torch.Tensor) -> torch.Tensor:
+    """Rodrigues rotations taking each unit vector ``axis`` (B, 3) onto +z (Sec. 4.3)."""
+    axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    z = torch.zeros_like(axis)
+    z[:, 2] = 1.0
+    n = torch.cross(axis, z, dim=-1)
+    s = n.norm(dim=-1)  # sin(theta)
+    c = axis[:, 2]  # cos(theta)
+    k = n / s.clamp_min(1e-12)[:, None]
+    kx = torch.zeros(axis.shape[0], 3, 3, dtype=axis.dtype, device=axis.device)
+    kx[:, 0, 1], kx[:, 0, 2] = -k[:, 2], k[:, 1]
+    kx[:, 1, 0], kx[:, 1, 2] = k[:, 2], -k[:, 0]
+    kx[:, 2, 0], kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    eye = torch.eye(3, dtype=axis.dtype, device=axis.device).expand_as(kx)
+    r = eye + s[:, None, None] * kx + (1 - c)[:, None, None] * (kx @ kx)
+    # axis == -z: rotate by pi about x; axis == +z: identity
+    flip = (s < 1e-9) & (c < 0)
+    if flip.any():
+        r[flip] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=axis.dtype, device=axis.device))
+    same = (s < 1e-9) & (c >= 0)
+    if same.any():
+        r[same] = torch.eye(3, dtype=axis.dtype, device=axis.device)
+    return r
+
+
+def local_reference_axes(
+    offsets: torch.Tensor, keypoints: torch.Tensor, viewpoint: torch.Tensor
+) -> torch.Tensor:
+    """PCA v3 of each patch (B, N, 3 offsets from the keypoint), flipped to face the viewpoint."""
+    cov = offsets.transpose(1, 2) @ offsets / offsets.shape[1]
+    _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues
+    v3 = vecs[:, :, 0]
+    towards = viewpoint[None, :] - keypoints
+    sign = torch.where((v3 * towards).sum(-1) < 0, -1.0, 1.0).to(v3.dtype)
+    return v3 * sign[:, None]
+
+
+def extract_patches(
+    points: np.ndarray,
+    keypoints: np.ndarray,
+    radius: float,
+    cfg: PatchConfig,
+    rng: np.random.Generator,
+    gravity_aligned: bool = False,
+    viewpoint: Optional[np.ndarray] = None,
+) -> Patches:
+    """Ball-query, align and normalize one patch per keypoint.
+
+    ``viewpoint`` is the sensor position in the cloud's frame (the origin for scans in the sensor
+    frame, as real scans are); it disambiguates the sign of each patch's PCA axis.
+    """
+    idx, counts = ball_query(points, keypoints, radius, cfg.num_patch_points, rng)
+    kp = torch.from_numpy(keypoints)
+    offsets = torch.from_numpy(points)[torch.from_numpy(idx)] - kp[:, None, :]
+    if gravity_aligned:
+        rot = torch.eye(3, dtype=offsets.dtype).repeat(len(kp), 1, 1)
+    else:
+        vp = torch.zeros(3, dtype=offsets.dtype) if viewpoint is None else torch.from_numpy(np.asarray(viewpoint, float))
+        rot = rotation_to_z(local_reference_axes(offsets, kp, vp))
+    local = offsets @ rot.transpose(1, 2) / radius
+    return Patches(points=local.float(), rotations=rot, keypoints=keypoints, counts=counts, radius=radius)
+
+
+def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Bin normalized patch points into the (radial, H, W) spherical grid.
+
+    Returns ``(cell_index (B, N) in [0, R*H*W), local (B, N, 3))`` where ``local`` is each point's
+    offset from its cell centre, turned by minus the cell's azimuth and scaled to about [-1, 1].
+    """
+    x, y, z = patch_points.unbind(-1)
+    rho = patch_points.norm(dim=-1).clamp(max=1.0 - 1e-6)
+    elev = torch.acos((z / rho.clamp_min(1e-9)).clamp(-1.0, 1.0))  # 0 at +z, pi at -z
+    azim = torch.atan2(y, x) % (2 * np.pi)
+    R, H, W = cfg.radial, cfg.height, cfg.sectors
+    ri = (rho * R).long().clamp(0, R - 1)
+    hi = (elev / np.pi * H).long().clamp(0, H - 1)
+    # Sector k covers azimuths [2 pi k / W - pi / W, 2 pi k / W + pi / W): centred on the cell centre.
+    wi = torch.floor(azim / (2 * np.pi) * W + 0.5).long() % W
+    cell = (ri * H + hi) * W + wi
+    rc = (ri.to(patch_points.dtype) + 0.5) / R
+    ec = (hi.to(patch_points.dtype) + 0.5) * np.pi / H
+    ac = wi.to(patch_points.dtype) * (2 * np.pi / W)
+    # Rotate each point by -azimuth of its cell, then subtract the (now azimuth-0) cell centre.
+    ca, sa = torch.cos(ac), torch.sin(ac)
+    xr = ca * x + sa * y
+    yr = -sa * x + ca * y
+    cx = rc * torch.sin(ec)
+    cz = rc * torch.cos(ec)
+    scale = float(R)
+    local = torch.stack(((xr - cx) * scale, yr * scale, (z - cz) * scale), dim=-1)
+    return cell, local

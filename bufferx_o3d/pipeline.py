@@ -1,0 +1,265 @@
+"""The BUFFER-X pipeline on arrays (Algorithm 1): bootstrapping -> patch embedding -> inlier search -> solver.
+
+Only :mod:`bufferx_o3d.api` turns this into Open3D types.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Optional, Union
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from .bootstrapping import Bootstrap, estimate
+from .config import BufferXConfig
+from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_offsets, mutual_matching, pairwise_transforms
+from .io import as_points
+from .networks import BufferXNet
+from .patch_embedder import Patches, extract_patches
+from .sampling import farthest_point_sampling, random_subset, voxel_down
+from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
+from .weights import load_network
+
+MIN_POINTS = 16
+STAGES = ("bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver")
+
+
+@dataclass
+class ScaleFeatures:
+    """Keypoints, descriptors and cylindrical maps of one cloud at one scale."""
+
+    scale: str
+    radius: float
+    keypoints: np.ndarray  # (K, 3), in the caller's frame
+    descriptors: torch.Tensor  # (K, D)
+    maps: torch.Tensor  # (K, D, H, W)
+    rotations: torch.Tensor  # (K, 3, 3)
+
+
+@dataclass
+class BufferXResult:
+    """What :meth:`BufferX.register` found. ``success`` is False when no pose could be trusted."""
+
+    transformation: np.ndarray
+    success: bool
+    num_inliers: int
+    num_matches: int
+    source_inliers: np.ndarray  # (I, 3) matched keypoints supporting the pose, source frame
+    target_inliers: np.ndarray  # (I, 3) their partners, target frame
+    voxel_size: float
+    radii: dict[str, float]
+    gravity_aligned: bool
+    scales_used: tuple[str, ...]
+    timings: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+
+def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
+    """'auto' / None: CUDA when available, else CPU."""
+    if device is None or str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' was asked for, but torch sees no CUDA device")
+    return dev
+
+
+def check_geometry(points: np.ndarray, name: str) -> None:
+    """Reject clouds that no registration can use: too few, coincident or collinear points."""
+    extent = points.max(axis=0) - points.min(axis=0)
+    if float(extent.max()) <= 1e-9 * max(1.0, float(np.abs(points).max())):
+        raise ValueError(f"{name}: all {len(points)} points coincide; there is no geometry to register")
+    centred = points - points.mean(axis=0)
+    sv = np.linalg.svd(centred[:: max(1, len(points) // 20000)], compute_uv=False)
+    if sv[1] <= 1e-6 * sv[0]:
+        raise ValueError(f"{name}: the points are collinear; a rotation about their line cannot be determined")
+
+
+class BufferX:
+    """Zero-shot registration with one configuration for every sensor and scale.
+
+    >>> reg = BufferX()                       # bundled weights, CPU or CUDA
+    >>> result = reg.register(source, target)  # (N, 3) arrays or Open3D clouds
+    >>> result.transformation                  # 4x4, maps source into the target frame
+    """
+
+    def __init__(
+        self,
+        config: Optional[BufferXConfig] = None,
+        device: Union[str, torch.device, None] = None,
+        weights: Union[str, os.PathLike, None] = None,
+        network: Optional[BufferXNet] = None,
+    ):
+        self.config = config if config is not None else BufferXConfig()
+        self.device = resolve_device(device)
+        self.net = (network if network is not None else load_network(self.config, weights)).to(self.device).eval()
+
+    # ----------------------------------------------------------------------------------- features
+    def _autocast(self):
+        if self.config.bf16 and self.device.type == "cpu":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        if self.config.bf16 and self.device.type == "cuda":
+            return torch.autocast("cuda", dtype=torch.bfloat16)
+        return nullcontext()
+
+    @torch.no_grad()
+    def describe(self, patches: Patches) -> tuple[torch.Tensor, torch.Tensor]:
+        """Descriptors (K, D) and cylindrical maps (K, D, H, W) of patches, in bounded chunks."""
+        descs, maps = [], []
+        with self._autocast():
+            for chunk in torch.split(patches.points, self.config.patch.chunk_size):
+                d, m = self.net.descriptor(chunk.to(self.device))
+                descs.append(d.float())
+                maps.append(m.float())
+        return torch.cat(descs), torch.cat(maps)
+
+    def compute_features(
+        self,
+        points: np.ndarray,
+        radius: float,
+        scale: str,
+        rng: np.random.Generator,
+        gravity_aligned: bool,
+        viewpoint: np.ndarray,
+        timings: dict[str, float],
+    ) -> ScaleFeatures:
+        """FPS keypoints, patches and their network outputs for one (voxelized, centred) cloud."""
+        with _timed(timings, "sampling"):
+            kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng)
+            patches = extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint)
+        with _timed(timings, "descriptor"):
+            desc, cmap = self.describe(patches)
+        return ScaleFeatures(scale, radius, kp, desc, cmap, patches.rotations)
+
+    def match_scale(self, fp: ScaleFeatures, fq: ScaleFeatures, timings: dict[str, float]) -> ScaleMatches:
+        """Mutual matches of one scale and a rigid transform per match from the 3DCCN yaw."""
+        with _timed(timings, "matching"):
+            ip, iq = mutual_matching(fp.descriptors, fq.descriptors)
+            sim = (fp.descriptors[ip] * fq.descriptors[iq]).sum(-1).cpu().numpy()
+        with _timed(timings, "pose"), torch.no_grad(), self._autocast():
+            d = estimate_yaw_offsets(self.net, fp.maps[ip], fq.maps[iq]).float().cpu()
+        ip_np, iq_np = ip.cpu().numpy(), iq.cpu().numpy()
+        R, t = pairwise_transforms(
+            fp.rotations[ip_np], fq.rotations[iq_np], fp.keypoints[ip_np], fq.keypoints[iq_np], d,
+            self.config.patch.sectors,
+        )
+        return ScaleMatches(fp.scale, fp.keypoints[ip_np], fq.keypoints[iq_np], R, t, sim)
+
+    # ------------------------------------------------------------------------------- registration
+    def register(self, source: Any, target: Any) -> BufferXResult:
+        """Register ``source`` onto ``target``; no voxel size or radius is asked of the caller."""
+        cfg = self.config
+        timings = {k: 0.0 for k in STAGES}
+        src = as_points(source, "source", MIN_POINTS)
+        tgt = as_points(target, "target", MIN_POINTS)
+        check_geometry(src, "source")
+        check_geometry(tgt, "target")
+        rng = np.random.default_rng(cfg.seed)
+        src = random_subset(src, cfg.max_points, rng)
+        tgt = random_subset(tgt, cfg.max_points, rng)
+        # Centre each cloud in float64 before anything turns float32 (UTM-sized coordinates).
+        mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
+        src_c, tgt_c = src - mu_s, tgt - mu_t
+
+        with _timed(timings, "bootstrapping"):
+            boot = estimate(src_c, tgt_c, cfg.bootstrapping, rng)
+            src_v = voxel_down(src_c, boot.voxel_size)
+            tgt_v = voxel_down(tgt_c, boot.voxel_size)
+        if min(len(src_v), len(tgt_v)) < MIN_POINTS:
+            return self._failure(boot, timings, f"fewer than {MIN_POINTS} points left after voxelization")
+
+        matches: list[ScaleMatches] = []
+        used: list[str] = []
+        spacing = None
+        src_all = tgt_all = mask = None
+        for scale in cfg.scales:
+            radius = boot.radii[scale]
+            fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, -mu_s, timings)
+            fq = self.compute_features(tgt_v, radius, scale, rng, boot.gravity_aligned, -mu_t, timings)
+            if spacing is None:
+                spacing = keypoint_spacing(fp.keypoints)
+            matches.append(self.match_scale(fp, fq, timings))
+            used.append(scale)
+            distance = self.solver_distance(boot.voxel_size, spacing)
+            with _timed(timings, "consensus"):
+                src_all, tgt_all, mask = consensus_maximization(
+                    matches, cfg.matching.inlier_factor * distance, cfg.matching.range_factor * np.pi / cfg.patch.sectors
+                )
+            if cfg.early_exit_inliers is not None and int(mask.sum()) >= cfg.early_exit_inliers:
+                break
+
+        num_matches = len(src_all)
+        if mask is None or int(mask.sum()) < cfg.matching.min_inliers:
+            n = 0 if mask is None else int(mask.sum())
+            return self._failure(boot, timings, f"only {n} consensus inliers among {num_matches} matches", num_matches, used)
+
+        with _timed(timings, "solver"):
+            s_in, t_in = src_all[mask], tgt_all[mask]
+            if cfg.matching.solver == "ransac":
+                T_c, inl = solve_ransac(s_in, t_in, distance, cfg.matching.ransac_iterations,
+                                        cfg.matching.ransac_confidence, cfg.seed)
+            elif cfg.matching.solver == "kiss_matcher":
+                T_c, inl = solve_kiss_matcher(s_in, t_in, boot.voxel_size)
+            else:
+                T_c, inl = solve_consensus(s_in, t_in, distance)
+        T = _uncentre(T_c, mu_s, mu_t)
+        ok = len(inl) >= cfg.matching.min_inliers
+        return BufferXResult(
+            transformation=T if ok else np.eye(4),
+            success=ok,
+            num_inliers=int(len(inl)),
+            num_matches=num_matches,
+            source_inliers=s_in[inl] + mu_s,
+            target_inliers=t_in[inl] + mu_t,
+            voxel_size=boot.voxel_size,
+            radii=dict(boot.radii),
+            gravity_aligned=boot.gravity_aligned,
+            scales_used=tuple(used),
+            timings=timings,
+            message="" if ok else f"the solver kept only {len(inl)} inliers",
+        )
+
+    def solver_distance(self, voxel_size: float, spacing: float) -> float:
+        """RANSAC / consensus inlier distance from the voxel size and the keypoint spacing."""
+        m = self.config.matching
+        return max(m.ransac_distance_factor * voxel_size, m.spacing_factor * spacing)
+
+    def _failure(self, boot: Bootstrap, timings: dict[str, float], message: str, num_matches: int = 0,
+                 used: Optional[list[str]] = None) -> BufferXResult:
+        return BufferXResult(
+            transformation=np.eye(4), success=False, num_inliers=0, num_matches=num_matches,
+            source_inliers=np.zeros((0, 3)), target_inliers=np.zeros((0, 3)), voxel_size=boot.voxel_size,
+            radii=dict(boot.radii), gravity_aligned=boot.gravity_aligned, scales_used=tuple(used or ()),
+            timings=timings, message=message,
+        )
+
+
+def keypoint_spacing(keypoints: np.ndarray) -> float:
+    """Median distance from a keypoint to its nearest other keypoint (FPS spacing)."""
+    if len(keypoints) < 2:
+        return 0.0
+    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(keypoints.astype(np.float32)))
+    tree.knn_index()
+    _, d2 = tree.knn_search(o3d.core.Tensor(keypoints.astype(np.float32)), 2)
+    return float(np.median(np.sqrt(d2.numpy()[:, 1])))
+
+
+def _uncentre(T_c: np.ndarray, mu_s: np.ndarray, mu_t: np.ndarray) -> np.ndarray:
+    """T for the original frames from T_c between the centred ones: x_t = R (x_s - mu_s) + t + mu_t."""
+    T = T_c.copy()
+    T[:3, 3] = T_c[:3, 3] + mu_t - T_c[:3, :3] @ mu_s
+    return T
+
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0

@@ -1,0 +1,80 @@
+"""Voxel downsampling, farthest point sampling and ball query (Open3D / numpy, no compiled extension)."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+from .io import to_open3d
+
+
+def voxel_down(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Centroid-per-voxel downsampling (Open3D's ``voxel_down_sample``), the paper's f_v."""
+    if voxel_size <= 0:
+        raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+    # Voxelize relative to the minimum corner, in float64, so huge offsets do not alias voxels.
+    lo = points.min(axis=0)
+    down = np.asarray(to_open3d(points - lo).voxel_down_sample(voxel_size).points)
+    return down + lo
+
+
+def random_subset(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """At most ``n`` points drawn without replacement (all of them, in order, when fewer)."""
+    if len(points) <= n:
+        return points
+    return points[np.sort(rng.choice(len(points), n, replace=False))]
+
+
+def farthest_point_sampling(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` keypoints by farthest point sampling from a random start point.
+
+    A random start per call gives independent keypoints per scale, as the paper asks (Sec. 4.2).
+    Returns all points when the cloud has ``n`` or fewer.
+    """
+    if len(points) <= n:
+        return points.copy()
+    start = int(rng.integers(len(points)))
+    sampled = to_open3d(points).farthest_point_down_sample(n, start_index=start)
+    return np.asarray(sampled.points)
+
+
+def ball_query(
+    points: np.ndarray,
+    queries: np.ndarray,
+    radius: float,
+    num_samples: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each query, ``num_samples`` indices of points within ``radius``, drawn at random.
+
+    Patches with more neighbours are subsampled uniformly at random; patches with fewer are filled
+    by drawing their neighbours again (with replacement). Returns ``(indices (Q, num_samples),
+    counts (Q,))`` where ``counts`` is the number of distinct neighbours (0 means an empty ball).
+    """
+    if radius <= 0:
+        raise ValueError(f"radius must be positive, got {radius}")
+    centre = points.mean(axis=0)
+    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor((points - centre).astype(np.float32)))
+    tree.fixed_radius_index(float(radius))
+    idx, _, splits = tree.fixed_radius_search(
+        o3d.core.Tensor((queries - centre).astype(np.float32)), float(radius), sort=False
+    )
+    idx = idx.numpy().astype(np.int64)
+    splits = splits.numpy().astype(np.int64)
+    counts = np.diff(splits)
+    q = len(queries)
+    out = np.zeros((q, num_samples), dtype=np.int64)
+    if idx.size == 0:
+        return out, counts
+    owner = np.repeat(np.arange(q), counts)
+    # Random order within each query's neighbour list: sort by (owner, random key).
+    order = np.lexsort((rng.random(idx.size), owner))
+    idx = idx[order]
+    # Position j of query k takes neighbour (j mod count_k) of its shuffled list: the first
+    # min(count, num_samples) are distinct, the rest repeat them.
+    j = np.arange(num_samples)[None, :]
+    safe = np.maximum(counts, 1)[:, None]
+    flat = splits[:-1, None] + (j % safe)
+    out = idx[np.minimum(flat, idx.size - 1)]
+    out[counts == 0] = 0
+    return out, counts

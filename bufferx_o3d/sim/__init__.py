@@ -1,0 +1,7 @@
+"""Sensor simulator: procedural scenes, real sensor models, scan pairs and sequences with exact ground truth."""
+
+from .generate import generate_pairs
+from .pairs import ScanPair, ScanSequence
+from .presets import Preset, get_preset, list_presets
+
+__all__ = ["generate_pairs", "ScanPair", "ScanSequence", "Preset", "get_preset", "list_presets"]

@@ -1,0 +1,80 @@
+"""Final pose from the consensus inliers: Open3D RANSAC (default), KISS-Matcher, or a plain Kabsch fit."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+from .io import to_open3d
+
+reg = o3d.pipelines.registration
+
+
+def kabsch(src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+    """Least-squares rigid transform (4x4) taking ``src`` onto ``tgt`` (rows correspond)."""
+    mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
+    H = (src - mu_s).T @ (tgt - mu_t)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, mu_t - R @ mu_s
+    return T
+
+
+def solve_ransac(
+    src: np.ndarray, tgt: np.ndarray, distance: float, iterations: int, confidence: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Open3D RANSAC on given correspondences (row i of src with row i of tgt).
+
+    Returns ``(T (4x4), inlier indices)``; the inliers are those within ``distance`` under T.
+    """
+    o3d.utility.random.seed(int(seed))
+    corres = o3d.utility.Vector2iVector(np.repeat(np.arange(len(src), dtype=np.int32)[:, None], 2, axis=1))
+    result = reg.registration_ransac_based_on_correspondence(
+        to_open3d(src),
+        to_open3d(tgt),
+        corres,
+        distance,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+        reg.RANSACConvergenceCriteria(iterations, confidence),
+    )
+    T = np.asarray(result.transformation).copy()
+    return T, inliers_under(T, src, tgt, distance)
+
+
+def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """KISS-Matcher's robust solver on the correspondences (``pip install kiss-matcher``)."""
+    try:
+        import kiss_matcher
+    except ImportError:
+        raise ImportError("solver 'kiss_matcher' needs the kiss-matcher package: pip install kiss-matcher") from None
+    params = kiss_matcher.KISSMatcherConfig(float(resolution))
+    matcher = kiss_matcher.KISSMatcher(params)
+    sol = matcher.solve(src.astype(np.float64), tgt.astype(np.float64))
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(sol.rotation)
+    T[:3, 3] = np.asarray(sol.translation).reshape(3)
+    if not getattr(sol, "valid", True):
+        return T, np.zeros(0, dtype=np.int64)
+    return T, inliers_under(T, src, tgt, 3.0 * resolution)
+
+
+def inliers_under(T: np.ndarray, src: np.ndarray, tgt: np.ndarray, distance: float) -> np.ndarray:
+    moved = src @ T[:3, :3].T + T[:3, 3]
+    return np.flatnonzero(np.linalg.norm(moved - tgt, axis=1) < distance)
+
+
+def solve_consensus(src: np.ndarray, tgt: np.ndarray, distance: float, rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Kabsch on all consensus inliers, re-fitted on those within ``distance`` a few times."""
+    keep = np.arange(len(src))
+    T = kabsch(src, tgt)
+    for _ in range(rounds):
+        inl = inliers_under(T, src, tgt, distance)
+        if len(inl) < 3 or np.array_equal(inl, keep):
+            break
+        keep = inl
+        T = kabsch(src[keep], tgt[keep])
+    return T, inliers_under(T, src, tgt, distance)

@@ -1,0 +1,302 @@
+"""Time-budgeted, resumable two-stage training loop (stage "Desc", then stage "Pose").
+
+The budget is wall-clock minutes split between the stages; the learning rate halves at fixed
+fractions of each stage's budget. Every few minutes the full state (networks, optimizer, random
+generators, elapsed time per stage) goes to ``out/last.pt``; a restarted run picks up from there.
+Losses and accuracies go to ``out/log.jsonl``; the finished networks to ``out/bufferx.pt``
+(written with :func:`bufferx_o3d.weights.save_checkpoint`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Optional, Union
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from ..config import BufferXConfig
+from ..networks import BufferXNet, soft_argmax_offset
+from ..weights import save_checkpoint, untrained_network
+from .data import load_shards, sample_batch
+from .losses import contrastive_loss, equivariance_loss, offset_loss, yaw_accuracy
+
+STAGES = ("desc", "pose")
+
+
+@dataclass
+class TrainSettings:
+    """Everything the loop needs besides the network config and the data folders."""
+
+    minutes: float = 60.0
+    desc_share: float = 0.75
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-6
+    lr_halvings: tuple[float, ...] = (0.5, 0.8)
+    temperature: float = 0.1
+    pos_margin: float = 0.1
+    neg_margin: float = 1.4
+    huber_delta: float = 1.0
+    pose_ce_weight: float = 1.0
+    axis_agreement: float = 0.95
+    bf16: bool = True
+    threads: int = 1
+    checkpoint_minutes: float = 3.0
+    validate_minutes: float = 5.0
+    validation_pairs: int = 512
+    seed: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.minutes <= 0:
+            raise ValueError(f"minutes must be positive, got {self.minutes}")
+        if not 0 < self.desc_share < 1:
+            raise ValueError(f"desc_share must lie in (0, 1), got {self.desc_share}")
+        if self.batch_size < 2:
+            raise ValueError(f"batch_size must be at least 2, got {self.batch_size}")
+        self.lr_halvings = tuple(self.lr_halvings)
+
+
+def hardware_description(device: str) -> str:
+    """CPU model and core count (and the GPU when training on CUDA), for the model card."""
+    cpu = platform.processor() or "cpu"
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    text = f"{cpu}, {os.cpu_count()} cores"
+    if device.startswith("cuda") and torch.cuda.is_available():
+        text += f", {torch.cuda.get_device_name(0)}"
+    return text
+
+
+class Trainer:
+    """Two-stage BUFFER-X training on cached patch pairs (see :mod:`bufferx_o3d.train.data`)."""
+
+    def __init__(
+        self,
+        config: BufferXConfig,
+        settings: TrainSettings,
+        train_dir: Union[str, os.PathLike],
+        out_dir: Union[str, os.PathLike],
+        val_dir: Union[str, os.PathLike, None] = None,
+        resume: bool = True,
+        meta: Optional[dict[str, Any]] = None,
+    ) -> None:
+        self.config, self.settings = config, settings
+        self.train_dir, self.out_dir = Path(train_dir), Path(out_dir)
+        self.val_dir = Path(val_dir) if val_dir is not None else None
+        self.meta = dict(meta or {})
+        self.device = torch.device(settings.device)
+        self.sectors = config.patch.sectors
+        self.net: BufferXNet = untrained_network(config, self.device, seed=settings.seed).train()
+        self.rng = np.random.default_rng(settings.seed)
+        self.stage, self.step, self.elapsed = 0, 0, [0.0, 0.0]
+        self.last_validation: dict[str, float] = {}
+        self.optimizer = self._make_optimizer()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.state_path = self.out_dir / "last.pt"
+        self.log_path = self.out_dir / "log.jsonl"
+        if resume and self.state_path.exists():
+            self._load_state()
+        self.data = load_shards(self.train_dir)
+        self._num_shards = self._count_shards()
+        self.val = self._validation_set()
+
+    # ----------------------------------------------------------------- state
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        if self.stage == 0:
+            params = self.net.descriptor.parameters()
+        else:
+            self.net.descriptor.requires_grad_(False)
+            params = self.net.pose.parameters()
+        return torch.optim.Adam(params, lr=self.settings.lr, weight_decay=self.settings.weight_decay)
+
+    def _budget(self, stage: int) -> float:
+        share = self.settings.desc_share if stage == 0 else 1.0 - self.settings.desc_share
+        return self.settings.minutes * 60.0 * share
+
+    def _lr(self) -> float:
+        frac = self.elapsed[self.stage] / self._budget(self.stage)
+        return self.settings.lr * 0.5 ** sum(frac >= h for h in self.settings.lr_halvings)
+
+    def save_state(self) -> Path:
+        blob = {
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "stage": self.stage,
+            "step": self.step,
+            "elapsed": list(self.elapsed),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.random.get_rng_state(),
+            "settings": asdict(self.settings),
+            "last_validation": self.last_validation,
+        }
+        tmp = self.state_path.with_suffix(".pt.tmp")
+        torch.save(blob, tmp)
+        os.replace(tmp, self.state_path)
+        return self.state_path
+
+    def _load_state(self) -> None:
+        blob = torch.load(self.state_path, map_location=self.device, weights_only=False)
+        self.net.load_state_dict(blob["net"])
+        self.stage, self.step, self.elapsed = blob["stage"], blob["step"], list(blob["elapsed"])
+        self.optimizer = self._make_optimizer()
+        self.optimizer.load_state_dict(blob["optimizer"])
+        self.rng.bit_generator.state = blob["rng"]
+        torch.random.set_rng_state(blob["torch_rng"])
+        self.last_validation = dict(blob.get("last_validation", {}))
+
+    def _count_shards(self) -> int:
+        return sum(1 for p in self.train_dir.glob("*.npz") if not p.name.endswith(".tmp.npz"))
+
+    def _validation_set(self) -> Optional[dict[str, torch.Tensor]]:
+        if self.val_dir is None:
+            return None
+        val = load_shards(self.val_dir)
+        return sample_batch(val, self.settings.validation_pairs, self.sectors, np.random.default_rng(12345))
+
+    def _log(self, record: dict[str, Any]) -> None:
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    # ------------------------------------------------------------------ steps
+    def _autocast(self):
+        if not self.settings.bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+
+    def _maps(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        both = torch.cat([batch["source"], batch["target"]]).to(self.device)
+        with self._autocast():
+            desc, cmap = self.net.descriptor(both)
+        B = batch["source"].shape[0]
+        return desc[:B], desc[B:], cmap[:B], cmap[B:]
+
+    def _weight(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return (batch["axis_agreement"] > self.settings.axis_agreement).float().to(self.device)
+
+    def _desc_losses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        s = self.settings
+        dp, dq, mp, mq = self._maps(batch)
+        dev = self.device
+        l_desc, acc = contrastive_loss(dp, dq, batch["keypoints"].to(dev), batch["pair_id"].to(dev),
+                                       batch["radius"].to(dev), s.pos_margin, s.neg_margin)
+        weight = self._weight(batch)
+        l_eq, shift = equivariance_loss(mp, mq, batch["yaw"].to(dev), weight, s.temperature)
+        yaw_acc = yaw_accuracy(shift, batch["yaw"].to(dev), weight, self.sectors)
+        return l_desc + l_eq, {"loss_desc": l_desc.item(), "loss_eq": l_eq.item(),
+                               "match_acc": acc.item(), "corr_yaw_acc": yaw_acc.item()}
+
+    def _pose_losses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        s = self.settings
+        with torch.no_grad():
+            _, _, mp, mq = self._maps(batch)
+        with self._autocast():
+            scores = self.net.pose(mp, mq).float()
+        yaw, weight = batch["yaw"].to(self.device), self._weight(batch)
+        offset = soft_argmax_offset(scores)
+        l_huber = offset_loss(offset, yaw, weight, self.sectors, s.huber_delta)
+        target = torch.remainder(torch.round(yaw), self.sectors).long()
+        l_ce = (F.cross_entropy(scores, target, reduction="none") * weight).sum() / weight.sum().clamp_min(1.0)
+        acc = yaw_accuracy(offset, yaw, weight, self.sectors)
+        return l_huber + s.pose_ce_weight * l_ce, {"loss_huber": l_huber.item(), "loss_ce": l_ce.item(),
+                                                   "pose_yaw_acc": acc.item()}
+
+    def _set_modes(self) -> None:
+        self.net.train()
+        if self.stage == 1:
+            self.net.descriptor.eval()
+
+    def train_step(self) -> dict[str, float]:
+        """One optimizer step of the current stage; returns its losses and accuracies."""
+        self._set_modes()
+        for group in self.optimizer.param_groups:
+            group["lr"] = self._lr()
+        batch = sample_batch(self.data, self.settings.batch_size, self.sectors, self.rng)
+        loss, stats = (self._desc_losses if self.stage == 0 else self._pose_losses)(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.step += 1
+        return {"loss": loss.item(), **stats}
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Descriptor top-1 accuracy and yaw accuracies on the fixed validation patch pairs."""
+        if self.val is None:
+            return {}
+        self.net.eval()
+        out: dict[str, float] = {}
+        _, stats = self._desc_losses(self.val)
+        out.update({f"val_{k}": v for k, v in stats.items()})
+        if self.stage >= 1:
+            _, stats = self._pose_losses(self.val)
+            out.update({f"val_{k}": v for k, v in stats.items()})
+        self.last_validation = out
+        return out
+
+    # ------------------------------------------------------------------- loop
+    def run(self, show_progress: bool = True) -> Path:
+        """Train until both stages have used their budget; return the final checkpoint's path."""
+        s = self.settings
+        torch.set_num_threads(s.threads)
+        total = self._budget(0) + self._budget(1)
+        last_ckpt = last_val = time.monotonic()
+        progress = Progress(TextColumn("[bold]{task.fields[stage]}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                            TimeRemainingColumn(), disable=not show_progress)
+        with progress:
+            task = progress.add_task("train", total=total, completed=sum(self.elapsed), stage=STAGES[self.stage], info="")
+            while self.stage < 2:
+                if self.elapsed[self.stage] >= self._budget(self.stage):
+                    self._log({"event": "stage_done", "stage": STAGES[self.stage], "step": self.step,
+                               **self.validate()})
+                    self.stage += 1
+                    if self.stage < 2:
+                        self.optimizer = self._make_optimizer()
+                    self.save_state()
+                    continue
+                t0 = time.monotonic()
+                stats = self.train_step()
+                if self.step % 50 == 0 and self._count_shards() != self._num_shards:
+                    self.data, self._num_shards = load_shards(self.train_dir), self._count_shards()
+                now = time.monotonic()
+                if now - last_val >= 60 * s.validate_minutes:
+                    stats.update(self.validate())
+                    last_val = time.monotonic()
+                self.elapsed[self.stage] += time.monotonic() - t0
+                self._log({"stage": STAGES[self.stage], "step": self.step, "elapsed_s": round(sum(self.elapsed), 2),
+                           "lr": self._lr(), "step_s": round(now - t0, 3), "num_pairs": len(self.data), **stats})
+                info = " ".join(f"{k}={v:.3f}" for k, v in stats.items() if not k.startswith("val_"))
+                progress.update(task, completed=min(sum(self.elapsed), total), stage=STAGES[self.stage],
+                                info=f"step {self.step} {info}")
+                if time.monotonic() - last_ckpt >= 60 * s.checkpoint_minutes:
+                    self.save_state()
+                    last_ckpt = time.monotonic()
+        return self.finish()
+
+    def finish(self) -> Path:
+        """Write the trained networks with their training metadata to ``out/bufferx.pt``."""
+        meta = {
+            **self.meta,
+            "steps": self.step,
+            "minutes": round(sum(self.elapsed) / 60.0, 2),
+            "settings": asdict(self.settings),
+            "hardware": hardware_description(self.settings.device),
+            "torch": torch.__version__,
+            "train_patch_pairs": len(self.data),
+            "validation": self.last_validation or self.validate(),
+        }
+        self.net.eval()
+        return save_checkpoint(self.net, self.config, self.out_dir / "bufferx.pt", meta)
+

@@ -1,0 +1,183 @@
+"""Validation of trained networks on held-out pairs, next to Open3D's FPFH + RANSAC.
+
+* matching: keypoints by FPS on each voxelized cloud (as at test time), middle-scale patches,
+  mutual nearest descriptors; the inlier ratio is the share of mutual matches whose source
+  keypoint lands within ``2 voxels`` of its partner under the ground truth. The same keypoints
+  are matched with FPFH for comparison. The yaw accuracy is the share of those inlier matches
+  (reference axes agreeing) whose 3DCCN offset is within one sector of d*.
+* registration: success rate of the full pipeline and of FPFH + RANSAC (Open3D tutorial recipe)
+  at each of several voxel sizes, on the same pairs.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import open3d as o3d
+import torch
+
+from ..benchmark.metrics import rotation_error, translation_error
+from ..bootstrapping import estimate
+from ..config import BufferXConfig
+from ..inlier_search import estimate_yaw_offsets, mutual_matching
+from ..io import as_points, to_open3d
+from ..networks import BufferXNet
+from ..pipeline import BufferX
+from ..sampling import voxel_down
+from .data import GroundTruthPair, gt_yaw_offset
+from .losses import circular_difference
+
+reg = o3d.pipelines.registration
+
+
+def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def _fpfh(points: np.ndarray, voxel: float) -> np.ndarray:
+    pcd = to_open3d(points)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.0 * voxel, max_nn=30))
+    f = reg.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * voxel, max_nn=100))
+    return np.asarray(f.data).T.copy()
+
+
+def _inlier_ratio(kp_p: np.ndarray, kp_q: np.ndarray, T_gt: np.ndarray, tol: float) -> float:
+    if len(kp_p) == 0:
+        return 0.0
+    return float((np.linalg.norm(_apply(T_gt, kp_p) - kp_q, axis=1) < tol).mean())
+
+
+@torch.no_grad()
+def matching_metrics(
+    net: BufferXNet,
+    config: BufferXConfig,
+    source: Any,
+    target: Any,
+    T_gt: np.ndarray,
+    num_keypoints: int = 1000,
+    tolerance_voxels: float = 2.0,
+    fpfh_voxel: Optional[float] = None,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Inlier ratio of BUFFER-X descriptors and of FPFH on the same keypoints, and the 3DCCN yaw accuracy.
+
+    FPFH is computed on the cloud voxelized at ``fpfh_voxel`` (default: the bootstrapped voxel)
+    with Open3D's radii (2 and 5 voxels); each keypoint takes the feature of its nearest point.
+    """
+    src, tgt = as_points(source, "source", 16), as_points(target, "target", 16)
+    T_gt = np.asarray(T_gt, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    mu_s, mu_t = src.mean(0), tgt.mean(0)
+    # Ground truth between the centred frames.
+    T_c = T_gt.copy()
+    T_c[:3, 3] = T_gt[:3, :3] @ mu_s + T_gt[:3, 3] - mu_t
+    cfg = config.model_copy(update={"patch": config.patch.model_copy(update={"num_keypoints": num_keypoints})})
+    boot = estimate(src - mu_s, tgt - mu_t, cfg.bootstrapping, rng)
+    v = boot.voxel_size
+    sv, tv = voxel_down(src - mu_s, v), voxel_down(tgt - mu_t, v)
+    model = BufferX(cfg, device=next(net.parameters()).device, network=net)
+    r = boot.radii["middle"]
+    fp = model.compute_features(sv, r, "middle", rng, boot.gravity_aligned, -mu_s, {})
+    fq = model.compute_features(tv, r, "middle", rng, boot.gravity_aligned, -mu_t, {})
+    ip, iq = (x.cpu().numpy() for x in mutual_matching(fp.descriptors, fq.descriptors))
+    tol = tolerance_voxels * v
+    hit = np.linalg.norm(_apply(T_c, fp.keypoints[ip]) - fq.keypoints[iq], axis=1) < tol
+    # Yaw accuracy on the correct matches whose reference axes agree.
+    d_star, agree = gt_yaw_offset(fp.rotations[ip[hit]].numpy(), fq.rotations[iq[hit]].numpy(), T_c[:3, :3],
+                                  cfg.patch.sectors)
+    yaw_acc = float("nan")
+    if hit.any():
+        with model._autocast():
+            d = estimate_yaw_offsets(net, fp.maps[ip[hit]], fq.maps[iq[hit]]).float().cpu()
+        good = agree > 0.95
+        if good.any():
+            err = circular_difference(d[torch.from_numpy(good)], torch.from_numpy(d_star[good]), cfg.patch.sectors)
+            yaw_acc = float((err.abs() < 1.0).float().mean())
+    # FPFH on the same keypoints (nearest voxel point of each keypoint carries its feature).
+    fv = v if fpfh_voxel is None else fpfh_voxel
+    sf, tf = voxel_down(src - mu_s, fv), voxel_down(tgt - mu_t, fv)
+    fs, ft = _fpfh(sf, fv), _fpfh(tf, fv)
+    ks = _nearest_index(sf, fp.keypoints)
+    kt = _nearest_index(tf, fq.keypoints)
+    jp, jq = (x.numpy() for x in mutual_matching(_unit(fs[ks]), _unit(ft[kt])))
+    return {
+        "voxel_size": v,
+        "radius": r,
+        "num_matches": int(len(ip)),
+        "inlier_ratio": float(hit.mean()) if len(ip) else 0.0,
+        "yaw_accuracy": yaw_acc,
+        "fpfh_num_matches": int(len(jp)),
+        "fpfh_inlier_ratio": _inlier_ratio(fp.keypoints[jp], fq.keypoints[jq], T_c, tol),
+    }
+
+
+def _unit(f: np.ndarray) -> torch.Tensor:
+    t = torch.from_numpy(f).float()
+    return t / t.norm(dim=1, keepdim=True).clamp_min(1e-12)
+
+
+def _nearest_index(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points.astype(np.float32)))
+    tree.knn_index()
+    idx, _ = tree.knn_search(o3d.core.Tensor(queries.astype(np.float32)), 1)
+    return idx.numpy()[:, 0].astype(np.int64)
+
+
+def registration_fpfh_ransac(source: np.ndarray, target: np.ndarray, voxel: float, seed: int = 0) -> np.ndarray:
+    """Open3D's FPFH + RANSAC tutorial recipe at ``voxel``: the 4x4 source-to-target estimate."""
+    o3d.utility.random.seed(seed)
+    s = to_open3d(source).voxel_down_sample(voxel)
+    t = to_open3d(target).voxel_down_sample(voxel)
+    fs, ft = (reg.Feature() for _ in range(2))
+    fs.data, ft.data = _fpfh(np.asarray(s.points), voxel).T, _fpfh(np.asarray(t.points), voxel).T
+    distance = 1.5 * voxel
+    result = reg.registration_ransac_based_on_feature_matching(
+        s, t, fs, ft, True, distance, reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+        reg.RANSACConvergenceCriteria(100_000, 0.999),
+    )
+    return np.asarray(result.transformation)
+
+
+def success_rate(
+    register: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    pairs: Sequence[GroundTruthPair],
+    rte: float,
+    rre: float,
+) -> dict[str, Any]:
+    """Share of ``pairs`` that ``register`` (source, target -> 4x4) solves within RTE/RRE, with errors and time."""
+    if not pairs:
+        raise ValueError("no pairs to evaluate")
+    errors, t0 = [], time.perf_counter()
+    for p in pairs:
+        T = register(p.source, p.target)
+        errors.append((translation_error(T, p.T_gt), rotation_error(T, p.T_gt)))
+    ok = [e[0] < rte and e[1] < rre for e in errors]
+    return {"success_rate": float(np.mean(ok)), "n": len(pairs), "errors": [[round(a, 4), round(b, 3)] for a, b in errors],
+            "seconds_per_pair": (time.perf_counter() - t0) / len(pairs)}
+
+
+def compare_registration(
+    model: BufferX,
+    pairs: Sequence[GroundTruthPair],
+    rte: float,
+    rre: float,
+    fpfh_voxels: Sequence[float],
+    log: Optional[Callable[[str], None]] = None,
+) -> dict[str, Any]:
+    """BUFFER-X next to FPFH + RANSAC at each voxel in ``fpfh_voxels`` (and the best of them) on ``pairs``."""
+    out: dict[str, Any] = {"bufferx": success_rate(lambda s, t: model.register(s, t).transformation, pairs, rte, rre)}
+    if log:
+        log(f"bufferx: {out['bufferx']['success_rate']:.3f}")
+    fpfh = {}
+    for v in fpfh_voxels:
+        fpfh[f"{v:g}"] = success_rate(lambda s, t, v=v: registration_fpfh_ransac(s, t, v), pairs, rte, rre)
+        if log:
+            log(f"fpfh voxel {v:g}: {fpfh[f'{v:g}']['success_rate']:.3f}")
+    best = max(fpfh, key=lambda k: fpfh[k]["success_rate"])
+    out["fpfh"] = fpfh
+    out["fpfh_best_voxel"] = float(best)
+    out["fpfh_best_success_rate"] = fpfh[best]["success_rate"]
+    return out

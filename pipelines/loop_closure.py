@@ -1,0 +1,175 @@
+"""Loop closures: propose candidate pairs, verify them by global registration + refinement, reject bad ones.
+
+A candidate is an earlier scan whose estimated position is near the query's. Verification registers
+the two scans with the injected global registration (BUFFER-X by default: no initial guess needed, so
+drifted odometry does not matter), refines the pose, and rejects the closure when
+
+* the refinement's fitness (share of source points with a target point within 1.5 voxels) is low,
+* too few points correspond, or
+* the pose disagrees with odometry by more than the drift odometry could have accumulated between
+  the two scans (``consistency_*``; skipped between sessions, where there is no odometry link).
+
+Closures that pass go into the pose graph as robust factors (:mod:`pipelines.pose_graph`), which
+is the second line of defence for the wrong ones that pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import open3d as o3d
+from pydantic import BaseModel, ConfigDict, Field
+
+from .refine import RefinementConfig, refine_registration
+from .scale import RegistrationScale
+from .transforms import as_transform, relative_pose, rotation_error_deg, translation_error
+
+GlobalRegistration = Callable[[np.ndarray, np.ndarray], o3d.pipelines.registration.RegistrationResult]
+
+
+def default_global_registration() -> GlobalRegistration:
+    """``bufferx_o3d.registration_bufferx`` with its default (zero-shot) configuration."""
+    from bufferx_o3d import registration_bufferx
+
+    return registration_bufferx
+
+
+class LoopClosureConfig(BaseModel):
+    """Candidate search and rejection thresholds."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    search_radius: Optional[float] = Field(
+        None, gt=0, description="metres between estimated positions; default: half the scan's median range"
+    )
+    min_frame_gap: int = Field(10, ge=1, description="never pair a scan with its last this-many predecessors")
+    max_candidates: int = Field(1, ge=1, description="candidates verified per query scan, nearest first")
+    min_fitness: float = Field(0.3, ge=0, le=1)
+    min_correspondences: int = Field(100, ge=3)
+    consistency_translation: float = Field(
+        0.5, ge=0, description="metres of disagreement with odometry allowed on top of the drift share"
+    )
+    consistency_rotation_deg: float = Field(5.0, ge=0)
+    drift_per_metre: float = Field(
+        0.05, ge=0, description="translation drift (m) allowed per metre travelled between the two scans"
+    )
+    drift_deg_per_metre: float = Field(0.2, ge=0, description="rotation drift (deg) allowed per metre travelled")
+    refinement: RefinementConfig = Field(default_factory=RefinementConfig)
+
+
+@dataclass(frozen=True)
+class LoopClosure:
+    """A verified (or rejected) closure between scan ``i`` (target) and scan ``j`` (source)."""
+
+    i: int
+    j: int
+    T_i_j: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    num_correspondences: int
+    accepted: bool
+    reason: str
+
+
+def median_range(scan: np.ndarray) -> float:
+    """Median distance of a scan's points from its sensor (the scan's own origin)."""
+    return float(np.median(np.linalg.norm(scan, axis=1)))
+
+
+def path_lengths(poses: Sequence[np.ndarray]) -> np.ndarray:
+    """Cumulative distance travelled up to each pose."""
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(poses[:-1], poses[1:])]
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def propose_candidates(
+    poses: Sequence[np.ndarray], query: int, radius: float, min_frame_gap: int, max_candidates: int
+) -> list[int]:
+    """Earlier scans within ``radius`` of scan ``query``'s position, nearest first.
+
+    Scans closer than ``min_frame_gap`` frames to the query are left out: consecutive scans are
+    already linked by odometry.
+    """
+    if not 0 <= query < len(poses):
+        raise ValueError(f"query {query} is not a pose index (0..{len(poses) - 1})")
+    if radius <= 0:
+        raise ValueError(f"radius must be positive, got {radius}")
+    earlier = np.arange(0, query - min_frame_gap + 1)
+    if len(earlier) == 0:
+        return []
+    here = poses[query][:3, 3]
+    dist = np.array([np.linalg.norm(poses[k][:3, 3] - here) for k in earlier])
+    near = earlier[dist < radius]
+    return [int(k) for k in near[np.argsort(dist[dist < radius], kind="stable")][:max_candidates]]
+
+
+def verify_loop_closure(
+    i: int,
+    j: int,
+    target: np.ndarray,
+    source: np.ndarray,
+    scale: RegistrationScale,
+    global_registration: GlobalRegistration,
+    config: Optional[LoopClosureConfig] = None,
+    odometry_T_i_j: Optional[np.ndarray] = None,
+    distance_travelled: float = 0.0,
+) -> LoopClosure:
+    """Register scan ``j`` (``source``) onto scan ``i`` (``target``) and decide whether to keep it.
+
+    ``odometry_T_i_j`` is what odometry says the relative pose is, and ``distance_travelled`` the
+    path length between the two scans; without it (between sessions) the consistency test is skipped.
+    """
+    cfg = config or LoopClosureConfig()
+    coarse = global_registration(source, target)
+    refined = refine_registration(source, target, as_transform(coarse.transformation, "global registration"),
+                                  cfg.refinement, scale=scale)
+    res = refined.result
+    n = len(res.correspondence_set)
+
+    def closure(accepted: bool, reason: str) -> LoopClosure:
+        return LoopClosure(i, j, refined.transformation, float(res.fitness), float(res.inlier_rmse), n,
+                           accepted, reason)
+
+    if res.fitness < cfg.min_fitness:
+        return closure(False, f"fitness {res.fitness:.2f} < {cfg.min_fitness}")
+    if n < cfg.min_correspondences:
+        return closure(False, f"{n} correspondences < {cfg.min_correspondences}")
+    if odometry_T_i_j is not None:
+        dt = translation_error(refined.transformation, odometry_T_i_j)
+        dr = rotation_error_deg(refined.transformation, odometry_T_i_j)
+        t_tol = cfg.consistency_translation + cfg.drift_per_metre * distance_travelled
+        r_tol = cfg.consistency_rotation_deg + cfg.drift_deg_per_metre * distance_travelled
+        if dt > t_tol or dr > r_tol:
+            return closure(False, f"inconsistent with odometry: {dt:.2f} m / {dr:.1f} deg off "
+                                  f"(allowed {t_tol:.2f} m / {r_tol:.1f} deg)")
+    return closure(True, "accepted")
+
+
+def odometry_consistency_inputs(poses: Sequence[np.ndarray], i: int, j: int) -> tuple[np.ndarray, float]:
+    """``(T_i_j, distance travelled)`` from odometry poses, for :func:`verify_loop_closure`."""
+    lengths = path_lengths(poses)
+    return relative_pose(poses[i], poses[j]), float(abs(lengths[j] - lengths[i]))
+
+
+def find_loop_closures(
+    scans: Sequence[Any],
+    poses: Sequence[np.ndarray],
+    scale: RegistrationScale,
+    global_registration: Optional[GlobalRegistration] = None,
+    config: Optional[LoopClosureConfig] = None,
+    queries: Optional[Sequence[int]] = None,
+) -> list[LoopClosure]:
+    """Propose and verify closures for each query scan (default: all) against earlier scans."""
+    cfg = config or LoopClosureConfig()
+    register = global_registration or default_global_registration()
+    if len(scans) != len(poses):
+        raise ValueError(f"{len(scans)} scans but {len(poses)} poses")
+    out = []
+    for j in range(len(scans)) if queries is None else queries:
+        radius = cfg.search_radius or 0.5 * median_range(scans[j])
+        for i in propose_candidates(poses, j, radius, cfg.min_frame_gap, cfg.max_candidates):
+            T_odo, travelled = odometry_consistency_inputs(poses, i, j)
+            out.append(verify_loop_closure(i, j, scans[i], scans[j], scale, register, cfg, T_odo, travelled))
+    return out

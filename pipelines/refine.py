@@ -1,0 +1,156 @@
+"""Global-to-local refinement: polish a coarse pose (BUFFER-X, RANSAC) with ICP.
+
+Methods: KISS-ICP's point-to-point ICP on its voxel hash map (robust Geman-McClure kernel, as in
+KISS-ICP odometry), Open3D's point-to-point / point-to-plane / generalized ICP, and small_gicp's GICP
+when that package is installed. Each runs a few stages with the correspondence distance shrinking from
+the bootstrapped local radius to 1.5 voxels (:mod:`pipelines.scale`). The result is scored the same
+way whatever the method: Open3D's ``evaluate_registration`` on the voxelized clouds at the fine
+distance, so fitness, inlier RMSE and correspondences are comparable across methods.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Literal, Optional
+
+import numpy as np
+import open3d as o3d
+from pydantic import BaseModel, ConfigDict, Field
+
+from bufferx_o3d.io import as_points, to_open3d
+
+from .scale import RegistrationScale, compute_registration_scale
+from .transforms import as_transform
+
+RefineMethod = Literal["kiss_icp", "point_to_point", "point_to_plane", "gicp", "small_gicp"]
+reg = o3d.pipelines.registration
+
+
+class RefinementConfig(BaseModel):
+    """How to refine; the metric scale comes from bootstrapping, not from here."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: RefineMethod = "kiss_icp"
+    stages: int = Field(3, ge=1, description="ICP runs, correspondence distance coarse -> fine")
+    max_iterations: int = Field(50, ge=1, description="ICP iterations per stage")
+    num_threads: int = Field(1, ge=0, description="threads for KISS-ICP / small_gicp (0: all)")
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """A refined pose: Open3D's ``RegistrationResult`` plus its 6x6 information matrix."""
+
+    result: o3d.pipelines.registration.RegistrationResult
+    information: np.ndarray
+    scale: RegistrationScale
+    method: str
+    seconds: float
+
+    @property
+    def transformation(self) -> np.ndarray:
+        return np.asarray(self.result.transformation)
+
+
+def small_gicp_available() -> bool:
+    """Whether the optional ``small_gicp`` package can be imported."""
+    return importlib.util.find_spec("small_gicp") is not None
+
+
+def refine_registration(
+    source: Any,
+    target: Any,
+    init: np.ndarray,
+    config: Optional[RefinementConfig] = None,
+    scale: Optional[RegistrationScale] = None,
+) -> Refinement:
+    """Refine ``init`` (a ``T_target_source``) by ICP of ``source`` onto ``target``.
+
+    ``scale`` defaults to :func:`pipelines.scale.compute_registration_scale` of the pair; pass one to
+    reuse it across many pairs of the same sensor. The information matrix is Open3D's
+    ``get_information_matrix_from_point_clouds`` at the fine distance (rotation first, as GTSAM's
+    Pose3 tangent space).
+    """
+    cfg = config or RefinementConfig()
+    src = as_points(source, name="source", min_points=10)
+    tgt = as_points(target, name="target", min_points=10)
+    T = as_transform(init, name="init")
+    if cfg.method == "small_gicp" and not small_gicp_available():
+        raise ValueError("method 'small_gicp' needs the small_gicp package: pip install small_gicp")
+    sc = scale or compute_registration_scale(src, tgt)
+    start = time.perf_counter()
+    src_down = to_open3d(src).voxel_down_sample(sc.voxel_size)
+    tgt_down = to_open3d(tgt).voxel_down_sample(sc.voxel_size)
+    if len(src_down.points) < 10 or len(tgt_down.points) < 10:
+        raise ValueError(f"fewer than 10 points left after {sc.voxel_size:.3g} m voxelization")
+    distances = sc.distances(cfg.stages)
+    if cfg.method == "kiss_icp":
+        T = _kiss_icp(src, tgt, T, sc.voxel_size, distances, cfg)
+    elif cfg.method == "small_gicp":
+        T = _small_gicp(src_down, tgt_down, T, sc.voxel_size, distances, cfg)
+    else:
+        T = _open3d_icp(src_down, tgt_down, T, sc.voxel_size, distances, cfg)
+    T = as_transform(T, name=f"{cfg.method} result")
+    result = reg.evaluate_registration(src_down, tgt_down, sc.fine_distance, T)
+    information = reg.get_information_matrix_from_point_clouds(src_down, tgt_down, sc.fine_distance, T)
+    return Refinement(result=result, information=np.asarray(information), scale=sc, method=cfg.method,
+                      seconds=time.perf_counter() - start)
+
+
+def _kiss_icp(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, distances: list[float],
+              cfg: RefinementConfig) -> np.ndarray:
+    """KISS-ICP: source at 1.5 voxels against a map of the target at 0.5 voxels (its own recipe)."""
+    from kiss_icp.mapping import VoxelHashMap
+    from kiss_icp.registration import Registration
+    from kiss_icp.voxelization import voxel_down_sample
+
+    local_map = VoxelHashMap(voxel_size=voxel, max_distance=np.inf, max_points_per_voxel=20)
+    local_map.add_points(voxel_down_sample(tgt, 0.5 * voxel))
+    points = voxel_down_sample(src, 1.5 * voxel)
+    icp = Registration(max_num_iterations=cfg.max_iterations, convergence_criterion=1e-4,
+                       max_num_threads=cfg.num_threads)
+    for d in distances:
+        # KISS-ICP's odometry pairs a 3-sigma gate with a sigma-wide Geman-McClure kernel.
+        T = icp.align_points_to_map(points, local_map, as_transform(T), max_correspondance_distance=d,
+                                    kernel=d / 3.0)
+    return T
+
+
+def _open3d_icp(src: o3d.geometry.PointCloud, tgt: o3d.geometry.PointCloud, T: np.ndarray, voxel: float,
+                distances: list[float], cfg: RefinementConfig) -> np.ndarray:
+    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
+                                          max_iteration=cfg.max_iterations)
+    if cfg.method == "point_to_point":
+        estimation = reg.TransformationEstimationPointToPoint()
+        run = reg.registration_icp
+    else:
+        normals = o3d.geometry.KDTreeSearchParamHybrid(radius=2.0 * voxel, max_nn=30)
+        tgt.estimate_normals(normals)
+        if cfg.method == "point_to_plane":
+            estimation, run = reg.TransformationEstimationPointToPlane(), reg.registration_icp
+        else:
+            src.estimate_normals(normals)
+            estimation, run = reg.TransformationEstimationForGeneralizedICP(), reg.registration_generalized_icp
+    for d in distances:
+        T = run(src, tgt, d, T, estimation, criteria).transformation
+    return np.asarray(T)
+
+
+def _small_gicp(src: o3d.geometry.PointCloud, tgt: o3d.geometry.PointCloud, T: np.ndarray, voxel: float,
+                distances: list[float], cfg: RefinementConfig) -> np.ndarray:
+    import small_gicp
+
+    threads = cfg.num_threads or os.cpu_count() or 1
+    source, _ = small_gicp.preprocess_points(np.asarray(src.points), downsampling_resolution=voxel,
+                                             num_threads=threads)
+    target, target_tree = small_gicp.preprocess_points(np.asarray(tgt.points), downsampling_resolution=voxel,
+                                                       num_threads=threads)
+    for d in distances:
+        out = small_gicp.align(target, source, target_tree, init_T_target_source=T, registration_type="GICP",
+                               max_correspondence_distance=d, num_threads=threads,
+                               max_iterations=cfg.max_iterations)
+        T = np.asarray(out.T_target_source)
+    return T

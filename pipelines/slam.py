@@ -1,0 +1,100 @@
+"""Pose-graph SLAM: KISS-ICP odometry, BUFFER-X loop closures, incremental GTSAM optimization.
+
+Each scan becomes a node linked to the previous one by a KISS-ICP odometry factor; every
+``query_every``-th scan looks for loop closures against earlier scans near its current estimate,
+verifies them (:mod:`pipelines.loop_closure`), adds the accepted ones as robust factors and
+re-optimizes (iSAM2 by default, so each update costs little).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from bufferx_o3d.io import as_points
+
+from .loop_closure import (
+    GlobalRegistration,
+    LoopClosure,
+    LoopClosureConfig,
+    default_global_registration,
+    median_range,
+    odometry_consistency_inputs,
+    propose_candidates,
+    verify_loop_closure,
+)
+from .odometry import KissOdometry
+from .pose_graph import PoseGraph, PoseGraphConfig
+from .scale import RegistrationScale, compute_registration_scale
+from .transforms import relative_pose
+
+
+class SLAMConfig(BaseModel):
+    """Pose graph, loop-closure and scheduling settings."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    pose_graph: PoseGraphConfig = Field(default_factory=lambda: PoseGraphConfig(optimizer="isam2"))
+    loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
+    query_every: int = Field(1, ge=1, description="search for closures at every this-many-th scan")
+
+
+class LoopClosingSLAM:
+    """Feed scans in order with :meth:`add_scan`; read :attr:`poses` (optimized) and :attr:`odometry_poses`."""
+
+    def __init__(
+        self,
+        global_registration: Optional[GlobalRegistration] = None,
+        config: Optional[SLAMConfig] = None,
+        odometry_config: Any = None,
+    ) -> None:
+        self.config = config or SLAMConfig()
+        self._register = global_registration or default_global_registration()
+        self._odometry = KissOdometry(odometry_config)
+        self.graph = PoseGraph(self.config.pose_graph)
+        self.scans: list[np.ndarray] = []
+        self.odometry_poses: list[np.ndarray] = []
+        self.closures: list[LoopClosure] = []
+        self.scale: Optional[RegistrationScale] = None
+
+    @property
+    def poses(self) -> list[np.ndarray]:
+        """Current estimate of every scan's ``T_world_sensor``."""
+        estimate = self.graph.poses
+        return [estimate[k] for k in range(len(self.scans))]
+
+    def add_scan(self, scan: Any) -> list[LoopClosure]:
+        """Add the next scan; returns the loop closures verified for it (accepted and rejected)."""
+        pts = as_points(scan, name=f"scan {len(self.scans)}", min_points=10)
+        T_odo = self._odometry.register(pts)
+        k = len(self.scans)
+        self.scans.append(pts)
+        self.odometry_poses.append(T_odo)
+        if k == 0:
+            self.graph.add_node(0, T_odo, fixed=True)
+        else:
+            delta = relative_pose(self.odometry_poses[k - 1], T_odo)
+            self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
+            self.graph.add_edge(k - 1, k, delta, kind="odometry")
+        if k == 1:
+            self.scale = compute_registration_scale(pts, self.scans[0])
+        found = self._close_loops(k) if k % self.config.query_every == 0 and self.scale is not None else []
+        if self.config.pose_graph.optimizer == "isam2" or any(c.accepted for c in found):
+            self.graph.optimize()
+        return found
+
+    def _close_loops(self, j: int) -> list[LoopClosure]:
+        cfg = self.config.loop_closure
+        radius = cfg.search_radius or 0.5 * median_range(self.scans[j])
+        found = []
+        for i in propose_candidates(self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates):
+            T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
+            closure = verify_loop_closure(i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg,
+                                          T_odo, travelled)
+            if closure.accepted:
+                self.graph.add_edge(i, j, closure.T_i_j, kind="loop")
+            found.append(closure)
+        self.closures.extend(found)
+        return found

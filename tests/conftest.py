@@ -1,0 +1,61 @@
+"""Shared fixtures: real files from ../shared/data when present, simulator data otherwise."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def shared_data(*parts: str) -> Path:
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"shared sample data not present: {path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def untrained_weights(tmp_path_factory) -> Path:
+    """A real checkpoint file of a freshly initialised network (the networks' symmetries hold for any weights)."""
+    from bufferx_o3d.config import BufferXConfig
+    from bufferx_o3d.weights import save_checkpoint, untrained_network
+
+    path = tmp_path_factory.mktemp("weights") / "untrained.pt"
+    cfg = BufferXConfig()
+    save_checkpoint(untrained_network(cfg, seed=0), cfg, path, {"note": "untrained, for tests"})
+    return path
+
+
+@pytest.fixture(scope="session")
+def room_pair():
+    """One simulated 3DMatch-like fragment pair (a held-out seed), voxel-thinned for speed."""
+    from bufferx_o3d.sampling import voxel_down
+    from bufferx_o3d.sim import generate_pairs
+
+    pair = generate_pairs("3dmatch-like", 1, 777001)[0]
+    return voxel_down(pair.source, 0.02), voxel_down(pair.target, 0.02), pair.T_gt
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rigid(rng: np.random.Generator, translation_scale: float = 1.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = random_rotation(rng)
+    T[:3, 3] = rng.normal(size=3) * translation_scale
+    return T
+
+
+def apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:3, :3].T + T[:3, 3]

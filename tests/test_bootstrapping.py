@@ -1,0 +1,86 @@
+import numpy as np
+import pytest
+
+from bufferx_o3d.bootstrapping import density_aware_radii, estimate, principal_axes, voxel_size_from_sphericity
+from bufferx_o3d.config import BootstrappingConfig
+
+
+def room_like(rng, n=40000, size=(6.0, 5.0, 3.0)):
+    """Points on the six faces of a box room (spheric: no thin axis)."""
+    sx, sy, sz = size
+    face = rng.integers(6, size=n)
+    u, v = rng.random(n), rng.random(n)
+    pts = np.stack([u * sx, v * sy, rng.random(n) * sz], 1)
+    pts[face == 0, 0] = 0; pts[face == 1, 0] = sx
+    pts[face == 2, 1] = 0; pts[face == 3, 1] = sy
+    pts[face == 4, 2] = 0; pts[face == 5, 2] = sz
+    return pts
+
+
+def disc_like(rng, n=40000, extent=6.0, height=3.0):
+    """A LiDAR-like disc: mostly ground plus a few low walls, same horizontal extent."""
+    pts = np.stack([rng.random(n) * extent, rng.random(n) * extent, rng.normal(0, 0.02, n)], 1)
+    walls = rng.random(n) < 0.04
+    pts[walls, 2] = rng.random(walls.sum()) * height * 0.2
+    return pts
+
+
+def test_voxel_rule_gives_larger_voxels_for_disc_clouds_of_same_extent():
+    rng = np.random.default_rng(0)
+    extent = 60.0
+    room = room_like(rng, size=(extent, extent, extent / 2))
+    disc = disc_like(rng, extent=extent, height=extent / 2)
+    # The paper's rule (kappa_disc > kappa_spheric, Eq. 3) with its spread term; both rules checked.
+    for rule in ("paper", "official"):
+        cfg = BootstrappingConfig(voxel_rule=rule)
+        a_room, a_disc = principal_axes(room), principal_axes(disc)
+        assert a_room.sphericity >= cfg.tau_v > a_disc.sphericity
+        v_room = voxel_size_from_sphericity(a_room, cfg)
+        v_disc = voxel_size_from_sphericity(a_disc, cfg)
+        if rule == "paper":
+            # same spread, larger coefficient for discs
+            a_disc.spread = a_room.spread
+            assert voxel_size_from_sphericity(a_disc, cfg) > v_room
+        assert v_room > 0 and v_disc > 0
+
+
+def test_radius_matches_brute_force_neighbour_share():
+    rng = np.random.default_rng(1)
+    pts = room_like(rng, n=6000)
+    cfg = BootstrappingConfig(num_radius_points=300, max_radius_support=6000)
+    radii = density_aware_radii(pts, cfg, np.random.default_rng(2))
+    assert radii["local"] < radii["middle"] < radii["global"]
+    # brute force: mean share of all points within r, over random query points
+    q = pts[rng.choice(len(pts), 400, replace=False)]
+    d = np.linalg.norm(q[:, None, :] - pts[None, :, :], axis=-1)
+    for name, tau in zip(("global", "middle", "local"), cfg.tau_radius):
+        share = (d <= radii[name]).mean()
+        assert share == pytest.approx(tau, rel=0.35), (name, share, tau)
+
+
+def test_radius_truncated_at_r_max():
+    rng = np.random.default_rng(3)
+    pts = rng.random((3000, 3)) * 500.0  # very sparse
+    cfg = BootstrappingConfig(r_max=5.0, num_radius_points=200)
+    radii = density_aware_radii(pts, cfg, rng)
+    assert max(radii.values()) <= 5.0
+
+
+def test_estimate_flags_gravity_for_flat_lidar_like_pairs_only():
+    rng = np.random.default_rng(4)
+    disc = disc_like(rng, extent=80.0, height=10.0)
+    room = room_like(rng, size=(6, 5, 3))
+    cfg = BootstrappingConfig()
+    assert estimate(disc - disc.mean(0), disc[::-1] - disc.mean(0), cfg).gravity_aligned
+    assert not estimate(room - room.mean(0), room - room.mean(0), cfg).gravity_aligned
+
+
+def test_estimate_is_fast_on_a_million_points():
+    import time
+
+    rng = np.random.default_rng(5)
+    big = room_like(rng, n=1_000_000, size=(20, 15, 4))
+    t0 = time.perf_counter()
+    boot = estimate(big - big.mean(0), big[:500_000] - big.mean(0), BootstrappingConfig())
+    assert time.perf_counter() - t0 < 30  # a loose bound: seconds, not minutes
+    assert 0 < boot.voxel_size < 1 and boot.radii["global"] > boot.radii["local"]

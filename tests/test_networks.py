@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+import torch
+
+from bufferx_o3d.config import BufferXConfig
+from bufferx_o3d.networks import BufferXNet, soft_argmax_offset, yaw_rotation
+from bufferx_o3d.patch_embedder import extract_patches, rotation_to_z, spherical_voxelize
+from bufferx_o3d.weights import untrained_network
+
+from conftest import random_rotation
+
+CFG = BufferXConfig()
+
+
+def rz(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def surface_cloud(rng, n=20000):
+    """A bumpy surface with a box on it: enough structure for distinct patches."""
+    xy = rng.random((n, 2)) * 2 - 1
+    z = 0.1 * np.sin(3 * xy[:, 0]) * np.cos(2 * xy[:, 1])
+    box = (np.abs(xy[:, 0] - 0.2) < 0.25) & (np.abs(xy[:, 1] + 0.1) < 0.15)
+    z[box] += 0.2
+    return np.column_stack([xy, z])
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.manual_seed(0)
+    return untrained_network(CFG, seed=3)
+
+
+def test_k_sector_rotation_about_z_shifts_the_cylindrical_map_by_k(net):
+    # Points drawn away from sector borders, so float rounding cannot move one across a border.
+    rng = np.random.default_rng(0)
+    W = CFG.patch.sectors
+    az = 2 * np.pi * (rng.integers(W, size=(6, 512)) + rng.uniform(-0.45, 0.45, size=(6, 512))) / W
+    el = rng.uniform(0.2, np.pi - 0.2, size=(6, 512))
+    rho = rng.uniform(0.05, 0.95, size=(6, 512))
+    pts = torch.from_numpy(np.stack([rho * np.sin(el) * np.cos(az), rho * np.sin(el) * np.sin(az), rho * np.cos(el)], -1))
+    for k in (1, 3, 7):
+        R = torch.from_numpy(rz(2 * np.pi * k / CFG.patch.sectors))
+        with torch.no_grad():
+            d1, m1 = net.descriptor(pts.float())
+            d2, m2 = net.descriptor((pts @ R.T).float())
+        assert torch.allclose(torch.roll(m1, k, dims=-1), m2, atol=1e-4)
+        assert torch.allclose(d1, d2, atol=1e-4)
+
+
+def test_descriptor_is_invariant_to_arbitrary_rotations_of_the_input(net):
+    rng = np.random.default_rng(1)
+    cloud = surface_cloud(rng)
+    kps = cloud[rng.choice(len(cloud), 32, replace=False)] * [0.6, 0.6, 1]
+    kps = cloud[np.argmin(np.linalg.norm(cloud[None] - kps[:, None], axis=-1), axis=1)]
+    viewpoint = np.array([0.0, 0.0, 3.0])
+    p1 = extract_patches(cloud, kps, 0.3, CFG.patch, np.random.default_rng(7), viewpoint=viewpoint)
+    R = random_rotation(np.random.default_rng(2))
+    t = np.array([0.3, -2.0, 1.0])
+    moved, kps2, vp2 = cloud @ R.T + t, kps @ R.T + t, R @ viewpoint + t
+    p2 = extract_patches(moved, kps2, 0.3, CFG.patch, np.random.default_rng(7), viewpoint=vp2)
+    with torch.no_grad():
+        d1, _ = net.descriptor(p1.points)
+        d2, _ = net.descriptor(p2.points)
+    cos = (d1 * d2).sum(-1)
+    assert cos.mean() > 0.97 and cos.min() > 0.85, cos
+    # the reference axes rotate with the cloud: R_p2 = R_yaw R_p1 R^T for some yaw about z
+    rel = p2.rotations.numpy() @ R @ np.transpose(p1.rotations.numpy(), (0, 2, 1))
+    agree = np.abs(rel[:, 2, :] - [0, 0, 1]).max(axis=1) < 0.15  # patches are random subsets of the ball
+    assert agree.mean() > 0.8, rel[~agree][:, 2]
+
+
+def test_rotation_to_z_maps_axes_onto_z():
+    axes = torch.from_numpy(np.random.default_rng(0).normal(size=(100, 3)))
+    axes = torch.cat([axes, torch.tensor([[0, 0, 1.0], [0, 0, -1.0]], dtype=axes.dtype)])
+    axes = axes / axes.norm(dim=1, keepdim=True)
+    R = rotation_to_z(axes)
+    z = (R @ axes[:, :, None]).squeeze(-1)
+    assert torch.allclose(z, torch.tensor([0, 0, 1.0], dtype=z.dtype).expand_as(z), atol=1e-9)
+    assert torch.allclose(torch.det(R), torch.ones(len(R), dtype=R.dtype), atol=1e-9)
+
+
+def test_spherical_voxelization_bins_every_point_into_the_grid():
+    pts = torch.from_numpy(np.random.default_rng(0).uniform(-0.57, 0.57, size=(3, 512, 3))).float()
+    cell, local = spherical_voxelize(pts, CFG.patch)
+    n_cells = CFG.patch.radial * CFG.patch.height * CFG.patch.sectors
+    assert cell.min() >= 0 and cell.max() < n_cells
+    assert local.abs().max() < 3.5  # offsets from the cell centre, about unit scale
+
+
+def test_cost_volume_net_and_soft_argmax_shapes_and_wraparound(net):
+    maps = torch.nn.functional.normalize(torch.randn(4, CFG.patch.descriptor_dim, CFG.patch.height, CFG.patch.sectors), dim=1)
+    with torch.no_grad():
+        scores = net.pose(maps, torch.roll(maps, 5, dims=-1))
+    assert scores.shape == (4, CFG.patch.sectors)
+    # soft-argmax around the wrap-around: mass on shifts 19 and 0 gives ~19.5, not ~10
+    s = torch.full((1, 20), -50.0)
+    s[0, 19] = s[0, 0] = 10.0
+    assert soft_argmax_offset(s).item() == pytest.approx(19.5, abs=1e-3) or soft_argmax_offset(s).item() == pytest.approx(-0.5, abs=1e-3)
+    R = yaw_rotation(torch.tensor([5.0]), 20)[0].numpy()
+    assert np.allclose(R, rz(np.pi / 2), atol=1e-9)
+
+
+def test_parameter_counts_are_a_few_hundred_thousand_at_most():
+    counts = BufferXNet(CFG.patch).num_parameters()
+    assert 20_000 < counts["descriptor"] < 1_000_000
+    assert 1_000 < counts["pose"] < 600_000

@@ -1,0 +1,57 @@
+import numpy as np
+
+from bufferx_o3d.sampling import ball_query, farthest_point_sampling, voxel_down
+
+
+def coverage(points, keypoints):
+    d = np.linalg.norm(points[:, None, :] - keypoints[None, :, :], axis=-1)
+    return d.min(axis=1).max()
+
+
+def test_fps_covers_the_cloud_better_as_n_grows():
+    rng = np.random.default_rng(0)
+    pts = rng.random((4000, 3)) * [4, 3, 1]
+    cov = [coverage(pts, farthest_point_sampling(pts, n, np.random.default_rng(1))) for n in (16, 64, 256)]
+    assert cov[0] > cov[1] > cov[2]
+    # FPS is far better than random sampling at covering
+    rand = pts[rng.choice(len(pts), 64, replace=False)]
+    assert cov[1] < coverage(pts, rand)
+
+
+def test_fps_keypoints_differ_per_call_but_are_seeded():
+    pts = np.random.default_rng(0).random((2000, 3))
+    a = farthest_point_sampling(pts, 100, np.random.default_rng(5))
+    b = farthest_point_sampling(pts, 100, np.random.default_rng(5))
+    c = farthest_point_sampling(pts, 100, np.random.default_rng(6))
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_ball_query_returns_points_inside_radius_and_random_subsets():
+    rng = np.random.default_rng(0)
+    pts = rng.random((5000, 3))
+    q = pts[:10]
+    idx, counts = ball_query(pts, q, 0.2, 64, np.random.default_rng(1))
+    assert idx.shape == (10, 64)
+    d = np.linalg.norm(pts[idx] - q[:, None, :], axis=-1)
+    assert (d <= 0.2 + 1e-5).all()
+    brute = (np.linalg.norm(pts[None] - q[:, None], axis=-1) <= 0.2).sum(1)
+    assert np.abs(counts - brute).max() <= 1
+    # more than 64 neighbours: 64 distinct ones
+    assert all(len(set(row)) == 64 for row in idx[counts >= 64])
+
+
+def test_ball_query_pads_small_patches_by_repeating_neighbours():
+    pts = np.array([[0, 0, 0], [0.01, 0, 0], [5, 5, 5]], float)
+    idx, counts = ball_query(pts, pts[:1], 0.1, 8, np.random.default_rng(0))
+    assert counts[0] == 2 and set(idx[0]) == {0, 1}
+
+
+def test_voxel_down_keeps_large_offsets_exact():
+    rng = np.random.default_rng(0)
+    pts = rng.random((3000, 3)) * 10
+    off = np.array([4.5e6, 5.3e6, 120.0])
+    a = voxel_down(pts, 0.5)
+    b = voxel_down(pts + off, 0.5) - off
+    assert len(a) == len(b)
+    assert np.abs(np.sort(a, axis=0) - np.sort(b, axis=0)).max() < 1e-6

@@ -21,7 +21,7 @@ import torch
 from .bootstrapping import estimate
 from .config import BufferXConfig
 from .io import as_points, to_open3d
-from .pipeline import MIN_POINTS, BufferX, BufferXResult, check_geometry
+from .pipeline import MIN_POINTS, BufferX, BufferXResult, check_geometry, sensor_viewpoint
 from .sampling import voxel_down
 
 reg = o3d.pipelines.registration
@@ -94,7 +94,8 @@ def compute_bufferx_feature(
     ``registration_ransac_based_on_feature_matching``. ``voxel_size`` and ``radius`` default to
     geometric bootstrapping on this cloud alone (``scale`` picks global / middle / local); give
     the same values for both clouds of a pair, e.g. from :func:`bufferx_o3d.bootstrapping.estimate`
-    on the pair. ``viewpoint`` is the sensor position (default: the origin, as for sensor-frame scans).
+    on the pair. ``viewpoint`` is the sensor position (default: the origin, as for sensor-frame scans,
+    or the cloud's centre when the origin is far outside the cloud).
     """
     registrar = _registrar(config, device, weights)
     cfg = registrar.config
@@ -115,7 +116,7 @@ def compute_bufferx_feature(
     if voxel_size <= 0 or radius <= 0:
         raise ValueError(f"voxel_size and radius must be positive, got {voxel_size} and {radius}")
     down = voxel_down(centred, float(voxel_size))
-    vp = (np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=float)) - mu
+    vp = sensor_viewpoint(centred, mu) if viewpoint is None else np.asarray(viewpoint, dtype=float) - mu
     feats = registrar.compute_features(down, float(radius), scale, rng, gravity, vp, {})
     keypoints = to_open3d(feats.keypoints + mu)
     feature = reg.Feature()

@@ -77,6 +77,7 @@ def register(
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the 4x4 pose here (text)."),
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
     preset: str = typer.Option("accurate", help="accurate (paper defaults), balanced or fast."),
+    keypoints: Optional[int] = typer.Option(None, help="FPS keypoints per scale (default: the preset's)."),
     weights: Optional[Path] = typer.Option(None, help="Checkpoint file (default: the bundled weights)."),
     visualize: Optional[Path] = typer.Option(None, "--visualize", help="Write a before/after PNG here."),
     seed: int = typer.Option(0, help="Random seed (results are reproducible for a seed)."),
@@ -92,6 +93,8 @@ def register(
         tgt = read_point_cloud(target)
         cfg = BufferXConfig.preset(preset)
         cfg.seed = seed
+        if keypoints is not None:
+            cfg.patch.num_keypoints = keypoints
         result = BufferX(cfg, device=device, weights=weights).register(src, tgt)
     except (ValueError, FileNotFoundError, ImportError) as exc:
         _fail(str(exc).replace("\n", " "))

@@ -165,6 +165,7 @@ class BufferX:
         # Centre each cloud in float64 before anything turns float32 (UTM-sized coordinates).
         mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
         src_c, tgt_c = src - mu_s, tgt - mu_t
+        vp_s, vp_t = sensor_viewpoint(src_c, mu_s), sensor_viewpoint(tgt_c, mu_t)
 
         with _timed(timings, "bootstrapping"):
             boot = estimate(src_c, tgt_c, cfg.bootstrapping, rng)
@@ -179,8 +180,8 @@ class BufferX:
         src_all = tgt_all = mask = None
         for scale in cfg.scales:
             radius = boot.radii[scale]
-            fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, -mu_s, timings)
-            fq = self.compute_features(tgt_v, radius, scale, rng, boot.gravity_aligned, -mu_t, timings)
+            fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, vp_s, timings)
+            fq = self.compute_features(tgt_v, radius, scale, rng, boot.gravity_aligned, vp_t, timings)
             if spacing is None:
                 spacing = keypoint_spacing(fp.keypoints)
             matches.append(self.match_scale(fp, fq, timings))
@@ -237,6 +238,15 @@ class BufferX:
             radii=dict(boot.radii), gravity_aligned=boot.gravity_aligned, scales_used=tuple(used or ()),
             timings=timings, message=message,
         )
+
+
+def sensor_viewpoint(centred: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """Where the sensor probably was, in the centred frame: the original origin (scans are in the
+    sensor frame, as real scans are), unless the origin lies far outside the cloud (map or UTM
+    coordinates), in which case the cloud's centre is the better guess.
+    """
+    extent = float(np.percentile(np.linalg.norm(centred[:: max(1, len(centred) // 5000)], axis=1), 99))
+    return -mean if float(np.linalg.norm(mean)) <= 2.0 * max(extent, 1e-9) else np.zeros(3)
 
 
 def keypoint_spacing(keypoints: np.ndarray) -> float:

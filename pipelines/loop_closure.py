@@ -16,25 +16,15 @@ is the second line of defence for the wrong ones that pass.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
-import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
+from .global_registration import GlobalRegistration, default_global_registration
 from .refine import RefinementConfig, refine_registration
 from .scale import RegistrationScale
 from .transforms import as_transform, relative_pose, rotation_error_deg, translation_error
-
-GlobalRegistration = Callable[[np.ndarray, np.ndarray], o3d.pipelines.registration.RegistrationResult]
-
-
-def default_global_registration() -> GlobalRegistration:
-    """``bufferx_o3d.registration_bufferx`` with its default (zero-shot) configuration."""
-    from bufferx_o3d import registration_bufferx
-
-    return registration_bufferx
-
 
 class LoopClosureConfig(BaseModel):
     """Candidate search and rejection thresholds."""

@@ -21,12 +21,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
 
-import gtsam
 import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from .transforms import as_transform
+
+try:
+    import gtsam
+except ImportError as exc:  # an optional extra of the distribution
+    raise ImportError("pipelines.pose_graph needs GTSAM: pip install 'bufferx-o3d[pipelines]'") from exc
 
 Kernel = Literal["none", "huber", "cauchy", "geman_mcclure", "dcs"]
 EdgeKind = Literal["odometry", "loop"]

@@ -34,7 +34,9 @@ class RefinementConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    method: RefineMethod = "kiss_icp"
+    method: RefineMethod = Field(
+        "gicp", description="gicp by default: the most accurate on the simulated indoor pairs (see README)"
+    )
     stages: int = Field(3, ge=1, description="ICP runs, correspondence distance coarse -> fine")
     max_iterations: int = Field(50, ge=1, description="ICP iterations per stage")
     num_threads: int = Field(1, ge=0, description="threads for KISS-ICP / small_gicp (0: all)")

@@ -15,11 +15,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
 
+from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
-    GlobalRegistration,
     LoopClosure,
     LoopClosureConfig,
-    default_global_registration,
     median_range,
     odometry_consistency_inputs,
     propose_candidates,

@@ -36,7 +36,7 @@ def room_pair():
     from bufferx_o3d.sim import generate_pairs
 
     pair = generate_pairs("3dmatch-like", 1, 777001)[0]
-    return voxel_down(pair.source, 0.02), voxel_down(pair.target, 0.02), pair.T_gt
+    return voxel_down(pair.source, 0.035), voxel_down(pair.target, 0.035), pair.T_gt
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

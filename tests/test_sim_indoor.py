@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bufferx_o3d.sim import generate_pairs, get_preset, list_presets
+from bufferx_o3d.sim.fusion import fuse_fragment
 from bufferx_o3d.sim.overlap import compute_overlap
 from bufferx_o3d.sim.raycast import RayCaster
 from bufferx_o3d.sim.scenes import build_room
@@ -55,10 +56,17 @@ def test_kinect_scan_lies_on_mesh_with_range_noise():
     assert np.mean(d > 5 * sigma + 0.003) < 0.01
 
 
+def _small_fragment(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    scene = build_room(rng)
+    poses = handheld_trajectory(scene, 6, rng)
+    return fuse_fragment(RayCaster(scene.mesh), kinect(160, 120), poses, rng)
+
+
 def test_same_seed_same_bytes():
-    a = generate_pairs("3dmatch-like", 1, seed=11)[0]
-    b = generate_pairs("3dmatch-like", 1, seed=11)[0]
-    assert a.source.tobytes() == b.source.tobytes() and a.T_gt.tobytes() == b.T_gt.tobytes()
+    a, b, c = _small_fragment(11), _small_fragment(11), _small_fragment(12)
+    assert a.tobytes() == b.tobytes()
+    assert a.shape != c.shape or a.tobytes() != c.tobytes()
 
 
 def test_presets_and_bad_input():

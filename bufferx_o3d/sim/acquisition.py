@@ -9,11 +9,11 @@ from .overlap import compute_overlap
 from .pairs import ScanPair, overlap_ok, relative_pose
 from .raycast import RayCaster
 from .scenes.base import Scene
-from .sensors.base import RangeSensor
+from .sensors.depth_camera import DepthCamera
 from .trajectories import handheld_trajectory
 
 
-def fragment_pairs(scene: Scene, sensor: RangeSensor, rng: np.random.Generator, *, frames: int, stride: int,
+def fragment_pairs(scene: Scene, sensor: DepthCamera, rng: np.random.Generator, *, frames: int, stride: int,
                    max_fragments: int, overlap: tuple[float, float], max_pairs: int, voxel_size: float,
                    criteria: dict[str, float], meta: dict) -> list[ScanPair]:
     """Fuse fragments of ``frames`` frames (a new one every ``stride`` frames) along one handheld path and

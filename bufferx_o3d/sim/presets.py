@@ -31,9 +31,9 @@ class Preset:
     overlap: tuple[float, float] = (0.0, 1.01)
     tau_dist: float = 0.0
     frames: int = 50
-    stride: int = 50
+    stride: int = 80
     max_fragments: int = 8
-    fusion_voxel: float = 0.01
+    fusion_voxel: float = 0.008
     pairs_per_scene: int = 4
     simplified: str = ""
     extra: dict = field(default_factory=dict)
@@ -51,8 +51,8 @@ class Preset:
         return out
 
 
-_INDOOR_NOTE = ("box-primitive furniture and rooms; voxel-averaged fusion instead of TSDF; no colour, "
-                "no motion blur, no multipath")
+_INDOOR_NOTE = ("furniture and rooms built from boxes, cylinders, cones and spheres; TSDF fusion of ideal poses "
+                "(no camera drift); no colour, motion blur or multipath")
 
 PRESETS: dict[str, Preset] = {
     p.name: p

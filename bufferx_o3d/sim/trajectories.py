@@ -95,17 +95,22 @@ def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, s
     way = random_walk(rng, scene, length + 1.0, (0.4, 2.0))
     path = resample_by_arc_length(catmull_rom(way, 40), step, n_frames)
     s = np.arange(n_frames) * step
-    # look-at targets: one every 1.5-3.5 m of path, 1.5 m or more away, 0.2-2.0 m high, interpolated
+    # look-at targets, one every 1.5-3.5 m of path: mostly furniture, else a free spot; interpolated
     lo, hi = scene.mesh.bounds()
     knots = np.concatenate([[0.0], np.cumsum(rng.uniform(1.5, 3.5, int(s[-1] / 1.5) + 2))])
     targets = []
     for sk in knots:
         p = path[min(int(sk / step), n_frames - 1), :2]
-        for _ in range(50):
-            q = scene.free.sample(rng, 1)[0] + rng.normal(0, 0.5, 2)
-            if np.linalg.norm(q - p) > 1.5:
-                break
-        targets.append([q[0], q[1], rng.uniform(0.2, min(2.0, hi[2] - 0.3))])
+        far = scene.landmarks[np.linalg.norm(scene.landmarks[:, :2] - p, axis=1) > 1.2]
+        if len(far) and rng.random() < 0.8:
+            q = far[int(rng.integers(0, len(far)))] + rng.normal(0, [0.3, 0.3, 0.2])
+        else:
+            for _ in range(50):
+                xy = scene.free.sample(rng, 1)[0]
+                if np.linalg.norm(xy - p) > 1.5:
+                    break
+            q = np.array([xy[0], xy[1], rng.uniform(0.3, min(1.8, hi[2] - 0.3))])
+        targets.append(q)
     targets = np.array(targets)
     tgt = np.stack([np.interp(s, knots, targets[:, k]) for k in range(3)], axis=1)
     h = np.clip((height[0] + height[1]) / 2 + smooth_noise(rng, s, (1.5, 6.0), (height[1] - height[0]) / 3),

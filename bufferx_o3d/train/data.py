@@ -194,11 +194,16 @@ def load_shards(folder: Union[str, os.PathLike], pattern: str = "*.npz") -> Patc
     files = sorted(p for p in folder.glob(pattern) if not p.name.endswith(".tmp.npz"))
     if not files:
         raise FileNotFoundError(f"no patch-pair shards ({pattern}) in {folder}; build them with build_shards")
-    parts = []
-    for f in files:
-        with np.load(f) as z:
-            parts.append(PatchPairs(**{fl.name: z[fl.name] for fl in fields(PatchPairs)}))
-    return PatchPairs.concatenate(parts)
+    return PatchPairs.concatenate([read_shard(f) for f in files])
+
+
+def read_shard(path: Union[str, os.PathLike]) -> PatchPairs:
+    """One shard written by :func:`save_shard`."""
+    with np.load(path) as z:
+        missing = [f.name for f in fields(PatchPairs) if f.name not in z.files]
+        if missing:
+            raise ValueError(f"{path}: not a patch-pair shard (missing {', '.join(missing)})")
+        return PatchPairs(**{f.name: z[f.name] for f in fields(PatchPairs)})
 
 
 def build_shards(

@@ -16,7 +16,7 @@ import platform
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 import numpy as np
 import torch
@@ -26,7 +26,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from ..config import BufferXConfig
 from ..networks import BufferXNet, soft_argmax_offset
 from ..weights import save_checkpoint, untrained_network
-from .data import load_shards, sample_batch
+from .data import PatchPairs, load_shards, read_shard, sample_batch
 from .losses import contrastive_loss, equivariance_loss, offset_loss, yaw_accuracy
 
 STAGES = ("desc", "pose")
@@ -109,8 +109,8 @@ class Trainer:
         self.log_path = self.out_dir / "log.jsonl"
         if resume and self.state_path.exists():
             self._load_state()
-        self.data = load_shards(self.train_dir)
-        self._num_shards = self._count_shards()
+        self._shards: list[Path] = []
+        self.data = self._load_new_shards(None)
         self.val = self._validation_set()
 
     # ----------------------------------------------------------------- state
@@ -157,8 +157,19 @@ class Trainer:
         torch.random.set_rng_state(blob["torch_rng"])
         self.last_validation = dict(blob.get("last_validation", {}))
 
-    def _count_shards(self) -> int:
-        return sum(1 for p in self.train_dir.glob("*.npz") if not p.name.endswith(".tmp.npz"))
+    def _load_new_shards(self, current: Optional[PatchPairs]) -> PatchPairs:
+        """``current`` plus the shards written to the training folder since the last look."""
+        if not self.train_dir.is_dir():
+            raise FileNotFoundError(f"training cache folder not found: {self.train_dir}")
+        files = sorted(p for p in self.train_dir.glob("*.npz") if not p.name.endswith(".tmp.npz"))
+        new = [p for p in files if p not in set(self._shards)]
+        if not new:
+            if current is None:
+                raise FileNotFoundError(f"no patch-pair shards in {self.train_dir}")
+            return current
+        self._shards += new
+        parts = [read_shard(p) for p in new]
+        return PatchPairs.concatenate(([current] if current is not None else []) + parts)
 
     def _validation_set(self) -> Optional[dict[str, torch.Tensor]]:
         if self.val_dir is None:
@@ -247,8 +258,11 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------- loop
-    def run(self, show_progress: bool = True) -> Path:
-        """Train until both stages have used their budget; return the final checkpoint's path."""
+    def run(self, show_progress: bool = True, on_stage_done: Optional[Callable[[str], None]] = None) -> Path:
+        """Train until both stages have used their budget; return the final checkpoint's path.
+
+        ``on_stage_done`` is called with the stage's name when a stage has used its budget.
+        """
         s = self.settings
         torch.set_num_threads(s.threads)
         total = self._budget(0) + self._budget(1)
@@ -261,6 +275,8 @@ class Trainer:
                 if self.elapsed[self.stage] >= self._budget(self.stage):
                     self._log({"event": "stage_done", "stage": STAGES[self.stage], "step": self.step,
                                **self.validate()})
+                    if on_stage_done is not None:
+                        on_stage_done(STAGES[self.stage])
                     self.stage += 1
                     if self.stage < 2:
                         self.optimizer = self._make_optimizer()
@@ -268,8 +284,8 @@ class Trainer:
                     continue
                 t0 = time.monotonic()
                 stats = self.train_step()
-                if self.step % 50 == 0 and self._count_shards() != self._num_shards:
-                    self.data, self._num_shards = load_shards(self.train_dir), self._count_shards()
+                if self.step % 50 == 0:
+                    self.data = self._load_new_shards(self.data)
                 now = time.monotonic()
                 if now - last_val >= 60 * s.validate_minutes:
                     stats.update(self.validate())
@@ -293,8 +309,9 @@ class Trainer:
             "minutes": round(sum(self.elapsed) / 60.0, 2),
             "settings": asdict(self.settings),
             "hardware": hardware_description(self.settings.device),
-            "torch": torch.__version__,
+            "torch": str(torch.__version__),
             "train_patch_pairs": len(self.data),
+            "train_shards": [p.name for p in self._shards],
             "validation": self.last_validation or self.validate(),
         }
         self.net.eval()

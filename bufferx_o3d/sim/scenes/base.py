@@ -77,7 +77,8 @@ class Scene:
     """A procedural scene: the mesh in world coordinates (z up) and where sensors can be placed.
 
     ``free`` marks the ground positions a handheld/robot platform may occupy; ``routes`` are polylines
-    (xy, metres) along which vehicles drive; ``floor_z`` gives the ground height under a position.
+    (xy, metres) along which vehicles drive; ``ground`` gives the ground height under a position;
+    ``landmarks`` are points (furniture centres, facades) that handheld cameras look at.
     """
 
     kind: str
@@ -86,6 +87,7 @@ class Scene:
     routes: list[np.ndarray] = field(default_factory=list)
     meta: dict[str, Any] = field(default_factory=dict)
     ground: Any = None  # callable xy (N, 2) -> z (N,), None for a flat floor at z = 0
+    landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # points worth looking at
 
     def ground_height(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)

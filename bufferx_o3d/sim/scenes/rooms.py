@@ -68,6 +68,7 @@ class _Wall:
 class _Layout:
     builder: MeshBuilder
     blocked: list[tuple[np.ndarray, np.ndarray]]  # xy rectangles (lo, hi)
+    landmarks: list[np.ndarray] = field(default_factory=list)  # centres of furniture, for cameras to look at
 
     def fits(self, lo: np.ndarray, hi: np.ndarray, margin: float = 0.03) -> bool:
         for blo, bhi in self.blocked:
@@ -125,7 +126,8 @@ def build_room(rng: np.random.Generator, apartment: bool | None = None) -> Scene
     mesh = b.build()
     meta = {"scene": "apartment" if apartment else "room", "size_m": [round(W, 3), round(D, 3), round(H, 3)],
             "rooms": room_types, "triangles": mesh.num_triangles}
-    return Scene(kind="room", mesh=mesh, free=free.eroded(0.3), meta=meta)
+    return Scene(kind="room", mesh=mesh, free=free.eroded(0.3), meta=meta,
+                 landmarks=np.array(lay.landmarks).reshape(-1, 3))
 
 
 def _doorway_zones(walls: list[_Wall]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -330,22 +332,25 @@ def _place(rng, lay: _Layout, piece: Piece, centre: np.ndarray, yaw: float, dens
         if rng.random() < 0.8:
             scatter_clutter(lay.builder, rng, surf, rot, centre, density)
     lay.blocked.append((lo, hi))
+    lay.landmarks.append(centre + np.array([0.0, 0.0, float(np.clip(piece.height / 2, 0.3, 1.4))]))
     return True
 
 
 def _furnish(rng, lay: _Layout, walls: list[_Wall], lo: np.ndarray, hi: np.ndarray, room_type: str, H: float) -> None:
     wall_kinds, free_kinds = ROOM_TYPES[room_type]
     density = rng.uniform(0.5, 2.0)
-    faces = [(w, n) for w in walls for n in w.faces()]
+    faces = [(w, n) for w in walls for n in w.faces()
+             if lo[1 - w.axis] - 0.01 <= w.face_coord(n) <= hi[1 - w.axis] + 0.01
+             and w.a < hi[w.axis] and w.b > lo[w.axis]]
     area = float(np.prod(hi - lo))
-    n_wall = int(rng.integers(2, 4 + area // 3))
+    n_wall = int(rng.integers(3, 5 + area // 2.5))
     for k in range(n_wall):
         kind = wall_kinds[k] if k < len(wall_kinds) else wall_kinds[int(rng.integers(0, len(wall_kinds)))]
         piece = WALL_PIECES[kind](rng)
         for _ in range(15):
             w, n = faces[int(rng.integers(0, len(faces)))]
             s = rng.uniform(w.a + piece.width / 2, max(w.a + piece.width / 2 + 1e-3, w.b - piece.width / 2))
-            c = w.point(s, n, piece.depth / 2 + 0.02, 0.0)
+            c = w.point(s, n, piece.depth / 2 + 0.035, 0.0)
             if not ((c[:2] > lo).all() and (c[:2] < hi).all()):
                 continue
             normal = np.zeros(2)
@@ -353,7 +358,7 @@ def _furnish(rng, lay: _Layout, walls: list[_Wall], lo: np.ndarray, hi: np.ndarr
             yaw = float(np.arctan2(normal[1], normal[0]) - np.pi / 2)
             if _place(rng, lay, piece, c, yaw, density):
                 break
-    n_free = int(rng.integers(1, 3 + area // 4))
+    n_free = int(rng.integers(2, 4 + area // 3))
     for k in range(n_free):
         kind = free_kinds[k] if k < len(free_kinds) else free_kinds[int(rng.integers(0, len(free_kinds)))]
         piece = FREE_PIECES[kind](rng)

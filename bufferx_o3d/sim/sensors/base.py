@@ -53,30 +53,34 @@ class RangeSensor:
     def extra_valid(self, caster: RayCaster, T: np.ndarray, hits_world: np.ndarray) -> np.ndarray:
         return np.ones(len(hits_world), dtype=bool)
 
-    def scan(self, caster: RayCaster, T_world_sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """One scan from pose ``T_world_sensor``: an ``(N, 3)`` float64 array in the sensor frame."""
+    def measure(self, caster: RayCaster, T_world_sensor: np.ndarray,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One scan from pose ``T_world_sensor``: the indices of the rays that returned (into
+        :meth:`ray_directions`) and their ``(N, 3)`` float64 points in the sensor frame."""
         T = check_pose(T_world_sensor, "T_world_sensor")
         d = self.ray_directions(rng)
         dw = d @ T[:3, :3].T
         t, normals = caster.cast(T[:3, 3], dw)
-        hit = np.isfinite(t)
-        d, dw, t, normals = d[hit], dw[hit], t[hit], normals[hit]
-        r = self.measured_range(d, t)
-        keep = (r >= self.min_range) & (r <= self.max_range)
-        cos = np.abs(np.einsum("ij,ij->i", normals, dw))
+        idx = np.flatnonzero(np.isfinite(t))
+        r = self.measured_range(d[idx], t[idx])
+        cos = np.abs(np.einsum("ij,ij->i", normals[idx], dw[idx]))
         p_keep = np.clip(cos / self.grazing_cos, 0.0, 1.0) * (1.0 - self.dropout)
-        keep &= rng.random(len(t)) < p_keep
-        d, dw, t, r, cos = d[keep], dw[keep], t[keep], r[keep], cos[keep]
-        if len(t):
-            keep = self.extra_valid(caster, T, T[:3, 3] + dw * t[:, None])
-            d, t, r, cos = d[keep], t[keep], r[keep], cos[keep]
+        keep = (r >= self.min_range) & (r <= self.max_range) & (rng.random(len(idx)) < p_keep)
+        idx, r, cos = idx[keep], r[keep], cos[keep]
+        if len(idx):
+            keep = self.extra_valid(caster, T, T[:3, 3] + dw[idx] * t[idx, None])
+            idx, r, cos = idx[keep], r[keep], cos[keep]
         sig = self.range_sigma(r)
         if self.incidence_gain:
             tan = np.sqrt(np.maximum(1.0 - cos**2, 0.0)) / np.maximum(cos, 1e-3)
             sig = sig * np.minimum(1.0 + self.incidence_gain * tan, 3.0)
         r_noisy = r + sig * rng.standard_normal(len(r))
-        t_noisy = t * np.maximum(r_noisy, 1e-3) / np.maximum(r, 1e-9)
-        return d * t_noisy[:, None]
+        t_noisy = t[idx] * np.maximum(r_noisy, 1e-3) / np.maximum(r, 1e-9)
+        return idx, d[idx] * t_noisy[:, None]
+
+    def scan(self, caster: RayCaster, T_world_sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """One scan from pose ``T_world_sensor``: an ``(N, 3)`` float64 array in the sensor frame."""
+        return self.measure(caster, T_world_sensor, rng)[1]
 
     def describe(self) -> dict:
         """A JSON-ready summary (for manifests)."""

@@ -51,6 +51,13 @@ class DepthCamera(RangeSensor):
         projector = T[:3, 3] + T[:3, 0] * self.baseline
         return caster.unoccluded(projector, hits_world, eps=5e-3)
 
+    def depth_image(self, caster: RayCaster, T_world_sensor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """One noisy depth frame, ``(height, width)`` float32 metres, 0 where there is no return."""
+        idx, pts = self.measure(caster, T_world_sensor, rng)
+        depth = np.zeros(self.width * self.height, dtype=np.float32)
+        depth[idx] = pts[:, 2]
+        return depth.reshape(self.height, self.width)
+
     def describe(self) -> dict:
         out = super().describe()
         out.update(resolution=[self.width, self.height], fov_deg=[self.hfov_deg, self.vfov_deg],

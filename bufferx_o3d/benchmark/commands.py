@@ -1,0 +1,84 @@
+"""``bufferx benchmark``: run the generalization benchmark and write its report."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from bufferx_o3d.benchmark.methods import MethodOptions, parse_methods
+from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, parse_voxel_grid
+from bufferx_o3d.benchmark.report import success_table, summarize, ordered_datasets, ordered_methods, write_report
+from bufferx_o3d.benchmark.runner import ENGINES, BenchmarkSettings, run_benchmark
+from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, SUITES, get_suite
+
+
+def parse_datasets(text: str) -> list[str]:
+    """``'all'`` (the paper's eleven), ``'all+hetero'`` (plus the heterogeneous-sensor sets) or a comma list."""
+    if text.strip() == "all":
+        return list(PAPER_DATASETS)
+    if text.strip() == "all+hetero":
+        return list(PAPER_DATASETS + HETERO_DATASETS)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ValueError("no datasets given")
+    return names
+
+
+def benchmark(
+    suite: str = typer.Option("sim", help=f"{' | '.join(SUITES)}: simulated mirrors, or files under --root"),
+    pairs_per_dataset: int = typer.Option(5, min=1, help="test pairs per dataset"),
+    methods: str = typer.Option("all", help="'all' or a comma list, e.g. bufferx,fpfh-ransac,fpfh-ransac+oracle"),
+    out: Path = typer.Option(Path("runs/benchmark"), help="output folder (resumed when it holds a run)"),
+    engine: str = typer.Option("process", help=f"{' | '.join(ENGINES)}"),
+    workers: int = typer.Option(os.cpu_count() or 1, min=1, help="parallel workers (one thread each)"),
+    datasets: str = typer.Option("all", help="'all' (the paper's 11), 'all+hetero', or a comma list"),
+    root: Optional[Path] = typer.Option(None, help="real suite: folder with one sub-folder per dataset"),
+    speed: bool = typer.Option(False, help="timing run: one worker and a warm-up per method, so the times "
+                                           "per stage are not skewed by parallel work or start-up"),
+    seed: int = typer.Option(0, help="seed of the simulated pairs and of every method"),
+    calibration_pairs: int = typer.Option(2, min=1, help="pairs per dataset for the oracle voxel sweep"),
+    voxel_grid: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID),
+                                   help="voxel sizes [m] of the oracle sweep"),
+    default_voxel: float = typer.Option(0.05, help="the baselines' fixed voxel size [m] (Open3D tutorial)"),
+    ransac_iterations: int = typer.Option(50_000, min=1, help="RANSAC iterations (paper: 50k)"),
+    weights: Optional[Path] = typer.Option(None, help="BUFFER-X checkpoint (default: the bundled weights)"),
+    resume: bool = typer.Option(True, help="skip pairs already scored in --out"),
+) -> None:
+    """Success rate, RTE and RRE of BUFFER-X and the baselines on the benchmark datasets (Table 1)."""
+    from rich.console import Console
+    from rich.markdown import Markdown
+
+    console = Console()
+    try:
+        if weights is not None and not weights.is_file():
+            raise FileNotFoundError(f"weights file not found: {weights}")
+        settings = BenchmarkSettings(
+            methods=tuple(parse_methods(methods)),
+            options=MethodOptions(default_voxel=default_voxel, ransac_iterations=ransac_iterations, seed=seed,
+                                  weights=None if weights is None else str(weights)),
+            pairs_per_dataset=pairs_per_dataset,
+            calibration_pairs=calibration_pairs,
+            voxel_grid=parse_voxel_grid(voxel_grid),
+            engine=engine,
+            workers=1 if speed else workers,
+            warmup=speed,
+        )
+        suite_sets = get_suite(suite, parse_datasets(datasets), root, pairs_per_dataset, seed)
+        run = run_benchmark(suite_sets, settings, out, resume=resume)
+    except (ValueError, FileNotFoundError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    for key, why in run.unavailable.items():
+        console.print(f"[yellow]{key} skipped:[/yellow] {why}")
+    if not run.records:
+        console.print("[red]nothing was scored[/red]")
+        raise typer.Exit(1)
+    files = write_report(out, run.records, run.oracle, run.meta, command=shlex.join(["bufferx", *sys.argv[1:]]))
+    summary = summarize(run.records)
+    console.print(Markdown(success_table(summary, ordered_datasets(run.records), ordered_methods(run.records))))
+    console.print(f"wall time {run.meta['wall_time_s'] / 60:.1f} min; report: {files['markdown']}")

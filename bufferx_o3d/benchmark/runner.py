@@ -1,0 +1,443 @@
+"""Run methods over datasets: oracle sweeps, then the test pairs; local process pool or Ray; resumable.
+
+Work is cut into one job per pair (every pending method on that pair, in a fixed order), so a worker reads each
+cloud once. Each job runs with one thread (torch, Open3D, OpenMP) and fixed seeds, which makes the result of a
+pair independent of the worker, the engine and the order: ``engine='ray'`` gives the same records as
+``engine='process'``. Records are appended to ``results.jsonl`` (``calibration.jsonl`` for the sweeps) as jobs
+finish; a rerun with the same settings skips the pairs already scored.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Optional, Sequence, Union
+
+import numpy as np
+
+from bufferx_o3d.benchmark.memory import PeakMemory
+from bufferx_o3d.benchmark.methods import (
+    BASELINES,
+    MethodOptions,
+    MethodSpec,
+    MethodUnavailable,
+    build_method,
+    parse_method,
+)
+from bufferx_o3d.benchmark.metrics import score_registration
+from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, choose_voxel
+from bufferx_o3d.benchmark.store import RecordStore, calibration_key, result_key
+from bufferx_o3d.datasets.base import PairDataset, RegistrationPair
+
+ENGINES = ("process", "ray")
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class BenchmarkSettings:
+    """Everything that decides a run's numbers (a resumed run must match) plus how it is executed."""
+
+    methods: tuple[MethodSpec, ...]
+    options: MethodOptions = MethodOptions()
+    pairs_per_dataset: Optional[int] = 5
+    calibration_pairs: int = 2
+    voxel_grid: tuple[float, ...] = DEFAULT_VOXEL_GRID
+    engine: str = "process"
+    workers: int = 1
+    progress: bool = True
+    warmup: bool = False
+    """one discarded registration per method and worker before timing (for speed measurements)"""
+
+    def fingerprint(self) -> dict:
+        """The settings a resumed run must share with the first one."""
+        return {
+            "methods": sorted(m.key for m in self.methods),
+            "options": asdict(self.options),
+            "pairs_per_dataset": self.pairs_per_dataset,
+            "calibration_pairs": self.calibration_pairs,
+            "voxel_grid": list(self.voxel_grid),
+        }
+
+
+@dataclass(frozen=True)
+class MethodRun:
+    """One method on one pair: the spec and, for baselines, the voxel size."""
+
+    spec: MethodSpec
+    voxel_size: Optional[float] = None
+
+
+@dataclass
+class PairJob:
+    """All pending method runs on one pair. The pair travels as (dataset, index) or, if made in memory, as is."""
+
+    dataset: str
+    pair_id: str
+    runs: list[MethodRun]
+    options: MethodOptions
+    phase: str
+    source: Union[tuple[PairDataset, int], RegistrationPair]
+    warmup: bool = False
+
+    def pair(self) -> RegistrationPair:
+        if isinstance(self.source, RegistrationPair):
+            return self.source
+        dataset, index = self.source
+        return dataset.load(index)
+
+
+@dataclass
+class BenchmarkRun:
+    """What :func:`run_benchmark` leaves behind: every scored record, the oracle choices and the run's facts."""
+
+    records: list[dict]
+    oracle: dict[str, dict[str, dict]]
+    meta: dict
+    out: Path
+    unavailable: dict[str, str] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------- workers
+_METHODS: dict[tuple, Any] = {}
+_WARM: set = set()
+
+
+def _method(run: MethodRun, options: MethodOptions) -> Any:
+    key = (run.spec, run.voxel_size, options)
+    if key not in _METHODS:
+        _METHODS[key] = build_method(run.spec, options, run.voxel_size)
+    return _METHODS[key]
+
+
+def _single_thread() -> None:
+    import open3d as o3d
+    import torch
+
+    torch.set_num_threads(1)
+    o3d.utility.set_max_threads(1)
+
+
+def _register(method: Any, pair: RegistrationPair) -> tuple[Any, Optional[tuple[str, str]]]:
+    try:
+        return method.register(pair.source, pair.target), None
+    except Exception as exc:  # a crash on a pair counts as a failure, with the reason kept
+        return None, (f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=4))
+
+
+def run_method(pair: RegistrationPair, run: MethodRun, options: MethodOptions, phase: str = "test",
+               warmup: bool = False) -> dict:
+    """Register ``pair`` with one method and score it; a failure inside the method is a failed pair.
+
+    The method is built (networks loaded) before the clock starts; with ``warmup`` its first use in this process
+    is a discarded run, so that one-off start-up costs stay out of the timings.
+    """
+    record: dict[str, Any] = {
+        "phase": phase,
+        "dataset": pair.dataset,
+        "pair_id": pair.pair_id,
+        "method": run.spec.base if phase == "calibration" else run.spec.key,
+        "label": run.spec.label,
+        "oracle": run.spec.oracle,
+        "voxel_size": run.voxel_size,
+        "criteria": pair.criteria.to_dict(),
+        "T_gt": pair.T_gt.ravel().tolist(),
+        "overlap": pair.meta.get("overlap"),
+        "error": None,
+    }
+    method = _method(run, options)
+    if warmup and (run, options) not in _WARM:
+        _WARM.add((run, options))
+        _register(method, pair)
+    t0 = time.perf_counter()
+    with PeakMemory() as mem:
+        result, error = _register(method, pair)
+    record["total_time"] = time.perf_counter() - t0
+    if error is not None:
+        record["error"], record["traceback"] = error
+    record["peak_rss_mb"], record["peak_delta_mb"] = mem.peak_mb, mem.delta_mb
+    if result is None:
+        T, found, timings, details = np.eye(4), False, {}, {}
+    else:
+        T, found, timings, details = result.transformation, result.found, result.timings, result.details
+    score = score_registration(T, pair.T_gt, pair.criteria, pair.info)
+    if run.voxel_size is None and "voxel_size" in details:
+        record["voxel_size"] = details["voxel_size"]
+    record.update(
+        found=bool(found),
+        success=bool(found and score.success),
+        rte=score.rte,
+        rre=score.rre,
+        rmse=score.rmse,
+        T_est=np.asarray(T).ravel().tolist(),
+        timings=timings,
+        details=details,
+    )
+    return record
+
+
+def run_job(job: PairJob) -> list[dict]:
+    """Worker entry point: load the pair once, run its methods single-threaded.
+
+    A pair that cannot be read fails every method with the reason recorded, instead of stopping the run.
+    """
+    _single_thread()
+    try:
+        pair = job.pair()
+    except (OSError, ValueError) as exc:
+        return [
+            {"phase": job.phase, "dataset": job.dataset, "pair_id": job.pair_id,
+             "method": run.spec.base if job.phase == "calibration" else run.spec.key, "label": run.spec.label,
+             "oracle": run.spec.oracle, "voxel_size": run.voxel_size, "found": False, "success": False,
+             "rte": None, "rre": None, "rmse": None, "timings": {}, "total_time": 0.0,
+             "error": f"could not load the pair: {type(exc).__name__}: {exc}"}
+            for run in job.runs
+        ]
+    return [run_method(pair, run, job.options, job.phase, job.warmup) for run in job.runs]
+
+
+# --------------------------------------------------------------------------------------------- engines
+@contextmanager
+def _thread_env() -> Iterator[None]:
+    """One OpenMP/BLAS thread in the workers started inside this block (read when they start)."""
+    saved = {k: os.environ.get(k) for k in THREAD_VARS}
+    os.environ.update({k: "1" for k in THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_inline(jobs: Iterable[PairJob], on_done: Callable[[list[dict]], None]) -> None:
+    import open3d as o3d
+    import torch
+
+    threads, o3d_threads = torch.get_num_threads(), o3d.utility.get_max_threads()
+    try:
+        for job in jobs:
+            on_done(run_job(job))
+    finally:
+        torch.set_num_threads(threads)
+        o3d.utility.set_max_threads(o3d_threads)
+
+
+def _run_pool(jobs: Iterable[PairJob], workers: int, on_done: Callable[[list[dict]], None]) -> None:
+    import multiprocessing as mp
+
+    with _thread_env(), ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        pending: set = set()
+        for job in jobs:
+            pending.add(pool.submit(run_job, job))
+            if len(pending) >= 2 * workers:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    on_done(f.result())
+        for f in wait(pending).done:
+            on_done(f.result())
+
+
+def _run_ray(jobs: Iterable[PairJob], workers: int, on_done: Callable[[list[dict]], None]) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("engine 'ray' needs Ray: pip install 'bufferx-o3d[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                 runtime_env={"env_vars": {k: "1" for k in THREAD_VARS}})
+    try:
+        remote = ray.remote(num_cpus=1)(run_job)
+        pending: list = []
+        for job in jobs:
+            pending.append(remote.remote(job))
+            if len(pending) >= 2 * workers:
+                finished, pending = ray.wait(pending, num_returns=1)
+                on_done(ray.get(finished[0]))
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            on_done(ray.get(finished[0]))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def execute(jobs: Iterable[PairJob], engine: str, workers: int, on_done: Callable[[list[dict]], None]) -> None:
+    """Run ``jobs`` on ``engine`` with ``workers`` processes, handing each job's records to ``on_done``."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; choose from {', '.join(ENGINES)}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if engine == "ray":
+        _run_ray(jobs, workers, on_done)
+    elif workers == 1:
+        _run_inline(jobs, on_done)
+    else:
+        _run_pool(jobs, workers, on_done)
+
+
+# --------------------------------------------------------------------------------------------- planning
+def method_unavailable(spec: MethodSpec, options: MethodOptions) -> Optional[str]:
+    """Why ``spec`` cannot run here, or None (checked once, before any job)."""
+    try:
+        build_method(spec, options, options.default_voxel)
+    except MethodUnavailable as exc:
+        return str(exc)
+    return None
+
+
+def _job(dataset: PairDataset, index: int, runs: list[MethodRun], settings: BenchmarkSettings,
+         phase: str) -> PairJob:
+    source: Union[tuple[PairDataset, int], RegistrationPair]
+    source = (dataset, index) if dataset.loads_in_worker else dataset.load(index)
+    return PairJob(dataset.name, dataset.pair_id(index), runs, settings.options, phase, source,
+                   settings.warmup and phase == "test")
+
+
+def _interleave(per_dataset: Sequence[Iterator[PairJob]]) -> Iterator[PairJob]:
+    """Round-robin over datasets, so the ETA reflects the mix early on."""
+    iters = list(per_dataset)
+    while iters:
+        for it in list(iters):
+            try:
+                yield next(it)
+            except StopIteration:
+                iters.remove(it)
+
+
+@contextmanager
+def _progress(enabled: bool) -> Iterator[Any]:
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("elapsed"),
+        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), disable=not enabled,
+    ) as bar:
+        yield bar
+
+
+def _calibrate(datasets: Sequence[PairDataset], specs: Sequence[MethodSpec], settings: BenchmarkSettings,
+               out: Path, bar: Any) -> dict[str, dict[str, dict]]:
+    """Sweep the voxel grid of every oracle baseline on each dataset's calibration pairs; choose per dataset."""
+    bases = sorted({s.base for s in specs if s.oracle}, key=BASELINES.index)
+    if not bases:
+        return {}
+    store = RecordStore(out / "calibration.jsonl", calibration_key)
+    done = store.done()
+    calib = {d.name: d.calibration_pairs(settings.calibration_pairs) for d in datasets}
+    grid = settings.voxel_grid
+
+    def jobs_of(d: PairDataset) -> Iterator[PairJob]:
+        c = calib[d.name]
+        for i in range(len(c)):
+            runs = [MethodRun(parse_method(b), v) for b in bases for v in grid
+                    if (d.name, c.pair_id(i), b, float(v)) not in done]
+            if runs:
+                yield _job(c, i, runs, settings, "calibration")
+
+    keys = {(d.name, calib[d.name].pair_id(i), b, float(v))
+            for d in datasets for i in range(len(calib[d.name])) for b in bases for v in grid}
+    task = bar.add_task("oracle sweep", total=len(keys), completed=len(keys & done))
+
+    def on_done(records: list[dict]) -> None:
+        store.append(records)
+        bar.advance(task, len(records))
+
+    execute(_interleave([jobs_of(d) for d in datasets]), settings.engine, settings.workers, on_done)
+    records = store.load()
+    oracle: dict[str, dict[str, dict]] = {}
+    for d in datasets:
+        ids = {calib[d.name].pair_id(i) for i in range(len(calib[d.name]))}
+        for b in bases:
+            rs = [r for r in records if r["dataset"] == d.name and r["method"] == b and r["pair_id"] in ids
+                  and float(r["voxel_size"]) in {float(v) for v in grid}]
+            oracle.setdefault(d.name, {})[b] = choose_voxel(rs)
+    (out / "oracle.json").write_text(json.dumps(oracle, indent=2))
+    return oracle
+
+
+def _check_resume(out: Path, settings: BenchmarkSettings, resume: bool) -> None:
+    meta_path = out / "run.json"
+    existing = [out / n for n in ("results.jsonl", "calibration.jsonl") if (out / n).exists()]
+    if not resume:
+        for p in existing + [out / "oracle.json"]:
+            if p.exists():
+                p.unlink()
+        return
+    if existing and meta_path.is_file():
+        previous = json.loads(meta_path.read_text()).get("settings")
+        if previous != json.loads(json.dumps(settings.fingerprint())):
+            raise ValueError(
+                f"{out} holds results of other settings ({previous}); use another output folder or resume=False"
+            )
+
+
+def run_benchmark(
+    datasets: Sequence[PairDataset], settings: BenchmarkSettings, out: Union[str, Path], resume: bool = True
+) -> BenchmarkRun:
+    """Run ``settings.methods`` on every dataset's test pairs and write the records under ``out``.
+
+    Oracle baselines first get their voxel size from a sweep on calibration pairs (``oracle.json``). Methods
+    that cannot run here (no KISS-Matcher, no trained weights) are left out and listed in ``unavailable``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = [d.name for d in datasets]
+    if len(set(names)) != len(names):
+        raise ValueError(f"dataset names repeat: {names}")
+    _check_resume(out, settings, resume)
+    unavailable = {s.key: r for s in settings.methods if (r := method_unavailable(s, settings.options))}
+    specs = [s for s in settings.methods if s.key not in unavailable]
+    started = time.time()
+    meta = {
+        "settings": settings.fingerprint(),
+        "engine": settings.engine,
+        "workers": settings.workers,
+        "datasets": names,
+        "unavailable": unavailable,
+        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "cpu_count": os.cpu_count(),
+    }
+    (out / "run.json").write_text(json.dumps(meta, indent=2))
+    store = RecordStore(out / "results.jsonl", result_key)
+    done = store.done()
+    calibration = 0 if not any(s.oracle for s in specs) else settings.calibration_pairs
+    tests = {d.name: d.test_indices(settings.pairs_per_dataset, calibration) for d in datasets}
+
+    with _progress(settings.progress) as bar:
+        oracle = _calibrate(datasets, specs, settings, out, bar)
+
+        def runs_for(d: PairDataset, pid: str) -> list[MethodRun]:
+            return [MethodRun(s, oracle[d.name][s.base]["voxel_size"] if s.oracle else None)
+                    for s in specs if (d.name, pid, s.key) not in done]
+
+        def jobs_of(d: PairDataset) -> Iterator[PairJob]:
+            for i in tests[d.name]:
+                runs = runs_for(d, d.pair_id(i))
+                if runs:
+                    yield _job(d, i, runs, settings, "test")
+
+        wanted = {(d.name, d.pair_id(i), s.key) for d in datasets for i in tests[d.name] for s in specs}
+        task = bar.add_task("registrations", total=len(wanted), completed=len(wanted & done))
+
+        def on_done(records: list[dict]) -> None:
+            store.append(records)
+            bar.advance(task, len(records))
+
+        execute(_interleave([jobs_of(d) for d in datasets]), settings.engine, settings.workers, on_done)
+
+    records = [r for r in store.load() if result_key(r) in wanted]
+    meta.update(finished=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                wall_time_s=time.time() - started)
+    (out / "run.json").write_text(json.dumps(meta, indent=2))
+    return BenchmarkRun(records, oracle, meta, out, unavailable)

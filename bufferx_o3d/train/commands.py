@@ -1,0 +1,133 @@
+"""``bufferx train``: build the simulator patch-pair cache and run the two-stage training.
+
+CPU (2 cores, ~95 minutes)::
+
+    bufferx train --preset 3dmatch-like --minutes 95 --out runs/train
+
+GPU (one command, larger batch, longer)::
+
+    bufferx train --preset 3dmatch-like --minutes 240 --batch-size 512 --device cuda --cache-workers 8 --out runs/train_gpu
+
+Seeds: training scenes come from ``--train-seeds`` (default 1000-1999), the validation patch pairs
+from ``--val-seeds`` (default 5000-5001); seeds 9000 and up are the benchmark's and never used here.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+TEST_SEEDS_FROM = 9000
+
+
+def parse_seed_range(text: str) -> range:
+    """``"1000-1999"`` -> range(1000, 2000); a single number is a one-seed range."""
+    try:
+        lo, _, hi = text.partition("-")
+        first, last = int(lo), int(hi or lo)
+    except ValueError:
+        raise ValueError(f"seed range must look like 1000-1999, got {text!r}") from None
+    if last < first:
+        raise ValueError(f"seed range {text!r} is empty")
+    if last >= TEST_SEEDS_FROM:
+        raise ValueError(f"seeds {TEST_SEEDS_FROM} and up belong to the benchmark; choose a range below it")
+    return range(first, last + 1)
+
+
+def _cache_worker(preset: str, seeds: list[int], folder: str) -> None:
+    import torch
+
+    from ..config import BufferXConfig
+    from .data import build_sim_cache
+
+    torch.set_num_threads(1)
+    build_sim_cache(preset, seeds, folder, BufferXConfig())
+
+
+def _start_workers(preset: str, seeds: list[int], folder: Path, workers: int) -> list[mp.Process]:
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_cache_worker, args=(preset, seeds[i::workers], str(folder)), daemon=True)
+             for i in range(workers)]
+    for p in procs:
+        p.start()
+    return procs
+
+
+def train(
+    preset: str = typer.Option("3dmatch-like", help="simulator preset to train on (zero-shot: one domain)"),
+    minutes: float = typer.Option(95.0, help="wall-clock budget for both stages"),
+    out: Path = typer.Option(Path("runs/train"), help="run folder: last.pt (resume state), log.jsonl, bufferx.pt"),
+    cache: Path = typer.Option(Path("cache"), help="patch-pair cache root (one .npz shard per scene seed)"),
+    device: str = typer.Option("auto", help="cpu, cuda or auto"),
+    resume: bool = typer.Option(True, help="continue from out/last.pt when it exists"),
+    train_seeds: str = typer.Option("1000-1999", help="simulator seeds for training scenes"),
+    val_seeds: str = typer.Option("5000-5001", help="simulator seeds for validation patch pairs"),
+    min_shards: int = typer.Option(8, help="training shards to build before the first step"),
+    cache_workers: int = typer.Option(1, help="background processes adding shards while training"),
+    batch_size: int = typer.Option(256, help="positive patch pairs per step"),
+    desc_share: float = typer.Option(0.75, help="share of the budget for stage Desc (the rest: Pose)"),
+    threads: int = typer.Option(1, help="torch CPU threads (1 holds up best on a shared 2-core machine)"),
+    bf16: bool = typer.Option(True, help="bf16 autocast (AMX on CPU)"),
+    seed: int = typer.Option(0, help="initialisation and batch-sampling seed"),
+    ship: Optional[Path] = typer.Option(None, help="copy the final checkpoint here (e.g. the bundled weights path)"),
+) -> None:
+    """Train BUFFER-X (stage Desc, then stage Pose) on simulated pairs; resumable and time-budgeted."""
+    import torch
+
+    from ..config import BufferXConfig
+    from ..pipeline import resolve_device
+    from .data import build_sim_cache
+    from .trainer import Trainer, TrainSettings
+
+    train_range, val_range = parse_seed_range(train_seeds), parse_seed_range(val_seeds)
+    if set(train_range) & set(val_range):
+        raise typer.BadParameter("training and validation seeds overlap")
+    if min_shards < 1 or min_shards > len(train_range):
+        raise typer.BadParameter(f"min_shards must lie in [1, {len(train_range)}]")
+    dev = resolve_device(device)
+    torch.set_num_threads(threads)
+    config = BufferXConfig()
+    train_dir, val_dir = cache / preset / "train", cache / preset / "val"
+    t0 = time.monotonic()
+    build_sim_cache(preset, val_range, val_dir, config)
+    seeds = list(train_range)
+    build_sim_cache(preset, seeds[:min_shards], train_dir, config,
+                    on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"))
+    workers = _start_workers(preset, seeds[min_shards:], train_dir, cache_workers) if cache_workers > 0 else []
+    settings = TrainSettings(minutes=minutes, desc_share=desc_share, batch_size=batch_size, threads=threads,
+                             bf16=bf16, seed=seed, device=str(dev))
+    meta = {
+        "preset": preset,
+        "train_seeds": [train_range.start, train_range.stop - 1],
+        "val_seeds": [val_range.start, val_range.stop - 1],
+        "test_seeds_from": TEST_SEEDS_FROM,
+        "command": "bufferx train " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+    }
+
+    def stop_workers(stage: str = "") -> None:  # more data only helps stage Desc
+        for p in workers:
+            if p.is_alive():
+                p.terminate()
+            p.join()
+
+    try:
+        final = Trainer(config, settings, train_dir, out, val_dir, resume=resume, meta=meta).run(
+            on_stage_done=stop_workers)
+    finally:
+        stop_workers()
+    typer.echo(f"trained networks: {final}")
+    if ship is not None:
+        ship.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(final, ship)
+        typer.echo(f"copied to {ship}")
+
+
+if __name__ == "__main__":
+    typer.run(train)

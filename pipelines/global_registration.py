@@ -1,0 +1,45 @@
+"""The injectable global registration: ``(source, target) -> o3d.pipelines.registration.RegistrationResult``."""
+
+from __future__ import annotations
+
+from typing import Callable, Literal, Optional
+
+import numpy as np
+import open3d as o3d
+
+GlobalRegistration = Callable[[np.ndarray, np.ndarray], o3d.pipelines.registration.RegistrationResult]
+
+
+def make_global_registration(
+    method: Literal["bufferx", "fpfh"] = "bufferx",
+    preset: str = "accurate",
+    weights: Optional[str] = None,
+    device: Optional[str] = None,
+) -> GlobalRegistration:
+    """BUFFER-X (a :class:`bufferx_o3d.BufferXConfig` preset, bundled or given weights) or FPFH + RANSAC.
+
+    For BUFFER-X the weights are loaded here, so a missing checkpoint fails at once with
+    :class:`bufferx_o3d.weights.WeightsError` rather than at the first registration.
+    """
+    if method == "fpfh":
+        from .baseline import registration_fpfh_ransac
+
+        return registration_fpfh_ransac
+    if method != "bufferx":
+        raise ValueError(f"unknown global registration {method!r}; choose 'bufferx' or 'fpfh'")
+    from bufferx_o3d import BufferX, BufferXConfig
+    from bufferx_o3d.api import to_registration_result
+
+    registrar = BufferX(BufferXConfig.preset(preset), device=device, weights=weights)
+
+    def registration_bufferx(source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
+        return to_registration_result(registrar.register(source, target), source, target)
+
+    return registration_bufferx
+
+
+def default_global_registration() -> GlobalRegistration:
+    """``bufferx_o3d.registration_bufferx`` with its default (zero-shot) configuration."""
+    from bufferx_o3d import registration_bufferx
+
+    return registration_bufferx

@@ -1,0 +1,102 @@
+"""End to end through the public API, with a real checkpoint file of an untrained network.
+
+An untrained network still maps identical local geometry to identical descriptors, so a cloud
+registered against a rigidly moved copy of itself checks the whole geometric chain (bootstrapping,
+reference axes, yaw, pairwise transforms, consensus, solver) without trained weights. Registration
+of real overlapping scans with the bundled weights is tested in the training tests.
+"""
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+import bufferx_o3d
+from bufferx_o3d import BufferXConfig, compute_bufferx_feature, registration_bufferx
+from bufferx_o3d.config import PatchConfig
+from bufferx_o3d.io import to_open3d
+
+from conftest import apply, rigid
+
+FAST = BufferXConfig(patch=PatchConfig(num_keypoints=400))
+
+
+def is_rigid(T):
+    T = np.asarray(T)
+    return T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) and np.isclose(np.linalg.det(T[:3, :3]), 1) and np.allclose(T[3], [0, 0, 0, 1])
+
+
+@pytest.fixture(scope="module")
+def moved_copy(room_pair):
+    src = room_pair[0]
+    T = rigid(np.random.default_rng(3), 1.0)
+    return src, apply(T, src), T
+
+
+def test_one_call_api_recovers_a_rigid_motion_of_the_same_cloud(moved_copy, untrained_weights):
+    src, tgt, T = moved_copy
+    result = registration_bufferx(to_open3d(src), tgt, config=FAST, weights=untrained_weights)
+    assert isinstance(result, o3d.pipelines.registration.RegistrationResult)
+    assert is_rigid(result.transformation)
+    assert np.linalg.norm(result.transformation[:3, 3] - T[:3, 3]) < 0.05
+    assert result.fitness > 0.9 and len(result.correspondence_set) > 0.9 * len(src)
+
+
+def test_pipeline_reports_stages_and_bootstrapped_parameters(moved_copy, untrained_weights):
+    src, tgt, _ = moved_copy
+    res = bufferx_o3d.BufferX(FAST, weights=untrained_weights).register(src, tgt)
+    assert res.success and res.num_inliers >= 6
+    assert set(res.timings) >= {"bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver"}
+    assert 0.001 <= res.voxel_size < 0.1 and res.radii["local"] < res.radii["middle"] < res.radii["global"]
+    assert res.scales_used == ("global", "middle", "local")
+
+
+def test_large_offsets_register_like_the_same_pair_at_the_origin(moved_copy, untrained_weights):
+    src, tgt, T = moved_copy
+    off = np.array([4.5e5, 5.2e6, 35.0])  # UTM-like
+    reg = bufferx_o3d.BufferX(FAST, weights=untrained_weights)
+    near = reg.register(src, tgt).transformation
+    far = reg.register(src + off, tgt + off).transformation
+    # The far pose, applied in the far frame, moves every point where the near pose does.
+    assert np.abs((apply(far, src + off) - off) - apply(near, src)).max() < 0.01
+    assert np.abs(far[:3, :3] - near[:3, :3]).max() < 1e-3
+    assert np.abs(apply(near, src) - tgt).max() < 0.1
+
+
+def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
+    src, tgt, T = moved_copy
+    reg = o3d.pipelines.registration
+    kw = dict(config=FAST, weights=untrained_weights, voxel_size=0.02, radius=0.25)
+    kp_s, f_s = compute_bufferx_feature(to_open3d(src), **kw)
+    kp_t, f_t = compute_bufferx_feature(to_open3d(tgt), viewpoint=T[:3, 3], **kw)
+    assert isinstance(f_s, reg.Feature) and f_s.dimension() == 32 and f_s.num() == len(kp_s.points) == 400
+    dist = 0.1
+    result = reg.registration_ransac_based_on_feature_matching(
+        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
+        reg.RANSACConvergenceCriteria(20000, 0.999),
+    )
+    assert is_rigid(result.transformation)
+    assert np.linalg.norm(np.asarray(result.transformation)[:3, 3] - T[:3, 3]) < 0.1
+    # the drop-in with the same argument order gives the same kind of answer
+    same = bufferx_o3d.registration_bufferx_based_on_feature_matching(
+        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3, [],
+        reg.RANSACConvergenceCriteria(20000, 0.999),
+    )
+    assert np.linalg.norm(np.asarray(same.transformation)[:3, 3] - T[:3, 3]) < 0.1
+
+
+def test_drop_in_without_features_runs_the_full_pipeline(moved_copy, untrained_weights):
+    src, tgt, T = moved_copy
+    reg = o3d.pipelines.registration
+    result = bufferx_o3d.registration_bufferx_based_on_feature_matching(
+        to_open3d(src), to_open3d(tgt), None, None, True, 0.05,
+        criteria=reg.RANSACConvergenceCriteria(5000, 0.999), config=FAST, weights=untrained_weights,
+    )
+    assert np.linalg.norm(np.asarray(result.transformation)[:3, 3] - T[:3, 3]) < 0.05
+
+
+def test_same_seed_gives_bit_identical_results(moved_copy, untrained_weights):
+    src, tgt, _ = moved_copy
+    reg = bufferx_o3d.BufferX(FAST, weights=untrained_weights)
+    a, b = reg.register(src, tgt), reg.register(src, tgt)
+    assert np.array_equal(a.transformation, b.transformation) and a.num_inliers == b.num_inliers

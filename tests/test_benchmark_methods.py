@@ -1,0 +1,103 @@
+"""Every method through the one interface, on the real 3DMatch pair in /work/shared/data (skipped without it)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bufferx_o3d.benchmark.methods import (
+    ALL_METHODS,
+    FpfhFgr,
+    FpfhRansac,
+    MethodOptions,
+    MethodUnavailable,
+    build_method,
+    bufferx_config,
+    parse_method,
+    parse_methods,
+)
+from bufferx_o3d.benchmark.metrics import SuccessCriteria, as_transform, score_registration
+from bufferx_o3d.io import read_point_cloud
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_pair"
+CRITERIA = SuccessCriteria(rte=0.3, rre=15.0)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    if not DATA.is_dir():
+        pytest.skip(f"no real data at {DATA}")
+    return read_point_cloud(DATA / "source.ply"), read_point_cloud(DATA / "target.ply"), np.loadtxt(DATA / "gt.txt")
+
+
+def test_fpfh_ransac_registers_the_real_pair(pair):
+    src, tgt, T_gt = pair
+    result = FpfhRansac(0.05, iterations=5000).register(src, tgt)
+    assert result.found and set(result.timings) == {"features", "solver"}
+    assert score_registration(result.transformation, T_gt, CRITERIA).success
+    again = FpfhRansac(0.05, iterations=5000).register(src, tgt)
+    np.testing.assert_array_equal(again.transformation, result.transformation)  # seeded
+
+
+def test_fpfh_fgr_returns_a_rigid_pose(pair):
+    src, tgt, _ = pair
+    result = FpfhFgr(0.05).register(src, tgt)
+    as_transform(result.transformation)
+    assert result.details["voxel_size"] == 0.05 and result.timings["solver"] > 0
+
+
+def test_a_voxel_too_large_leaves_no_pose(pair):
+    src, tgt, _ = pair
+    result = FpfhRansac(5.0, iterations=100).register(src, tgt)
+    assert not result.found and "fewer than" in result.details["message"]
+    np.testing.assert_array_equal(result.transformation, np.eye(4))
+
+
+def test_kiss_matcher_registers_the_real_pair(pair):
+    pytest.importorskip("kiss_matcher")
+    src, tgt, T_gt = pair
+    result = build_method(parse_method("kiss-matcher"), MethodOptions(default_voxel=0.05)).register(src, tgt)
+    assert result.found and score_registration(result.transformation, T_gt, CRITERIA).success
+    assert {"features", "matching", "solver"} <= set(result.timings)
+
+
+def test_untrained_bufferx_runs_and_returns_a_rigid_pose(pair):
+    src, tgt, _ = pair
+    options = MethodOptions(allow_untrained=True, bufferx_overrides=(("patch", "num_keypoints", 150),))
+    method = build_method(parse_method("bufferx-rm"), options)
+    result = method.register(src, tgt)
+    as_transform(result.transformation)
+    assert result.details["scales_used"] == ["middle"] and result.details["voxel_size"] > 0
+    assert result.timings["descriptor"] > 0
+
+
+def test_bufferx_needs_weights_unless_told_otherwise():
+    from bufferx_o3d.weights import bundled_weights_available
+
+    if bundled_weights_available():
+        pytest.skip("bundled weights exist")
+    with pytest.raises(MethodUnavailable, match="weights"):
+        build_method(parse_method("bufferx"), MethodOptions())
+
+
+def test_variant_configs():
+    opts = MethodOptions(ransac_iterations=1234, seed=7)
+    assert bufferx_config("bufferx-rm", opts).scales == ("middle",)
+    km = bufferx_config("bufferx-km", opts)
+    assert km.matching.solver == "kiss_matcher" and km.matching.ransac_iterations == 1234 and km.seed == 7
+    with pytest.raises(ValueError, match="unknown BUFFER-X setting"):
+        bufferx_config("bufferx", MethodOptions(bufferx_overrides=(("patch", "keypoints", 5),)))
+
+
+def test_method_names():
+    assert [m.key for m in parse_methods("all")] == list(ALL_METHODS)
+    spec = parse_method("fpfh-fgr+oracle")
+    assert spec.oracle and spec.base == "fpfh-fgr" and spec.label == "FPFH + FGR + oracle"
+    with pytest.raises(ValueError, match="unknown method 'ransac'"):
+        parse_methods("bufferx,ransac")
+    with pytest.raises(ValueError, match="repeat"):
+        parse_methods("bufferx,bufferx")
+    with pytest.raises(ValueError, match="oracle voxel"):
+        build_method(spec, MethodOptions())
+    with pytest.raises(ValueError, match="positive"):
+        FpfhRansac(-0.1)

@@ -1,0 +1,101 @@
+"""The runner on a real 3DMatch pair laid out on disk: oracle sweep, resume, and identical results from the
+inline, process-pool and Ray engines."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bufferx_o3d.benchmark.methods import MethodOptions, parse_methods
+from bufferx_o3d.benchmark.runner import BenchmarkSettings, run_benchmark
+from bufferx_o3d.datasets import get_dataset
+from bufferx_o3d.datasets.formats import write_info, write_log
+from bufferx_o3d.datasets.sim import overlap_information_matrix
+from bufferx_o3d.io import read_point_cloud, write_point_cloud
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_pair"
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    """A 3DMatch-layout scene: fragments 0, 2 are the source, 1, 3 the target -> pairs 0-1, 2-3, 0-3."""
+    if not DATA.is_dir():
+        pytest.skip(f"no real data at {DATA}")
+    src, tgt = read_point_cloud(DATA / "source.ply"), read_point_cloud(DATA / "target.ply")
+    T = np.loadtxt(DATA / "gt.txt")
+    root = tmp_path_factory.mktemp("3dmatch")
+    scene = root / "scene"
+    for i, pts in enumerate([src, tgt, src, tgt]):
+        write_point_cloud(scene / f"cloud_bin_{i}.ply", pts[::2])
+    pairs = [(0, 1), (2, 3), (0, 3)]
+    write_log(scene / "gt.log", {p: np.linalg.inv(T) for p in pairs}, 4)
+    info = overlap_information_matrix(src[::2], tgt[::2], T)
+    write_info(scene / "gt.info", {p: info for p in pairs}, 4)
+    return root
+
+
+def settings(**kw) -> BenchmarkSettings:
+    base = dict(methods=tuple(parse_methods("fpfh-ransac,fpfh-ransac+oracle")),
+                options=MethodOptions(ransac_iterations=3000), pairs_per_dataset=2, calibration_pairs=1,
+                voxel_grid=(0.04, 0.08), progress=False)
+    base.update(kw)
+    return BenchmarkSettings(**base)
+
+
+def poses(run) -> dict:
+    return {(r["dataset"], r["pair_id"], r["method"]): r["T_est"] for r in run.records}
+
+
+def test_oracle_sweep_scores_and_resume(root, tmp_path):
+    ds = get_dataset("3dmatch", root)
+    run = run_benchmark([ds], settings(), tmp_path)
+    assert len(run.records) == 4 and {r["pair_id"] for r in run.records} == {"scene/0_1", "scene/2_3"}
+    # The sweep ran on the held-out pair only, once per grid voxel.
+    sweep = [json.loads(line) for line in (tmp_path / "calibration.jsonl").read_text().splitlines()]
+    assert sorted((r["pair_id"], r["voxel_size"]) for r in sweep) == [("scene/0_3", 0.04), ("scene/0_3", 0.08)]
+    chosen = run.oracle["3dmatch"]["fpfh-ransac"]["voxel_size"]
+    assert chosen in (0.04, 0.08)
+    oracle_records = [r for r in run.records if r["method"] == "fpfh-ransac+oracle"]
+    assert all(r["voxel_size"] == chosen for r in oracle_records)
+    for r in run.records:
+        assert r["success"] and r["rmse"] < 0.2 and r["peak_rss_mb"] > 0 and r["timings"]["features"] > 0
+    lines = (tmp_path / "results.jsonl").read_text()
+    again = run_benchmark([ds], settings(), tmp_path)
+    assert (tmp_path / "results.jsonl").read_text() == lines and poses(again) == poses(run)
+    with pytest.raises(ValueError, match="other settings"):
+        run_benchmark([ds], settings(options=MethodOptions(ransac_iterations=10)), tmp_path)
+
+
+def test_engines_give_identical_results(root, tmp_path):
+    ds = get_dataset("3dmatch", root)
+    methods = tuple(parse_methods("fpfh-ransac"))
+    inline = run_benchmark([ds], settings(methods=methods), tmp_path / "inline")
+    pool = run_benchmark([ds], settings(methods=methods, workers=2), tmp_path / "pool")
+    assert poses(pool) == poses(inline)
+    pytest.importorskip("ray")
+    ray_run = run_benchmark([ds], settings(methods=methods, engine="ray", workers=1), tmp_path / "ray")
+    assert poses(ray_run) == poses(inline)
+
+
+def test_an_unreadable_pair_is_a_recorded_failure(root, tmp_path):
+    broken = tmp_path / "broken"
+    (broken / "scene").mkdir(parents=True)
+    for name in ("gt.log", "gt.info", "cloud_bin_0.ply", "cloud_bin_1.ply"):
+        (broken / "scene" / name).write_bytes((root / "scene" / name).read_bytes())
+    ds = get_dataset("3dmatch", broken)  # fragments 2 and 3 are missing
+    run = run_benchmark([ds], settings(methods=tuple(parse_methods("fpfh-ransac")), pairs_per_dataset=None),
+                        tmp_path / "out")
+    by_pair = {r["pair_id"]: r for r in run.records}
+    assert by_pair["scene/0_1"]["success"]
+    assert not by_pair["scene/2_3"]["success"] and "cloud_bin_2.ply" in by_pair["scene/2_3"]["error"]
+
+
+def test_unavailable_methods_are_listed_not_run(root, tmp_path):
+    from bufferx_o3d.weights import bundled_weights_available
+
+    if bundled_weights_available():
+        pytest.skip("bundled weights exist")
+    ds = get_dataset("3dmatch", root)
+    run = run_benchmark([ds], settings(methods=tuple(parse_methods("bufferx,fpfh-ransac"))), tmp_path)
+    assert "weights" in run.unavailable["bufferx"] and {r["method"] for r in run.records} == {"fpfh-ransac"}

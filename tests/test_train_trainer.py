@@ -1,0 +1,84 @@
+"""A few real training steps on a tiny cached set: the loss moves, checkpoints resume, weights load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bufferx_o3d.config import BufferXConfig
+from bufferx_o3d.train.commands import parse_seed_range
+from bufferx_o3d.train.data import build_shards
+from bufferx_o3d.train.trainer import Trainer, TrainSettings
+from bufferx_o3d.weights import checkpoint_meta, load_network
+
+
+class _Pair:
+    def __init__(self, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray):
+        self.source, self.target, self.T_gt = source, target, T_gt
+
+
+@pytest.fixture(scope="module")
+def tiny_cache(room_pair, tmp_path_factory):
+    root = tmp_path_factory.mktemp("cache")
+    pair = _Pair(*room_pair)
+    build_shards([pair, pair], root / "train", "a", BufferXConfig(), seed=0, num_keypoints=40)
+    build_shards([pair], root / "val", "v", BufferXConfig(), seed=1, num_keypoints=40)
+    return root
+
+
+def _settings(**kw) -> TrainSettings:
+    base = dict(minutes=0.02, batch_size=24, validation_pairs=24, checkpoint_minutes=100, validate_minutes=100)
+    return TrainSettings(**{**base, **kw})
+
+
+def _fixed_loss(trainer: Trainer, batch) -> float:
+    trainer.net.train()
+    with torch.no_grad():
+        return trainer._desc_losses(batch)[0].item()
+
+
+def test_steps_lower_the_loss_on_a_batch_and_resume_exactly(tiny_cache, tmp_path):
+    cfg = BufferXConfig()
+    t = Trainer(cfg, _settings(), tiny_cache / "train", tmp_path / "run", tiny_cache / "val", resume=False)
+    batch = t.val
+    before = _fixed_loss(t, batch)
+    for _ in range(3):
+        stats = t.train_step()
+    assert np.isfinite(stats["loss"]) and t.step == 3
+    assert _fixed_loss(t, batch) < before
+    t.save_state()
+    again = Trainer(cfg, _settings(), tiny_cache / "train", tmp_path / "run", tiny_cache / "val", resume=True)
+    assert again.step == 3 and again.stage == 0
+    for a, b in zip(t.net.state_dict().values(), again.net.state_dict().values()):
+        assert torch.equal(a, b)
+    assert t.train_step()["loss"] == pytest.approx(again.train_step()["loss"], rel=1e-5)  # same rng streams
+
+
+def test_a_short_run_finishes_both_stages_and_writes_loadable_weights(tiny_cache, tmp_path):
+    cfg = BufferXConfig()
+    out = tmp_path / "run"
+    final = Trainer(cfg, _settings(), tiny_cache / "train", out, tiny_cache / "val", meta={"preset": "test"}).run(
+        show_progress=False)
+    log = (out / "log.jsonl").read_text().splitlines()
+    assert any('"stage": "pose"' in line for line in log) and any('"stage": "desc"' in line for line in log)
+    meta = checkpoint_meta(final)
+    assert meta["preset"] == "test" and meta["steps"] >= 2 and "val_pose_yaw_acc" in meta["validation"]
+    net = load_network(cfg, final)
+    assert not net.training
+    # The frozen descriptor of stage Pose is the one stage Desc left.
+    state = torch.load(out / "last.pt", weights_only=False)
+    assert state["stage"] == 2
+
+
+def test_settings_and_seed_ranges_are_checked():
+    with pytest.raises(ValueError, match="minutes"):
+        TrainSettings(minutes=0)
+    with pytest.raises(ValueError, match="desc_share"):
+        TrainSettings(desc_share=1.0)
+    assert parse_seed_range("1000-1002") == range(1000, 1003)
+    assert parse_seed_range("5000") == range(5000, 5001)
+    with pytest.raises(ValueError, match="benchmark"):
+        parse_seed_range("8990-9010")
+    with pytest.raises(ValueError, match="seed range"):
+        parse_seed_range("a-b")

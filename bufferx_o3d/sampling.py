@@ -47,8 +47,8 @@ def ball_query(
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each query, ``num_samples`` indices of points within ``radius``, drawn at random.
 
-    Patches with more neighbours are subsampled uniformly at random; patches with fewer are filled
-    by drawing their neighbours again (with replacement). Returns ``(indices (Q, num_samples),
+    Patches with more neighbours are subsampled uniformly at random; patches with fewer take all
+    their neighbours and repeat them. Returns ``(indices (Q, num_samples),
     counts (Q,))`` where ``counts`` is the number of distinct neighbours (0 means an empty ball).
     """
     if radius <= 0:
@@ -62,19 +62,14 @@ def ball_query(
     idx = idx.numpy().astype(np.int64)
     splits = splits.numpy().astype(np.int64)
     counts = np.diff(splits)
-    q = len(queries)
-    out = np.zeros((q, num_samples), dtype=np.int64)
     if idx.size == 0:
-        return out, counts
-    owner = np.repeat(np.arange(q), counts)
-    # Random order within each query's neighbour list: sort by (owner, random key).
-    order = np.lexsort((rng.random(idx.size), owner))
-    idx = idx[order]
-    # Position j of query k takes neighbour (j mod count_k) of its shuffled list: the first
-    # min(count, num_samples) are distinct, the rest repeat them.
+        return np.zeros((len(queries), num_samples), dtype=np.int64), counts
+    # Balls with at most num_samples neighbours take all of them, repeated cyclically (the
+    # networks and the reference axis are invariant to order and repeats); larger balls take
+    # num_samples uniform random draws. O(Q x num_samples), never a sort over all neighbours.
     j = np.arange(num_samples)[None, :]
     safe = np.maximum(counts, 1)[:, None]
-    flat = splits[:-1, None] + (j % safe)
-    out = idx[np.minimum(flat, idx.size - 1)]
+    pos = np.where(safe > num_samples, np.floor(rng.random((len(queries), num_samples)) * safe).astype(np.int64), j % safe)
+    out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)]
     out[counts == 0] = 0
     return out, counts

@@ -37,8 +37,8 @@ def root(tmp_path_factory):
 
 def settings(**kw) -> BenchmarkSettings:
     base = dict(methods=tuple(parse_methods("fpfh-ransac,fpfh-ransac+oracle")),
-                options=MethodOptions(ransac_iterations=3000), pairs_per_dataset=2, calibration_pairs=1,
-                voxel_grid=(0.04, 0.08), progress=False)
+                options=MethodOptions(ransac_iterations=10000), pairs_per_dataset=2, calibration_pairs=1,
+                voxel_grid=(0.06, 0.1), progress=False)
     base.update(kw)
     return BenchmarkSettings(**base)
 
@@ -53,9 +53,9 @@ def test_oracle_sweep_scores_and_resume(root, tmp_path):
     assert len(run.records) == 4 and {r["pair_id"] for r in run.records} == {"scene/0_1", "scene/2_3"}
     # The sweep ran on the held-out pair only, once per grid voxel.
     sweep = [json.loads(line) for line in (tmp_path / "calibration.jsonl").read_text().splitlines()]
-    assert sorted((r["pair_id"], r["voxel_size"]) for r in sweep) == [("scene/0_3", 0.04), ("scene/0_3", 0.08)]
+    assert sorted((r["pair_id"], r["voxel_size"]) for r in sweep) == [("scene/0_3", 0.06), ("scene/0_3", 0.1)]
     chosen = run.oracle["3dmatch"]["fpfh-ransac"]["voxel_size"]
-    assert chosen in (0.04, 0.08)
+    assert chosen in (0.06, 0.1)
     oracle_records = [r for r in run.records if r["method"] == "fpfh-ransac+oracle"]
     assert all(r["voxel_size"] == chosen for r in oracle_records)
     for r in run.records:

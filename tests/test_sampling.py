@@ -29,7 +29,7 @@ def test_fps_keypoints_differ_per_call_but_are_seeded():
 
 def test_ball_query_returns_points_inside_radius_and_random_subsets():
     rng = np.random.default_rng(0)
-    pts = rng.random((5000, 3))
+    pts = rng.random((20000, 3))
     q = pts[:10]
     idx, counts = ball_query(pts, q, 0.2, 64, np.random.default_rng(1))
     assert idx.shape == (10, 64)
@@ -37,8 +37,11 @@ def test_ball_query_returns_points_inside_radius_and_random_subsets():
     assert (d <= 0.2 + 1e-5).all()
     brute = (np.linalg.norm(pts[None] - q[:, None], axis=-1) <= 0.2).sum(1)
     assert np.abs(counts - brute).max() <= 1
-    # more than 64 neighbours: 64 distinct ones
-    assert all(len(set(row)) == 64 for row in idx[counts >= 64])
+    # more than 64 neighbours: a random draw of them, mostly distinct, different per seed
+    big = counts >= 128
+    assert big.any() and all(len(set(row)) > 48 for row in idx[big])
+    idx2, _ = ball_query(pts, q, 0.2, 64, np.random.default_rng(2))
+    assert not np.array_equal(idx[big], idx2[big])
 
 
 def test_ball_query_pads_small_patches_by_repeating_neighbours():

@@ -129,5 +129,50 @@ def train(
         typer.echo(f"copied to {ship}")
 
 
+
+def validate(
+    weights: Optional[Path] = typer.Option(None, help="checkpoint to check (default: the bundled weights)"),
+    preset: str = typer.Option("3dmatch-like", help="simulator preset of the held-out pairs"),
+    seeds: str = typer.Option("5002-5006", help="held-out simulator seeds (validation range, never training)"),
+    pairs_per_seed: int = typer.Option(4, help="pairs drawn per seed"),
+    fpfh_voxels: str = typer.Option("0.025,0.05,0.075", help="voxel sizes tried for FPFH + RANSAC"),
+    pairs_cache: Optional[Path] = typer.Option(None, help="folder keeping the generated pairs (seedNNNNN.npz)"),
+    real_pair: Optional[Path] = typer.Option(None, help="folder with source.ply, target.ply, gt.txt (3DMatch layout)"),
+    device: str = typer.Option("auto", help="cpu, cuda or auto"),
+    out: Optional[Path] = typer.Option(None, help="write the full report here (JSON)"),
+) -> None:
+    """Held-out check of trained weights: matching inlier ratio, yaw accuracy, registration success vs FPFH."""
+    import json
+
+    import numpy as np
+
+    from ..config import BufferXConfig
+    from ..io import read_point_cloud
+    from ..pipeline import BufferX
+    from .validate import compare_registration, held_out_pairs, matching_metrics
+
+    config = BufferXConfig()
+    model = BufferX(config, device=device, weights=weights)
+    voxels = [float(v) for v in fpfh_voxels.split(",")]
+    pairs = held_out_pairs(preset, parse_seed_range(seeds), pairs_per_seed, pairs_cache)
+    report: dict = {"weights": str(weights or "bundled"), "preset": preset, "seeds": seeds, "pairs": len(pairs)}
+    match = [matching_metrics(model.net, config, p.source, p.target, p.T_gt, seed=i) for i, p in enumerate(pairs)]
+    report["matching"] = {k: float(np.nanmean([m[k] for m in match])) for k in match[0]}
+    typer.echo(f"matching on {len(pairs)} held-out pairs: {report['matching']}")
+    report["registration"] = compare_registration(model, pairs, pairs[0].rte, pairs[0].rre, voxels, log=typer.echo)
+    if real_pair is not None:
+        src, tgt = read_point_cloud(real_pair / "source.ply"), read_point_cloud(real_pair / "target.ply")
+        T = np.loadtxt(real_pair / "gt.txt")
+        report["real_pair"] = {
+            "at_bootstrap_voxel": matching_metrics(model.net, config, src, tgt, T),
+            "fpfh_at_0.05": matching_metrics(model.net, config, src, tgt, T, fpfh_voxel=0.05),
+        }
+        typer.echo(f"real pair: {report['real_pair']}")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(report, indent=1))
+        typer.echo(f"report: {out}")
+
+
 if __name__ == "__main__":
     typer.run(train)

@@ -12,6 +12,8 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 import numpy as np
@@ -180,4 +182,39 @@ def compare_registration(
     out["fpfh"] = fpfh
     out["fpfh_best_voxel"] = float(best)
     out["fpfh_best_success_rate"] = fpfh[best]["success_rate"]
+    return out
+
+
+@dataclass
+class HeldOutPair:
+    """A validation pair with its ground truth and the preset's success thresholds."""
+
+    source: np.ndarray
+    target: np.ndarray
+    T_gt: np.ndarray
+    rte: float
+    rre: float
+
+
+def held_out_pairs(preset: str, seeds: Sequence[int], per_seed: int, cache: Optional[Path] = None) -> list[HeldOutPair]:
+    """``per_seed`` simulator pairs for each seed, read from ``cache/seedNNNNN.npz`` when there, else made (and stored)."""
+    from ..sim import generate_pairs
+
+    out = []
+    for seed in seeds:
+        f = None if cache is None else Path(cache) / f"seed{seed:05d}.npz"
+        if f is None or not f.exists():
+            pairs = generate_pairs(preset, per_seed, seed=seed)
+            blob = {f"{k}_{i}": getattr(p, k) for i, p in enumerate(pairs) for k in ("source", "target", "T_gt")}
+            blob["criteria"] = np.array([pairs[0].criteria["rte"], pairs[0].criteria["rre"]])
+            if f is not None:
+                f.parent.mkdir(parents=True, exist_ok=True)
+                np.savez(f, **blob)
+        else:
+            with np.load(f) as z:
+                blob = {k: z[k] for k in z.files}
+        rte, rre = (float(x) for x in blob["criteria"])
+        for i in range(per_seed):
+            if f"source_{i}" in blob:
+                out.append(HeldOutPair(blob[f"source_{i}"], blob[f"target_{i}"], blob[f"T_gt_{i}"], rte, rre))
     return out

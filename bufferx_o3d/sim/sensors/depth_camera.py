@@ -1,4 +1,4 @@
-"""Pinhole depth cameras: Kinect-like structured light and the iPhone LiDAR depth stream.
+"""Pinhole depth cameras: Kinect-like structured light, the iPhone LiDAR depth stream, an object scanner.
 
 Camera frame as in 3DMatch / OpenCV: x right, y down, z forward (the optical axis).
 """
@@ -88,3 +88,10 @@ def iphone_lidar() -> DepthCamera:
     return DepthCamera(name="iphone_lidar", min_range=0.2, max_range=5.0, sigma=0.008, grazing_cos=0.1,
                        dropout=0.01, width=256, height=192, hfov_deg=65.0, vfov_deg=50.0,
                        quad=0.0, lin=0.01, z0=0.0, baseline=0.0)
+
+
+def structured_light_scanner() -> DepthCamera:
+    """A desktop structured-light scanner for objects: 640 x 480, 40 x 30 deg, 0.15-1.0 m, ~0.1-0.3 mm noise."""
+    return DepthCamera(name="structured_light_scanner", min_range=0.15, max_range=1.0, sigma=0.0001,
+                       grazing_cos=0.15, dropout=0.005, width=640, height=480, hfov_deg=40.0, vfov_deg=30.0,
+                       quad=0.0008, z0=0.15, baseline=0.1)

@@ -1,0 +1,57 @@
+"""Scan sequences on disk: a folder of scan files (KITTI ``velodyne/*.bin`` or any supported format) and
+KITTI-style pose files (one row-major 3x4 ``T_world_sensor`` per line)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike, read_point_cloud
+
+from .transforms import as_transform
+
+
+def list_scan_files(folder: PathLike) -> list[Path]:
+    """Scan files of ``folder`` (or of its ``velodyne/`` subfolder, KITTI's layout) in name order."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise FileNotFoundError(f"scan folder not found: {root}")
+    if (root / "velodyne").is_dir():
+        root = root / "velodyne"
+    files = sorted(p for p in root.iterdir() if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES
+                   and p.suffix.lower() != ".txt")
+    if not files:
+        raise ValueError(f"{root}: no scan files ({', '.join(s for s in SUPPORTED_SUFFIXES if s != '.txt')})")
+    return files
+
+
+def read_scan_folder(folder: PathLike, limit: Optional[int] = None) -> list[np.ndarray]:
+    """The first ``limit`` (default: all) scans of a folder, each ``(N, 3)`` in its sensor frame."""
+    files = list_scan_files(folder)
+    return [read_point_cloud(p) for p in files[:limit]]
+
+
+def read_poses(path: PathLike) -> list[np.ndarray]:
+    """Poses from a KITTI-format text file: 12 numbers per line (3x4 row-major)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"pose file not found: {p}")
+    rows = np.loadtxt(p, ndmin=2)
+    if rows.shape[1] != 12:
+        raise ValueError(f"{p}: expected 12 numbers per line (3x4 row-major pose), got {rows.shape[1]}")
+    poses = []
+    for k, row in enumerate(rows):
+        T = np.eye(4)
+        T[:3] = row.reshape(3, 4)
+        poses.append(as_transform(T, name=f"{p.name} line {k + 1}", atol=1e-2))
+    return poses
+
+
+def write_poses(path: PathLike, poses: list[np.ndarray]) -> Path:
+    """Write poses in the KITTI format read by :func:`read_poses`."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(p, np.array([np.asarray(T)[:3].reshape(12) for T in poses]), fmt="%.9f")
+    return p

@@ -1,0 +1,89 @@
+"""Loop-closure candidates and verification with real registration on simulated rooms."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from bufferx_o3d.io import to_open3d
+from pipelines.baseline import registration_fpfh_ransac
+from pipelines.loop_closure import LoopClosureConfig, path_lengths, propose_candidates, verify_loop_closure
+from pipelines.metrics import registration_error
+from pipelines.scale import compute_registration_scale
+
+
+def _line_then_back(n: int = 20, step: float = 1.0) -> list[np.ndarray]:
+    """Drive n/2 steps along x, then back: late poses revisit early places."""
+    xs = [step * k for k in range(n // 2)] + [step * (n // 2 - 1 - k) + 0.1 for k in range(n - n // 2)]
+    poses = []
+    for x in xs:
+        T = np.eye(4)
+        T[0, 3] = x
+        poses.append(T)
+    return poses
+
+
+def test_candidates_are_nearby_earlier_scans_nearest_first() -> None:
+    poses = _line_then_back()
+    # Scan 19 is at x = 0.1: scans 0 (x = 0) and 1 (x = 1) are near, the recent ones are skipped.
+    assert propose_candidates(poses, 19, radius=1.5, min_frame_gap=5, max_candidates=3) == [0, 1]
+    assert propose_candidates(poses, 19, radius=1.5, min_frame_gap=5, max_candidates=1) == [0]
+    assert propose_candidates(poses, 3, radius=10.0, min_frame_gap=5, max_candidates=3) == []
+    assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=5, max_candidates=3) == [7]  # x 7.1 vs 7
+    assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=6, max_candidates=3) == []
+    np.testing.assert_allclose(path_lengths(poses)[[0, 9, 10, 11]], [0.0, 9.0, 9.1, 10.1])
+    with pytest.raises(ValueError, match="query"):
+        propose_candidates(poses, 20, radius=1.0, min_frame_gap=1, max_candidates=1)
+    with pytest.raises(ValueError, match="radius"):
+        propose_candidates(poses, 5, radius=0.0, min_frame_gap=1, max_candidates=1)
+
+
+@pytest.fixture(scope="module")
+def room_setup(room_pair):
+    source, target, T_gt = room_pair
+    return source, target, T_gt, compute_registration_scale(source, target)
+
+
+def _fixed_pose_registration(T: np.ndarray):
+    """A global registration that always answers ``T`` (scored by Open3D), to exercise rejection."""
+
+    def register(source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
+        return o3d.pipelines.registration.evaluate_registration(to_open3d(source), to_open3d(target), 0.05, T)
+
+    return register
+
+
+def test_correct_closure_is_accepted_and_refined(room_setup) -> None:
+    source, target, T_gt, scale = room_setup
+    c = verify_loop_closure(3, 17, target, source, scale, registration_fpfh_ransac, LoopClosureConfig(),
+                            odometry_T_i_j=T_gt, distance_travelled=5.0)
+    assert c.accepted, c.reason
+    assert (c.i, c.j) == (3, 17)
+    err = registration_error(c.T_i_j, T_gt)
+    assert err.rte < 0.03 and err.rre < 0.5
+    assert c.fitness > 0.3 and c.num_correspondences > 100
+
+
+def test_wrong_registration_is_rejected_by_fitness(room_setup) -> None:
+    source, target, T_gt, scale = room_setup
+    flip = np.eye(4)
+    flip[:3, :3] = [[-1, 0, 0], [0, -1, 0], [0, 0, 1]]
+    flip[:3, 3] = [1.5, -1.0, 0.0]
+    c = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(flip @ T_gt))
+    assert not c.accepted
+    assert "fitness" in c.reason
+
+
+def test_closure_inconsistent_with_odometry_is_rejected(room_setup) -> None:
+    source, target, T_gt, scale = room_setup
+    far = T_gt.copy()
+    far[:3, 3] += [3.0, 0.0, 0.0]  # odometry says the scans are 3 m from where registration puts them
+    cfg = LoopClosureConfig()
+    c = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg,
+                            odometry_T_i_j=far, distance_travelled=10.0)
+    assert not c.accepted and "inconsistent with odometry" in c.reason
+    # Enough travel between the scans and the same offset is within the drift odometry may have.
+    ok = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg,
+                             odometry_T_i_j=far, distance_travelled=60.0)
+    assert ok.accepted, ok.reason

@@ -32,10 +32,13 @@ class LoopClosureConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     search_radius: Optional[float] = Field(
-        None, gt=0, description="metres between estimated positions; default: half the scan's median range"
+        None, gt=0, description="metres between estimated positions; default: the query scan's median range"
     )
     min_frame_gap: int = Field(10, ge=1, description="never pair a scan with its last this-many predecessors")
     max_candidates: int = Field(1, ge=1, description="candidates verified per query scan, nearest first")
+    min_travel_factor: float = Field(
+        3.0, ge=0, description="candidates must lie at least this many search radii back along the path"
+    )
     min_fitness: float = Field(0.3, ge=0, le=1)
     min_correspondences: int = Field(100, ge=3)
     consistency_translation: float = Field(
@@ -43,9 +46,9 @@ class LoopClosureConfig(BaseModel):
     )
     consistency_rotation_deg: float = Field(5.0, ge=0)
     drift_per_metre: float = Field(
-        0.05, ge=0, description="translation drift (m) allowed per metre travelled between the two scans"
+        0.02, ge=0, description="translation drift (m) allowed per metre travelled between the two scans"
     )
-    drift_deg_per_metre: float = Field(0.2, ge=0, description="rotation drift (deg) allowed per metre travelled")
+    drift_deg_per_metre: float = Field(0.1, ge=0, description="rotation drift (deg) allowed per metre travelled")
     refinement: RefinementConfig = Field(default_factory=RefinementConfig)
 
 
@@ -75,18 +78,26 @@ def path_lengths(poses: Sequence[np.ndarray]) -> np.ndarray:
 
 
 def propose_candidates(
-    poses: Sequence[np.ndarray], query: int, radius: float, min_frame_gap: int, max_candidates: int
+    poses: Sequence[np.ndarray],
+    query: int,
+    radius: float,
+    min_frame_gap: int,
+    max_candidates: int,
+    min_travel: float = 0.0,
 ) -> list[int]:
     """Earlier scans within ``radius`` of scan ``query``'s position, nearest first.
 
-    Scans closer than ``min_frame_gap`` frames to the query are left out: consecutive scans are
-    already linked by odometry.
+    Scans closer than ``min_frame_gap`` frames, or than ``min_travel`` metres of path, to the query
+    are left out: they are already linked by odometry, and a loop closure is a return to a place.
     """
     if not 0 <= query < len(poses):
         raise ValueError(f"query {query} is not a pose index (0..{len(poses) - 1})")
     if radius <= 0:
         raise ValueError(f"radius must be positive, got {radius}")
     earlier = np.arange(0, query - min_frame_gap + 1)
+    if min_travel > 0 and len(earlier):
+        lengths = path_lengths(poses[: query + 1])
+        earlier = earlier[lengths[query] - lengths[earlier] >= min_travel]
     if len(earlier) == 0:
         return []
     here = poses[query][:3, 3]
@@ -158,8 +169,9 @@ def find_loop_closures(
         raise ValueError(f"{len(scans)} scans but {len(poses)} poses")
     out = []
     for j in range(len(scans)) if queries is None else queries:
-        radius = cfg.search_radius or 0.5 * median_range(scans[j])
-        for i in propose_candidates(poses, j, radius, cfg.min_frame_gap, cfg.max_candidates):
+        radius = cfg.search_radius or median_range(scans[j])
+        for i in propose_candidates(poses, j, radius, cfg.min_frame_gap, cfg.max_candidates,
+                                    cfg.min_travel_factor * radius):
             T_odo, travelled = odometry_consistency_inputs(poses, i, j)
             out.append(verify_loop_closure(i, j, scans[i], scans[j], scale, register, cfg, T_odo, travelled))
     return out

@@ -26,7 +26,7 @@ from .loop_closure import (
     verify_loop_closure,
 )
 from .pose_graph import PoseGraph, PoseGraphConfig
-from .scale import compute_registration_scale
+from .scale import RegistrationScale, compute_registration_scale
 from .transforms import as_transform, inverse, relative_pose, rotation_error_deg, translation_error
 
 
@@ -73,6 +73,7 @@ class MultiSessionResult:
     closures: list[LoopClosure]
     consensus: list[LoopClosure]
     graph: PoseGraph
+    scale: RegistrationScale
 
 
 def keyframes(n: int, k: int) -> list[int]:
@@ -136,4 +137,5 @@ def align_sessions(
     est = graph.optimize()
     poses_a = [est[k] for k in range(offset)]
     poses_b = [est[offset + k] for k in range(len(b.scans))]
-    return MultiSessionResult(poses_b[0] @ inverse(b.poses[0]), poses_a, poses_b, closures, consensus, graph)
+    return MultiSessionResult(poses_b[0] @ inverse(b.poses[0]), poses_a, poses_b, closures, consensus, graph,
+                              scale)

@@ -6,7 +6,7 @@ ICP-from-identity, so consecutive scans need no initial alignment:
 1. odometry edges: each consecutive pair ``(k, k+1)`` registered globally and refined;
 2. loop-closure edges: non-adjacent pairs near each other under the chained odometry, verified by
    global registration + refinement + the rejection tests of :mod:`pipelines.loop_closure`;
-3. a GTSAM pose graph, robust on the closures (GNC by default), optimized;
+3. a GTSAM pose graph, robust on the closures (Cauchy kernel, LM), optimized;
 4. the scans merged into a voxel-downsampled map (:mod:`pipelines.mapping`).
 """
 
@@ -39,7 +39,9 @@ class MultiwayConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
-    loop_closure: LoopClosureConfig = Field(default_factory=lambda: LoopClosureConfig(min_frame_gap=2))
+    loop_closure: LoopClosureConfig = Field(
+        default_factory=lambda: LoopClosureConfig(min_frame_gap=2, min_travel_factor=0.0)
+    )
     edge_noise: Optional[EdgeNoise] = Field(
         None, description="noise of every registration edge; default: one voxel and 1 degree"
     )

@@ -5,13 +5,15 @@ Nodes are poses ``T_world_node``; an edge ``(i, j, T_i_j)`` says frame ``j`` see
 loop closures are robust, so a wrong closure that slipped past verification is down-weighted instead
 of bending the whole map. Three optimizers:
 
-* ``gnc`` (default): graduated non-convexity around Levenberg-Marquardt (GTSAM's ``GncLMOptimizer``)
-  with a Geman-McClure loss on loop closures and odometry as known inliers. It starts from the convex
-  least-squares problem, so correct closures far from the drifted odometry estimate still pull, and
-  only then turns non-convex to drop the inconsistent ones.
-* ``lm``: plain Levenberg-Marquardt with an M-estimator (``loop_kernel``) on each closure. Redescending
-  kernels (Geman-McClure, DCS) start by ignoring any closure whose residual at the initial estimate
-  is many sigmas, i.e. most correct closures after long drift; Cauchy and Huber do not.
+* ``lm`` (default): Levenberg-Marquardt with an M-estimator (``loop_kernel``, Cauchy by default) on
+  each closure. Cauchy keeps pulling on a correct closure far from the drifted odometry estimate
+  while a grossly wrong one ends with weight ~0. Redescending kernels (Geman-McClure, DCS) instead
+  start by ignoring every closure whose residual at the initial estimate is many sigmas, i.e. most
+  correct closures after long drift.
+* ``gnc``: graduated non-convexity around LM (GTSAM's ``GncLMOptimizer``, Geman-McClure, odometry as
+  known inliers). It starts from plain least squares, which a single gross outlier between far-apart
+  scans can bend so much that GNC then keeps it and drops the correct closures (seen on a simulated
+  drive with loose odometry noise), so it is not the default.
 * ``isam2``: incremental smoothing with the same M-estimators, for graphs that grow scan by scan.
 """
 
@@ -55,7 +57,7 @@ class PoseGraphConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    optimizer: Literal["gnc", "lm", "isam2"] = "gnc"
+    optimizer: Literal["lm", "gnc", "isam2"] = "lm"
     odometry_noise: EdgeNoise = EdgeNoise(rotation_deg=0.5, translation=0.05)
     loop_noise: EdgeNoise = EdgeNoise(rotation_deg=1.0, translation=0.1)
     loop_kernel: Kernel = Field("cauchy", description="M-estimator on loop closures for 'lm' and 'isam2'")

@@ -3,7 +3,9 @@
 Each scan becomes a node linked to the previous one by a KISS-ICP odometry factor; every
 ``query_every``-th scan looks for loop closures against earlier scans near its current estimate,
 verifies them (:mod:`pipelines.loop_closure`), adds the accepted ones as robust factors and
-re-optimizes (iSAM2 by default, so each update costs little).
+re-optimizes: by default a batch LM solve (Cauchy kernel on closures) whenever a closure is accepted
+(between closures a new node's odometry-chained pose is already optimal), or iSAM2 after every
+scan with ``pose_graph.optimizer = "isam2"``.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ class SLAMConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    pose_graph: PoseGraphConfig = Field(default_factory=lambda: PoseGraphConfig(optimizer="isam2"))
+    pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     query_every: int = Field(1, ge=1, description="search for closures at every this-many-th scan")
 
@@ -86,9 +88,10 @@ class LoopClosingSLAM:
 
     def _close_loops(self, j: int) -> list[LoopClosure]:
         cfg = self.config.loop_closure
-        radius = cfg.search_radius or 0.5 * median_range(self.scans[j])
+        radius = cfg.search_radius or median_range(self.scans[j])
         found = []
-        for i in propose_candidates(self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates):
+        for i in propose_candidates(self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates,
+                                    cfg.min_travel_factor * radius):
             T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
             closure = verify_loop_closure(i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg,
                                           T_odo, travelled)

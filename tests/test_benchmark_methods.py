@@ -13,6 +13,7 @@ from bufferx_o3d.benchmark.methods import (
     MethodUnavailable,
     build_method,
     bufferx_config,
+    downsample,
     parse_method,
     parse_methods,
 )
@@ -33,7 +34,7 @@ def pair():
 def test_fpfh_ransac_registers_the_real_pair(pair):
     src, tgt, T_gt = pair
     result = FpfhRansac(0.05, iterations=5000).register(src, tgt)
-    assert result.found and set(result.timings) == {"features", "solver"}
+    assert result.found and set(result.timings) == {"downsample", "features", "solver"}
     assert score_registration(result.transformation, T_gt, CRITERIA).success
     again = FpfhRansac(0.05, iterations=5000).register(src, tgt)
     np.testing.assert_array_equal(again.transformation, result.transformation)  # seeded
@@ -44,6 +45,14 @@ def test_fpfh_fgr_returns_a_rigid_pose(pair):
     result = FpfhFgr(0.05).register(src, tgt)
     as_transform(result.transformation)
     assert result.details["voxel_size"] == 0.05 and result.timings["solver"] > 0
+
+
+def test_baselines_thin_dense_clouds_to_the_point_cap(pair):
+    src, tgt, _ = pair
+    result = FpfhRansac(0.02, iterations=200, max_points=800).register(src, tgt)
+    assert result.details["points"] == [800, 800]
+    assert len(downsample(src, 0.02)) > 5000
+    np.testing.assert_array_equal(downsample(src, 0.02, 800, seed=1), downsample(src, 0.02, 800, seed=1))
 
 
 def test_a_voxel_too_large_leaves_no_pose(pair):

@@ -63,19 +63,20 @@ def test_oracle_sweep_scores_and_resume(root, tmp_path):
     lines = (tmp_path / "results.jsonl").read_text()
     again = run_benchmark([ds], settings(), tmp_path)
     assert (tmp_path / "results.jsonl").read_text() == lines and poses(again) == poses(run)
+    assert len(again.meta["sessions"]) == 2 and again.meta["wall_time_s"] >= run.meta["wall_time_s"]
     with pytest.raises(ValueError, match="other settings"):
         run_benchmark([ds], settings(options=MethodOptions(ransac_iterations=10)), tmp_path)
 
 
-def test_engines_give_identical_results(root, tmp_path):
+@pytest.mark.parametrize("engine, workers", [("process", 2), ("ray", 1)])
+def test_engines_give_identical_results(root, tmp_path, engine, workers):
+    if engine == "ray":
+        pytest.importorskip("ray")
     ds = get_dataset("3dmatch", root)
     methods = tuple(parse_methods("fpfh-ransac"))
     inline = run_benchmark([ds], settings(methods=methods), tmp_path / "inline")
-    pool = run_benchmark([ds], settings(methods=methods, workers=2), tmp_path / "pool")
-    assert poses(pool) == poses(inline)
-    pytest.importorskip("ray")
-    ray_run = run_benchmark([ds], settings(methods=methods, engine="ray", workers=1), tmp_path / "ray")
-    assert poses(ray_run) == poses(inline)
+    other = run_benchmark([ds], settings(methods=methods, engine=engine, workers=workers), tmp_path / engine)
+    assert len(other.records) == 2 and poses(other) == poses(inline)
 
 
 def test_an_unreadable_pair_is_a_recorded_failure(root, tmp_path):

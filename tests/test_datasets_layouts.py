@@ -5,7 +5,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from bufferx_o3d.datasets import get_dataset
 from bufferx_o3d.datasets.formats import write_info, write_log, write_poses

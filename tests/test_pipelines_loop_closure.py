@@ -32,6 +32,9 @@ def test_candidates_are_nearby_earlier_scans_nearest_first() -> None:
     assert propose_candidates(poses, 3, radius=10.0, min_frame_gap=5, max_candidates=3) == []
     assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=5, max_candidates=3) == [7]  # x 7.1 vs 7
     assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=6, max_candidates=3) == []
+    # Scan 12 is 4.1 m of path after scan 7: a revisit only if that is far enough.
+    assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=1, max_candidates=3, min_travel=4.0) == [7]
+    assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=1, max_candidates=3, min_travel=4.5) == []
     np.testing.assert_allclose(path_lengths(poses)[[0, 9, 10, 11]], [0.0, 9.0, 9.1, 10.1])
     with pytest.raises(ValueError, match="query"):
         propose_candidates(poses, 20, radius=1.0, min_frame_gap=1, max_candidates=1)

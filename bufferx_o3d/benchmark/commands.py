@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import shlex
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -12,7 +11,7 @@ import typer
 
 from bufferx_o3d.benchmark.methods import MethodOptions, parse_methods
 from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, parse_voxel_grid
-from bufferx_o3d.benchmark.report import success_table, summarize, ordered_datasets, ordered_methods, write_report
+from bufferx_o3d.benchmark.report import ordered_datasets, ordered_methods, success_table, summarize, write_report
 from bufferx_o3d.benchmark.runner import ENGINES, BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, SUITES, get_suite
 
@@ -43,13 +42,18 @@ def benchmark(
     seed: int = typer.Option(0, help="seed of the simulated pairs and of every method"),
     calibration_pairs: int = typer.Option(2, min=1, help="pairs per dataset for the oracle voxel sweep"),
     voxel_grid: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID),
-                                   help="voxel sizes [m] of the oracle sweep"),
-    default_voxel: float = typer.Option(0.05, help="the baselines' fixed voxel size [m] (Open3D tutorial)"),
+                                   help="voxel sizes of the oracle sweep, in metres"),
+    default_voxel: float = typer.Option(0.05, help="the baselines' fixed voxel size in metres (Open3D tutorial)"),
     ransac_iterations: int = typer.Option(50_000, min=1, help="RANSAC iterations (paper: 50k)"),
+    baseline_max_points: int = typer.Option(20_000, min=0, help="baselines keep at most this many points per "
+                                                                "cloud after voxelization (0: all)"),
     weights: Optional[Path] = typer.Option(None, help="BUFFER-X checkpoint (default: the bundled weights)"),
     resume: bool = typer.Option(True, help="skip pairs already scored in --out"),
 ) -> None:
-    """Success rate, RTE and RRE of BUFFER-X and the baselines on the benchmark datasets (Table 1)."""
+    """Success rate, RTE and RRE of BUFFER-X and the baselines on the benchmark datasets (Table 1).
+
+    Exit codes: 0 done, 2 bad input (errors go to stderr on one line).
+    """
     from rich.console import Console
     from rich.markdown import Markdown
 
@@ -59,7 +63,8 @@ def benchmark(
             raise FileNotFoundError(f"weights file not found: {weights}")
         settings = BenchmarkSettings(
             methods=tuple(parse_methods(methods)),
-            options=MethodOptions(default_voxel=default_voxel, ransac_iterations=ransac_iterations, seed=seed,
+            options=MethodOptions(default_voxel=default_voxel, baseline_max_points=baseline_max_points,
+                                  ransac_iterations=ransac_iterations, seed=seed,
                                   weights=None if weights is None else str(weights)),
             pairs_per_dataset=pairs_per_dataset,
             calibration_pairs=calibration_pairs,
@@ -71,14 +76,23 @@ def benchmark(
         suite_sets = get_suite(suite, parse_datasets(datasets), root, pairs_per_dataset, seed)
         run = run_benchmark(suite_sets, settings, out, resume=resume)
     except (ValueError, FileNotFoundError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
+        typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     for key, why in run.unavailable.items():
         console.print(f"[yellow]{key} skipped:[/yellow] {why}")
     if not run.records:
-        console.print("[red]nothing was scored[/red]")
-        raise typer.Exit(1)
-    files = write_report(out, run.records, run.oracle, run.meta, command=shlex.join(["bufferx", *sys.argv[1:]]))
+        typer.echo("error: nothing was scored (no method could run)", err=True)
+        raise typer.Exit(2)
+    args = {"suite": suite, "pairs-per-dataset": pairs_per_dataset, "methods": methods, "datasets": datasets,
+            "engine": engine, "workers": settings.workers, "out": out, "seed": seed,
+            "calibration-pairs": calibration_pairs, "voxel-grid": voxel_grid, "default-voxel": default_voxel,
+            "ransac-iterations": ransac_iterations, "baseline-max-points": baseline_max_points}
+    for key, value in (("root", root), ("weights", weights)):
+        if value is not None:
+            args[key] = value
+    command = shlex.join(["bufferx", "benchmark", *[x for k, v in args.items() for x in (f"--{k}", str(v))]]
+                         + (["--speed"] if speed else []))
+    files = write_report(out, run.records, run.oracle, run.meta, command=command)
     summary = summarize(run.records)
     console.print(Markdown(success_table(summary, ordered_datasets(run.records), ordered_methods(run.records))))
     console.print(f"wall time {run.meta['wall_time_s'] / 60:.1f} min; report: {files['markdown']}")

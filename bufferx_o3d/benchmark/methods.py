@@ -8,7 +8,8 @@ Baseline settings follow Open3D's global registration tutorial: voxel ``v``, nor
 neighbours), FPFH within ``5v`` (100 neighbours); RANSAC on feature matches without mutual filter, inlier distance
 ``1.5v``, edge-length (0.9) and distance checkers, 50k iterations (the paper's cap) at confidence 0.999; FGR with
 correspondence distance ``0.5v``. KISS-Matcher (Lim et al., pip ``kiss-matcher``) runs its own FasterPFH
-pipeline at resolution ``v``.
+pipeline at resolution ``v``. In a benchmark the baselines keep at most ``baseline_max_points`` points per cloud
+after voxelization (a seeded uniform subset), which bounds their time on dense LiDAR scans at small voxels.
 """
 
 from __future__ import annotations
@@ -70,9 +71,18 @@ def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
         timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
 
 
+def downsample(points: np.ndarray, voxel_size: float, max_points: int = 0, seed: int = 0) -> np.ndarray:
+    """Voxel grid filter, then (``max_points > 0``) a seeded uniform subset of at most ``max_points`` points."""
+    pts = np.asarray(to_open3d(points).voxel_down_sample(voxel_size).points)
+    if 0 < max_points < len(pts):
+        keep = np.random.default_rng(seed).choice(len(pts), max_points, replace=False)
+        pts = pts[np.sort(keep)]
+    return pts
+
+
 def compute_fpfh(points: np.ndarray, voxel_size: float) -> tuple[o3d.geometry.PointCloud, Any]:
-    """Voxel-downsampled cloud and its FPFH features with the tutorial's radii (normals 2v, features 5v)."""
-    pcd = to_open3d(points).voxel_down_sample(voxel_size)
+    """A downsampled cloud with normals (radius 2v, 30 neighbours) and FPFH features (5v, 100), as in the tutorial."""
+    pcd = to_open3d(points)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_size, max_nn=30))
     fpfh = o3d.pipelines.registration.compute_fpfh_feature(
         pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_size, max_nn=100)
@@ -86,23 +96,30 @@ def _check_voxel(voxel_size: float) -> float:
     return float(voxel_size)
 
 
-class _FpfhMethod(Method):
-    MIN_POINTS = 10
+MIN_POINTS = 10
 
-    def __init__(self, voxel_size: float, seed: int = 0):
+
+class _FpfhMethod(Method):
+    def __init__(self, voxel_size: float, max_points: int = 0, seed: int = 0):
         self.voxel_size = _check_voxel(voxel_size)
+        if max_points < 0:
+            raise ValueError(f"max_points must be >= 0 (0: no limit), got {max_points}")
+        self.max_points = int(max_points)
         self.seed = int(seed)
 
     def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult:
         src, tgt = as_points(source, "source"), as_points(target, "target")
         timings: dict[str, float] = {}
-        with _timed(timings, "features"):
-            ps, fs = compute_fpfh(src, self.voxel_size)
-            pt, ft = compute_fpfh(tgt, self.voxel_size)
-        details: dict[str, Any] = {"voxel_size": self.voxel_size, "points": [len(ps.points), len(pt.points)]}
-        if min(len(ps.points), len(pt.points)) < self.MIN_POINTS:
-            details["message"] = f"fewer than {self.MIN_POINTS} points left at voxel {self.voxel_size:g} m"
+        with _timed(timings, "downsample"):
+            src_d = downsample(src, self.voxel_size, self.max_points, self.seed)
+            tgt_d = downsample(tgt, self.voxel_size, self.max_points, self.seed)
+        details: dict[str, Any] = {"voxel_size": self.voxel_size, "points": [len(src_d), len(tgt_d)]}
+        if min(len(src_d), len(tgt_d)) < MIN_POINTS:
+            details["message"] = f"fewer than {MIN_POINTS} points left at voxel {self.voxel_size:g} m"
             return MethodResult(np.eye(4), False, timings, details)
+        with _timed(timings, "features"):
+            ps, fs = compute_fpfh(src_d, self.voxel_size)
+            pt, ft = compute_fpfh(tgt_d, self.voxel_size)
         o3d.utility.random.seed(self.seed)
         with _timed(timings, "solver"):
             result = self._solve(ps, pt, fs, ft)
@@ -117,8 +134,9 @@ class _FpfhMethod(Method):
 class FpfhRansac(_FpfhMethod):
     """Open3D FPFH + RANSAC (tutorial settings; ``iterations`` defaults to the paper's 50k)."""
 
-    def __init__(self, voxel_size: float, iterations: int = 50_000, confidence: float = 0.999, seed: int = 0):
-        super().__init__(voxel_size, seed)
+    def __init__(self, voxel_size: float, iterations: int = 50_000, confidence: float = 0.999,
+                 max_points: int = 0, seed: int = 0):
+        super().__init__(voxel_size, max_points, seed)
         if iterations < 1:
             raise ValueError(f"iterations must be positive, got {iterations}")
         self.iterations = int(iterations)
@@ -139,8 +157,8 @@ class FpfhRansac(_FpfhMethod):
 class FpfhFgr(_FpfhMethod):
     """Open3D FPFH + Fast Global Registration (tutorial settings)."""
 
-    def __init__(self, voxel_size: float, seed: int = 0):
-        super().__init__(voxel_size, seed)
+    def __init__(self, voxel_size: float, max_points: int = 0, seed: int = 0):
+        super().__init__(voxel_size, max_points, seed)
         self.name = "fpfh-fgr"
 
     def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any:
@@ -159,25 +177,38 @@ def kiss_matcher_module() -> Any:
 
 
 class KissMatcher(Method):
-    """KISS-Matcher end to end (its own voxelization, FasterPFH, graph pruning and GNC solver) at ``voxel_size``."""
+    """KISS-Matcher end to end (its own voxelization, FasterPFH, graph pruning and GNC solver) at ``voxel_size``.
 
-    def __init__(self, voxel_size: float):
+    With ``max_points`` the clouds are voxelized and thinned here first, as for the FPFH baselines.
+    """
+
+    def __init__(self, voxel_size: float, max_points: int = 0, seed: int = 0):
         self.km = kiss_matcher_module()
         self.voxel_size = _check_voxel(voxel_size)
+        self.max_points = int(max_points)
+        self.seed = int(seed)
         self.name = "kiss-matcher"
 
     def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult:
-        src = as_points(source, "source").astype(np.float32)
-        tgt = as_points(target, "target").astype(np.float32)
+        src, tgt = as_points(source, "source"), as_points(target, "target")
+        t_start = time.perf_counter()
+        if self.max_points > 0:
+            src = downsample(src, self.voxel_size, self.max_points, self.seed)
+            tgt = downsample(tgt, self.voxel_size, self.max_points, self.seed)
+        if min(len(src), len(tgt)) < MIN_POINTS:
+            return MethodResult(np.eye(4), False, {"downsample": time.perf_counter() - t_start},
+                                {"voxel_size": self.voxel_size,
+                                 "message": f"fewer than {MIN_POINTS} points left at voxel {self.voxel_size:g} m"})
+        pre = time.perf_counter() - t_start
         matcher = self.km.KISSMatcher(self.km.KISSMatcherConfig(voxel_size=self.voxel_size))
         t0 = time.perf_counter()
-        solution = matcher.estimate(src, tgt)
+        solution = matcher.estimate(src.astype(np.float32), tgt.astype(np.float32))
         wall = time.perf_counter() - t0
         T = np.eye(4)
         T[:3, :3] = np.asarray(solution.rotation, dtype=np.float64)
         T[:3, 3] = np.asarray(solution.translation, dtype=np.float64).ravel()
         timings = {
-            "voxelization": matcher.get_processing_time(),
+            "downsample": pre + matcher.get_processing_time(),
             "features": matcher.get_extraction_time(),
             "matching": matcher.get_matching_time(),
             "pruning": matcher.get_rejection_time(),
@@ -187,7 +218,7 @@ class KissMatcher(Method):
         inliers = int(matcher.get_num_final_inliers())
         found = bool(solution.valid) and inliers >= 3
         return MethodResult(T if found else np.eye(4), found, timings,
-                            {"voxel_size": self.voxel_size, "num_inliers": inliers})
+                            {"voxel_size": self.voxel_size, "num_inliers": inliers, "points": [len(src), len(tgt)]})
 
 
 class BufferXMethod(Method):
@@ -268,6 +299,9 @@ class MethodOptions:
 
     default_voxel: float = 0.05
     """fixed baseline voxel [m] for every dataset: the value of Open3D's tutorial"""
+    baseline_max_points: int = 20_000
+    """baselines keep at most this many points per cloud after voxelization (0: all); bounds their run time on
+    dense LiDAR scans at small voxels (FPFH + FGR takes minutes on 90k points)"""
     ransac_iterations: int = 50_000
     seed: int = 0
     weights: Optional[str] = None
@@ -303,8 +337,9 @@ def build_method(spec: MethodSpec, options: MethodOptions, voxel_size: Optional[
     if spec.oracle and voxel_size is None:
         raise ValueError(f"{spec.key}: the oracle voxel size has not been chosen")
     v = options.default_voxel if voxel_size is None else voxel_size
+    cap, seed = options.baseline_max_points, options.seed
     if spec.base == "fpfh-ransac":
-        return FpfhRansac(v, options.ransac_iterations, seed=options.seed)
+        return FpfhRansac(v, options.ransac_iterations, max_points=cap, seed=seed)
     if spec.base == "fpfh-fgr":
-        return FpfhFgr(v, seed=options.seed)
-    return KissMatcher(v)
+        return FpfhFgr(v, max_points=cap, seed=seed)
+    return KissMatcher(v, max_points=cap, seed=seed)

@@ -12,7 +12,7 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Any, Iterable, Optional, Sequence
+from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
@@ -260,6 +260,20 @@ def plot_timings(path: Path, records: Sequence[dict], methods: Sequence[str]) ->
     return path
 
 
+def _settings_lines(settings: dict) -> list[str]:
+    opts = settings.get("options") or {}
+    if not opts:
+        return []
+    cap = opts.get("baseline_max_points")
+    grid = ", ".join(f"{v:g}" for v in settings.get("voxel_grid") or [])
+    return [
+        f"Baselines: fixed voxel {opts.get('default_voxel'):g} m, or the oracle voxel from {{{grid}}} m chosen on "
+        f"{settings.get('calibration_pairs')} calibration pair(s) per dataset; at most "
+        f"{cap if cap else 'all'} points per cloud after voxelization; RANSAC {opts.get('ransac_iterations')} "
+        f"iterations (BUFFER-X's solver too); seed {opts.get('seed')}.", "",
+    ]
+
+
 def write_report(out: Path, records: Sequence[dict], oracle: dict, meta: dict,
                  command: Optional[str] = None) -> dict[str, Path]:
     """Write ``report.md``, ``pairs.csv``, ``pairs.json``, ``summary.json`` and the figures under ``out``."""
@@ -292,6 +306,7 @@ def write_report(out: Path, records: Sequence[dict], oracle: dict, meta: dict,
         f"Started {meta.get('started', '?')}, wall time {_fmt((meta.get('wall_time_s') or 0) / 60, 1)} min, "
         f"engine {meta.get('engine', '?')} with {meta.get('workers', '?')} workers "
         f"on a machine with {meta.get('cpu_count', '?')} CPUs.", "",
+        *_settings_lines(meta.get("settings") or {}),
         "## Success rate [%]", "", success_table(summary, datasets, methods), "",
         f"Success criteria: {crit_text}.", "",
         "## RTE [cm] / RRE [deg] on successful pairs", "", error_table(summary, datasets, methods), "",

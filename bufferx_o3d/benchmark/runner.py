@@ -116,7 +116,8 @@ def _method(run: MethodRun, options: MethodOptions) -> Any:
     return _METHODS[key]
 
 
-def _single_thread() -> None:
+def use_single_thread() -> None:
+    """One thread for torch and Open3D in this process (benchmark workers; OpenMP reads its variable at start)."""
     import open3d as o3d
     import torch
 
@@ -187,7 +188,7 @@ def run_job(job: PairJob) -> list[dict]:
 
     A pair that cannot be read fails every method with the reason recorded, instead of stopping the run.
     """
-    _single_thread()
+    use_single_thread()
     try:
         pair = job.pair()
     except (OSError, ValueError) as exc:
@@ -366,20 +367,24 @@ def _calibrate(datasets: Sequence[PairDataset], specs: Sequence[MethodSpec], set
     return oracle
 
 
-def _check_resume(out: Path, settings: BenchmarkSettings, resume: bool) -> None:
+def _previous_sessions(out: Path, settings: BenchmarkSettings, resume: bool) -> list[dict]:
+    """Check that a resumed run keeps its settings (or clear the folder); the earlier sessions' timings."""
     meta_path = out / "run.json"
     existing = [out / n for n in ("results.jsonl", "calibration.jsonl") if (out / n).exists()]
     if not resume:
-        for p in existing + [out / "oracle.json"]:
+        for p in existing + [out / "oracle.json", meta_path]:
             if p.exists():
                 p.unlink()
-        return
-    if existing and meta_path.is_file():
-        previous = json.loads(meta_path.read_text()).get("settings")
-        if previous != json.loads(json.dumps(settings.fingerprint())):
-            raise ValueError(
-                f"{out} holds results of other settings ({previous}); use another output folder or resume=False"
-            )
+        return []
+    if not (existing and meta_path.is_file()):
+        return []
+    previous = json.loads(meta_path.read_text())
+    if previous.get("settings") != json.loads(json.dumps(settings.fingerprint())):
+        raise ValueError(
+            f"{out} holds results of other settings ({previous.get('settings')}); "
+            "use another output folder or resume=False"
+        )
+    return list(previous.get("sessions", []))
 
 
 def run_benchmark(
@@ -389,13 +394,14 @@ def run_benchmark(
 
     Oracle baselines first get their voxel size from a sweep on calibration pairs (``oracle.json``). Methods
     that cannot run here (no KISS-Matcher, no trained weights) are left out and listed in ``unavailable``.
+    ``run.json`` keeps the settings and every session's wall time (a resumed run adds one).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = [d.name for d in datasets]
     if len(set(names)) != len(names):
         raise ValueError(f"dataset names repeat: {names}")
-    _check_resume(out, settings, resume)
+    sessions = _previous_sessions(out, settings, resume)
     unavailable = {s.key: r for s in settings.methods if (r := method_unavailable(s, settings.options))}
     specs = [s for s in settings.methods if s.key not in unavailable]
     started = time.time()
@@ -407,6 +413,7 @@ def run_benchmark(
         "unavailable": unavailable,
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),
+        "sessions": sessions,
     }
     (out / "run.json").write_text(json.dumps(meta, indent=2))
     store = RecordStore(out / "results.jsonl", result_key)
@@ -437,7 +444,10 @@ def run_benchmark(
         execute(_interleave([jobs_of(d) for d in datasets]), settings.engine, settings.workers, on_done)
 
     records = [r for r in store.load() if result_key(r) in wanted]
-    meta.update(finished=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                wall_time_s=time.time() - started)
+    finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    sessions.append({"started": meta["started"], "finished": finished, "wall_time_s": time.time() - started,
+                     "engine": settings.engine, "workers": settings.workers})
+    meta.update(started=sessions[0]["started"], finished=finished,
+                wall_time_s=sum(x["wall_time_s"] for x in sessions))
     (out / "run.json").write_text(json.dumps(meta, indent=2))
     return BenchmarkRun(records, oracle, meta, out, unavailable)

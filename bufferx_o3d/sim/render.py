@@ -16,10 +16,12 @@ def _subsample(points: np.ndarray, max_points: int, rng: np.random.Generator) ->
 
 def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "",
                   colors: Optional[Sequence[str]] = None, max_points: int = 60_000,
-                  elevation: float = 35.0, azimuth: float = -60.0, dpi: int = 90) -> Path:
+                  elevation: float = 35.0, azimuth: float = -60.0, dpi: int = 90,
+                  crop_radius: Optional[float] = None) -> Path:
     """Write a PNG with a top view (left) and a perspective view (right) of ``clouds`` (same frame).
 
     One cloud is coloured by height; several get one colour each (``colors``, default blue/orange/...).
+    ``crop_radius`` keeps points within that horizontal distance of the origin (the sensor of a scan).
     """
     import matplotlib
 
@@ -29,8 +31,10 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
     if len(clouds) == 0:
         raise ValueError("nothing to render: no clouds given")
     rng = np.random.default_rng(0)
-    clouds = [_subsample(np.asarray(c, dtype=np.float64).reshape(-1, 3), max_points // len(clouds), rng)
-              for c in clouds]
+    clouds = [np.asarray(c, dtype=np.float64).reshape(-1, 3) for c in clouds]
+    if crop_radius is not None:
+        clouds = [c[np.linalg.norm(c[:, :2], axis=1) <= crop_radius] for c in clouds]
+    clouds = [_subsample(c, max_points // len(clouds), rng) for c in clouds]
     if any(len(c) == 0 for c in clouds):
         raise ValueError("cannot render an empty cloud")
     palette = colors or ["tab:blue", "tab:orange", "tab:green", "tab:red"]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scenes.base import Scene
+from .mesh import rotation_xyz
+from .scenes.base import PlacementError, RoadGraph, Scene
 
 
 def look_at(position: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
@@ -25,7 +26,7 @@ def look_at(position: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.n
 
 
 def catmull_rom(points: np.ndarray, samples_per_segment: int = 20) -> np.ndarray:
-    """A smooth curve through ``points`` (K, D), K >= 2 (centripetal-free uniform Catmull-Rom)."""
+    """A smooth curve through ``points`` (K, D), K >= 2 (uniform Catmull-Rom spline)."""
     p = np.asarray(points, dtype=np.float64)
     p = np.concatenate([2 * p[:1] - p[1:2], p, 2 * p[-1:] - p[-2:-1]])
     s = np.linspace(0.0, 1.0, samples_per_segment, endpoint=False)[:, None]
@@ -39,12 +40,12 @@ def catmull_rom(points: np.ndarray, samples_per_segment: int = 20) -> np.ndarray
 
 
 def resample_by_arc_length(curve: np.ndarray, step: float, n: int) -> np.ndarray:
-    """``n`` points ``step`` apart (arc length, measured on the first two or three columns' xy)."""
+    """``n`` samples of ``curve`` spaced ``step`` apart in arc length (measured in xy, the first two columns)."""
     seg = np.linalg.norm(np.diff(curve[:, :2], axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     want = np.arange(n) * step
     if want[-1] > s[-1]:
-        raise ValueError("the path is shorter than the trajectory asked for")
+        raise PlacementError("the path is shorter than the trajectory asked for")
     return np.stack([np.interp(want, s, curve[:, k]) for k in range(curve.shape[1])], axis=1)
 
 
@@ -61,7 +62,7 @@ def smooth_noise(rng: np.random.Generator, s: np.ndarray, wavelength: tuple[floa
 def random_walk(rng: np.random.Generator, scene: Scene, length: float, hop: tuple[float, float]) -> np.ndarray:
     """Waypoints (xy) of a walk through ``scene.free`` whose straight hops stay in free space."""
     if scene.free is None:
-        raise ValueError(f"scene {scene.kind!r} has no free space for a walking platform")
+        raise PlacementError(f"scene {scene.kind!r} has no free space for a walking platform")
     for _ in range(20):  # restart from elsewhere when a start lies in a pocket of free space
         pts = [scene.free.sample(rng, 1)[0]]
         total, stuck = 0.0, 0
@@ -79,7 +80,7 @@ def random_walk(rng: np.random.Generator, scene: Scene, length: float, hop: tupl
                 stuck += 1
         if total >= length:
             return np.array(pts)
-    raise ValueError("could not find a free path through the scene")
+    raise PlacementError("could not find a free path through the scene")
 
 
 def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, step: float = 0.02,
@@ -124,4 +125,160 @@ def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, s
         if np.linalg.norm(t_k[:2] - pos[:2]) < 0.3:  # passing under the target: keep looking ahead
             t_k = pos + np.array([*(path[min(k + 1, n_frames - 1), :2] - path[max(k - 1, 0), :2]), -0.01])
         poses.append(look_at(pos, t_k, roll[k]))
+    return poses
+
+
+def pose_from_ypr(position: np.ndarray, yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
+    """Body pose (x forward, y left, z up) at ``position`` with the given yaw, pitch and roll."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_xyz(roll, pitch, yaw)
+    T[:3, 3] = position
+    return T
+
+
+def _smooth_polyline(points: np.ndarray, window: int) -> np.ndarray:
+    """Moving average that keeps the end points (rounds corners with a radius of about window/2 samples)."""
+    if window < 2 or len(points) <= window:
+        return points
+    pad = window // 2
+    padded = np.concatenate([np.repeat(points[:1], pad, 0), points, np.repeat(points[-1:], pad, 0)])
+    kernel = np.ones(window) / window
+    return np.stack([np.convolve(padded[:, k], kernel, mode="same")[pad:pad + len(points)]
+                     for k in range(points.shape[1])], axis=1)
+
+
+def _densify(points: np.ndarray, step: float) -> np.ndarray:
+    out = [points[:1]]
+    for a, b in zip(points[:-1], points[1:]):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+        s = np.arange(1, n + 1)[:, None] / n
+        out.append(a + (b - a) * s)
+    return np.concatenate(out)
+
+
+def _terrain_attitude(scene: Scene, xy: np.ndarray, yaw: np.ndarray, base: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pitch and roll of a platform with a ``base``-metre wheelbase standing on the scene's ground."""
+    f = np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    left = np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
+    h = scene.ground_height
+    pitch = -np.arctan2(h(xy + f * base / 2) - h(xy - f * base / 2), base)
+    roll = np.arctan2(h(xy + left * base / 2) - h(xy - left * base / 2), base)
+    return pitch, roll
+
+
+def graph_walk(rng: np.random.Generator, graph: RoadGraph, length: float, loop: bool = False) -> np.ndarray:
+    """Node positions of a drive of at least ``length`` metres: turns chosen at random at junctions (no
+    U-turns unless at a dead end), or, with ``loop``, laps of one cycle of the network (revisits)."""
+    start = int(rng.integers(0, len(graph.nodes)))
+    if loop:
+        cycle = _shortest_cycle(graph, start, rng)
+        lap = float(sum(np.linalg.norm(graph.nodes[a] - graph.nodes[b]) for a, b in zip(cycle, cycle[1:])))
+        laps = int(np.ceil(length / max(lap, 1e-6))) + 1
+        seq = cycle[:1] + cycle[1:] * laps
+    else:
+        seq, total, prev = [start], 0.0, -1
+        while total < length:
+            nb = graph.neighbours(seq[-1])
+            if not nb:
+                raise PlacementError("the road network has an isolated node")
+            options = [n for n in nb if n != prev] or nb
+            cur = seq[-1]
+            if prev >= 0 and rng.random() < 0.5:  # prefer going straight on
+                heading = graph.nodes[cur] - graph.nodes[prev]
+                options = [max(options, key=lambda n: float(np.dot(graph.nodes[n] - graph.nodes[cur], heading)
+                                                            / (np.linalg.norm(graph.nodes[n] - graph.nodes[cur])
+                                                               + 1e-9)))]
+            nxt = options[int(rng.integers(0, len(options)))]
+            total += float(np.linalg.norm(graph.nodes[nxt] - graph.nodes[cur]))
+            prev = cur
+            seq.append(nxt)
+    return graph.nodes[seq]
+
+
+def _shortest_cycle(graph: RoadGraph, start: int, rng: np.random.Generator) -> list[int]:
+    """The node sequence of a short cycle through ``start`` (breadth-first search avoiding one edge)."""
+    nbs = graph.neighbours(start)
+    for first in [nbs[k] for k in rng.permutation(len(nbs))]:
+        parent = {first: -1}
+        frontier = [first]
+        while frontier:
+            nxt = []
+            for u in frontier:
+                for v in graph.neighbours(u):
+                    if v == start and u != first:
+                        path = [u]
+                        while parent[path[-1]] != -1:
+                            path.append(parent[path[-1]])
+                        return [start, *path[::-1], start]
+                    if v != start and v not in parent:
+                        parent[v] = u
+                        nxt.append(v)
+            frontier = nxt
+    raise PlacementError("the road network has no cycle to drive around")
+
+
+def vehicle_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, spacing: float = 1.0,
+                       height: float = 1.73, loop: bool = False) -> list[np.ndarray]:
+    """A car driving on ``scene.roads`` in the right lane, one pose every ``spacing`` metres (KITTI: ~1 m
+    at 10 Hz), sensor ``height`` m above the road, pitched and rolled by the terrain."""
+    if scene.roads is None:
+        raise PlacementError(f"scene {scene.kind!r} has no road network for a vehicle")
+    length = spacing * (n_frames + 1) + 30.0
+    nodes = graph_walk(rng, scene.roads, length, loop)
+    path = _smooth_polyline(_densify(nodes, 0.5), 25)
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    path = path + np.stack([tangent[:, 1], -tangent[:, 0]], axis=1) * scene.roads.lane_offset
+    xy = resample_by_arc_length(path, spacing, n_frames)
+    d = np.gradient(xy, axis=0) if n_frames > 1 else np.array([[1.0, 0.0]])
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    pitch, roll = _terrain_attitude(scene, xy, yaw, 2.7)
+    z = scene.ground_height(xy) + height
+    return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n_frames)]
+
+
+def ground_robot_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, spacing: float, height: float,
+                            jitter_deg: float = 0.0, bob: float = 0.0, bob_wavelength: float = 0.7,
+                            yaw_wobble_deg: float = 0.0) -> list[np.ndarray]:
+    """A platform walking/rolling through ``scene.free``: wheeled robots (roll/pitch ``jitter_deg``), legged
+    robots (``bob`` m of vertical bobbing per ``bob_wavelength`` m of gait), carts, handheld LiDARs
+    (``yaw_wobble_deg`` of look-around)."""
+    length = spacing * (n_frames + 2)
+    way = random_walk(rng, scene, length + 5.0, (3.0, 12.0))
+    xy = resample_by_arc_length(_smooth_polyline(_densify(way, 0.25), 9), spacing, n_frames)
+    d = np.gradient(xy, axis=0) if n_frames > 1 else np.array([[1.0, 0.0]])
+    s = np.arange(n_frames) * spacing
+    yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0])) + np.radians(yaw_wobble_deg) * smooth_noise(rng, s, (3, 15), 1.0)
+    pitch, roll = _terrain_attitude(scene, xy, yaw, 0.5)
+    j = np.radians(jitter_deg)
+    pitch = pitch + j * smooth_noise(rng, s, (0.3, 2.0), 1.0) + bob * 2 * np.cos(2 * np.pi * s / bob_wavelength)
+    roll = roll + j * smooth_noise(rng, s, (0.3, 2.0), 1.0) + bob * np.sin(np.pi * s / bob_wavelength)
+    z = scene.ground_height(xy) + height + bob * np.sin(2 * np.pi * s / bob_wavelength)
+    return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n_frames)]
+
+
+def tripod_stations(scene: Scene, n_stations: int, rng: np.random.Generator, spacing: tuple[float, float],
+                    height: tuple[float, float] = (1.0, 1.7)) -> list[np.ndarray]:
+    """Static scanner stations ``spacing`` metres apart along a walk, level, at a random heading each."""
+    if n_stations < 1:
+        raise ValueError(f"n_stations must be >= 1, got {n_stations}")
+    way = random_walk(rng, scene, spacing[1] * n_stations, spacing)
+    way = np.concatenate([way, way[::-1][1:]])[:n_stations] if len(way) < n_stations else way[:n_stations]
+    z = scene.ground_height(way) + rng.uniform(*height, len(way))
+    return [pose_from_ypr(np.array([p[0], p[1], zk]), rng.uniform(-np.pi, np.pi)) for p, zk in zip(way, z)]
+
+
+def orbit_views(scene: Scene, n_views: int, rng: np.random.Generator, distance: tuple[float, float],
+                step_deg: tuple[float, float] = (25.0, 60.0), elevation_deg: tuple[float, float] = (10.0, 60.0)
+                ) -> list[np.ndarray]:
+    """Camera poses around an object (turntable / hand-held scanner): azimuth advances ``step_deg`` per
+    view, elevation and distance vary; every camera looks at the object's centre."""
+    centre = scene.landmarks[0] if len(scene.landmarks) else np.zeros(3)
+    az = rng.uniform(0, 2 * np.pi) + np.cumsum(np.radians(rng.uniform(*step_deg, n_views)))
+    poses = []
+    for a in az:
+        el = np.radians(rng.uniform(*elevation_deg))
+        r = rng.uniform(*distance)
+        pos = centre + r * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
+        poses.append(look_at(pos, centre + rng.normal(0, 0.01, 3), rng.normal(0, 0.1)))
     return poses

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Callable, Iterable, Optional, Protocol, Sequence, Union
@@ -270,14 +271,19 @@ def build_sim_cache(
     on_shard: Optional[Callable[[Path], None]] = None,
 ) -> list[Path]:
     """One shard per simulator seed: ``pairs_per_seed`` pairs, each extracted ``repeats`` times with
-    fresh augmentation. Shards already on disk are kept, so an interrupted build resumes."""
+    fresh augmentation. Shards already on disk are kept, so an interrupted build resumes; a seed the
+    simulator fails on is skipped with a warning (and left out of the returned list)."""
     from ..sim import generate_pairs
 
     written = []
     for seed in seeds:
         path = Path(folder) / f"{preset}_seed{seed:05d}.npz"
         if not path.exists():
-            pairs = generate_pairs(preset, pairs_per_seed, seed=seed)
+            try:
+                pairs = generate_pairs(preset, pairs_per_seed, seed=seed)
+            except (RuntimeError, ValueError) as exc:  # a scene the simulator cannot make: skip its seed
+                warnings.warn(f"{preset} seed {seed} skipped: {str(exc).splitlines()[0][:200]}", stacklevel=2)
+                continue
             repeated = [p for p in pairs for _ in range(repeats)]
             build_shards(repeated, folder, path.stem, config, seed=seed, num_keypoints=num_keypoints,
                          pair_ids=[seed * 1000 + i // repeats for i in range(len(repeated))])

@@ -104,8 +104,11 @@ def matching_metrics(
     ks = _nearest_index(sf, fp.keypoints)
     kt = _nearest_index(tf, fq.keypoints)
     jp, jq = (x.numpy() for x in mutual_matching(_unit(fs[ks]), _unit(ft[kt])))
+    # Upper bound for any descriptor: share of source keypoints with some target keypoint within tol.
+    _, gap = _nearest_index(fq.keypoints, _apply(T_c, fp.keypoints), with_distance=True)
     return {
         "voxel_size": v,
+        "keypoint_repeatability": float((gap < tol).mean()),
         "radius": r,
         "num_matches": int(len(ip)),
         "inlier_ratio": float(hit.mean()) if len(ip) else 0.0,
@@ -120,11 +123,13 @@ def _unit(f: np.ndarray) -> torch.Tensor:
     return t / t.norm(dim=1, keepdim=True).clamp_min(1e-12)
 
 
-def _nearest_index(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
+def _nearest_index(points: np.ndarray, queries: np.ndarray, with_distance: bool = False):
+    """Index of each query's nearest point (and the distance to it when ``with_distance``)."""
     tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points.astype(np.float32)))
     tree.knn_index()
-    idx, _ = tree.knn_search(o3d.core.Tensor(queries.astype(np.float32)), 1)
-    return idx.numpy()[:, 0].astype(np.int64)
+    idx, d2 = tree.knn_search(o3d.core.Tensor(queries.astype(np.float32)), 1)
+    idx = idx.numpy()[:, 0].astype(np.int64)
+    return (idx, np.sqrt(d2.numpy()[:, 0].astype(np.float64))) if with_distance else idx
 
 
 def registration_fpfh_ransac(source: np.ndarray, target: np.ndarray, voxel: float, seed: int = 0) -> np.ndarray:

@@ -10,6 +10,10 @@ import numpy as np
 from ..mesh import SceneMesh
 
 
+class PlacementError(ValueError):
+    """A scene has no room for the platform or path asked for (the generator then tries another scene)."""
+
+
 @dataclass
 class FreeSpace:
     """A 2-D occupancy grid over the ground plane: True where a sensor platform may stand."""
@@ -66,25 +70,38 @@ class FreeSpace:
         """``n`` uniformly random free positions (xy)."""
         idx = np.flatnonzero(self.free.ravel())
         if idx.size == 0:
-            raise ValueError("the scene has no free space for a sensor platform")
+            raise PlacementError("the scene has no free space for a sensor platform")
         pick = idx[rng.integers(0, idx.size, n)]
         ij = np.stack(np.unravel_index(pick, self.free.shape), axis=1)
         return self.origin + (ij + rng.random((n, 2))) * self.resolution
 
 
 @dataclass
+class RoadGraph:
+    """A road (or path) network: node positions (xy) and undirected edges; vehicles keep ``lane_offset``
+    metres to the right of the centre line."""
+
+    nodes: np.ndarray
+    edges: list[tuple[int, int]]
+    lane_offset: float = 0.0
+
+    def neighbours(self, i: int) -> list[int]:
+        return sorted({b for a, b in self.edges if a == i} | {a for a, b in self.edges if b == i})
+
+
+@dataclass
 class Scene:
     """A procedural scene: the mesh in world coordinates (z up) and where sensors can be placed.
 
-    ``free`` marks the ground positions a handheld/robot platform may occupy; ``routes`` are polylines
-    (xy, metres) along which vehicles drive; ``ground`` gives the ground height under a position;
+    ``free`` marks the ground positions a handheld/robot platform may occupy; ``roads`` is the network
+    vehicles drive on; ``ground`` gives the ground height under a position;
     ``landmarks`` are points (furniture centres, facades) that handheld cameras look at.
     """
 
     kind: str
     mesh: SceneMesh
     free: FreeSpace | None = None
-    routes: list[np.ndarray] = field(default_factory=list)
+    roads: RoadGraph | None = None
     meta: dict[str, Any] = field(default_factory=dict)
     ground: Any = None  # callable xy (N, 2) -> z (N,), None for a flat floor at z = 0
     landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # points worth looking at

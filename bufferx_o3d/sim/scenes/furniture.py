@@ -25,7 +25,6 @@ class Piece:
     depth: float  # y extent
     height: float
     surfaces: list[tuple[float, float, float]] = field(default_factory=list)  # (z, half_x, half_y)
-    against_wall: bool = True
 
 
 def _u(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -43,9 +42,9 @@ def _legs(b: MeshBuilder, rng, w: float, d: float, h: float, inset: float, round
                 b.add_box(c, (t, t, h))
 
 
-def table(rng: np.random.Generator) -> Piece:
+def table(rng: np.random.Generator, max_width: float = 1.9, max_depth: float = 1.0) -> Piece:
     b = MeshBuilder()
-    w, d, h = _u(rng, 0.8, 1.9), _u(rng, 0.6, 1.0), _u(rng, 0.70, 0.78)
+    w, d, h = _u(rng, 0.8, max(0.81, max_width)), _u(rng, 0.6, max(0.61, max_depth)), _u(rng, 0.70, 0.78)
     top = _u(rng, 0.02, 0.05)
     b.add_box((0, 0, h - top / 2), (w, d, top))
     if rng.random() < 0.2:  # pedestal table
@@ -57,7 +56,7 @@ def table(rng: np.random.Generator) -> Piece:
             a = _u(rng, 0.06, 0.12)
             b.add_box((0, d / 2 - 0.06, h - top - a / 2), (w - 0.12, 0.02, a))
             b.add_box((0, -d / 2 + 0.06, h - top - a / 2), (w - 0.12, 0.02, a))
-    return Piece("table", b, w, d, h, [(h, w / 2 - 0.05, d / 2 - 0.05)], against_wall=False)
+    return Piece("table", b, w, d, h, [(h, w / 2 - 0.05, d / 2 - 0.05)])
 
 
 def desk(rng: np.random.Generator) -> Piece:
@@ -108,7 +107,7 @@ def chair(rng: np.random.Generator) -> Piece:
         for sx in (-1, 1):
             b.add_box((sx * (s / 2 - 0.02), -s / 2 + 0.015, sh + bh / 4), (0.03, 0.035, bh / 2))
         w = d = s
-    return Piece("chair", b, w, d, sh + 0.5, [], against_wall=False)
+    return Piece("chair", b, w, d, sh + 0.5, [])
 
 
 def _books(b: MeshBuilder, rng, x0: float, x1: float, y: float, z: float, hmax: float, depth: float) -> None:
@@ -271,7 +270,7 @@ def lamp(rng: np.random.Generator) -> Piece:
     b.add_cylinder((0, 0, 0.015), _u(rng, 0.12, 0.18), 0.03, resolution=16)
     b.add_cylinder((0, 0, h / 2), 0.012, h, resolution=8)
     b.add_cone((0, 0, h), _u(rng, 0.15, 0.25), -_u(rng, 0.2, 0.3), resolution=16)
-    return Piece("lamp", b, 0.4, 0.4, h + 0.2, [], against_wall=False)
+    return Piece("lamp", b, 0.4, 0.4, h + 0.2, [])
 
 
 def plant(rng: np.random.Generator) -> Piece:
@@ -282,7 +281,7 @@ def plant(rng: np.random.Generator) -> Piece:
         c = np.array([_u(rng, -r, r), _u(rng, -r, r), ph + _u(rng, 0.1, 0.7)])
         b.add_cylinder_between((0, 0, ph), c, 0.008, resolution=6)
         b.add_sphere(c, (_u(rng, 0.08, 0.2), _u(rng, 0.08, 0.2), _u(rng, 0.05, 0.15)), resolution=6)
-    return Piece("plant", b, 2 * r + 0.3, 2 * r + 0.3, ph + 0.9, [], against_wall=False)
+    return Piece("plant", b, 2 * r + 0.3, 2 * r + 0.3, ph + 0.9, [])
 
 
 def box_stack(rng: np.random.Generator) -> Piece:
@@ -295,7 +294,7 @@ def box_stack(rng: np.random.Generator) -> Piece:
         b.add_box((_u(rng, -0.04, 0.04), _u(rng, -0.04, 0.04), z + h / 2), (bw, bd, h), yaw=_u(rng, -0.3, 0.3))
         z += h
         w, d = bw, bd
-    return Piece("boxes", b, w + 0.2, d + 0.2, z, [(z, 0.6 * w / 2, 0.6 * d / 2)], against_wall=rng.random() < 0.5)
+    return Piece("boxes", b, w + 0.2, d + 0.2, z, [(z, 0.6 * w / 2, 0.6 * d / 2)])
 
 
 def bin_or_barrel(rng: np.random.Generator) -> Piece:
@@ -304,7 +303,7 @@ def bin_or_barrel(rng: np.random.Generator) -> Piece:
     b.add_cylinder((0, 0, h / 2), r, h, resolution=20)
     if rng.random() < 0.5:
         b.add_cylinder((0, 0, h + 0.01), r * 1.05, 0.03, resolution=20)
-    return Piece("cylinder", b, 2 * r + 0.05, 2 * r + 0.05, h, [], against_wall=rng.random() < 0.5)
+    return Piece("cylinder", b, 2 * r + 0.05, 2 * r + 0.05, h, [])
 
 
 def radiator(rng: np.random.Generator) -> Piece:

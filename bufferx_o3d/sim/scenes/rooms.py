@@ -25,7 +25,7 @@ ROOM_TYPES = {
 
 
 @dataclass
-class _Wall:
+class Wall:
     """An axis-aligned wall: along x (axis 0) or y (axis 1), between coordinates a and b, at ``pos``."""
 
     axis: int
@@ -65,16 +65,21 @@ class _Wall:
 
 
 @dataclass
-class _Layout:
+class Layout:
     builder: MeshBuilder
     blocked: list[tuple[np.ndarray, np.ndarray]]  # xy rectangles (lo, hi)
     landmarks: list[np.ndarray] = field(default_factory=list)  # centres of furniture, for cameras to look at
+    _stack: tuple[np.ndarray, np.ndarray] | None = None
 
     def fits(self, lo: np.ndarray, hi: np.ndarray, margin: float = 0.03) -> bool:
-        for blo, bhi in self.blocked:
-            if (lo[:2] < bhi[:2] + margin).all() and (hi[:2] > blo[:2] - margin).all():
-                return False
-        return True
+        """True if the xy rectangle ``lo``-``hi`` keeps ``margin`` from every blocked rectangle."""
+        if not self.blocked:
+            return True
+        if self._stack is None or len(self._stack[0]) != len(self.blocked):  # rectangles are only appended
+            self._stack = (np.array([b[0][:2] for b in self.blocked]), np.array([b[1][:2] for b in self.blocked]))
+        blo, bhi = self._stack
+        hit = (np.asarray(lo)[:2] < bhi + margin).all(axis=1) & (np.asarray(hi)[:2] > blo - margin).all(axis=1)
+        return not bool(hit.any())
 
 
 def build_room(rng: np.random.Generator, apartment: bool | None = None) -> Scene:
@@ -88,41 +93,31 @@ def build_room(rng: np.random.Generator, apartment: bool | None = None) -> Scene
     H = rng.uniform(2.4, 3.1)
     t_out = rng.uniform(0.15, 0.3)
     walls = [
-        _Wall(0, 0.0, -t_out, W + t_out, t_out, -1),
-        _Wall(0, D, -t_out, W + t_out, t_out, +1),
-        _Wall(1, 0.0, 0.0, D, t_out, -1),
-        _Wall(1, W, 0.0, D, t_out, +1),
+        Wall(0, 0.0, -t_out, W + t_out, t_out, -1),
+        Wall(0, D, -t_out, W + t_out, t_out, +1),
+        Wall(1, 0.0, 0.0, D, t_out, -1),
+        Wall(1, W, 0.0, D, t_out, +1),
     ]
     cells = [(np.array([0.0, 0.0]), np.array([W, D]))]
     if apartment:
         cells = _split(rng, walls, cells, W, D)
-    _add_outer_openings(rng, walls, H)
-    lay = _Layout(MeshBuilder(), [])
+    add_outer_openings(rng, walls, H)
+    lay = Layout(MeshBuilder(), [])
     b = lay.builder
     b.add_box_minmax((-t_out, -t_out, -0.1), (W + t_out, D + t_out, 0.0))
     b.add_box_minmax((-t_out, -t_out, H), (W + t_out, D + t_out, H + 0.1))
     for w in walls:
-        _build_wall(rng, lay, w, H)
-    _ceiling_details(rng, b, cells, H)
-    doorways = _doorway_zones(walls)
+        build_wall(rng, lay, w, H)
+    ceiling_details(rng, b, cells, H)
+    doorways = doorway_zones(walls)
     lay.blocked += doorways
     types = list(ROOM_TYPES)
     room_types = []
     for lo, hi in cells:
         rt = types[int(rng.integers(0, len(types)))]
         room_types.append(rt)
-        _furnish(rng, lay, walls, lo, hi, rt, H)
-    free = FreeSpace.empty(np.array([-t_out, -t_out]), np.array([W + t_out, D + t_out]))
-    free.mark((0.0, 0.0), (W, D), True)
-    for lo, hi in lay.blocked:
-        free.mark(lo[:2], hi[:2], False)
-    for lo, hi in doorways:  # people walk through doorways
-        free.mark(lo[:2], hi[:2], True)
-    for w in walls:
-        for s0, s1, _, _, kind in w.openings:
-            if kind == "door" and not w.side:
-                lo, hi = w.slab(s0, s1, 0.0, 0.0)
-                free.mark(lo[:2], hi[:2], True)
+        furnish(rng, lay, walls, lo, hi, ROOM_TYPES[rt])
+    free = plan_free_space(np.array([-t_out, -t_out]), np.array([W + t_out, D + t_out]), lay, walls, doorways)
     mesh = b.build()
     meta = {"scene": "apartment" if apartment else "room", "size_m": [round(W, 3), round(D, 3), round(H, 3)],
             "rooms": room_types, "triangles": mesh.num_triangles}
@@ -130,40 +125,58 @@ def build_room(rng: np.random.Generator, apartment: bool | None = None) -> Scene
                  landmarks=np.array(lay.landmarks).reshape(-1, 3))
 
 
-def _doorway_zones(walls: list[_Wall]) -> list[tuple[np.ndarray, np.ndarray]]:
+def plan_free_space(lo: np.ndarray, hi: np.ndarray, lay: Layout, walls: list[Wall],
+                    doorways: list[tuple[np.ndarray, np.ndarray]]) -> FreeSpace:
+    """Where people can stand: inside the plan, off walls and furniture, and through every doorway."""
+    free = FreeSpace.empty(lo, hi)
+    inner = [w for w in walls if w.side]
+    free.mark(lo + max(w.thickness for w in inner), hi - max(w.thickness for w in inner), True)
+    for blo, bhi in lay.blocked:
+        free.mark(blo[:2], bhi[:2], False)
+    for blo, bhi in doorways:
+        free.mark(blo[:2], bhi[:2], True)
+    for w in walls:
+        for s0, s1, _, _, kind in w.openings:
+            if kind in ("door", "opening") and not w.side:
+                blo, bhi = w.slab(s0, s1, 0.0, 0.0)
+                free.mark(blo[:2], bhi[:2], True)
+    return free
+
+
+def doorway_zones(walls: list[Wall]) -> list[tuple[np.ndarray, np.ndarray]]:
     """A 0.9 m deep rectangle in front of every doorway, kept clear of furniture."""
     zones = []
     for w in walls:
         for s0, s1, _, _, kind in w.openings:
-            if kind == "door":
+            if kind in ("door", "opening"):
                 for n in w.faces():
                     p, q = w.point(s0, n, 0.0, 0.0), w.point(s1, n, 0.9, 0.0)
                     zones.append((np.minimum(p, q), np.maximum(p, q)))
     return zones
 
 
-def _split(rng, walls: list[_Wall], cells, W: float, D: float):
+def _split(rng, walls: list[Wall], cells, W: float, D: float):
     """Split the plan by one wall across x, then maybe one half across y; doorways in each new wall."""
     t = rng.uniform(0.1, 0.15)
     x = rng.uniform(0.4, 0.6) * W
-    walls.append(_Wall(1, x, 0.0, D, t, 0, [_door(rng, 0.0, D)]))
+    walls.append(Wall(1, x, 0.0, D, t, 0, [door_opening(rng, 0.0, D)]))
     left, right = (np.array([0.0, 0.0]), np.array([x, D])), (np.array([x, 0.0]), np.array([W, D]))
     out = [left, right]
     if rng.random() < 0.7:
         lo, hi = out.pop(int(rng.integers(0, 2)))
         y = rng.uniform(0.4, 0.6) * D
-        walls.append(_Wall(0, y, lo[0], hi[0], t, 0, [_door(rng, lo[0], hi[0])]))
+        walls.append(Wall(0, y, lo[0], hi[0], t, 0, [door_opening(rng, lo[0], hi[0])]))
         out += [(lo, np.array([hi[0], y])), (np.array([lo[0], y]), hi)]
     return out
 
 
-def _door(rng, a: float, b: float) -> tuple[float, float, float, float, str]:
+def door_opening(rng, a: float, b: float) -> tuple[float, float, float, float, str]:
     w = rng.uniform(0.8, 1.0)
     s0 = rng.uniform(a + 0.3, max(a + 0.31, b - 0.3 - w))
     return (s0, s0 + w, 0.0, rng.uniform(2.0, 2.15), "door")
 
 
-def _add_outer_openings(rng, walls: list[_Wall], H: float) -> None:
+def add_outer_openings(rng, walls: list[Wall], H: float) -> None:
     for w in walls[:4]:
         length = w.b - w.a
         s = w.a + 0.4 + w.thickness
@@ -178,14 +191,14 @@ def _add_outer_openings(rng, walls: list[_Wall], H: float) -> None:
                 w.openings.append((s, s + ww, z0, min(H - 0.2, z0 + rng.uniform(1.0, 1.6)), "window"))
                 s += ww + rng.uniform(0.4, 1.5)
             elif r < 0.45 and not any(o[4] == "door" for o in w.openings):
-                d = _door(rng, s - 0.3, min(end, s + 1.4))
+                d = door_opening(rng, s - 0.3, min(end, s + 1.4))
                 w.openings.append(d)
                 s = d[1] + rng.uniform(0.4, 1.0)
             else:
                 s += rng.uniform(0.5, 0.25 * length + 0.5)
 
 
-def _build_wall(rng, lay: _Layout, w: _Wall, H: float) -> None:
+def build_wall(rng, lay: Layout, w: Wall, H: float) -> None:
     b = lay.builder
     ops = sorted(w.openings)
     s = w.a
@@ -203,7 +216,7 @@ def _build_wall(rng, lay: _Layout, w: _Wall, H: float) -> None:
     lay.blocked.append((lo, hi))
     bh, bt = rng.uniform(0.05, 0.12), rng.uniform(0.01, 0.02)
     for n in w.faces():
-        cuts = [(o[0], o[1]) for o in ops if o[4] == "door"]
+        cuts = [(o[0], o[1]) for o in ops if o[4] in ("door", "opening")]
         s = w.a
         for c0, c1 in cuts + [(w.b, w.b)]:
             if c0 - s > 0.05:
@@ -212,21 +225,23 @@ def _build_wall(rng, lay: _Layout, w: _Wall, H: float) -> None:
         _wall_items(rng, b, w, n, ops, H)
 
 
-def _face_box(b: MeshBuilder, w: _Wall, n: int, s0: float, s1: float, z0: float, z1: float, depth: float) -> None:
+def _face_box(b: MeshBuilder, w: Wall, n: int, s0: float, s1: float, z0: float, z1: float, depth: float) -> None:
     p = w.point(s0, n, 0.0, z0)
     q = w.point(s1, n, depth, z1)
     b.add_box_minmax(np.minimum(p, q), np.maximum(p, q))
 
 
-def _opening_trim(rng, b: MeshBuilder, w: _Wall, s0, s1, z0, z1, kind: str) -> None:
+def _opening_trim(rng, b: MeshBuilder, w: Wall, s0, s1, z0, z1, kind: str) -> None:
     c = rng.uniform(0.04, 0.08)
     for n in ([-w.side] if w.side else [1, -1]):
-        if kind == "door":
+        if kind in ("door", "opening"):
             _face_box(b, w, n, s0 - c, s0, 0.0, z1 + c, 0.015)
             _face_box(b, w, n, s1, s1 + c, 0.0, z1 + c, 0.015)
             _face_box(b, w, n, s0 - c, s1 + c, z1, z1 + c, 0.015)
         else:
             _face_box(b, w, n, s0 - 0.03, s1 + 0.03, z0 - 0.03, z0, rng.uniform(0.03, 0.06))  # sill
+    if kind == "opening":  # a wide passage: casing only
+        return
     if kind == "window":
         slo, shi = w.slab(s0, s1, z0, z1)
         mid = (slo[1 - w.axis] + shi[1 - w.axis]) / 2
@@ -264,7 +279,7 @@ def _opening_trim(rng, b: MeshBuilder, w: _Wall, s0, s1, z0, z1, kind: str) -> N
             b.add_sphere(hinge + u * (width - 0.07) + np.array([0, 0, 1.0]) + np.cross([0, 0, 1], u) * 0.05, 0.03)
 
 
-def _wall_items(rng, b: MeshBuilder, w: _Wall, n: int, ops, H: float) -> None:
+def _wall_items(rng, b: MeshBuilder, w: Wall, n: int, ops, H: float) -> None:
     """Pictures, whiteboards, switches, outlets, wall shelves, pilasters and air conditioners on one face."""
     length = w.b - w.a
 
@@ -299,7 +314,7 @@ def _wall_items(rng, b: MeshBuilder, w: _Wall, n: int, ops, H: float) -> None:
                 clutter_item(b, rng, p, rng.uniform(0.03, 0.08))
 
 
-def _ceiling_details(rng, b: MeshBuilder, cells, H: float) -> None:
+def ceiling_details(rng, b: MeshBuilder, cells, H: float) -> None:
     for lo, hi in cells:
         area = float(np.prod(hi - lo))
         for _ in range(int(rng.integers(1, 2 + area // 6))):
@@ -321,7 +336,7 @@ def _ceiling_details(rng, b: MeshBuilder, cells, H: float) -> None:
                 b.add_box_minmax((x - 0.15, lo[1], z), (x + 0.15, hi[1], H))
 
 
-def _place(rng, lay: _Layout, piece: Piece, centre: np.ndarray, yaw: float, density: float) -> bool:
+def place_piece(rng, lay: Layout, piece: Piece, centre: np.ndarray, yaw: float, density: float) -> bool:
     rot = rotation_z(yaw)
     corners = np.array([[sx * piece.width / 2, sy * piece.depth / 2, 0] for sx in (-1, 1) for sy in (-1, 1)]) @ rot.T
     lo, hi = corners.min(axis=0) + centre, corners.max(axis=0) + centre
@@ -336,14 +351,16 @@ def _place(rng, lay: _Layout, piece: Piece, centre: np.ndarray, yaw: float, dens
     return True
 
 
-def _furnish(rng, lay: _Layout, walls: list[_Wall], lo: np.ndarray, hi: np.ndarray, room_type: str, H: float) -> None:
-    wall_kinds, free_kinds = ROOM_TYPES[room_type]
-    density = rng.uniform(0.5, 2.0)
+def furnish(rng, lay: Layout, walls: list[Wall], lo: np.ndarray, hi: np.ndarray,
+            kinds: tuple[list[str], list[str]], density_scale: float = 1.0) -> None:
+    """Furniture against the walls and free-standing in the cell ``lo``-``hi``, clutter on surfaces."""
+    wall_kinds, free_kinds = kinds
+    density = rng.uniform(0.5, 2.0) * density_scale
     faces = [(w, n) for w in walls for n in w.faces()
              if lo[1 - w.axis] - 0.01 <= w.face_coord(n) <= hi[1 - w.axis] + 0.01
              and w.a < hi[w.axis] and w.b > lo[w.axis]]
     area = float(np.prod(hi - lo))
-    n_wall = int(rng.integers(3, 5 + area // 2.5))
+    n_wall = min(12, int(rng.integers(3, 5 + area // 2.5)))
     for k in range(n_wall):
         kind = wall_kinds[k] if k < len(wall_kinds) else wall_kinds[int(rng.integers(0, len(wall_kinds)))]
         piece = WALL_PIECES[kind](rng)
@@ -356,20 +373,20 @@ def _furnish(rng, lay: _Layout, walls: list[_Wall], lo: np.ndarray, hi: np.ndarr
             normal = np.zeros(2)
             normal[1 - w.axis] = n
             yaw = float(np.arctan2(normal[1], normal[0]) - np.pi / 2)
-            if _place(rng, lay, piece, c, yaw, density):
+            if place_piece(rng, lay, piece, c, yaw, density):
                 break
-    n_free = int(rng.integers(2, 4 + area // 3))
+    n_free = min(10, int(rng.integers(2, 4 + area // 3))) if free_kinds else 0
     for k in range(n_free):
         kind = free_kinds[k] if k < len(free_kinds) else free_kinds[int(rng.integers(0, len(free_kinds)))]
         piece = FREE_PIECES[kind](rng)
         for _ in range(15):
             c = np.array([rng.uniform(lo[0] + 0.3, hi[0] - 0.3), rng.uniform(lo[1] + 0.3, hi[1] - 0.3), 0.0])
             yaw = float(rng.choice([0.0, np.pi / 2])) if kind == "table" else float(rng.uniform(0, 2 * np.pi))
-            if _place(rng, lay, piece, c, yaw, density):
+            if place_piece(rng, lay, piece, c, yaw, density):
                 if kind == "table":
                     _chairs_around(rng, lay, piece, c, yaw, density)
                 break
-    for _ in range(int(rng.poisson(density * area * 0.4))):  # floor clutter
+    for _ in range(min(40, int(rng.poisson(density * area * 0.4)))):  # floor clutter
         c = np.array([rng.uniform(lo[0] + 0.1, hi[0] - 0.1), rng.uniform(lo[1] + 0.1, hi[1] - 0.1), 0.0])
         s = rng.uniform(0.05, 0.2)
         if lay.fits(c - s, c + s, margin=0.0):
@@ -382,7 +399,7 @@ def _furnish(rng, lay: _Layout, walls: list[_Wall], lo: np.ndarray, hi: np.ndarr
             lay.builder.add_box((c[0], c[1], 0.005), (s[0], s[1], 0.01))
 
 
-def _chairs_around(rng, lay: _Layout, table: Piece, c: np.ndarray, yaw: float, density: float) -> None:
+def _chairs_around(rng, lay: Layout, table: Piece, c: np.ndarray, yaw: float, density: float) -> None:
     rot = rotation_z(yaw)
     spots = []
     for along in np.arange(-table.width / 2 + 0.35, table.width / 2 - 0.3, 0.6):
@@ -390,8 +407,5 @@ def _chairs_around(rng, lay: _Layout, table: Piece, c: np.ndarray, yaw: float, d
     for (x, y), face in spots:
         if rng.random() < 0.7:
             p = c + rot @ np.array([x, y, 0.0])
-            _place(rng, lay, _chair(rng), p, yaw + face + rng.uniform(-0.3, 0.3), density)
+            place_piece(rng, lay, FREE_PIECES["chair"](rng), p, yaw + face + rng.uniform(-0.3, 0.3), density)
 
-
-def _chair(rng) -> Piece:
-    return FREE_PIECES["chair"](rng)

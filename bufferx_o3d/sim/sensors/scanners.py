@@ -46,7 +46,7 @@ class RotatingScanner2D(RangeSensor):
 
     fov_deg: float = 270.0
     resolution_deg: float = 0.25
-    lines: int = 180
+    lines: int = 100
 
     def ray_directions(self, rng: np.random.Generator) -> np.ndarray:
         return _rotating_rays(self.fov_deg, self.resolution_deg, self.lines)
@@ -76,7 +76,7 @@ def faro_focus() -> TerrestrialScanner:
 
 
 def hokuyo_rotating() -> RotatingScanner2D:
-    """Hokuyo UTM-30LX on a turning mount (ETH): 270 deg at 0.25 deg per line, 180 lines over a half
-    turn, 0.1-30 m, +-3 cm (1 cm sigma)."""
+    """Hokuyo UTM-30LX on a turning mount (ETH): 270 deg at 0.25 deg per line, 100 lines over a half
+    turn (1.8 deg apart), 0.1-30 m, +-3 cm (1 cm sigma)."""
     return RotatingScanner2D(name="hokuyo_utm30lx_rotating", min_range=0.1, max_range=30.0, sigma=0.01,
                              dropout=0.01, incidence_gain=0.2)

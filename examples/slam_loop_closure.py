@@ -1,0 +1,109 @@
+"""Pose-graph SLAM on a drive that revisits places: KISS-ICP odometry + BUFFER-X loop closures + GTSAM.
+
+Scans are fed one by one: KISS-ICP gives odometry, every scan looks for earlier scans near its
+estimated position that are far back along the path, candidates are verified by global registration
+(no initial guess, so drift does not matter) and refinement, accepted closures become robust factors,
+and the graph is re-optimized. Prints the trajectory error (ATE) before and after loop closure. With
+``--inject-wrong-closure`` a deliberately wrong closure is added at the end to show that the robust
+back end ignores it.
+
+    python examples/slam_loop_closure.py                         # a simulated revisiting drive
+    python examples/slam_loop_closure.py --folder seq/ --gt poses.txt
+    python examples/slam_loop_closure.py --method fpfh --quick --inject-wrong-closure
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from bufferx_o3d.weights import WeightsError
+from pipelines import (
+    LoopClosingSLAM,
+    PoseGraphConfig,
+    SLAMConfig,
+    absolute_trajectory_error,
+    make_global_registration,
+)
+from pipelines.sequence import read_poses, read_scan_folder, write_poses
+from pipelines.simulation import lap_length, simulate_drives
+
+
+def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
+    """Scans and (if known) ground-truth poses: a folder on disk or a simulated drive."""
+    if args.folder:
+        scans = read_scan_folder(args.folder, limit=args.frames)
+        return scans, (read_poses(args.gt)[: len(scans)] if args.gt else None)
+    drive = simulate_drives(args.preset, [(args.sensor, 0, 0, args.frames)], args.seed)[0]
+    print(f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
+          f"one lap is {lap_length(drive.poses)} scans")
+    return drive.scans, drive.poses
+
+
+def wrong_closure(poses: list[np.ndarray]) -> tuple[int, int, np.ndarray]:
+    """The two scans farthest apart, claimed to be 2 m and 30 degrees from each other."""
+    pos = np.array([T[:3, 3] for T in poses])
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    i, j = np.unravel_index(np.argmax(d), d.shape)
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[:3, 3] = [2.0, 0.0, 0.0]
+    return int(min(i, j)), int(max(i, j)), T
+
+
+def main(argv: Optional[list[str]] = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--folder", help="folder of scans in driving order (KITTI velodyne/*.bin, .ply, ...)")
+    parser.add_argument("--gt", help="ground-truth poses (KITTI format) to report ATE")
+    parser.add_argument("--preset", default="kitti-like", help="simulator vehicle preset when no --folder")
+    parser.add_argument("--sensor", default="vlp16", help="simulated LiDAR")
+    parser.add_argument("--frames", type=int, default=None, help="number of scans (default: 200, quick: 180)")
+    parser.add_argument("--query-every", type=int, default=None, help="closure search period (default: 4, quick: 8)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--method", choices=["bufferx", "fpfh"], default="bufferx", help="global registration")
+    parser.add_argument("--weights", help="BUFFER-X checkpoint (default: the bundled weights)")
+    parser.add_argument("--optimizer", choices=["lm", "gnc", "isam2"], default="lm")
+    parser.add_argument("--inject-wrong-closure", action="store_true")
+    parser.add_argument("--out", default="out/slam", help="output folder")
+    parser.add_argument("--quick", action="store_true", help="fewer scans and BUFFER-X's 'fast' preset")
+    args = parser.parse_args(argv)
+    args.frames = args.frames or (180 if args.quick else 200)
+    query_every = args.query_every or (8 if args.quick else 4)
+
+    scans, gt = load_sequence(args)
+    try:
+        register = make_global_registration(args.method, "fast" if args.quick else "accurate", args.weights)
+    except WeightsError as exc:
+        raise SystemExit(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
+    config = SLAMConfig(pose_graph=PoseGraphConfig(optimizer=args.optimizer), query_every=query_every)
+    slam = LoopClosingSLAM(register, config)
+    start = time.perf_counter()
+    for k, scan in enumerate(scans):
+        for c in slam.add_scan(scan):
+            print(f"scan {k:3d}: closure with scan {c.i:3d}: {c.reason} (fitness {c.fitness:.2f})")
+    seconds = time.perf_counter() - start
+    accepted = sum(c.accepted for c in slam.closures)
+    print(f"{len(scans)} scans, {accepted} of {len(slam.closures)} closures accepted, {seconds:.1f} s "
+          f"({seconds / len(scans):.2f} s per scan)")
+    if gt is not None:
+        print(f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "
+              f"with loop closures {absolute_trajectory_error(slam.poses, gt):.3f} m")
+    if args.inject_wrong_closure:
+        i, j, T = wrong_closure(slam.poses)
+        edge = slam.graph.add_edge(i, j, T, kind="loop")
+        slam.graph.optimize()
+        line = f"wrong closure {i} <- {j} injected: graph weight {slam.graph.edge_weight(edge):.3f}"
+        if gt is not None:
+            line += f", ATE {absolute_trajectory_error(slam.poses, gt):.3f} m"
+        print(line)
+    out = Path(args.out)
+    print(f"wrote {write_poses(out / 'poses.txt', slam.poses)}, {slam.graph.write(out / 'pose_graph.json')}")
+
+
+if __name__ == "__main__":
+    main()

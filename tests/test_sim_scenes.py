@@ -1,0 +1,87 @@
+"""Every scene type builds, is seeded, hosts its platform, and scans re-projected with their pose lie on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bufferx_o3d.sim.raycast import RayCaster
+from bufferx_o3d.sim.scenes import (PlacementError, build_campus, build_forest, build_interior, build_object,
+                                    build_room, build_streets)
+from bufferx_o3d.sim.scenes.objects import OBJECT_KINDS
+from bufferx_o3d.sim.sensors import get_sensor, structured_light_scanner
+from bufferx_o3d.sim.trajectories import (ground_robot_trajectory, handheld_trajectory, orbit_views,
+                                          tripod_stations, vehicle_trajectory)
+
+CASES = {
+    "room": (lambda r: build_room(r, apartment=False), lambda s, r: handheld_trajectory(s, 3, r), "kinect"),
+    "apartment": (lambda r: build_room(r, apartment=True), lambda s, r: handheld_trajectory(s, 3, r), "iphone_lidar"),
+    "interior": (build_interior, lambda s, r: ground_robot_trajectory(s, 3, r, 0.1, 1.0), "os0_128"),
+    "streets": (lambda r: build_streets(r, size=70.0), lambda s, r: vehicle_trajectory(s, 3, r), "hdl64e"),
+    "campus": (lambda r: build_campus(r, size=60.0), lambda s, r: ground_robot_trajectory(s, 3, r, 0.15, 0.45,
+                                                                                          jitter_deg=2.0), "vlp16"),
+    "forest": (lambda r: build_forest(r, size=30.0, gazebo=True), lambda s, r: tripod_stations(s, 3, r, (3.0, 6.0)),
+               "hokuyo_utm30lx_rotating"),
+}
+
+
+@pytest.mark.parametrize("kind", list(CASES))
+def test_scene_builds_hosts_platform_and_scans_lie_on_mesh(kind):
+    build, platform, sensor_name = CASES[kind]
+    scene = build(np.random.default_rng(5))
+    again = build(np.random.default_rng(5))
+    assert scene.mesh.vertices.tobytes() == again.mesh.vertices.tobytes()  # seeded
+    assert scene.mesh.num_triangles > 1000 and scene.free is not None and scene.free.free.any()
+    rng = np.random.default_rng(6)
+    poses = platform(scene, rng)
+    xy = np.array([T[:2, 3] for T in poses])
+    assert scene.free.is_free(xy).all() or kind == "streets"  # vehicles drive on roads, not in free space
+    sensor = get_sensor(sensor_name)
+    caster = RayCaster(scene.mesh)
+    T = poses[-1]
+    pts = sensor.scan(caster, T, rng)
+    assert len(pts) > 2000
+    d = caster.distance(pts @ T[:3, :3].T + T[:3, 3])
+    r = pts[:, 2] if sensor_name in ("kinect", "iphone_lidar") else np.linalg.norm(pts, axis=1)
+    sig = sensor.range_sigma(r) * (3.0 if sensor.incidence_gain else 1.0)
+    assert np.mean(d <= 5 * sig + 1e-4) > 0.99
+
+
+@pytest.mark.parametrize("kind", OBJECT_KINDS)
+def test_objects_are_table_top_sized_and_scannable(kind):
+    scene = build_object(np.random.default_rng(7), kind)
+    lo, hi = scene.mesh.bounds()
+    assert 0.1 - 1e-6 <= (hi - lo).max() <= 0.5 + 1e-6 and lo[2] == pytest.approx(0.0, abs=1e-6)
+    rng = np.random.default_rng(8)
+    size = scene.meta["size_m"]
+    T = orbit_views(scene, 1, rng, distance=(1.3 * size + 0.1, 2.0 * size + 0.2))[0]
+    caster = RayCaster(scene.mesh)
+    pts = structured_light_scanner().scan(caster, T, rng)
+    assert len(pts) > 1000
+    d = caster.distance(pts @ T[:3, :3].T + T[:3, 3])
+    assert np.median(d) < 5e-4
+
+
+def test_vehicle_loop_revisits_and_handheld_is_smooth():
+    scene = build_streets(np.random.default_rng(9), size=70.0)
+    poses = vehicle_trajectory(scene, 400, np.random.default_rng(10), loop=True)
+    pos = np.array([T[:3, 3] for T in poses])
+    steps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    assert np.allclose(steps, 1.0, atol=0.05)
+    d = np.linalg.norm(pos[:, None, :2] - pos[None, :, :2], axis=2)
+    gap = np.abs(np.arange(400)[:, None] - np.arange(400)[None])
+    assert (d[gap > 100] < 2.0).any()  # the drive comes back to where it was
+    room = build_room(np.random.default_rng(11))
+    cam = handheld_trajectory(room, 60, np.random.default_rng(12))
+    z = np.array([T[:3, 2] for T in cam])
+    turn = np.degrees(np.arccos(np.clip(np.sum(z[1:] * z[:-1], axis=1), -1, 1)))
+    assert turn.max() < 5.0  # degrees per frame: a smooth handheld motion
+
+
+def test_placement_error_when_no_room():
+    scene = build_room(np.random.default_rng(0))
+    scene.free.free[:] = False
+    with pytest.raises(PlacementError):
+        handheld_trajectory(scene, 10, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="unknown object kind"):
+        build_object(np.random.default_rng(0), "teapot")

@@ -140,5 +140,15 @@ def demo(
     raise typer.Exit(EXIT_OK if ok else EXIT_NO_POSE)
 
 
+def _register_subcommands() -> None:
+    """Commands that live beside the core: the simulator, training and the benchmark."""
+    from .sim.commands import render as sim_render, simulate
+
+    app.command("simulate")(simulate)
+    app.command("render")(sim_render)
+
+
+_register_subcommands()
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())

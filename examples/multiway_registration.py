@@ -19,6 +19,7 @@ from typing import Optional
 
 import numpy as np
 
+from bufferx_o3d.sampling import voxel_down
 from bufferx_o3d.weights import WeightsError
 from pipelines import MultiwayConfig, absolute_trajectory_error, make_global_registration, multiway_registration
 from pipelines.mapping import write_map
@@ -35,9 +36,10 @@ def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
     from bufferx_o3d.sim import generate_sequence
 
     seq = generate_sequence(args.preset, args.frames, args.seed)
-    print(f"simulated {args.preset} sequence (seed {args.seed}): {len(seq.scans)} scans, "
-          f"{np.mean([len(s) for s in seq.scans]):.0f} points each")
-    return seq.scans, seq.poses
+    scans = [voxel_down(s, 0.25) for s in seq.scans] if args.quick else seq.scans
+    print(f"simulated {args.preset} sequence (seed {args.seed}): {len(scans)} scans, "
+          f"{np.mean([len(s) for s in scans]):.0f} points each")
+    return scans, seq.poses
 
 
 def main(argv: Optional[list[str]] = None) -> None:
@@ -45,14 +47,15 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--folder", help="folder of scans (KITTI velodyne/*.bin, .ply, .pcd, .npy, ...)")
     parser.add_argument("--gt", help="ground-truth poses (KITTI format) to report ATE")
     parser.add_argument("--preset", default="kitti-like", help="simulator preset when no --folder")
-    parser.add_argument("--frames", type=int, default=None, help="number of scans (default: 24, quick: 8)")
+    parser.add_argument("--frames", type=int, default=None, help="number of scans (default: 24, quick: 6)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--method", choices=["bufferx", "fpfh"], default="bufferx", help="global registration")
     parser.add_argument("--weights", help="BUFFER-X checkpoint (default: the bundled weights)")
     parser.add_argument("--out", default="out/multiway", help="output folder")
-    parser.add_argument("--quick", action="store_true", help="fewer scans and BUFFER-X's 'fast' preset")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer, thinner simulated scans and BUFFER-X's 'fast' preset")
     args = parser.parse_args(argv)
-    args.frames = args.frames or (8 if args.quick else 24)
+    args.frames = args.frames or (6 if args.quick else 24)
 
     scans, gt = load_sequence(args)
     try:

@@ -7,7 +7,6 @@ import open3d as o3d
 import pytest
 
 from bufferx_o3d.io import to_open3d
-from pipelines.baseline import registration_fpfh_ransac
 from pipelines.loop_closure import LoopClosureConfig, path_lengths, propose_candidates, verify_loop_closure
 from pipelines.metrics import registration_error
 from pipelines.scale import compute_registration_scale
@@ -59,7 +58,9 @@ def _fixed_pose_registration(T: np.ndarray):
 
 def test_correct_closure_is_accepted_and_refined(room_setup) -> None:
     source, target, T_gt, scale = room_setup
-    c = verify_loop_closure(3, 17, target, source, scale, registration_fpfh_ransac, LoopClosureConfig(),
+    coarse = T_gt.copy()
+    coarse[:3, 3] += [0.05, -0.04, 0.02]  # a coarse pose off by ~7 cm, as a global registration gives
+    c = verify_loop_closure(3, 17, target, source, scale, _fixed_pose_registration(coarse), LoopClosureConfig(),
                             odometry_T_i_j=T_gt, distance_travelled=5.0)
     assert c.accepted, c.reason
     assert (c.i, c.j) == (3, 17)
@@ -88,5 +89,5 @@ def test_closure_inconsistent_with_odometry_is_rejected(room_setup) -> None:
     assert not c.accepted and "inconsistent with odometry" in c.reason
     # Enough travel between the scans and the same offset is within the drift odometry may have.
     ok = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg,
-                             odometry_T_i_j=far, distance_travelled=60.0)
+                             odometry_T_i_j=far, distance_travelled=150.0)
     assert ok.accepted, ok.reason

@@ -65,15 +65,21 @@ def test_refinement_moves_a_perturbed_pose_towards_ground_truth(room_pair, room_
     assert info[3, 3] == pytest.approx(len(check.correspondence_set))
 
 
-def test_fpfh_ransac_then_refinement_reaches_ground_truth(room_pair, room_scale) -> None:
-    source, target, T_gt = room_pair
-    coarse = registration_fpfh_ransac(source, target, scale=room_scale)
+def test_fpfh_ransac_then_refinement_on_real_rgbd_fragments() -> None:
+    folder = shared_data("3dmatch_pair")
+    source = read_point_cloud(folder / "source.ply")
+    target = read_point_cloud(folder / "target.ply")
+    T_gt = np.loadtxt(folder / "gt.txt")
+    scale = compute_registration_scale(source, target)
+    coarse = registration_fpfh_ransac(source, target, scale=scale)
     before = registration_error(coarse.transformation, T_gt)
-    assert before.within(0.3, 15.0), f"FPFH + RANSAC failed on the test pair: {before}"
-    ref = refine_registration(source, target, coarse.transformation, scale=room_scale)
+    assert before.within(0.3, 15.0), f"FPFH + RANSAC failed on the real pair: {before}"
+    ref = refine_registration(source, target, coarse.transformation, scale=scale)
+    # The demo's ground truth is itself ~0.1 m / 1.3 deg from the ICP optimum (which fits better).
     after = registration_error(ref.transformation, T_gt)
-    assert after.rte < 0.03 and after.rre < 0.5
-    assert after.rte <= before.rte + 1e-3
+    assert after.rte < 0.15 and after.rre < 2.0
+    at_gt = refine_registration(source, target, T_gt, RefinementConfig(stages=1), scale=scale)
+    assert ref.result.fitness >= at_gt.result.fitness - 0.01
 
 
 def test_scale_comes_from_bootstrapping(room_pair) -> None:

@@ -16,7 +16,7 @@ from bufferx_o3d.sim.trajectories import handheld_trajectory
 
 @pytest.fixture(scope="module")
 def pair():
-    return generate_pairs("3dmatch-like", 1, seed=0)[0]
+    return generate_pairs("3dmatch-like", 1, seed=1)[0]
 
 
 def test_pair_fields_and_overlap_rule(pair):

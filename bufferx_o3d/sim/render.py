@@ -43,11 +43,11 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
     fig = plt.figure(figsize=(12, 5.5))
     ax0 = fig.add_subplot(1, 2, 1)
     ax1 = fig.add_subplot(1, 2, 2, projection="3d")
-    size = float(np.clip(3000.0 / len(allpts), 0.05, 2.0))
+    size = float(np.clip(15000.0 / len(allpts), 0.1, 3.0))
     for k, c in enumerate(clouds):
         if len(clouds) == 1:
             col = np.clip((c[:, 2] - lo[2]) / max(hi[2] - lo[2], 1e-6), 0, 1)
-            kw = {"c": col, "cmap": "viridis"}
+            kw = {"c": col, "cmap": "turbo", "vmin": -0.1, "vmax": 1.1}
         else:
             kw = {"color": palette[k % len(palette)]}
         order = np.argsort(c[:, 2])

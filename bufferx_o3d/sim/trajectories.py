@@ -83,6 +83,13 @@ def random_walk(rng: np.random.Generator, scene: Scene, length: float, hop: tupl
     raise PlacementError("could not find a free path through the scene")
 
 
+def _in_sight(scene: Scene, p: np.ndarray, q: np.ndarray, short: float = 1.0) -> bool:
+    """Free floor from ``p`` to ``short`` metres before ``q``: no wall (or tall obstacle) in between."""
+    d = q - p
+    n = float(np.linalg.norm(d))
+    return n <= short or scene.free.segment_free(p, p + d * (1.0 - short / n))
+
+
 def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, step: float = 0.02,
                         height: tuple[float, float] = (1.1, 1.7)) -> list[np.ndarray]:
     """A person walking with a handheld camera that looks around the room (3DMatch / ScanNet style).
@@ -102,7 +109,7 @@ def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, s
     targets = []
     for sk in knots:
         p = path[min(int(sk / step), n_frames - 1), :2]
-        far = scene.landmarks[np.linalg.norm(scene.landmarks[:, :2] - p, axis=1) > 1.2]
+        far = [q for q in scene.landmarks if np.linalg.norm(q[:2] - p) > 1.2 and _in_sight(scene, p, q[:2])]
         if len(far) and rng.random() < 0.8:
             q = far[int(rng.integers(0, len(far)))] + rng.normal(0, [0.3, 0.3, 0.2])
         else:

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..mesh import MeshBuilder, rotation_xyz, rotation_z
+from ..mesh import MeshBuilder, rotation_xyz
 
 
 @dataclass

@@ -69,6 +69,7 @@ class Layout:
     builder: MeshBuilder
     blocked: list[tuple[np.ndarray, np.ndarray]]  # xy rectangles (lo, hi)
     landmarks: list[np.ndarray] = field(default_factory=list)  # centres of furniture, for cameras to look at
+    fixtures: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # blocked even in doorways
     _stack: tuple[np.ndarray, np.ndarray] | None = None
 
     def fits(self, lo: np.ndarray, hi: np.ndarray, margin: float = 0.03) -> bool:
@@ -140,6 +141,8 @@ def plan_free_space(lo: np.ndarray, hi: np.ndarray, lay: Layout, walls: list[Wal
             if kind in ("door", "opening") and not w.side:
                 blo, bhi = w.slab(s0, s1, 0.0, 0.0)
                 free.mark(blo[:2], bhi[:2], True)
+    for blo, bhi in lay.fixtures:
+        free.mark(blo[:2], bhi[:2], False)
     return free
 
 
@@ -209,7 +212,7 @@ def build_wall(rng, lay: Layout, w: Wall, H: float) -> None:
             b.add_box_minmax(*w.slab(s0, s1, 0.0, z0))
         b.add_box_minmax(*w.slab(s0, s1, z1, H))
         s = s1
-        _opening_trim(rng, b, w, s0, s1, z0, z1, kind)
+        _opening_trim(rng, lay, w, s0, s1, z0, z1, kind)
     if s < w.b:
         b.add_box_minmax(*w.slab(s, w.b, 0.0, H))
     lo, hi = w.slab(w.a, w.b, 0.0, H)
@@ -222,7 +225,7 @@ def build_wall(rng, lay: Layout, w: Wall, H: float) -> None:
             if c0 - s > 0.05:
                 _face_box(b, w, n, s, c0, 0.0, bh, bt)
             s = c1
-        _wall_items(rng, b, w, n, ops, H)
+        _wall_items(rng, lay, w, n, ops, H)
 
 
 def _face_box(b: MeshBuilder, w: Wall, n: int, s0: float, s1: float, z0: float, z1: float, depth: float) -> None:
@@ -231,7 +234,8 @@ def _face_box(b: MeshBuilder, w: Wall, n: int, s0: float, s1: float, z0: float, 
     b.add_box_minmax(np.minimum(p, q), np.maximum(p, q))
 
 
-def _opening_trim(rng, b: MeshBuilder, w: Wall, s0, s1, z0, z1, kind: str) -> None:
+def _opening_trim(rng, lay: Layout, w: Wall, s0, s1, z0, z1, kind: str) -> None:
+    b = lay.builder
     c = rng.uniform(0.04, 0.08)
     for n in ([-w.side] if w.side else [1, -1]):
         if kind in ("door", "opening"):
@@ -266,7 +270,7 @@ def _opening_trim(rng, b: MeshBuilder, w: Wall, s0, s1, z0, z1, kind: str) -> No
             lo[depth_axis], hi[depth_axis] = mid - 0.02, mid + 0.02
             b.add_box_minmax(lo, hi)
         else:  # interior door: the leaf stands open at a random angle
-            ang = rng.uniform(0.3, 1.6)
+            ang = rng.uniform(1.2, 1.75)  # opened 70-100 degrees
             n = 1 if rng.random() < 0.5 else -1
             hinge = w.point(s0, n, 0.0, 0.0)
             width = s1 - s0
@@ -276,11 +280,16 @@ def _opening_trim(rng, b: MeshBuilder, w: Wall, s0, s1, z0, z1, kind: str) -> No
             centre = hinge + u * width / 2 + np.array([0, 0, z1 / 2 - 0.005])
             yaw = float(np.arctan2(u[1], u[0]))
             b.add_box(centre, (width, 0.04, z1 - 0.01), yaw=yaw)
+            tip = hinge + u * width
+            lay.fixtures.append((np.minimum(hinge, tip) - 0.05, np.maximum(hinge, tip) + 0.05))
+            lay.blocked.append(lay.fixtures[-1])
             b.add_sphere(hinge + u * (width - 0.07) + np.array([0, 0, 1.0]) + np.cross([0, 0, 1], u) * 0.05, 0.03)
 
 
-def _wall_items(rng, b: MeshBuilder, w: Wall, n: int, ops, H: float) -> None:
-    """Pictures, whiteboards, switches, outlets, wall shelves, pilasters and air conditioners on one face."""
+def _wall_items(rng, lay: Layout, w: Wall, n: int, ops, H: float) -> None:
+    """Pictures, whiteboards, switches, outlets, wall shelves, pilasters and air conditioners on one face;
+    the deeper ones are kept clear of (blocked for) people walking by."""
+    b = lay.builder
     length = w.b - w.a
 
     def clear(s0: float, s1: float, z0: float, z1: float) -> bool:
@@ -306,6 +315,9 @@ def _wall_items(rng, b: MeshBuilder, w: Wall, n: int, ops, H: float) -> None:
         if not clear(s - ww / 2, s + ww / 2, z - hh / 2, z + hh / 2):
             continue
         _face_box(b, w, n, s - ww / 2, s + ww / 2, z - hh / 2, z + hh / 2, depth)
+        if depth > 0.05:
+            p, q = w.point(s - ww / 2, n, 0.0, 0.0), w.point(s + ww / 2, n, depth, 0.0)
+            lay.blocked.append((np.minimum(p, q), np.maximum(p, q)))
         if 0.75 <= kind < 0.88:  # wall shelf: brackets and a few items
             for e in (-1, 1):
                 _face_box(b, w, n, s + e * ww / 3 - 0.01, s + e * ww / 3 + 0.01, z - 0.15, z, depth * 0.8)

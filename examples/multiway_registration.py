@@ -47,7 +47,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--folder", help="folder of scans (KITTI velodyne/*.bin, .ply, .pcd, .npy, ...)")
     parser.add_argument("--gt", help="ground-truth poses (KITTI format) to report ATE")
     parser.add_argument("--preset", default="kitti-like", help="simulator preset when no --folder")
-    parser.add_argument("--frames", type=int, default=None, help="number of scans (default: 24, quick: 6)")
+    parser.add_argument("--frames", type=int, default=None, help="number of scans (default: 12, quick: 6)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--method", choices=["bufferx", "fpfh"], default="bufferx", help="global registration")
     parser.add_argument("--weights", help="BUFFER-X checkpoint (default: the bundled weights)")
@@ -55,7 +55,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="fewer, thinner simulated scans and BUFFER-X's 'fast' preset")
     args = parser.parse_args(argv)
-    args.frames = args.frames or (6 if args.quick else 24)
+    args.frames = args.frames or (6 if args.quick else 12)
 
     scans, gt = load_sequence(args)
     try:

@@ -4,6 +4,7 @@ A candidate is an earlier scan whose estimated position is near the query's. Ver
 the two scans with the injected global registration (BUFFER-X by default: no initial guess needed, so
 drifted odometry does not matter), refines the pose, and rejects the closure when
 
+* the global registration found no pose (identity with fitness 0, BUFFER-X's failure signal),
 * the refinement's fitness (share of source points with a target point within 1.5 voxels) is low,
 * too few points correspond, or
 * the pose disagrees with odometry by more than the drift odometry could have accumulated between
@@ -25,6 +26,7 @@ from .global_registration import GlobalRegistration, default_global_registration
 from .refine import RefinementConfig, refine_registration
 from .scale import RegistrationScale
 from .transforms import as_transform, relative_pose, rotation_error_deg, translation_error
+
 
 class LoopClosureConfig(BaseModel):
     """Candidate search and rejection thresholds."""
@@ -124,6 +126,10 @@ def verify_loop_closure(
     """
     cfg = config or LoopClosureConfig()
     coarse = global_registration(source, target)
+    if coarse.fitness == 0 and len(coarse.correspondence_set) == 0:
+        # BUFFER-X's way of saying it found no pose it trusts (identity, fitness 0): nothing to refine.
+        return LoopClosure(i, j, np.asarray(coarse.transformation), 0.0, 0.0, 0, False,
+                           "global registration found no pose")
     refined = refine_registration(source, target, as_transform(coarse.transformation, "global registration"),
                                   cfg.refinement, scale=scale)
     res = refined.result

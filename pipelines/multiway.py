@@ -27,7 +27,6 @@ from .loop_closure import (
     find_loop_closures,
     verify_loop_closure,
 )
-from .mapping import merge_scans
 from .pose_graph import EdgeNoise, PoseGraph, PoseGraphConfig
 from .refine import refine_registration
 from .scale import RegistrationScale, compute_registration_scale
@@ -57,10 +56,6 @@ class MultiwayResult:
     odometry: list[LoopClosure]
     closures: list[LoopClosure]
     scale: RegistrationScale
-
-    def merged_map(self, scans: Sequence[Any], voxel_size: Optional[float] = None) -> np.ndarray:
-        """The scans merged at the optimized poses (voxel: the bootstrapped one by default)."""
-        return merge_scans(scans, self.poses, voxel_size or self.scale.voxel_size)
 
 
 def multiway_registration(

@@ -101,6 +101,7 @@ class PoseGraph:
         self._initial: dict[int, np.ndarray] = {}
         self._estimate: dict[int, np.ndarray] = {}
         self._trusted: list[int] = []  # factor indices GNC must keep (priors, odometry)
+        self._anchored = False
         self._gnc_weights: Optional[np.ndarray] = None
         self.edges: list[Edge] = []
         self._graph = gtsam.NonlinearFactorGraph()
@@ -113,11 +114,6 @@ class PoseGraph:
             params.relinearizeSkip = 1
             self._isam = gtsam.ISAM2(params)
 
-    @property
-    def nodes(self) -> list[int]:
-        """Node ids in insertion order."""
-        return list(self._initial)
-
     def add_node(self, node: int, initial_pose: np.ndarray, fixed: bool = False) -> None:
         """Add a node with its initial ``T_world_node``; ``fixed`` anchors it with a tight prior."""
         node = int(node)
@@ -128,6 +124,7 @@ class PoseGraph:
         self._estimate[node] = T
         self._pending_values.insert(node, gtsam.Pose3(T))
         if fixed:
+            self._anchored = True
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.full(6, 1e-6))
             self._trusted.append(self._add_factor(gtsam.PriorFactorPose3(node, gtsam.Pose3(T), noise)))
 
@@ -176,9 +173,7 @@ class PoseGraph:
         """Optimize and return ``{node: T_world_node}`` (also kept as :attr:`poses`)."""
         if not self._initial:
             raise ValueError("the pose graph has no nodes")
-        if not self._trusted or not any(
-            isinstance(self._graph.at(k), gtsam.PriorFactorPose3) for k in self._trusted
-        ):
+        if not self._anchored:
             raise ValueError("no node is fixed: add one node with fixed=True to anchor the graph")
         if self._isam is not None:
             result = self._optimize_isam2()

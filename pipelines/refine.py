@@ -3,10 +3,11 @@
 Methods: Open3D's generalized ICP (the default: the most accurate on simulated rooms, where
 point-to-point ICP slides along walls), point-to-plane and point-to-point ICP, KISS-ICP's
 point-to-point ICP on its voxel hash map (robust Geman-McClure kernel, as in KISS-ICP odometry; at
-home on LiDAR scans), and small_gicp's GICP when that package is installed. Each runs a few stages with the correspondence distance shrinking from
-the bootstrapped local radius to 1.5 voxels (:mod:`pipelines.scale`). The result is scored the same
-way whatever the method: Open3D's ``evaluate_registration`` on the voxelized clouds at the fine
-distance, so fitness, inlier RMSE and correspondences are comparable across methods.
+home on LiDAR scans), and small_gicp's GICP when that package is installed. Each runs a few stages
+with the correspondence distance shrinking from the bootstrapped local radius to 1.5 voxels
+(:mod:`pipelines.scale`). The result is scored the same way whatever the method: Open3D's
+``evaluate_registration`` on the voxelized clouds at the fine distance, so fitness, inlier RMSE and
+correspondences are comparable across methods.
 """
 
 from __future__ import annotations

@@ -100,3 +100,11 @@ def test_unavailable_methods_are_listed_not_run(root, tmp_path):
     ds = get_dataset("3dmatch", root)
     run = run_benchmark([ds], settings(methods=tuple(parse_methods("bufferx,fpfh-ransac"))), tmp_path)
     assert "weights" in run.unavailable["bufferx"] and {r["method"] for r in run.records} == {"fpfh-ransac"}
+
+
+def test_speed_mode_warm_up_leaves_the_results_unchanged(root, tmp_path):
+    ds = get_dataset("3dmatch", root)
+    methods = tuple(parse_methods("fpfh-ransac"))
+    plain = run_benchmark([ds], settings(methods=methods), tmp_path / "plain")
+    warm = run_benchmark([ds], settings(methods=methods, warmup=True), tmp_path / "warm")
+    assert poses(warm) == poses(plain)

@@ -51,7 +51,7 @@ def _fixed_pose_registration(T: np.ndarray):
     """A global registration that always answers ``T`` (scored by Open3D), to exercise rejection."""
 
     def register(source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
-        return o3d.pipelines.registration.evaluate_registration(to_open3d(source), to_open3d(target), 0.05, T)
+        return o3d.pipelines.registration.evaluate_registration(to_open3d(source), to_open3d(target), 1.0, T)
 
     return register
 
@@ -71,12 +71,19 @@ def test_correct_closure_is_accepted_and_refined(room_setup) -> None:
 
 def test_wrong_registration_is_rejected_by_fitness(room_setup) -> None:
     source, target, T_gt, scale = room_setup
-    flip = np.eye(4)
-    flip[:3, :3] = [[-1, 0, 0], [0, -1, 0], [0, 0, 1]]
-    flip[:3, 3] = [1.5, -1.0, 0.0]
+    flip = np.eye(4)  # 30 degrees of yaw and 0.5 m off: partly overlapping, far outside ICP's reach
+    c30, s30 = np.cos(np.radians(30)), np.sin(np.radians(30))
+    flip[:3, :3] = [[c30, -s30, 0], [s30, c30, 0], [0, 0, 1]]
+    flip[:3, 3] = [0.4, -0.3, 0.0]
     c = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(flip @ T_gt))
     assert not c.accepted
     assert "fitness" in c.reason
+
+
+def test_failed_global_registration_is_rejected(room_setup) -> None:
+    source, target, _, scale = room_setup
+    c = verify_loop_closure(0, 1, target, source, scale, lambda s, t: o3d.pipelines.registration.RegistrationResult())
+    assert not c.accepted and c.reason == "global registration found no pose"
 
 
 def test_closure_inconsistent_with_odometry_is_rejected(room_setup) -> None:

@@ -13,12 +13,11 @@ from bufferx_o3d.io import read_point_cloud, write_point_cloud
 from bufferx_o3d.sampling import voxel_down
 from pipelines.baseline import registration_fpfh_ransac
 from pipelines.mapping import write_map
-from pipelines.metrics import absolute_trajectory_error, registration_error
+from pipelines.metrics import absolute_trajectory_error
 from pipelines.multi_session import MultiSessionConfig, Session, SessionAlignmentError, align_sessions
 from pipelines.multiway import multiway_registration
 from pipelines.odometry import compute_odometry
 from pipelines.sequence import read_poses, read_scan_folder, write_poses
-from pipelines.transforms import inverse
 
 # FPFH + RANSAC stands in for BUFFER-X where the test needs correct global poses without trained weights.
 fpfh = partial(registration_fpfh_ransac, max_iterations=20_000)
@@ -49,7 +48,7 @@ def test_sequence_io_round_trip(tmp_path, kitti) -> None:
 
 def test_multiway_registration_builds_a_consistent_map(tmp_path, kitti) -> None:
     scans, gt = kitti
-    scans, gt = scans[:4], gt[:4]
+    scans, gt = scans[:3], gt[:3]
     result = multiway_registration(scans, fpfh)
     assert all(e.accepted for e in result.odometry), [e.reason for e in result.odometry]
     assert len(result.closures) >= 1 and all(c.accepted for c in result.closures)
@@ -63,22 +62,15 @@ def test_multiway_registration_builds_a_consistent_map(tmp_path, kitti) -> None:
     merged = read_point_cloud(path)
     assert 0.3 * sum(map(len, scans)) > len(merged) > max(map(len, scans)) * 0.3
     graph = o3d.io.read_pose_graph(str(result.graph.write(tmp_path / "graph.json")))
-    assert len(graph.nodes) == 4 and len(graph.edges) == 3 + len(result.closures)
+    assert len(graph.nodes) == 3 and len(graph.edges) == 2 + len(result.closures)
 
 
-def test_two_sessions_are_aligned_without_initial_guess(kitti) -> None:
-    scans, gt = kitti
+def test_session_alignment_needs_agreeing_closures(kitti) -> None:
+    # The success path (two simulated sessions, different LiDARs) runs in tests/test_examples.py.
+    scans, _ = kitti
     a = Session(scans[:3], compute_odometry(scans[:3]))
     b = Session(scans[3:], compute_odometry(scans[3:]))
-    result = align_sessions(a, b, fpfh, MultiSessionConfig(keyframes_per_session=2))
-    assert len(result.consensus) >= 2
-    T_gt = inverse(gt[0]) @ gt[3]
-    err = registration_error(result.T_a_b, T_gt)
-    # Ground truth is approximate here (see the data README): ~0.45 m along the drive, rotation exact.
-    assert err.rte < 0.7 and err.rre < 1.0
-    assert 1.8 < result.T_a_b[0, 3] < 2.8
-    assert len(result.poses_a) == 3 and len(result.poses_b) == 3
-    with pytest.raises(SessionAlignmentError, match="agreeing"):
+    with pytest.raises(SessionAlignmentError, match="1 agreeing inter-session closures, 2 needed"):
         align_sessions(a, b, fpfh, MultiSessionConfig(keyframes_per_session=1, min_consensus=2))
     with pytest.raises(ValueError, match="poses"):
         Session(scans[:3], compute_odometry(scans[:2]))

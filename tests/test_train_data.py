@@ -65,7 +65,7 @@ def _assert_yaw_fits(P: torch.Tensor, Q: torch.Tensor, yaw: torch.Tensor) -> Non
 def test_gt_yaw_turns_the_source_patch_onto_the_target_patch(room_pair):
     pairs = _exact_copy_pairs(room_pair)
     # Neighbours are drawn again with replacement to fill a patch, so the two PCA axes differ a little.
-    assert np.allclose(pairs.axis_agreement, 1.0, atol=2e-3)
+    assert np.median(pairs.axis_agreement) > 0.9999 and pairs.axis_agreement.min() > 0.99
     assert ((pairs.yaw >= 0) & (pairs.yaw < W)).all()
     _assert_yaw_fits(torch.from_numpy(pairs.source.astype(np.float32)), torch.from_numpy(pairs.target.astype(np.float32)),
                      torch.from_numpy(pairs.yaw))

@@ -1,7 +1,8 @@
 """The paper's "oracle" setting for baselines: the best voxel size per dataset, found by a sweep.
 
 Each baseline runs at every voxel of a grid on a few calibration pairs of the dataset (never its test pairs);
-the voxel with the most successes wins, ties going to the lower median RTE of the successes, then the faster.
+the voxel with the most successes wins, ties going to the lower median RTE of the successes, then the faster
+(so when no voxel succeeds, the fastest is kept; the report shows the sweep's score next to each choice).
 The grid spans the sizes in common use, from 3DMatch's 2.5 cm to outdoor LiDAR's 0.3-0.5 m.
 """
 

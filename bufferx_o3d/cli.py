@@ -144,8 +144,11 @@ def _register_subcommands() -> None:
     """Commands that live beside the core: the simulator, training and the benchmark."""
     from .sim.commands import render as sim_render, simulate
 
+    from .benchmark.commands import benchmark
+
     app.command("simulate")(simulate)
     app.command("render")(sim_render)
+    app.command("benchmark")(benchmark)
 
 
 _register_subcommands()

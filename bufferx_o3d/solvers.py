@@ -53,7 +53,7 @@ def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, resolution: float) -> t
         raise ImportError("solver 'kiss_matcher' needs the kiss-matcher package: pip install kiss-matcher") from None
     params = kiss_matcher.KISSMatcherConfig(float(resolution))
     matcher = kiss_matcher.KISSMatcher(params)
-    sol = matcher.solve(src.astype(np.float64), tgt.astype(np.float64))
+    sol = matcher.solve(np.ascontiguousarray(src.T, dtype=np.float64), np.ascontiguousarray(tgt.T, dtype=np.float64))
     T = np.eye(4)
     T[:3, :3] = np.asarray(sol.rotation)
     T[:3, 3] = np.asarray(sol.translation).reshape(3)

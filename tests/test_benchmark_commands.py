@@ -27,7 +27,7 @@ def test_benchmark_command_writes_the_report(tmp_path):
     out = tmp_path / "out"
     result = CliRunner().invoke(app, [
         "--suite", "real", "--root", str(tmp_path / "data"), "--datasets", "3dmatch", "--methods", "fpfh-ransac",
-        "--ransac-iterations", "5000", "--workers", "1", "--out", str(out),
+        "--ransac-iterations", "5000", "--workers", "1", "--calibration-pairs", "0", "--out", str(out),
     ])
     assert result.exit_code == 0, result.output
     assert "FPFH + RANSAC" in result.output and "100.00" in result.output

@@ -108,3 +108,11 @@ def test_speed_mode_warm_up_leaves_the_results_unchanged(root, tmp_path):
     plain = run_benchmark([ds], settings(methods=methods), tmp_path / "plain")
     warm = run_benchmark([ds], settings(methods=methods, warmup=True), tmp_path / "warm")
     assert poses(warm) == poses(plain)
+
+
+def test_settings_are_checked_up_front():
+    for kw, message in ((dict(engine="dask"), "unknown engine"), (dict(workers=0), "workers"),
+                        (dict(calibration_pairs=0), "calibration pair"), (dict(methods=()), "no methods"),
+                        (dict(pairs_per_dataset=0), "pairs_per_dataset")):
+        with pytest.raises(ValueError, match=message):
+            settings(**kw)

@@ -40,7 +40,8 @@ def benchmark(
     speed: bool = typer.Option(False, help="timing run: one worker and a warm-up per method, so the times "
                                            "per stage are not skewed by parallel work or start-up"),
     seed: int = typer.Option(0, help="seed of the simulated pairs and of every method"),
-    calibration_pairs: int = typer.Option(2, min=1, help="pairs per dataset for the oracle voxel sweep"),
+    calibration_pairs: int = typer.Option(2, min=0, help="pairs per dataset held out for the oracle voxel "
+                                                         "sweep (never tested)"),
     voxel_grid: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID),
                                    help="voxel sizes of the oracle sweep, in metres"),
     default_voxel: float = typer.Option(0.05, help="the baselines' fixed voxel size in metres (Open3D tutorial)"),

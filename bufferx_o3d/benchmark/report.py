@@ -222,7 +222,8 @@ def plot_errors(path: Path, records: Sequence[dict], methods: Sequence[str]) -> 
             vals = np.sort([max(float(r[key]), 1e-4) for r in rs if r.get("found") and r.get(key) is not None])
             if len(vals) and rs:
                 ax.step(vals, np.arange(1, len(vals) + 1) / len(rs) * 100, where="post", color=c,
-                        linestyle="--" if m.endswith(ORACLE_SUFFIX) else "-", label=method_label(m))
+                        linestyle="--" if m.endswith(ORACLE_SUFFIX) else "-", label=method_label(m),
+                        linewidth=2.2 if m.startswith("bufferx") else 1.2)
         ax.set_xscale("log")
         ax.set_xlabel(unit)
         ax.set_ylabel("pairs with a smaller error [%]")

@@ -55,10 +55,25 @@ class BenchmarkSettings:
     warmup: bool = False
     """one discarded registration per method and worker before timing (for speed measurements)"""
 
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ValueError("no methods to run")
+        if self.engine not in ENGINES:
+            raise ValueError(f"unknown engine {self.engine!r}; choose from {', '.join(ENGINES)}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be at least 1, got {self.workers}")
+        if self.pairs_per_dataset is not None and self.pairs_per_dataset < 1:
+            raise ValueError(f"pairs_per_dataset must be at least 1 (or None: all), got {self.pairs_per_dataset}")
+        if self.calibration_pairs < 0:
+            raise ValueError(f"calibration_pairs must be >= 0, got {self.calibration_pairs}")
+        if self.calibration_pairs < 1 and any(m.oracle for m in self.methods):
+            raise ValueError("oracle methods need at least one calibration pair per dataset")
+        if not self.voxel_grid or any(v <= 0 for v in self.voxel_grid):
+            raise ValueError(f"voxel grid must hold positive sizes, got {self.voxel_grid}")
+
     def fingerprint(self) -> dict:
-        """The settings a resumed run must share with the first one."""
+        """The settings a resumed run must share with the first one (methods may be added or left out)."""
         return {
-            "methods": sorted(m.key for m in self.methods),
             "options": asdict(self.options),
             "pairs_per_dataset": self.pairs_per_dataset,
             "calibration_pairs": self.calibration_pairs,
@@ -274,10 +289,6 @@ def _run_ray(jobs: Iterable[PairJob], workers: int, on_done: Callable[[list[dict
 
 def execute(jobs: Iterable[PairJob], engine: str, workers: int, on_done: Callable[[list[dict]], None]) -> None:
     """Run ``jobs`` on ``engine`` with ``workers`` processes, handing each job's records to ``on_done``."""
-    if engine not in ENGINES:
-        raise ValueError(f"unknown engine {engine!r}; choose from {', '.join(ENGINES)}")
-    if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
     if engine == "ray":
         _run_ray(jobs, workers, on_done)
     elif workers == 1:
@@ -418,8 +429,8 @@ def run_benchmark(
     (out / "run.json").write_text(json.dumps(meta, indent=2))
     store = RecordStore(out / "results.jsonl", result_key)
     done = store.done()
-    calibration = 0 if not any(s.oracle for s in specs) else settings.calibration_pairs
-    tests = {d.name: d.test_indices(settings.pairs_per_dataset, calibration) for d in datasets}
+    # Calibration pairs are held out whether or not oracle methods run, so the test pairs never depend on them.
+    tests = {d.name: d.test_indices(settings.pairs_per_dataset, settings.calibration_pairs) for d in datasets}
 
     with _progress(settings.progress) as bar:
         oracle = _calibrate(datasets, specs, settings, out, bar)

@@ -6,10 +6,9 @@ Only :mod:`bufferx_o3d.api` turns this into Open3D types.
 from __future__ import annotations
 
 import os
-import time
-from contextlib import contextmanager, nullcontext
+from contextlib import nullcontext
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Optional, Union
+from typing import Any, Optional, Union
 
 import numpy as np
 import open3d as o3d
@@ -23,6 +22,7 @@ from .networks import BufferXNet
 from .patch_embedder import Patches, extract_patches
 from .sampling import farthest_point_sampling, random_subset, voxel_down
 from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
+from .timing import timed
 from .weights import load_network
 
 MIN_POINTS = 16
@@ -129,19 +129,19 @@ class BufferX:
         timings: dict[str, float],
     ) -> ScaleFeatures:
         """FPS keypoints, patches and their network outputs for one (voxelized, centred) cloud."""
-        with _timed(timings, "sampling"):
+        with timed(timings, "sampling"):
             kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng)
             patches = extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint)
-        with _timed(timings, "descriptor"):
+        with timed(timings, "descriptor"):
             desc, cmap = self.describe(patches)
         return ScaleFeatures(scale, radius, kp, desc, cmap, patches.rotations)
 
     def match_scale(self, fp: ScaleFeatures, fq: ScaleFeatures, timings: dict[str, float]) -> ScaleMatches:
         """Mutual matches of one scale and a rigid transform per match from the 3DCCN yaw."""
-        with _timed(timings, "matching"):
+        with timed(timings, "matching"):
             ip, iq = mutual_matching(fp.descriptors, fq.descriptors)
             sim = (fp.descriptors[ip] * fq.descriptors[iq]).sum(-1).cpu().numpy()
-        with _timed(timings, "pose"), torch.no_grad(), self._autocast():
+        with timed(timings, "pose"), torch.no_grad(), self._autocast():
             d = estimate_yaw_offsets(self.net, fp.maps[ip], fq.maps[iq]).float().cpu()
         ip_np, iq_np = ip.cpu().numpy(), iq.cpu().numpy()
         R, t = pairwise_transforms(
@@ -167,7 +167,7 @@ class BufferX:
         src_c, tgt_c = src - mu_s, tgt - mu_t
         vp_s, vp_t = sensor_viewpoint(src_c, mu_s), sensor_viewpoint(tgt_c, mu_t)
 
-        with _timed(timings, "bootstrapping"):
+        with timed(timings, "bootstrapping"):
             boot = estimate(src_c, tgt_c, cfg.bootstrapping, rng)
             src_v = voxel_down(src_c, boot.voxel_size)
             tgt_v = voxel_down(tgt_c, boot.voxel_size)
@@ -187,7 +187,7 @@ class BufferX:
             matches.append(self.match_scale(fp, fq, timings))
             used.append(scale)
             distance = self.solver_distance(boot.voxel_size, spacing)
-            with _timed(timings, "consensus"):
+            with timed(timings, "consensus"):
                 src_all, tgt_all, mask = consensus_maximization(
                     matches, cfg.matching.inlier_factor * distance, cfg.matching.range_factor * np.pi / cfg.patch.sectors
                 )
@@ -199,7 +199,7 @@ class BufferX:
             n = 0 if mask is None else int(mask.sum())
             return self._failure(boot, timings, f"only {n} consensus inliers among {num_matches} matches", num_matches, used)
 
-        with _timed(timings, "solver"):
+        with timed(timings, "solver"):
             s_in, t_in = src_all[mask], tgt_all[mask]
             if cfg.matching.solver == "ransac":
                 T_c, inl = solve_ransac(s_in, t_in, distance, cfg.matching.ransac_iterations,
@@ -264,12 +264,3 @@ def _uncentre(T_c: np.ndarray, mu_s: np.ndarray, mu_t: np.ndarray) -> np.ndarray
     T = T_c.copy()
     T[:3, 3] = T_c[:3, 3] + mu_t - T_c[:3, :3] @ mu_s
     return T
-
-
-@contextmanager
-def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
-    t0 = time.perf_counter()
-    try:
-        yield
-    finally:
-        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0

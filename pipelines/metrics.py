@@ -7,6 +7,8 @@ from typing import Sequence
 
 import numpy as np
 
+from bufferx_o3d.solvers import kabsch
+
 from .transforms import rotation_error_deg, translation_error
 
 
@@ -29,15 +31,7 @@ def registration_error(T_estimated: np.ndarray, T_gt: np.ndarray) -> Registratio
 
 def align_trajectories(estimated: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
     """The rigid ``T`` minimising ``sum |T @ estimated_k - gt_k|^2`` over positions (Umeyama, no scale)."""
-    mu_e, mu_g = estimated.mean(axis=0), ground_truth.mean(axis=0)
-    H = (estimated - mu_e).T @ (ground_truth - mu_g)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = mu_g - R @ mu_e
-    return T
+    return kabsch(np.asarray(estimated, dtype=np.float64), np.asarray(ground_truth, dtype=np.float64))
 
 
 def absolute_trajectory_error(

@@ -17,7 +17,7 @@ from bufferx_o3d.io import to_open3d
 
 from conftest import apply, rigid
 
-FAST = BufferXConfig(patch=PatchConfig(num_keypoints=400))
+FAST = BufferXConfig()  # paper defaults: an untrained network needs all 1500 keypoints
 
 
 def is_rigid(T):
@@ -56,10 +56,11 @@ def test_large_offsets_register_like_the_same_pair_at_the_origin(moved_copy, unt
     reg = bufferx_o3d.BufferX(FAST, weights=untrained_weights)
     near = reg.register(src, tgt).transformation
     far = reg.register(src + off, tgt + off).transformation
-    # The far pose, applied in the far frame, moves every point where the near pose does.
-    assert np.abs((apply(far, src + off) - off) - apply(near, src)).max() < 0.01
-    assert np.abs(far[:3, :3] - near[:3, :3]).max() < 1e-3
-    assert np.abs(apply(near, src) - tgt).max() < 0.1
+    # Errors against the truth, each pose applied in its own frame: the same, to within a centimetre or two
+    # (the far cloud's sensor origin is unknown, so its patch axes are flipped toward its centre instead).
+    err_near = np.abs(apply(near, src) - tgt).max()
+    err_far = np.abs((apply(far, src + off) - off) - tgt).max()
+    assert err_near < 0.05 and err_far < 0.05 and abs(err_far - err_near) < 0.02
 
 
 def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
@@ -68,7 +69,7 @@ def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
     kw = dict(config=FAST, weights=untrained_weights, voxel_size=0.02, radius=0.25)
     kp_s, f_s = compute_bufferx_feature(to_open3d(src), **kw)
     kp_t, f_t = compute_bufferx_feature(to_open3d(tgt), viewpoint=T[:3, 3], **kw)
-    assert isinstance(f_s, reg.Feature) and f_s.dimension() == 32 and f_s.num() == len(kp_s.points) == 400
+    assert isinstance(f_s, reg.Feature) and f_s.dimension() == 32 and f_s.num() == len(kp_s.points) == 1500
     dist = 0.1
     result = reg.registration_ransac_based_on_feature_matching(
         kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3,

@@ -37,7 +37,7 @@ def test_version_and_help():
 
 def test_register_two_files_prints_pose_writes_it_and_a_picture(files, untrained_weights):
     d, T = files
-    out = run("register", d / "src.ply", d / "tgt.pcd", "--weights", untrained_weights, "--keypoints", 400, "--output", d / "pose.txt",
+    out = run("register", d / "src.ply", d / "tgt.pcd", "--weights", untrained_weights, "--output", d / "pose.txt",
               "--visualize", d / "ba.png", "--json")
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout)

@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Optional
+from typing import Any, Optional
 
 import numpy as np
 import open3d as o3d
 
 from bufferx_o3d.io import as_points, to_open3d
+from bufferx_o3d.timing import timed
 
 BUFFERX_METHODS = ("bufferx", "bufferx-rm", "bufferx-km")
 BASELINES = ("fpfh-ransac", "fpfh-fgr", "kiss-matcher")
@@ -60,15 +60,6 @@ class Method(ABC):
 
     @abstractmethod
     def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult: ...
-
-
-@contextmanager
-def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
-    t0 = time.perf_counter()
-    try:
-        yield
-    finally:
-        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
 
 
 def downsample(points: np.ndarray, voxel_size: float, max_points: int = 0, seed: int = 0) -> np.ndarray:
@@ -110,18 +101,18 @@ class _FpfhMethod(Method):
     def register(self, source: np.ndarray, target: np.ndarray) -> MethodResult:
         src, tgt = as_points(source, "source"), as_points(target, "target")
         timings: dict[str, float] = {}
-        with _timed(timings, "downsample"):
+        with timed(timings, "downsample"):
             src_d = downsample(src, self.voxel_size, self.max_points, self.seed)
             tgt_d = downsample(tgt, self.voxel_size, self.max_points, self.seed)
         details: dict[str, Any] = {"voxel_size": self.voxel_size, "points": [len(src_d), len(tgt_d)]}
         if min(len(src_d), len(tgt_d)) < MIN_POINTS:
             details["message"] = f"fewer than {MIN_POINTS} points left at voxel {self.voxel_size:g} m"
             return MethodResult(np.eye(4), False, timings, details)
-        with _timed(timings, "features"):
+        with timed(timings, "features"):
             ps, fs = compute_fpfh(src_d, self.voxel_size)
             pt, ft = compute_fpfh(tgt_d, self.voxel_size)
         o3d.utility.random.seed(self.seed)
-        with _timed(timings, "solver"):
+        with timed(timings, "solver"):
             result = self._solve(ps, pt, fs, ft)
         details["num_inliers"] = len(result.correspondence_set)
         return MethodResult(np.asarray(result.transformation).copy(), len(result.correspondence_set) >= 3,

@@ -44,6 +44,7 @@ def ball_query(
     radius: float,
     num_samples: int,
     rng: np.random.Generator,
+    max_neighbours: int = 4_000_000,
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each query, ``num_samples`` indices of points within ``radius``, drawn at random.
 
@@ -56,20 +57,33 @@ def ball_query(
     centre = points.mean(axis=0)
     tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor((points - centre).astype(np.float32)))
     tree.fixed_radius_index(float(radius))
-    idx, _, splits = tree.fixed_radius_search(
-        o3d.core.Tensor((queries - centre).astype(np.float32)), float(radius), sort=False
-    )
-    idx = idx.numpy().astype(np.int64)
-    splits = splits.numpy().astype(np.int64)
-    counts = np.diff(splits)
-    if idx.size == 0:
-        return np.zeros((len(queries), num_samples), dtype=np.int64), counts
-    # Balls with at most num_samples neighbours take all of them, repeated cyclically (the
-    # networks and the reference axis are invariant to order and repeats); larger balls take
-    # num_samples uniform random draws. O(Q x num_samples), never a sort over all neighbours.
+    q32 = (queries - centre).astype(np.float32)
+    out = np.zeros((len(queries), num_samples), dtype=np.int64)
+    counts = np.zeros(len(queries), dtype=np.int64)
+    # Dense clouds can hold tens of thousands of points per ball: search in chunks of queries
+    # sized (from the first, small chunk) so that a chunk's neighbour list stays near max_neighbours.
+    chunk = min(64, len(queries))
+    start = 0
+    while start < len(queries):
+        stop = min(start + chunk, len(queries))
+        idx, _, splits = tree.fixed_radius_search(o3d.core.Tensor(q32[start:stop]), float(radius), sort=False)
+        idx, splits = idx.numpy().astype(np.int64), splits.numpy().astype(np.int64)
+        c = np.diff(splits)
+        counts[start:stop] = c
+        if idx.size:
+            out[start:stop] = _draw(idx, splits, c, num_samples, rng)
+        chunk = max(1, int(max_neighbours / max(idx.size / (stop - start), 1.0)))
+        start = stop
+    return out, counts
+
+
+def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int, rng: np.random.Generator) -> np.ndarray:
+    """Balls with at most num_samples neighbours take all of them, repeated cyclically (the
+    networks and the reference axis are invariant to order and repeats); larger balls take
+    num_samples uniform random draws. O(Q x num_samples), never a sort over all neighbours."""
     j = np.arange(num_samples)[None, :]
     safe = np.maximum(counts, 1)[:, None]
-    pos = np.where(safe > num_samples, np.floor(rng.random((len(queries), num_samples)) * safe).astype(np.int64), j % safe)
+    pos = np.where(safe > num_samples, np.floor(rng.random((len(counts), num_samples)) * safe).astype(np.int64), j % safe)
     out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)]
     out[counts == 0] = 0
-    return out, counts
+    return out

@@ -145,8 +145,11 @@ def _register_subcommands() -> None:
     from .sim.commands import render as sim_render, simulate
 
     from .benchmark.commands import benchmark
+    from .train.commands import train, validate as validate_weights
 
     app.command("simulate")(simulate)
+    app.command("train")(train)
+    app.command("validate")(validate_weights)
     app.command("render")(sim_render)
     app.command("benchmark")(benchmark)
 

@@ -5,6 +5,10 @@ fractions of each stage's budget. Every few minutes the full state (networks, op
 generators, elapsed time per stage) goes to ``out/last.pt``; a restarted run picks up from there.
 Losses and accuracies go to ``out/log.jsonl``; the finished networks to ``out/bufferx.pt``
 (written with :func:`bufferx_o3d.weights.save_checkpoint`).
+
+Stage Pose adds a cross-entropy on the 3DCCN scores (weight ``pose_ce_weight``) to the paper's
+Huber loss: the windowed soft-argmax passes gradient only to the shifts next to its argmax, so a
+prediction far from d* gets no signal from the Huber term alone.
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ from typing import Optional
 
 import numpy as np
 
+from bufferx_o3d.datasets import formats
 from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike, read_point_cloud
 
 from .transforms import as_transform
@@ -34,24 +35,10 @@ def read_scan_folder(folder: PathLike, limit: Optional[int] = None) -> list[np.n
 
 
 def read_poses(path: PathLike) -> list[np.ndarray]:
-    """Poses from a KITTI-format text file: 12 numbers per line (3x4 row-major)."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"pose file not found: {p}")
-    rows = np.loadtxt(p, ndmin=2)
-    if rows.shape[1] != 12:
-        raise ValueError(f"{p}: expected 12 numbers per line (3x4 row-major pose), got {rows.shape[1]}")
-    poses = []
-    for k, row in enumerate(rows):
-        T = np.eye(4)
-        T[:3] = row.reshape(3, 4)
-        poses.append(as_transform(T, name=f"{p.name} line {k + 1}", atol=1e-2))
-    return poses
+    """Poses from a KITTI-format text file (3x4 row-major per line), each checked to be rigid."""
+    return [as_transform(T, name=f"{Path(path).name} line {k + 1}", atol=1e-2) for k, T in enumerate(formats.read_poses(path))]
 
 
 def write_poses(path: PathLike, poses: list[np.ndarray]) -> Path:
     """Write poses in the KITTI format read by :func:`read_poses`."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(p, np.array([np.asarray(T)[:3].reshape(12) for T in poses]), fmt="%.9f")
-    return p
+    return formats.write_poses(path, np.stack([np.asarray(T, dtype=np.float64) for T in poses]))

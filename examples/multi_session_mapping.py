@@ -19,14 +19,13 @@ from typing import Optional
 
 import numpy as np
 
-from bufferx_o3d.weights import WeightsError
 from pipelines import (
     MultiSessionConfig,
     Session,
     absolute_trajectory_error,
     align_sessions,
     compute_odometry,
-    make_global_registration,
+    global_registration_for_example,
     registration_error,
 )
 from pipelines.mapping import write_map
@@ -73,10 +72,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     keyframes = args.keyframes or (2 if args.quick else 5)
 
     scans, gt = load_sessions(args)
-    try:
-        register = make_global_registration(args.method, "fast" if args.quick else "accurate", args.weights)
-    except WeightsError as exc:
-        raise SystemExit(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
+    register = global_registration_for_example(args.method, args.quick, args.weights)
     start = time.perf_counter()
     a, b = (Session(s, compute_odometry(s)) for s in scans)
     result = align_sessions(a, b, register, MultiSessionConfig(keyframes_per_session=keyframes))

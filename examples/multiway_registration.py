@@ -20,8 +20,7 @@ from typing import Optional
 import numpy as np
 
 from bufferx_o3d.sampling import voxel_down
-from bufferx_o3d.weights import WeightsError
-from pipelines import MultiwayConfig, absolute_trajectory_error, make_global_registration, multiway_registration
+from pipelines import MultiwayConfig, absolute_trajectory_error, global_registration_for_example, multiway_registration
 from pipelines.mapping import write_map
 from pipelines.sequence import read_poses, read_scan_folder, write_poses
 
@@ -58,10 +57,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     args.frames = args.frames or (6 if args.quick else 12)
 
     scans, gt = load_sequence(args)
-    try:
-        register = make_global_registration(args.method, "fast" if args.quick else "accurate", args.weights)
-    except WeightsError as exc:
-        raise SystemExit(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
+    register = global_registration_for_example(args.method, args.quick, args.weights)
     start = time.perf_counter()
     result = multiway_registration(scans, register, MultiwayConfig())
     seconds = time.perf_counter() - start

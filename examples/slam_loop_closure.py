@@ -21,13 +21,12 @@ from typing import Optional
 
 import numpy as np
 
-from bufferx_o3d.weights import WeightsError
 from pipelines import (
     LoopClosingSLAM,
     PoseGraphConfig,
     SLAMConfig,
     absolute_trajectory_error,
-    make_global_registration,
+    global_registration_for_example,
 )
 from pipelines.sequence import read_poses, read_scan_folder, write_poses
 from pipelines.simulation import lap_length, simulate_drives
@@ -76,10 +75,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     query_every = args.query_every or (8 if args.quick else 4)
 
     scans, gt = load_sequence(args)
-    try:
-        register = make_global_registration(args.method, "fast" if args.quick else "accurate", args.weights)
-    except WeightsError as exc:
-        raise SystemExit(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
+    register = global_registration_for_example(args.method, args.quick, args.weights)
     config = SLAMConfig(pose_graph=PoseGraphConfig(optimizer=args.optimizer), query_every=query_every)
     slam = LoopClosingSLAM(register, config)
     start = time.perf_counter()

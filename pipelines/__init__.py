@@ -7,7 +7,7 @@ Every pipeline takes the global registration as a callable
 """
 
 from .baseline import registration_fpfh_ransac
-from .global_registration import GlobalRegistration, make_global_registration
+from .global_registration import GlobalRegistration, global_registration_for_example, make_global_registration
 from .loop_closure import LoopClosure, LoopClosureConfig, find_loop_closures, propose_candidates, verify_loop_closure
 from .mapping import merge_scans, write_map
 from .metrics import absolute_trajectory_error, registration_error
@@ -43,6 +43,7 @@ __all__ = [
     "compute_odometry",
     "compute_registration_scale",
     "find_loop_closures",
+    "global_registration_for_example",
     "make_global_registration",
     "merge_scans",
     "multiway_registration",

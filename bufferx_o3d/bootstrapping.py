@@ -46,6 +46,17 @@ class Bootstrap:
     spread: float
     gravity_aligned: bool
     axes: PrincipalAxes = field(repr=False)
+    larger_is_source: bool = True
+    larger_voxelized: np.ndarray | None = field(default=None, repr=False)
+    """the larger cloud voxelized at ``voxel_size`` (computed for the radii; reused by the pipeline)"""
+
+    def voxelized(self, source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both clouds voxelized at ``voxel_size``, reusing the one computed for the radius estimate."""
+        src = self.larger_voxelized if self.larger_is_source and self.larger_voxelized is not None else None
+        tgt = self.larger_voxelized if not self.larger_is_source and self.larger_voxelized is not None else None
+        src = voxel_down(source, self.voxel_size) if src is None else src
+        tgt = voxel_down(target, self.voxel_size) if tgt is None else tgt
+        return src, tgt
 
 
 def principal_axes(points: np.ndarray) -> PrincipalAxes:
@@ -80,15 +91,17 @@ def density_aware_radii(
     point samples (as the keypoints will be); the support is a random subset of the cloud, which
     leaves the share unbiased. Radii are truncated at ``r_max``.
     """
-    queries = farthest_point_sampling(random_subset(points, 20 * cfg.num_radius_points, rng),
-                                      cfg.num_radius_points, rng)
-    support = random_subset(points, min(cfg.max_radius_support, 20_000), rng)
+    queries = farthest_point_sampling(points, cfg.num_radius_points, rng, candidates_per_point=16)
+    support = random_subset(points, cfg.max_radius_support, rng)
     q = torch.from_numpy(queries).float()
     s = torch.from_numpy(support).float()
     d = torch.cat([torch.cdist(chunk, s).flatten() for chunk in torch.split(q, 256)]).numpy()
     ks = [min(max(int(round(tau * (len(d) - 1))), 0), len(d) - 1) for tau in cfg.tau_radius]
-    part = np.partition(d, sorted(set(ks)))  # O(n) selection of the tau-quantiles
-    r = [float(part[k]) for k in ks]
+    # Radii are truncated at r_max, so only distances up to r_max need ranking (most of them outdoors).
+    near = d[d <= cfg.r_max]
+    inside = sorted({k for k in ks if k < len(near)})
+    part = np.partition(near, inside) if inside else near  # O(n) selection of the tau-quantiles
+    r = [float(part[k]) if k < len(near) else cfg.r_max for k in ks]
     return {name: float(min(max(val, 1e-6), cfg.r_max)) for name, val in zip(SCALE_NAMES, r)}
 
 
@@ -119,7 +132,8 @@ def estimate(
     (not voxelized) points.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
-    larger, smaller = (source, target) if len(source) >= len(target) else (target, source)
+    source_larger = len(source) >= len(target)
+    larger, smaller = (source, target) if source_larger else (target, source)
     n_pca = max(int(round(cfg.delta_v * len(larger))), min(len(larger), 100))
     axes = principal_axes(random_subset(larger, n_pca, rng))
     voxel = voxel_size_from_sphericity(axes, cfg)
@@ -131,5 +145,5 @@ def estimate(
         gravity = is_gravity_aligned(axes, axes_small, cfg)
     return Bootstrap(
         voxel_size=voxel, radii=radii, sphericity=axes.sphericity, spread=axes.spread,
-        gravity_aligned=gravity, axes=axes,
+        gravity_aligned=gravity, axes=axes, larger_is_source=source_larger, larger_voxelized=down,
     )

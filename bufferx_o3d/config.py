@@ -41,7 +41,10 @@ class BootstrappingConfig(_Section):
         (0.05, 0.02, 0.005), description="desired neighbour share per scale: global, middle, local"
     )
     num_radius_points: int = Field(2000, ge=10, description="N_r query points for the radius estimate")
-    max_radius_support: int = Field(200_000, ge=100, description="at most this many cloud points counted")
+    max_radius_support: int = Field(
+        5_000, ge=100, description="at most this many cloud points (a random subset) are counted; the share "
+        "stays unbiased, and N_r x support distances are ranked, so this bounds the estimate's cost"
+    )
     r_max: float = Field(5.0, gt=0, description="radii are truncated at r_max (paper: min(r, r_max))")
     radius_tolerance: float = Field(1e-4, gt=0, description="bisection stops at this share tolerance")
     # Gravity alignment (official code, not in the paper): use global z as patch reference axis
@@ -55,6 +58,10 @@ class PatchConfig(_Section):
     """Sec. 4.2 multi-scale patch embedder (Table A1, second block)."""
 
     num_keypoints: int = Field(1500, ge=4, description="N_FPS keypoints per scale and cloud")
+    fps_candidates: int = Field(
+        16, ge=0, description="FPS runs on a random subset of at most fps_candidates x N_FPS points "
+        "(0: the whole cloud); same coverage, FPS cost O(N N_FPS) bounded on dense clouds"
+    )
     num_patch_points: int = Field(512, ge=16, description="N_patch points per patch")
     height: int = Field(7, ge=3, description="H: elevation bins of the cylindrical map")
     sectors: int = Field(20, ge=4, description="W: azimuth sectors of the cylindrical map")

@@ -70,16 +70,16 @@ def consensus_maximization(
         return src, tgt, np.zeros(0, dtype=bool)
     R = np.concatenate([m.rotations for m in matches])
     t = np.concatenate([m.translations for m in matches])
-    src_t, tgt_t = torch.from_numpy(src), torch.from_numpy(tgt)
+    # float32 is exact enough here: the clouds are centred (see the pipeline), thresholds are centimetres.
+    src_t, tgt_t = torch.from_numpy(src).float(), torch.from_numpy(tgt).float()
+    R_t, t_t = torch.from_numpy(R).float(), torch.from_numpy(t).float()
     best_count, best_mask = -1, None
     for start in range(0, len(src), chunk):
-        Rc = torch.from_numpy(R[start:start + chunk])
-        tc = torch.from_numpy(t[start:start + chunk])
-        moved = torch.einsum("hij,nj->hni", Rc, src_t) + tc[:, None, :]
-        err = (moved - tgt_t[None]).norm(dim=-1)
-        pivots = src_t[start:start + chunk]
-        thr = base + range_slope * (src_t[None] - pivots[:, None]).norm(dim=-1)
-        inl = err < thr
+        Rc, tc = R_t[start:start + chunk], t_t[start:start + chunk]
+        moved = torch.matmul(src_t[None], Rc.transpose(1, 2)) + tc[:, None, :]
+        err2 = (moved - tgt_t[None]).square().sum(-1)
+        thr = base + range_slope * torch.cdist(src_t[start:start + chunk], src_t)
+        inl = err2 < thr.square()
         counts = inl.sum(dim=1)
         k = int(counts.argmax())
         if int(counts[k]) > best_count:

@@ -20,7 +20,7 @@ from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_of
 from .io import as_points
 from .networks import BufferXNet
 from .patch_embedder import Patches, extract_patches
-from .sampling import farthest_point_sampling, random_subset, voxel_down
+from .sampling import farthest_point_sampling, random_subset
 from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
 from .timing import timed
 from .weights import load_network
@@ -130,7 +130,7 @@ class BufferX:
     ) -> ScaleFeatures:
         """FPS keypoints, patches and their network outputs for one (voxelized, centred) cloud."""
         with timed(timings, "sampling"):
-            kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng)
+            kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng, self.config.patch.fps_candidates)
             patches = extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint)
         with timed(timings, "descriptor"):
             desc, cmap = self.describe(patches)
@@ -169,8 +169,7 @@ class BufferX:
 
         with timed(timings, "bootstrapping"):
             boot = estimate(src_c, tgt_c, cfg.bootstrapping, rng)
-            src_v = voxel_down(src_c, boot.voxel_size)
-            tgt_v = voxel_down(tgt_c, boot.voxel_size)
+            src_v, tgt_v = boot.voxelized(src_c, tgt_c)
         if min(len(src_v), len(tgt_v)) < MIN_POINTS:
             return self._failure(boot, timings, f"fewer than {MIN_POINTS} points left after voxelization")
 

@@ -25,14 +25,21 @@ def random_subset(points: np.ndarray, n: int, rng: np.random.Generator) -> np.nd
     return points[np.sort(rng.choice(len(points), n, replace=False))]
 
 
-def farthest_point_sampling(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+def farthest_point_sampling(
+    points: np.ndarray, n: int, rng: np.random.Generator, candidates_per_point: int = 0
+) -> np.ndarray:
     """``n`` keypoints by farthest point sampling from a random start point.
 
     A random start per call gives independent keypoints per scale, as the paper asks (Sec. 4.2).
+    FPS costs O(N n); with ``candidates_per_point > 0`` it runs on a random subset of at most
+    ``candidates_per_point * n`` points, which covers the cloud as evenly (the farthest point of a dense
+    random subset is within its spacing of the farthest point of the cloud) at a fraction of the cost.
     Returns all points when the cloud has ``n`` or fewer.
     """
     if len(points) <= n:
         return points.copy()
+    if candidates_per_point > 0:
+        points = random_subset(points, max(n + 1, candidates_per_point * n), rng)
     start = int(rng.integers(len(points)))
     sampled = to_open3d(points).farthest_point_down_sample(n, start_index=start)
     return np.asarray(sampled.points)

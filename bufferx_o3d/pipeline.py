@@ -172,6 +172,12 @@ class BufferX:
             src_v, tgt_v = boot.voxelized(src_c, tgt_c)
         if min(len(src_v), len(tgt_v)) < MIN_POINTS:
             return self._failure(boot, timings, f"fewer than {MIN_POINTS} points left after voxelization")
+        smallest = min(boot.radii[s] for s in cfg.scales)
+        if smallest < boot.voxel_size:
+            # The metric floors (min_voxel_size 1 mm) exceed the geometry: a cloud in kilometres, or a speck.
+            return self._failure(boot, timings, f"the clouds are too small for metric units: patch radius "
+                                 f"{smallest:.3g} < voxel {boot.voxel_size:.3g} (extent "
+                                 f"{float(np.ptp(src_c, axis=0).max()):.3g}); BUFFER-X expects coordinates in metres")
 
         matches: list[ScaleMatches] = []
         used: list[str] = []

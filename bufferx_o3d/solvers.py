@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import open3d as o3d
 
 from .io import to_open3d
 
 reg = o3d.pipelines.registration
+_OPEN3D_RNG = threading.Lock()
+"""Open3D's RANSAC draws from one process-wide generator, and with several OpenMP threads its result depends on
+their timing. It runs here on one thread (the consensus inliers are few, so this costs milliseconds) while holding
+this lock: the same seed gives the same pose, also when registrations run in parallel threads."""
 
 
 def kabsch(src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
@@ -29,18 +35,24 @@ def solve_ransac(
 
     Returns ``(T (4x4), inlier indices)``; the inliers are those within ``distance`` under T.
     """
-    o3d.utility.random.seed(int(seed))
     corres = o3d.utility.Vector2iVector(np.repeat(np.arange(len(src), dtype=np.int32)[:, None], 2, axis=1))
-    result = reg.registration_ransac_based_on_correspondence(
-        to_open3d(src),
-        to_open3d(tgt),
-        corres,
-        distance,
-        reg.TransformationEstimationPointToPoint(False),
-        3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
-        reg.RANSACConvergenceCriteria(iterations, confidence),
-    )
+    with _OPEN3D_RNG:
+        threads = o3d.utility.get_max_threads()
+        o3d.utility.set_max_threads(1)
+        o3d.utility.random.seed(int(seed))
+        try:
+            result = reg.registration_ransac_based_on_correspondence(
+                to_open3d(src),
+                to_open3d(tgt),
+                corres,
+                distance,
+                reg.TransformationEstimationPointToPoint(False),
+                3,
+                [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+                reg.RANSACConvergenceCriteria(iterations, confidence),
+            )
+        finally:
+            o3d.utility.set_max_threads(threads)
     T = np.asarray(result.transformation).copy()
     return T, inliers_under(T, src, tgt, distance)
 

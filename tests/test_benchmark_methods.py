@@ -5,6 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bufferx_o3d.config import BufferXConfig
+
 from bufferx_o3d.benchmark.methods import (
     ALL_METHODS,
     FpfhFgr,
@@ -96,6 +98,17 @@ def test_variant_configs():
     assert km.matching.solver == "kiss_matcher" and km.matching.ransac_iterations == 1234 and km.seed == 7
     with pytest.raises(ValueError, match="unknown BUFFER-X setting"):
         bufferx_config("bufferx", MethodOptions(bufferx_overrides=(("patch", "keypoints", 5),)))
+
+
+def test_speed_presets_are_the_config_presets():
+    opts = MethodOptions(seed=3)
+    fast, balanced = bufferx_config("bufferx-fast", opts), bufferx_config("bufferx-balanced", opts)
+    assert fast.scales == BufferXConfig.preset("fast").scales and fast.patch.num_keypoints == 1000
+    assert balanced.early_exit_inliers == BufferXConfig.preset("balanced").early_exit_inliers and balanced.seed == 3
+    fp32 = bufferx_config("bufferx-fp32", opts)
+    assert not fp32.bf16 and fp32.scales == BufferXConfig().scales
+    assert [m.key for m in parse_methods("speed")][:2] == ["bufferx", "bufferx-balanced"]
+    assert "bufferx-fast" not in [m.key for m in parse_methods("all")]
 
 
 def test_method_names():

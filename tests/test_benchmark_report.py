@@ -8,11 +8,12 @@ import pytest
 from bufferx_o3d.benchmark.report import (
     METHOD_ORDER,
     average_ranks,
+    speed_table,
     success_table,
     summarize,
     write_report,
 )
-from bufferx_o3d.benchmark.methods import ALL_METHODS
+from bufferx_o3d.benchmark.methods import ALL_METHODS, KNOWN_METHODS
 
 
 def record(dataset, pair, method, success, rte=0.1, rre=1.0, time=1.0, **kw):
@@ -40,7 +41,19 @@ RECORDS = [
 
 
 def test_method_order_covers_every_method():
-    assert set(METHOD_ORDER) == set(ALL_METHODS)
+    assert set(METHOD_ORDER) == set(KNOWN_METHODS) >= set(ALL_METHODS)
+
+
+def test_speed_table_compares_medians_on_common_pairs():
+    recs = [record("kitti-like", p, "fpfh-ransac+oracle", True, time=t) for p, t in (("a", 1.0), ("b", 3.0), ("c", 9.0))]
+    # bufferx-fast ran on a and b only, so pair c is left out of both medians
+    recs += [record("kitti-like", p, "bufferx-fast", True, time=t) for p, t in (("a", 1.0), ("b", 1.5))]
+    table = speed_table(recs, ["bufferx-fast", "fpfh-ransac+oracle"])
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in table.splitlines()[2:]}
+    # common pairs a, b: fpfh median 2.0, fast median 1.25 -> ratio 0.62
+    assert rows["FPFH + RANSAC + oracle"][:4] == ["2", "100", "2.00", "1.00"]
+    assert rows["BUFFER-X fast"][:4] == ["2", "100", "1.25", "0.62"]
+    assert "features 0.62" in rows["BUFFER-X fast"][4]
 
 
 def test_summary_uses_successes_only_for_errors():

@@ -11,7 +11,14 @@ import typer
 
 from bufferx_o3d.benchmark.methods import MethodOptions, parse_methods
 from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, parse_voxel_grid
-from bufferx_o3d.benchmark.report import ordered_datasets, ordered_methods, success_table, summarize, write_report
+from bufferx_o3d.benchmark.report import (
+    ordered_datasets,
+    ordered_methods,
+    speed_table,
+    success_table,
+    summarize,
+    write_report,
+)
 from bufferx_o3d.benchmark.runner import ENGINES, BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, SUITES, get_suite
 
@@ -31,7 +38,8 @@ def parse_datasets(text: str) -> list[str]:
 def benchmark(
     suite: str = typer.Option("sim", help=f"{' | '.join(SUITES)}: simulated mirrors, or files under --root"),
     pairs_per_dataset: int = typer.Option(5, min=1, help="test pairs per dataset"),
-    methods: str = typer.Option("all", help="'all' or a comma list, e.g. bufferx,fpfh-ransac,fpfh-ransac+oracle"),
+    methods: str = typer.Option("all", help="'all' (Table 1's methods), 'speed' (the BUFFER-X presets and the tuned "
+                                            "baselines) or a comma list, e.g. bufferx,fpfh-ransac,fpfh-ransac+oracle"),
     out: Path = typer.Option(Path("runs/benchmark"), help="output folder (resumed when it holds a run)"),
     engine: str = typer.Option("process", help=f"{' | '.join(ENGINES)}"),
     workers: int = typer.Option(os.cpu_count() or 1, min=1, help="parallel workers (one thread each)"),
@@ -96,4 +104,6 @@ def benchmark(
     files = write_report(out, run.records, run.oracle, run.meta, command=command)
     summary = summarize(run.records)
     console.print(Markdown(success_table(summary, ordered_datasets(run.records), ordered_methods(run.records))))
+    if speed:
+        console.print(Markdown(speed_table(run.records, ordered_methods(run.records))))
     console.print(f"wall time {run.meta['wall_time_s'] / 60:.1f} min; report: {files['markdown']}")

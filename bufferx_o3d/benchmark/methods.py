@@ -25,14 +25,24 @@ import open3d as o3d
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.timing import timed
 
-BUFFERX_METHODS = ("bufferx", "bufferx-rm", "bufferx-km")
+BUFFERX_VARIANTS = ("bufferx", "bufferx-rm", "bufferx-km")
+BUFFERX_PRESETS = ("bufferx-balanced", "bufferx-fast", "bufferx-fp32")
+"""the speed presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate') and 'accurate' without bf16"""
+BUFFERX_METHODS = BUFFERX_VARIANTS + BUFFERX_PRESETS
 BASELINES = ("fpfh-ransac", "fpfh-fgr", "kiss-matcher")
 ORACLE_SUFFIX = "+oracle"
-ALL_METHODS = BUFFERX_METHODS + BASELINES + tuple(b + ORACLE_SUFFIX for b in BASELINES)
+ALL_METHODS = BUFFERX_VARIANTS + BASELINES + tuple(b + ORACLE_SUFFIX for b in BASELINES)
+"""what ``--methods all`` runs: the paper's Table 1 methods"""
+KNOWN_METHODS = ALL_METHODS + BUFFERX_PRESETS
+SPEED_METHODS = ("bufferx",) + BUFFERX_PRESETS + ("fpfh-ransac+oracle", "kiss-matcher+oracle")
+"""what ``--methods speed`` runs: every BUFFER-X preset next to the tuned baselines"""
 LABELS = {
     "bufferx": "BUFFER-X (ours)",
     "bufferx-rm": "BUFFER-X, only r_m",
     "bufferx-km": "BUFFER-X + KISS-Matcher solver",
+    "bufferx-balanced": "BUFFER-X balanced",
+    "bufferx-fast": "BUFFER-X fast",
+    "bufferx-fp32": "BUFFER-X fp32",
     "fpfh-ransac": "FPFH + RANSAC",
     "fpfh-fgr": "FPFH + FGR",
     "kiss-matcher": "KISS-Matcher",
@@ -265,17 +275,19 @@ class MethodSpec:
 
 
 def parse_method(key: str) -> MethodSpec:
-    """``'bufferx'``, ``'fpfh-ransac'``, ``'fpfh-ransac+oracle'``, ... (see :data:`ALL_METHODS`)."""
+    """``'bufferx'``, ``'fpfh-ransac'``, ``'fpfh-ransac+oracle'``, ... (see :data:`KNOWN_METHODS`)."""
     key = key.strip()
-    if key not in ALL_METHODS:
-        raise ValueError(f"unknown method {key!r}; choose from {', '.join(ALL_METHODS)}")
+    if key not in KNOWN_METHODS:
+        raise ValueError(f"unknown method {key!r}; choose from {', '.join(KNOWN_METHODS)}")
     oracle = key.endswith(ORACLE_SUFFIX)
     return MethodSpec(key, key[: -len(ORACLE_SUFFIX)] if oracle else key, oracle)
 
 
 def parse_methods(keys: str) -> list[MethodSpec]:
-    """A comma-separated list of methods, or ``'all'``; repeated names raise."""
-    names = list(ALL_METHODS) if keys.strip() == "all" else [k for k in keys.split(",") if k.strip()]
+    """A comma-separated list of methods, ``'all'`` (:data:`ALL_METHODS`) or ``'speed'`` (:data:`SPEED_METHODS`);
+    repeated names raise."""
+    groups = {"all": ALL_METHODS, "speed": SPEED_METHODS}
+    names = list(groups[keys.strip()]) if keys.strip() in groups else [k for k in keys.split(",") if k.strip()]
     if not names:
         raise ValueError("no methods given")
     specs = [parse_method(k) for k in names]
@@ -306,7 +318,8 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
     """The :class:`~bufferx_o3d.config.BufferXConfig` of a BUFFER-X variant under ``options``."""
     from bufferx_o3d.config import BufferXConfig
 
-    cfg = BufferXConfig().model_dump()
+    preset = {"bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(base, "accurate")
+    cfg = BufferXConfig.preset(preset).model_dump()
     for section, key, value in options.bufferx_overrides:
         if section not in cfg or not isinstance(cfg[section], dict) or key not in cfg[section]:
             raise ValueError(f"unknown BUFFER-X setting {section}.{key}")
@@ -317,6 +330,8 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
         cfg["scales"] = ("middle",)
     elif base == "bufferx-km":
         cfg["matching"]["solver"] = "kiss_matcher"
+    elif base == "bufferx-fp32":
+        cfg["bf16"] = False
     return BufferXConfig.model_validate(cfg)
 
 

@@ -21,7 +21,7 @@ from bufferx_o3d.datasets.registry import display_name
 
 METHOD_ORDER = (
     "fpfh-ransac", "fpfh-ransac+oracle", "fpfh-fgr", "fpfh-fgr+oracle", "kiss-matcher", "kiss-matcher+oracle",
-    "bufferx-km", "bufferx-rm", "bufferx",
+    "bufferx-km", "bufferx-rm", "bufferx-fast", "bufferx-balanced", "bufferx-fp32", "bufferx",
 )
 """Table rows: baselines (default, then oracle voxel) first and ours last, as in the paper."""
 
@@ -148,6 +148,43 @@ def timing_table(records: Sequence[dict], methods: Sequence[str]) -> str:
         delta = max(float(r.get("peak_delta_mb") or 0.0) for r in rs)
         lines.append(f"| {method_label(m)} | {len(rs)} | {_fmt(_mean(r.get('total_time') for r in rs))} | "
                      f"{split} | {peak:.0f} | {delta:.0f} |")
+    return "\n".join(lines)
+
+
+SPEED_REFERENCES = ("fpfh-ransac+oracle", "fpfh-ransac")
+"""the method times are compared with in :func:`speed_table`, the first one present"""
+
+
+def speed_table(records: Sequence[dict], methods: Sequence[str]) -> str:
+    """Markdown: per method, success over all pairs, median time per pair and its ratio to FPFH + RANSAC
+    (oracle voxel when it ran) on the same pairs, median time per stage, and peak memory.
+
+    Only pairs that every listed method ran are counted, so the medians compare like with like.
+    """
+    ran = {m: {(r["dataset"], r["pair_id"]) for r in records if r["method"] == m} for m in methods}
+    ran = {m: p for m, p in ran.items() if p}
+    if not ran:
+        return ""
+    common = set.intersection(*ran.values())
+    ref = next((m for m in SPEED_REFERENCES if m in ran), None)
+    rows = {m: [r for r in records if r["method"] == m and (r["dataset"], r["pair_id"]) in common] for m in ran}
+    med = {m: float(np.median([float(r["total_time"]) for r in rs])) if rs else float("nan") for m, rs in rows.items()}
+    ref_label = method_label(ref) if ref else "-"
+    lines = [f"| Method | pairs | success [%] | median time / pair [s] | x {ref_label} | median by stage [s] "
+             f"| peak RSS [MiB] |", "|---|---:|---:|---:|---:|---|---:|"]
+    for m in methods:
+        rs = rows.get(m)
+        if not rs:
+            continue
+        stages = sorted({k for r in rs for k in (r.get("timings") or {})},
+                        key=lambda k: next(i for i, r in enumerate(rs) if k in (r.get("timings") or {})))
+        split = ", ".join(f"{k} {v:.2f}" for k in stages
+                          if (v := float(np.median([float((r.get('timings') or {}).get(k, 0.0)) for r in rs]))) >= 0.005)
+        ratio = f"{med[m] / med[ref]:.2f}" if ref and med[ref] > 0 else "-"
+        success = 100.0 * sum(bool(r["success"]) for r in rs) / len(rs)
+        peak = max(float(r.get("peak_rss_mb") or 0.0) for r in rs)
+        lines.append(f"| {method_label(m)} | {len(rs)} | {success:.0f} | {med[m]:.2f} | {ratio} | {split or '-'} "
+                     f"| {peak:.0f} |")
     return "\n".join(lines)
 
 
@@ -312,6 +349,7 @@ def write_report(out: Path, records: Sequence[dict], oracle: dict, meta: dict,
         f"Success criteria: {crit_text}.", "",
         "## RTE [cm] / RRE [deg] on successful pairs", "", error_table(summary, datasets, methods), "",
         "## Time per pair and memory", "", timing_table(records, methods), "",
+        "## Speed: medians on the pairs every method ran", "", speed_table(records, methods), "",
     ]
     if oracle:
         lines += ["## Oracle voxel sizes (chosen on calibration pairs, not the test pairs)", "",

@@ -29,11 +29,16 @@ def fuse_fragment(caster: RayCaster, camera: DepthCamera, poses: list[np.ndarray
     depth_max = float(camera.max_range) + 0.1
     T0_inv = np.linalg.inv(poses[0])
     for T in poses:
-        depth = o3d.t.geometry.Image(o3c.Tensor(camera.depth_image(caster, T, rng)))
+        frame = camera.depth_image(caster, T, rng)
+        if not np.any((frame > 0) & (frame < depth_max)):
+            continue  # the camera saw nothing in range (facing open space or too close to a wall): no TSDF block
+        depth = o3d.t.geometry.Image(o3c.Tensor(frame))
         # extrinsic of the first-frame coordinates, so the TSDF is built directly in the fragment frame
         extrinsic = o3c.Tensor(np.linalg.inv(T0_inv @ T), o3c.float64)
         blocks = grid.compute_unique_block_coordinates(depth, K, extrinsic, 1.0, depth_max,
                                                        trunc_voxel_multiplier=truncation_voxels)
+        if blocks.shape[0] == 0:
+            continue
         grid.integrate(blocks, depth, K, extrinsic, 1.0, depth_max, trunc_voxel_multiplier=truncation_voxels)
     cloud = grid.extract_point_cloud(weight_threshold=min_weight)
     if "positions" not in cloud.point:

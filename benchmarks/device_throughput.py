@@ -1,0 +1,62 @@
+"""Pairs per second of each preset on one device (CUDA when present, else CPU): the prepared GPU check of issue 7.
+
+Simulated pairs are generated first (on the CPU, not timed) and kept in memory; each preset then registers all of
+them after one warm-up pair, and the table gives pairs/s, median time per stage and success. Run it on a GPU
+machine as is; on a CPU it measures the CPU with all its threads.
+
+    .venv/bin/python benchmarks/device_throughput.py --presets accurate,balanced,fast --pairs 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from bufferx_o3d import BufferX, BufferXConfig
+from bufferx_o3d.benchmark.metrics import score_registration
+from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.pipeline import STAGES, resolve_device
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--presets", default="accurate,balanced,fast")
+    ap.add_argument("--datasets", default="3dmatch-like,kitti-like,scannetpp-faro-like,mit-like")
+    ap.add_argument("--pairs", type=int, default=2, help="pairs per dataset")
+    ap.add_argument("--fp32", action="store_true", help="also time each preset without bf16 autocast")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    device = resolve_device(args.device)
+    pairs = [d.load(i) for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
+             for i in range(args.pairs)]
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
+    print(f"device: {name}; {len(pairs)} pairs from {args.datasets}")
+    print("| preset | bf16 | pairs/s | median time [s] | success | " + " | ".join(STAGES) + " |")
+    print("|---|---|---:|---:|---:|" + "---:|" * len(STAGES))
+    for preset in args.presets.split(","):
+        for bf16 in ([True, False] if args.fp32 else [True]):
+            cfg = BufferXConfig.preset(preset).model_copy(update={"bf16": bf16})
+            reg = BufferX(cfg, device=device)
+            reg.register(pairs[0].source, pairs[0].target)  # warm-up (kernels, allocator)
+            times, stages, ok = [], {k: [] for k in STAGES}, 0
+            t_all = time.perf_counter()
+            for p in pairs:
+                t0 = time.perf_counter()
+                r = reg.register(p.source, p.target)
+                if device.type == "cuda":
+                    torch.cuda.synchronize(device)
+                times.append(time.perf_counter() - t0)
+                for k in STAGES:
+                    stages[k].append(r.timings.get(k, 0.0))
+                ok += bool(r.success and score_registration(r.transformation, p.T_gt, p.criteria, p.info).success)
+            wall = time.perf_counter() - t_all
+            print(f"| {preset} | {'yes' if bf16 else 'no'} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
+                  f"{ok}/{len(pairs)} | " + " | ".join(f"{np.median(stages[k]):.3f}" for k in STAGES) + " |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,142 @@
+"""Speed of the BUFFER-X presets next to the tuned baselines, same process, same pairs (issue 7).
+
+1. The benchmark harness in speed mode (one worker, one thread, a discarded warm-up per method) on the
+   simulated mirrors: ``--pairs`` test pairs per dataset; the baselines get their oracle voxel from a sweep on
+   ``--calibration-pairs`` held-out pairs per dataset, exactly as in ``bufferx benchmark``.
+2. The real samples in ``../shared/data`` when present (the 3DMatch pair; KITTI scan 5 onto scan 0), every
+   method warm in this process, the baselines at the oracle voxel of the matching simulated mirror.
+3. bf16 against fp32: the cosine similarity of the descriptors of the very same patches (every scale of every
+   pair above), and the success of ``bufferx`` (bf16) against ``bufferx-fp32``.
+
+Prints Markdown tables and writes them to ``<out>/speed.md``; the harness's own report is in ``<out>/``.
+
+    .venv/bin/python benchmarks/speed.py --pairs 2 --out runs/speed
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bufferx_o3d.benchmark.methods import BUFFERX_METHODS, MethodOptions, parse_methods
+from bufferx_o3d.benchmark.report import speed_table
+from bufferx_o3d.benchmark.runner import BenchmarkSettings, MethodRun, run_benchmark, run_method, use_single_thread
+from bufferx_o3d.config import BufferXConfig
+from bufferx_o3d.datasets.base import RegistrationPair, as_criteria
+from bufferx_o3d.datasets.formats import read_poses
+from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
+from bufferx_o3d.io import read_point_cloud
+from bufferx_o3d.patch_embedder import extract_patches
+from bufferx_o3d.pipeline import BufferX
+from bufferx_o3d.bootstrapping import estimate
+from bufferx_o3d.sampling import farthest_point_sampling
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SAMPLE_MIRRORS = {"3dmatch-sample": "3dmatch-like", "kitti-sample": "kitti-like"}
+
+
+def shared_samples(root: Path) -> list[RegistrationPair]:
+    """The real pairs of ``../shared/data``: 3DMatch (gt.txt maps source onto target) and KITTI 5 -> 0."""
+    pairs = []
+    m = root / "3dmatch_pair"
+    if m.is_dir():
+        pairs.append(RegistrationPair(
+            "3dmatch-sample", "3dmatch_pair", read_point_cloud(m / "source.ply"), read_point_cloud(m / "target.ply"),
+            np.loadtxt(m / "gt.txt"), as_criteria({"rte": 0.3, "rre": 15.0}), None, {}))
+    k = root / "kitti00_seq"
+    if k.is_dir():
+        poses = read_poses(k / "poses_velo.txt")  # p_scan0 = P_k p_scank
+        pairs.append(RegistrationPair(
+            "kitti-sample", "kitti00/5-0", read_point_cloud(k / "scan_000005.ply"),
+            read_point_cloud(k / "scan_000000.ply"), poses[5], as_criteria({"rte": 2.0, "rre": 5.0}), None, {}))
+    return pairs
+
+
+def descriptor_agreement(pairs: list[RegistrationPair], seed: int = 0) -> list[dict]:
+    """Per pair: cosine of bf16 and fp32 descriptors of the same patches, over every scale of both clouds."""
+    bf16, fp32 = BufferX(BufferXConfig(bf16=True)), BufferX(BufferXConfig(bf16=False))
+    rows = []
+    for pair in pairs:
+        rng = np.random.default_rng(seed)
+        src, tgt = pair.source - pair.source.mean(0), pair.target - pair.target.mean(0)
+        boot = estimate(src, tgt, bf16.config.bootstrapping, rng)
+        cos = []
+        for cloud in boot.voxelized(src, tgt):
+            for scale in bf16.config.scales:
+                kp = farthest_point_sampling(cloud, bf16.config.patch.num_keypoints, rng)
+                patches = extract_patches(cloud, kp, boot.radii[scale], bf16.config.patch, rng, boot.gravity_aligned)
+                d16, _ = bf16.describe(patches)
+                d32, _ = fp32.describe(patches)
+                cos.append((d16 * d32).sum(-1))
+        c = torch.cat(cos)
+        rows.append({"pair": f"{pair.dataset}/{pair.pair_id}", "patches": len(c), "mean": float(c.mean()),
+                     "min": float(c.min()), "p01": float(torch.quantile(c, 0.01))})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--pairs", type=int, default=2, help="test pairs per simulated dataset")
+    ap.add_argument("--calibration-pairs", type=int, default=1)
+    ap.add_argument("--datasets", default=",".join(PAPER_DATASETS))
+    ap.add_argument("--methods", default="speed")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shared", type=Path, default=SHARED, help="folder of the real samples (skipped if absent)")
+    ap.add_argument("--out", type=Path, default=Path("runs/speed"))
+    args = ap.parse_args()
+
+    specs = tuple(parse_methods(args.methods))
+    options = MethodOptions(seed=args.seed)
+    settings = BenchmarkSettings(methods=specs, options=options, pairs_per_dataset=args.pairs,
+                                 calibration_pairs=args.calibration_pairs, workers=1, warmup=True)
+    datasets = get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
+    run = run_benchmark(datasets, settings, args.out)
+    keys = [s.key for s in specs if s.key not in run.unavailable]
+    sections = ["## Simulated mirrors", "", speed_table(run.records, keys), ""]
+
+    samples = shared_samples(args.shared) if args.shared.is_dir() else []
+    sample_records: list[dict] = []
+    if samples:
+        use_single_thread()
+        for pair in samples:
+            mirror = SAMPLE_MIRRORS[pair.dataset]
+            for spec in specs:
+                if spec.key in run.unavailable:
+                    continue
+                voxel = run.oracle[mirror][spec.base]["voxel_size"] if spec.oracle and mirror in run.oracle else None
+                if spec.oracle and voxel is None:
+                    continue
+                sample_records.append(run_method(pair, MethodRun(spec, voxel), options, warmup=True))
+        sections += ["## Real samples (../shared/data), baselines at the simulated mirror's oracle voxel", "",
+                     speed_table(sample_records, keys), ""]
+        sections += ["Per pair: " + "; ".join(
+            f"{r['dataset']} {r['method']} {r['total_time']:.2f} s {'ok' if r['success'] else 'FAIL'}"
+            for r in sample_records), ""]
+
+    all_records = list(run.records) + sample_records
+    sections += ["## All pairs", "", speed_table(all_records, keys), ""]
+    if any(s.base in BUFFERX_METHODS for s in specs):
+        agree = descriptor_agreement(samples + [d.load(i) for d in datasets[:3] for i in range(min(1, len(d)))],
+                                     args.seed)
+        sections += ["## bf16 vs fp32 descriptors (same patches)", "",
+                     "| pair | patches | mean cosine | 1% quantile | min |", "|---|---:|---:|---:|---:|",
+                     *[f"| {a['pair']} | {a['patches']} | {a['mean']:.4f} | {a['p01']:.4f} | {a['min']:.4f} |"
+                       for a in agree], ""]
+        by = {(r["dataset"], r["pair_id"], r["method"]): r["success"] for r in all_records}
+        both = [(by[(d, p, "bufferx")], by[(d, p, "bufferx-fp32")]) for (d, p, m) in by
+                if m == "bufferx" and (d, p, "bufferx-fp32") in by]
+        if both:
+            sections.append(f"Success with bf16 {sum(a for a, _ in both)}/{len(both)}, with fp32 "
+                            f"{sum(b for _, b in both)}/{len(both)} on the same pairs.")
+    text = "\n".join(["# Speed: BUFFER-X presets vs FPFH + RANSAC and KISS-Matcher (one thread each)", "",
+                      f"Wall time of the simulated part {run.meta['wall_time_s'] / 60:.1f} min.", "", *sections])
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "speed.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

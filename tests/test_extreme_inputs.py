@@ -1,0 +1,61 @@
+"""Extreme but valid inputs (issue 8): units, planar and duplicated points, strided views — each registers
+correctly or comes back as an honest failure (``success`` False with the reason), never a confident wrong pose."""
+
+import numpy as np
+import pytest
+
+from bufferx_o3d import BufferX
+from bufferx_o3d.weights import bundled_weights_available
+
+pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
+
+
+@pytest.fixture(scope="module")
+def reg():
+    return BufferX()
+
+
+def errors(T_est, T_gt, scale=1.0):
+    E = np.linalg.inv(T_gt) @ T_est
+    rte = float(np.linalg.norm(T_est[:3, 3] / scale - T_gt[:3, 3]))
+    return rte, float(np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))))
+
+
+@pytest.mark.parametrize("scale", [1000.0, 0.001], ids=["millimetres", "kilometres"])
+def test_other_units_register_or_fail_honestly(reg, room_pair, scale):
+    src, tgt, T = room_pair
+    r = reg.register(src * scale, tgt * scale)
+    if r.success:
+        rte, rre = errors(r.transformation, T, scale)
+        assert rte < 0.3 and rre < 15, f"confident wrong pose in units x{scale}: {rte:.2f} m, {rre:.1f} deg"
+    else:
+        assert r.message and np.array_equal(r.transformation, np.eye(4))
+
+
+def test_a_room_in_kilometres_names_the_units(reg, room_pair):
+    src, tgt, _ = room_pair
+    r = reg.register(src / 1000.0, tgt / 1000.0)
+    assert not r.success and "metres" in r.message
+
+
+def test_duplicated_points_register_like_the_originals(reg, room_pair):
+    src, tgt, T = room_pair
+    r = reg.register(np.repeat(src, 3, axis=0), np.repeat(tgt, 2, axis=0))
+    rte, rre = errors(r.transformation, T)
+    assert r.success and rte < 0.3 and rre < 15
+
+
+def test_strided_views_give_the_result_of_their_copies(reg, room_pair):
+    src, tgt, _ = room_pair
+    wide = np.column_stack([src, np.ones(len(src))])[::2, :3]  # non-contiguous, stride 2 rows, 4 columns
+    assert not wide.flags.c_contiguous
+    a, b = reg.register(wide, tgt), reg.register(np.ascontiguousarray(wide), tgt)
+    assert np.array_equal(a.transformation, b.transformation)
+
+
+def test_a_plane_shifted_in_itself_is_recovered_or_refused(reg):
+    rng = np.random.default_rng(0)
+    plane = np.column_stack([rng.random((4000, 2)) * 10, np.zeros(4000)])
+    r = reg.register(plane, plane + [1.0, 0.0, 0.0])
+    if r.success:
+        assert np.allclose(r.transformation[:3, 3], [1.0, 0.0, 0.0], atol=0.1)

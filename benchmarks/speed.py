@@ -123,7 +123,7 @@ def main() -> None:
                                      args.seed)
         sections += ["## bf16 vs fp32 descriptors (same patches)", "",
                      "| pair | patches | mean cosine | 1% quantile | min |", "|---|---:|---:|---:|---:|",
-                     *[f"| {a['pair']} | {a['patches']} | {a['mean']:.4f} | {a['p01']:.4f} | {a['min']:.4f} |"
+                     *[f"| {a['pair']} | {a['patches']} | {a['mean']:.6f} | {a['p01']:.6f} | {a['min']:.6f} |"
                        for a in agree], ""]
         by = {(r["dataset"], r["pair_id"], r["method"]): r["success"] for r in all_records}
         both = [(by[(d, p, "bufferx")], by[(d, p, "bufferx-fp32")]) for (d, p, m) in by

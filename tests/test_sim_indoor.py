@@ -76,3 +76,18 @@ def test_presets_and_bad_input():
         get_preset("nope")
     with pytest.raises(ValueError, match="n_pairs"):
         generate_pairs("3dmatch-like", 0)
+
+
+def test_frames_that_see_nothing_in_range_are_skipped():
+    # A camera pressed against a wall (every return nearer than its minimum range) once made the TSDF raise
+    # "No block is touched" (generate_pairs('3dmatch-like', 4, seed=1009)); such frames are now left out.
+    rng = np.random.default_rng(11)
+    scene = build_room(rng)
+    poses = handheld_trajectory(scene, 6, rng)
+    cam = kinect(160, 120)
+    blind = poses[2].copy()
+    blind[:3, 3] = blind[:3, 3] + 1e4  # far outside the room: no ray returns
+    caster = RayCaster(scene.mesh)
+    assert not np.any(cam.depth_image(caster, blind, np.random.default_rng(0)) > 0)
+    fused = fuse_fragment(caster, cam, poses[:2] + [blind] + poses[3:], rng)
+    assert len(fused) > 1000

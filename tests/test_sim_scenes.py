@@ -85,3 +85,22 @@ def test_placement_error_when_no_room():
         handheld_trajectory(scene, 10, np.random.default_rng(0))
     with pytest.raises(ValueError, match="unknown object kind"):
         build_object(np.random.default_rng(0), "teapot")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cars_never_drive_through_campus_buildings(seed):
+    # An L-shaped wing placed without checking the roads once stood on a lane of the kaist-like campus of seed 1,
+    # so the car drove through it and its forward-looking LiDAR returned nothing (generate_sequence('kaist-like',
+    # 400, 1) had empty scans). Here: the scene and 400-frame loop of generate_sequence, then straight down from
+    # 0.6 m above each sensor position nothing may stand taller than 1 m (tree crowns hang higher).
+    from bufferx_o3d.sim.generate import _sensors, scene_rng
+    from bufferx_o3d.sim.presets import get_preset
+    from bufferx_o3d.sim.raycast import RayCaster
+
+    preset = get_preset("kaist-like")
+    rng = scene_rng(seed, 0)
+    scene = preset.scene(rng)
+    _sensors(preset, rng)
+    sensors = np.array([T[:3, 3] for T in preset.trajectory(scene, 400, rng, loop=True)])
+    t, _ = RayCaster(scene.mesh).cast(sensors + [0.0, 0.0, 0.6], np.tile([0.0, 0.0, -1.0], (len(sensors), 1)))
+    assert np.all(t > 1.5), f"frames {np.flatnonzero(t <= 1.5).tolist()} are inside something"

@@ -176,8 +176,7 @@ def speed_table(records: Sequence[dict], methods: Sequence[str]) -> str:
         rs = rows.get(m)
         if not rs:
             continue
-        stages = sorted({k for r in rs for k in (r.get("timings") or {})},
-                        key=lambda k: next(i for i, r in enumerate(rs) if k in (r.get("timings") or {})))
+        stages = list(dict.fromkeys(k for r in rs for k in (r.get("timings") or {})))  # pipeline order
         split = ", ".join(f"{k} {v:.2f}" for k in stages
                           if (v := float(np.median([float((r.get('timings') or {}).get(k, 0.0)) for r in rs]))) >= 0.005)
         ratio = f"{med[m] / med[ref]:.2f}" if ref and med[ref] > 0 else "-"

@@ -37,19 +37,24 @@ def build_campus(rng: np.random.Generator, size: float = 100.0) -> Scene:
         w, d = rng.uniform(12.0, min(50.0, 0.35 * size)), rng.uniform(10.0, min(30.0, 0.25 * size))
         c = rng.uniform(-size / 2 + 10, size / 2 - 10, 2)
         yaw = float(rng.choice([0.0, np.pi / 2])) + rng.normal(0, 0.05)
-        r = 0.5 * np.hypot(w, d)
-        blo, bhi = c - r * 0.75, c + r * 0.75
-        if any((blo < ohi + 2).all() and (bhi > olo - 2).all() for olo, ohi in occupied):
+        blo, bhi = _footprint(c, w, d, yaw)
+        if _overlaps(blo, bhi, occupied, 2.0):
             continue
         z = float(ground(np.array([c]))[0]) - 0.5
         h = rng.uniform(8.0, 25.0)
         b.add_builder(building(rng, w, d, h), rotation=rotation_z(yaw), offset=(c[0], c[1], z))
-        if rng.random() < 0.5:  # an L-shaped wing
-            wing = building(rng, rng.uniform(8.0, 15.0), rng.uniform(10.0, 20.0), h * rng.uniform(0.5, 1.0))
-            off = rotation_z(yaw) @ np.array([w / 2 - 5.0, d / 2 + 6.0, 0.0])
-            b.add_builder(wing, rotation=rotation_z(yaw), offset=(c[0] + off[0], c[1] + off[1], z))
         occupied.append((blo, bhi))
         free.mark(blo, bhi, False)
+        if rng.random() < 0.5:  # an L-shaped wing, where it keeps off the roads and the other buildings
+            ww, wd = rng.uniform(8.0, 15.0), rng.uniform(10.0, 20.0)
+            wing = building(rng, ww, wd, h * rng.uniform(0.5, 1.0))
+            off = rotation_z(yaw) @ np.array([w / 2 - 5.0, d / 2 + 6.0, 0.0])
+            wc = c + off[:2]
+            wlo, whi = _footprint(wc, ww, wd, yaw)
+            if not _overlaps(wlo, whi, occupied[:-1], 2.0):
+                b.add_builder(wing, rotation=rotation_z(yaw), offset=(wc[0], wc[1], z))
+                occupied.append((wlo, whi))
+                free.mark(wlo, whi, False)
         landmarks.append([c[0], c[1], z + 3.0])
         n_build -= 1
 
@@ -92,6 +97,17 @@ def build_campus(rng: np.random.Generator, size: float = 100.0) -> Scene:
             "triangles": mesh.num_triangles}
     return Scene(kind="campus", mesh=mesh, free=free.eroded(1.0), roads=roads, meta=meta, ground=ground,
                  landmarks=np.array(landmarks).reshape(-1, 3))
+
+
+def _footprint(centre: np.ndarray, w: float, d: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """The axis-aligned box holding a ``w`` x ``d`` rectangle turned by ``yaw`` about ``centre``."""
+    c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
+    half = np.array([c * w / 2 + s * d / 2, s * w / 2 + c * d / 2])
+    return centre - half, centre + half
+
+
+def _overlaps(lo: np.ndarray, hi: np.ndarray, boxes: list[tuple[np.ndarray, np.ndarray]], margin: float) -> bool:
+    return any((lo < ohi + margin).all() and (hi > olo - margin).all() for olo, ohi in boxes)
 
 
 def _roads(rng, size: float) -> tuple[RoadGraph, list[tuple[np.ndarray, np.ndarray]]]:

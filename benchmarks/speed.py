@@ -119,8 +119,7 @@ def main() -> None:
     all_records = list(run.records) + sample_records
     sections += ["## All pairs", "", speed_table(all_records, keys), ""]
     if any(s.base in BUFFERX_METHODS for s in specs):
-        agree = descriptor_agreement(samples + [d.load(i) for d in datasets[:3] for i in range(min(1, len(d)))],
-                                     args.seed)
+        agree = descriptor_agreement(samples + [d.load(0) for d in datasets], args.seed)
         sections += ["## bf16 vs fp32 descriptors (same patches)", "",
                      "| pair | patches | mean cosine | 1% quantile | min |", "|---|---:|---:|---:|---:|",
                      *[f"| {a['pair']} | {a['patches']} | {a['mean']:.6f} | {a['p01']:.6f} | {a['min']:.6f} |"

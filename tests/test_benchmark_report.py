@@ -97,3 +97,10 @@ def test_write_report_files(tmp_path):
         assert files[key].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and files[key].stat().st_size > 10_000
     with pytest.raises(ValueError, match="no scored pairs"):
         write_report(tmp_path, [], {}, meta)
+
+
+def test_datasets_follow_table_1_order_whatever_finished_first():
+    from bufferx_o3d.benchmark.report import ordered_datasets
+
+    recs = [record(d, "a", "bufferx", True) for d in ("oxford-like", "my-scans", "3dmatch-like", "kitti")]
+    assert ordered_datasets(recs) == ["3dmatch-like", "kitti", "oxford-like", "my-scans"]

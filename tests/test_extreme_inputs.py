@@ -4,7 +4,8 @@ correctly or comes back as an honest failure (``success`` False with the reason)
 import numpy as np
 import pytest
 
-from bufferx_o3d import BufferX
+from bufferx_o3d import BufferX, BufferXConfig
+from bufferx_o3d.config import PatchConfig
 from bufferx_o3d.weights import bundled_weights_available
 
 pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
@@ -13,6 +14,11 @@ pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled
 @pytest.fixture(scope="module")
 def reg():
     return BufferX()
+
+
+@pytest.fixture(scope="module")
+def light():
+    return BufferX(BufferXConfig(patch=PatchConfig(num_keypoints=600)))
 
 
 def errors(T_est, T_gt, scale=1.0):
@@ -38,24 +44,24 @@ def test_a_room_in_kilometres_names_the_units(reg, room_pair):
     assert not r.success and "metres" in r.message
 
 
-def test_duplicated_points_register_like_the_originals(reg, room_pair):
+def test_duplicated_points_register_like_the_originals(light, room_pair):
     src, tgt, T = room_pair
-    r = reg.register(np.repeat(src, 3, axis=0), np.repeat(tgt, 2, axis=0))
+    r = light.register(np.repeat(src, 3, axis=0), np.repeat(tgt, 2, axis=0))
     rte, rre = errors(r.transformation, T)
     assert r.success and rte < 0.3 and rre < 15
 
 
-def test_strided_views_give_the_result_of_their_copies(reg, room_pair):
+def test_strided_views_give_the_result_of_their_copies(light, room_pair):
     src, tgt, _ = room_pair
     wide = np.column_stack([src, np.ones(len(src))])[::2, :3]  # non-contiguous, stride 2 rows, 4 columns
     assert not wide.flags.c_contiguous
-    a, b = reg.register(wide, tgt), reg.register(np.ascontiguousarray(wide), tgt)
+    a, b = light.register(wide, tgt), light.register(np.ascontiguousarray(wide), tgt)
     assert np.array_equal(a.transformation, b.transformation)
 
 
-def test_a_plane_shifted_in_itself_is_recovered_or_refused(reg):
+def test_a_plane_shifted_in_itself_is_recovered_or_refused(light):
     rng = np.random.default_rng(0)
     plane = np.column_stack([rng.random((4000, 2)) * 10, np.zeros(4000)])
-    r = reg.register(plane, plane + [1.0, 0.0, 0.0])
+    r = light.register(plane, plane + [1.0, 0.0, 0.0])
     if r.success:
         assert np.allclose(r.transformation[:3, 3], [1.0, 0.0, 0.0], atol=0.1)

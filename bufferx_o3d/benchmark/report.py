@@ -17,7 +17,7 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from bufferx_o3d.benchmark.methods import LABELS, ORACLE_SUFFIX
-from bufferx_o3d.datasets.registry import display_name
+from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, display_name
 
 METHOD_ORDER = (
     "fpfh-ransac", "fpfh-ransac+oracle", "fpfh-fgr", "fpfh-fgr+oracle", "kiss-matcher", "kiss-matcher+oracle",
@@ -73,7 +73,11 @@ def ordered_methods(records: Sequence[dict]) -> list[str]:
 
 
 def ordered_datasets(records: Sequence[dict]) -> list[str]:
-    return list(dict.fromkeys(r["dataset"] for r in records))
+    """Table 1's column order (real names or their ``-like`` mirrors), then any others as they come."""
+    present = list(dict.fromkeys(r["dataset"] for r in records))
+    order = {n: k for k, n in enumerate(PAPER_DATASETS + HETERO_DATASETS)}
+    rank = {d: order.get(d, order.get(d.removesuffix("-like"), len(order))) for d in present}
+    return sorted(present, key=lambda d: (rank[d], present.index(d)))
 
 
 def average_ranks(summary: dict[tuple[str, str], dict], datasets: Sequence[str],

@@ -134,11 +134,18 @@ class BufferXConfig(_Section):
 
     @classmethod
     def preset(cls, name: str) -> "BufferXConfig":
-        """Named presets: 'accurate' (paper), 'balanced', 'fast'."""
+        """Named presets (README "Presets" has their measured success and time):
+
+        - ``'accurate'``: the paper's setting, all three scales, N_FPS 1500.
+        - ``'balanced'``: BUFFER-X++'s incremental scales with the middle one first (the strongest single scale
+          in our benchmark runs and the paper's ablation), stopping once the consensus holds 50 inliers; hard
+          pairs go on to the global and local scales.
+        - ``'fast'``: the middle scale only, N_FPS 1000.
+        """
         if name == "accurate":
             return cls()
         if name == "balanced":
-            return cls(patch=PatchConfig(num_keypoints=1000), early_exit_inliers=50)
+            return cls(scales=("middle", "global", "local"), early_exit_inliers=50)
         if name == "fast":
             return cls(scales=("middle",), patch=PatchConfig(num_keypoints=1000))
         raise ValueError(f"unknown preset {name!r}; choose accurate, balanced or fast")

@@ -1,0 +1,38 @@
+"""The speed presets and BUFFER-X++'s incremental scales with early exit, on a real pair with the bundled weights."""
+
+import numpy as np
+import pytest
+
+from bufferx_o3d import BufferX, BufferXConfig
+from bufferx_o3d.config import PatchConfig
+from bufferx_o3d.weights import bundled_weights_available
+
+pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
+
+
+def test_presets_are_valid_and_distinct():
+    acc, bal, fast = (BufferXConfig.preset(n) for n in ("accurate", "balanced", "fast"))
+    assert acc == BufferXConfig() and acc.early_exit_inliers is None
+    assert bal.scales[0] == "middle" and set(bal.scales) == set(acc.scales) and bal.early_exit_inliers == 50
+    assert fast.scales == ("middle",) and fast.patch.num_keypoints < acc.patch.num_keypoints
+    with pytest.raises(ValueError, match="unknown preset"):
+        BufferXConfig.preset("quick")
+
+
+@pytest.mark.parametrize("threshold, used", [(1, ("middle",)), (10**6, ("middle", "global", "local"))])
+def test_early_exit_stops_after_the_first_confident_scale(room_pair, threshold, used):
+    src, tgt, T = room_pair
+    cfg = BufferXConfig(scales=("middle", "global", "local"), early_exit_inliers=threshold,
+                        patch=PatchConfig(num_keypoints=600))
+    r = BufferX(cfg).register(src, tgt)
+    assert r.scales_used == used
+    if threshold == 1:
+        assert r.timings["descriptor"] > 0 and r.num_matches > 0
+
+
+def test_fast_preset_registers_the_pair(room_pair):
+    src, tgt, T = room_pair
+    r = BufferX(BufferXConfig.preset("fast")).register(src, tgt)
+    E = np.linalg.inv(T) @ r.transformation
+    assert r.success and r.scales_used == ("middle",)
+    assert np.linalg.norm(E[:3, 3]) < 0.3 and np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))) < 15

@@ -151,8 +151,14 @@ class BufferX:
         return ScaleMatches(fp.scale, fp.keypoints[ip_np], fq.keypoints[iq_np], R, t, sim)
 
     # ------------------------------------------------------------------------------- registration
-    def register(self, source: Any, target: Any) -> BufferXResult:
-        """Register ``source`` onto ``target``; no voxel size or radius is asked of the caller."""
+    def register(self, source: Any, target: Any, source_viewpoint: Optional[np.ndarray] = None,
+                 target_viewpoint: Optional[np.ndarray] = None) -> BufferXResult:
+        """Register ``source`` onto ``target``; no voxel size or radius is asked of the caller.
+
+        ``*_viewpoint``: where the sensor was, in the cloud's own coordinates. Not needed for scans in their sensor
+        frame (the origin); for clouds in map or UTM coordinates it keeps the patch axes facing the sensor, which
+        otherwise face the cloud's centre (see :func:`sensor_viewpoint`).
+        """
         cfg = self.config
         timings = {k: 0.0 for k in STAGES}
         src = as_points(source, "source", MIN_POINTS)
@@ -165,7 +171,8 @@ class BufferX:
         # Centre each cloud in float64 before anything turns float32 (UTM-sized coordinates).
         mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
         src_c, tgt_c = src - mu_s, tgt - mu_t
-        vp_s, vp_t = sensor_viewpoint(src_c, mu_s), sensor_viewpoint(tgt_c, mu_t)
+        vp_s = sensor_viewpoint(src_c, mu_s) if source_viewpoint is None else _viewpoint(source_viewpoint, mu_s, "source")
+        vp_t = sensor_viewpoint(tgt_c, mu_t) if target_viewpoint is None else _viewpoint(target_viewpoint, mu_t, "target")
 
         with timed(timings, "bootstrapping"):
             boot = estimate(src_c, tgt_c, cfg.bootstrapping, rng)
@@ -252,6 +259,13 @@ def sensor_viewpoint(centred: np.ndarray, mean: np.ndarray) -> np.ndarray:
     """
     extent = float(np.percentile(np.linalg.norm(centred[:: max(1, len(centred) // 5000)], axis=1), 99))
     return -mean if float(np.linalg.norm(mean)) <= 2.0 * max(extent, 1e-9) else np.zeros(3)
+
+
+def _viewpoint(value: Any, mean: np.ndarray, name: str) -> np.ndarray:
+    vp = np.asarray(value, dtype=np.float64)
+    if vp.shape != (3,) or not np.all(np.isfinite(vp)):
+        raise ValueError(f"{name}_viewpoint must be 3 finite coordinates, got {value!r}")
+    return vp - mean
 
 
 def keypoint_spacing(keypoints: np.ndarray) -> float:

@@ -65,3 +65,19 @@ def test_a_plane_shifted_in_itself_is_recovered_or_refused(light):
     r = light.register(plane, plane + [1.0, 0.0, 0.0])
     if r.success:
         assert np.allclose(r.transformation[:3, 3], [1.0, 0.0, 0.0], atol=0.1)
+
+
+def test_utm_offset_with_the_sensor_position_registers_like_at_the_origin(light, room_pair):
+    # In map / UTM coordinates the sensor's position is unknown, so patch axes face the cloud centre instead and
+    # the result differs from the sensor-frame one; given the sensor position, it is the same registration.
+    src, tgt, T = room_pair
+    off = np.array([4.5e5, 5.2e6, 35.0])
+    at_origin = light.register(src, tgt)
+    far = light.register(src + off, tgt + off, source_viewpoint=off, target_viewpoint=off)
+    S = np.eye(4)
+    S[:3, 3] = off
+    back = np.linalg.inv(S) @ far.transformation @ S  # the far pose expressed at the origin
+    assert at_origin.success and far.success
+    assert np.abs(back - at_origin.transformation).max() < 1e-3
+    with pytest.raises(ValueError, match="source_viewpoint"):
+        light.register(src, tgt, source_viewpoint=[0.0, np.nan, 0.0])

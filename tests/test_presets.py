@@ -36,3 +36,14 @@ def test_fast_preset_registers_the_pair(room_pair):
     E = np.linalg.inv(T) @ r.transformation
     assert r.success and r.scales_used == ("middle",)
     assert np.linalg.norm(E[:3, 3]) < 0.3 and np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))) < 15
+
+
+def test_kiss_matcher_as_final_solver_registers_the_pair(room_pair):
+    pytest.importorskip("kiss_matcher")
+    from bufferx_o3d.config import MatchingConfig
+
+    src, tgt, T = room_pair
+    r = BufferX(BufferXConfig(matching=MatchingConfig(solver="kiss_matcher"), patch=PatchConfig(num_keypoints=600))
+                ).register(src, tgt)
+    E = np.linalg.inv(T) @ r.transformation
+    assert r.success and np.linalg.norm(E[:3, 3]) < 0.3

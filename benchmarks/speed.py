@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from bufferx_o3d.benchmark.methods import BUFFERX_METHODS, MethodOptions, parse_methods
-from bufferx_o3d.benchmark.report import speed_table
+from bufferx_o3d.benchmark.report import speed_table, write_report
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, MethodRun, run_benchmark, run_method, use_single_thread
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.datasets.base import RegistrationPair, as_criteria
@@ -94,6 +94,8 @@ def main() -> None:
                                  calibration_pairs=args.calibration_pairs, workers=1, warmup=True)
     datasets = get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
     run = run_benchmark(datasets, settings, args.out)
+    write_report(args.out, run.records, run.oracle, run.meta,
+                 command=f"benchmarks/speed.py --pairs {args.pairs} --calibration-pairs {args.calibration_pairs}")
     keys = [s.key for s in specs if s.key not in run.unavailable]
     sections = ["## Simulated mirrors", "", speed_table(run.records, keys), ""]
 

@@ -116,3 +116,51 @@ def test_settings_are_checked_up_front():
                         (dict(pairs_per_dataset=0), "pairs_per_dataset")):
         with pytest.raises(ValueError, match=message):
             settings(**kw)
+
+
+class _SlowSet:
+    """A dataset that needs a slow one-off preparation (like a simulated set) before its pairs exist."""
+
+    def __init__(self, name, n, delay, fail=False):
+        import threading
+
+        self.name, self.n, self.delay, self.fail = name, n, delay, fail
+        self._ready = threading.Event()
+
+    @property
+    def ready(self):
+        return self._ready.is_set()
+
+    def prepare(self):
+        import time
+
+        time.sleep(self.delay)
+        if self.fail:
+            raise ValueError(f"{self.name}: the simulator failed")
+        self._ready.set()
+
+
+def test_ready_datasets_are_served_while_others_are_being_made():
+    from bufferx_o3d.benchmark.runner import Preparer, _interleave
+
+    fast, slow = _SlowSet("fast", 3, 0.0), _SlowSet("slow", 2, 0.5)
+    made = []
+
+    def jobs_of(d):
+        for i in range(d.n):
+            assert d.ready, "a job was asked of a set still being made"
+            made.append((d.name, i))
+            yield (d.name, i)
+
+    preparer = Preparer([fast, slow])
+    out = list(_interleave([slow, fast], jobs_of, preparer))
+    assert sorted(out) == [("fast", 0), ("fast", 1), ("fast", 2), ("slow", 0), ("slow", 1)]
+    assert out[0][0] == "fast"  # the slow set did not hold up the ready one
+
+
+def test_a_failed_preparation_stops_the_run_with_its_reason():
+    from bufferx_o3d.benchmark.runner import Preparer, _interleave
+
+    bad = _SlowSet("bad", 2, 0.0, fail=True)
+    with pytest.raises(ValueError, match="the simulator failed"):
+        list(_interleave([bad], lambda d: iter([(d.name, 0)]), Preparer([bad])))

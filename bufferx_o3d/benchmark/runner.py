@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -315,15 +316,63 @@ def _job(dataset: PairDataset, index: int, runs: list[MethodRun], settings: Benc
                    settings.warmup and phase == "test")
 
 
-def _interleave(per_dataset: Sequence[Iterator[PairJob]]) -> Iterator[PairJob]:
-    """Round-robin over datasets, so the ETA reflects the mix early on."""
-    iters = list(per_dataset)
-    while iters:
-        for it in list(iters):
+class Preparer:
+    """Makes datasets ready (simulated sets: generates their pairs) one after another in a background thread,
+    so that the workers register the pairs of the first set while the next ones are being made."""
+
+    def __init__(self, datasets: Sequence[PairDataset]):
+        self._pending = [d for d in datasets if not d.ready]
+        self._changed = threading.Condition()
+        self._error: Optional[BaseException] = None
+        self._thread = threading.Thread(target=self._run, name="bufferx-prepare", daemon=True)
+        if self._pending:
+            self._thread.start()
+
+    def _run(self) -> None:
+        for d in self._pending:
             try:
-                yield next(it)
+                d.prepare()
+            except BaseException as exc:  # handed to the waiting thread, which raises it
+                with self._changed:
+                    self._error = exc
+                    self._changed.notify_all()
+                return
+            with self._changed:
+                self._changed.notify_all()
+
+    @property
+    def busy(self) -> bool:
+        return self._thread.is_alive()
+
+    def wait(self, timeout: float = 1.0) -> None:
+        """Block until some dataset became ready (or ``timeout``); re-raise a failure of the preparation."""
+        with self._changed:
+            if self._error is None:
+                self._changed.wait(timeout)
+            if self._error is not None:
+                raise self._error
+
+
+def _interleave(datasets: Sequence[PairDataset], jobs_of: Callable[[PairDataset], Iterator[PairJob]],
+                preparer: Optional[Preparer] = None) -> Iterator[PairJob]:
+    """Round-robin over the datasets that are ready, so the ETA reflects the mix early on and no worker waits
+    for a set that is still being made while another one has pairs to register."""
+    iters = {d.name: jobs_of(d) for d in datasets}
+    by_name = {d.name: d for d in datasets}
+    while iters:
+        ready = [n for n in iters if by_name[n].ready]
+        if not ready:
+            if preparer is not None and preparer.busy:
+                preparer.wait()
+                continue
+            if preparer is not None:
+                preparer.wait(0.0)  # re-raises a failed preparation
+            ready = [next(iter(iters))]  # nothing prepares it in the background: make it here
+        for name in ready:
+            try:
+                yield next(iters[name])
             except StopIteration:
-                iters.remove(it)
+                del iters[name]
 
 
 @contextmanager
@@ -338,16 +387,22 @@ def _progress(enabled: bool) -> Iterator[Any]:
         yield bar
 
 
-def _calibrate(datasets: Sequence[PairDataset], specs: Sequence[MethodSpec], settings: BenchmarkSettings,
-               out: Path, bar: Any) -> dict[str, dict[str, dict]]:
+def _oracle_bases(specs: Sequence[MethodSpec]) -> list[str]:
+    return sorted({s.base for s in specs if s.oracle}, key=BASELINES.index)
+
+
+def _calibrate(datasets: Sequence[PairDataset], calib: dict[str, PairDataset], specs: Sequence[MethodSpec],
+               settings: BenchmarkSettings, out: Path, bar: Any,
+               preparer: Optional[Preparer] = None) -> dict[str, dict[str, dict]]:
     """Sweep the voxel grid of every oracle baseline on each dataset's calibration pairs; choose per dataset."""
-    bases = sorted({s.base for s in specs if s.oracle}, key=BASELINES.index)
+    bases = _oracle_bases(specs)
     if not bases:
         return {}
     store = RecordStore(out / "calibration.jsonl", calibration_key)
     done = store.done()
-    calib = {d.name: d.calibration_pairs(settings.calibration_pairs) for d in datasets}
     grid = settings.voxel_grid
+
+    by_calib = {id(calib[d.name]): d for d in datasets}
 
     def jobs_of(d: PairDataset) -> Iterator[PairJob]:
         c = calib[d.name]
@@ -365,7 +420,8 @@ def _calibrate(datasets: Sequence[PairDataset], specs: Sequence[MethodSpec], set
         store.append(records)
         bar.advance(task, len(records))
 
-    execute(_interleave([jobs_of(d) for d in datasets]), settings.engine, settings.workers, on_done)
+    execute(_interleave([calib[d.name] for d in datasets], lambda c: jobs_of(by_calib[id(c)]), preparer),
+            settings.engine, settings.workers, on_done)
     records = store.load()
     oracle: dict[str, dict[str, dict]] = {}
     for d in datasets:
@@ -432,8 +488,13 @@ def run_benchmark(
     # Calibration pairs are held out whether or not oracle methods run, so the test pairs never depend on them.
     tests = {d.name: d.test_indices(settings.pairs_per_dataset, settings.calibration_pairs) for d in datasets}
 
+    # Calibration sets first (the sweep runs first), then the test sets: made in the background while the
+    # workers register whatever is ready.
+    calib = ({d.name: d.calibration_pairs(settings.calibration_pairs) for d in datasets}
+             if _oracle_bases(specs) else {})
+    preparer = Preparer(list(calib.values()) + list(datasets))
     with _progress(settings.progress) as bar:
-        oracle = _calibrate(datasets, specs, settings, out, bar)
+        oracle = _calibrate(datasets, calib, specs, settings, out, bar, preparer)
 
         def runs_for(d: PairDataset, pid: str) -> list[MethodRun]:
             return [MethodRun(s, oracle[d.name][s.base]["voxel_size"] if s.oracle else None)
@@ -452,7 +513,7 @@ def run_benchmark(
             store.append(records)
             bar.advance(task, len(records))
 
-        execute(_interleave([jobs_of(d) for d in datasets]), settings.engine, settings.workers, on_done)
+        execute(_interleave(datasets, jobs_of, preparer), settings.engine, settings.workers, on_done)
 
     records = [r for r in store.load() if result_key(r) in wanted]
     finished = datetime.now(timezone.utc).isoformat(timespec="seconds")

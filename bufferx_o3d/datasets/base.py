@@ -59,6 +59,14 @@ class PairDataset(ABC):
     def load(self, index: int) -> RegistrationPair:
         """Read pair ``index`` from disk (or make it)."""
 
+    def prepare(self) -> None:
+        """Do the one-off work before pairs can be loaded (simulated sets: make them); safe from any thread."""
+
+    @property
+    def ready(self) -> bool:
+        """True when :meth:`load` returns without first making the pairs."""
+        return True
+
     def __getitem__(self, index: int) -> RegistrationPair:
         return self.load(self._check_index(index))
 
@@ -112,6 +120,13 @@ class Subset(PairDataset):
 
     def load(self, index: int) -> RegistrationPair:
         return self.base.load(self.indices[self._check_index(index)])
+
+    def prepare(self) -> None:
+        self.base.prepare()
+
+    @property
+    def ready(self) -> bool:
+        return self.base.ready
 
 
 def require_file(path: Path, what: str) -> Path:

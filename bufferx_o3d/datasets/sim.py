@@ -8,6 +8,7 @@ built from the source points that have a target point within ``2.5`` median poin
 
 from __future__ import annotations
 
+import threading
 from typing import Any, Optional
 
 import numpy as np
@@ -45,6 +46,7 @@ class SimDataset(PairDataset):
         self.seed = int(seed)
         self.name = name or preset
         self._pairs: Optional[list[RegistrationPair]] = None
+        self._lock = threading.Lock()
 
     @property
     def criteria(self) -> SuccessCriteria:  # type: ignore[override]
@@ -65,15 +67,33 @@ class SimDataset(PairDataset):
     def test_indices(self, n: Optional[int], calibration: int = 0) -> list[int]:
         return list(range(len(self) if n is None else min(n, len(self))))
 
-    def _generated(self) -> list[RegistrationPair]:
-        if self._pairs is None:
-            from bufferx_o3d.sim import generate_pairs
+    def prepare(self) -> None:
+        self._generated()
 
-            made = generate_pairs(self.preset, self.n_pairs, self.seed)
-            if len(made) != self.n_pairs:
-                raise ValueError(f"{self.preset}: the simulator made {len(made)} pairs, {self.n_pairs} were asked")
-            self._pairs = [self._convert(k, p) for k, p in enumerate(made)]
-        return self._pairs
+    @property
+    def ready(self) -> bool:
+        return self._pairs is not None
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_lock"] = None  # locks do not pickle; a copy in another process makes its own pairs
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+    def _generated(self) -> list[RegistrationPair]:
+        with self._lock:  # a benchmark prepares sets in a background thread while the main thread may ask too
+            if self._pairs is None:
+                from bufferx_o3d.sim import generate_pairs
+
+                made = generate_pairs(self.preset, self.n_pairs, self.seed)
+                if len(made) != self.n_pairs:
+                    raise ValueError(f"{self.preset}: the simulator made {len(made)} pairs, "
+                                     f"{self.n_pairs} were asked")
+                self._pairs = [self._convert(k, p) for k, p in enumerate(made)]
+            return self._pairs
 
     def _convert(self, k: int, p: Any) -> RegistrationPair:
         criteria = as_criteria(dict(p.criteria))

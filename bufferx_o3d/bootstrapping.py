@@ -52,10 +52,9 @@ class Bootstrap:
 
     def voxelized(self, source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both clouds voxelized at ``voxel_size``, reusing the one computed for the radius estimate."""
-        src = self.larger_voxelized if self.larger_is_source and self.larger_voxelized is not None else None
-        tgt = self.larger_voxelized if not self.larger_is_source and self.larger_voxelized is not None else None
-        src = voxel_down(source, self.voxel_size) if src is None else src
-        tgt = voxel_down(target, self.voxel_size) if tgt is None else tgt
+        done = {0 if self.larger_is_source else 1: self.larger_voxelized} if self.larger_voxelized is not None else {}
+        src, tgt = (done[k] if k in done else voxel_down(cloud, self.voxel_size)
+                    for k, cloud in enumerate((source, target)))
         return src, tgt
 
 

@@ -217,8 +217,7 @@ class BufferX:
                 T_c, inl = solve_ransac(s_in, t_in, distance, cfg.matching.ransac_iterations,
                                         cfg.matching.ransac_confidence, cfg.seed)
             elif cfg.matching.solver == "kiss_matcher":
-                # its noise bound follows the resolution: the same inlier distance as RANSAC (3 x resolution)
-                T_c, inl = solve_kiss_matcher(s_in, t_in, distance / 3.0)
+                T_c, inl = solve_kiss_matcher(s_in, t_in, distance)
             else:
                 T_c, inl = solve_consensus(s_in, t_in, distance)
         T = _uncentre(T_c, mu_s, mu_t)

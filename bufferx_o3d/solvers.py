@@ -57,13 +57,16 @@ def solve_ransac(
     return T, inliers_under(T, src, tgt, distance)
 
 
-def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
-    """KISS-Matcher's robust solver on the correspondences (``pip install kiss-matcher``)."""
+def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """KISS-Matcher's robust solver on the correspondences (``pip install kiss-matcher``).
+
+    ``distance`` is the inlier distance, as for :func:`solve_ransac`; KISS-Matcher's resolution is a third of it
+    (its noise bound follows the resolution)."""
     try:
         import kiss_matcher
     except ImportError:
         raise ImportError("solver 'kiss_matcher' needs the kiss-matcher package: pip install kiss-matcher") from None
-    params = kiss_matcher.KISSMatcherConfig(float(resolution))
+    params = kiss_matcher.KISSMatcherConfig(float(distance) / 3.0)
     matcher = kiss_matcher.KISSMatcher(params)
     sol = matcher.solve(np.ascontiguousarray(src.T, dtype=np.float64), np.ascontiguousarray(tgt.T, dtype=np.float64))
     T = np.eye(4)
@@ -71,7 +74,7 @@ def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, resolution: float) -> t
     T[:3, 3] = np.asarray(sol.translation).reshape(3)
     if not getattr(sol, "valid", True):
         return T, np.zeros(0, dtype=np.int64)
-    return T, inliers_under(T, src, tgt, 3.0 * resolution)
+    return T, inliers_under(T, src, tgt, distance)
 
 
 def inliers_under(T: np.ndarray, src: np.ndarray, tgt: np.ndarray, distance: float) -> np.ndarray:

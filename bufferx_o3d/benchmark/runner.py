@@ -402,13 +402,10 @@ def _calibrate(datasets: Sequence[PairDataset], calib: dict[str, PairDataset], s
     done = store.done()
     grid = settings.voxel_grid
 
-    by_calib = {id(calib[d.name]): d for d in datasets}
-
-    def jobs_of(d: PairDataset) -> Iterator[PairJob]:
-        c = calib[d.name]
+    def jobs_of(c: PairDataset) -> Iterator[PairJob]:  # c: a dataset's calibration set (same name)
         for i in range(len(c)):
             runs = [MethodRun(parse_method(b), v) for b in bases for v in grid
-                    if (d.name, c.pair_id(i), b, float(v)) not in done]
+                    if (c.name, c.pair_id(i), b, float(v)) not in done]
             if runs:
                 yield _job(c, i, runs, settings, "calibration")
 
@@ -420,8 +417,8 @@ def _calibrate(datasets: Sequence[PairDataset], calib: dict[str, PairDataset], s
         store.append(records)
         bar.advance(task, len(records))
 
-    execute(_interleave([calib[d.name] for d in datasets], lambda c: jobs_of(by_calib[id(c)]), preparer),
-            settings.engine, settings.workers, on_done)
+    execute(_interleave([calib[d.name] for d in datasets], jobs_of, preparer), settings.engine, settings.workers,
+            on_done)
     records = store.load()
     oracle: dict[str, dict[str, dict]] = {}
     for d in datasets:

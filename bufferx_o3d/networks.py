@@ -15,27 +15,59 @@ is the soft-argmax of the scores (Eq. 8).
 
 from __future__ import annotations
 
+import copy
+import warnings
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .config import PatchConfig
 from .patch_embedder import spherical_voxelize
 
 
+def wrap_azimuth(x: torch.Tensor) -> torch.Tensor:
+    """Circular padding of one column along azimuth (the last axis): [x[..., -1], x, x[..., 0]].
+
+    A concatenation keeps the memory format (channels-last convolutions run about twice as fast on CPU
+    as NCHW ones here), where ``F.pad(mode="circular")`` copies into NCHW.
+    """
+    return torch.cat((x[..., -1:], x, x[..., :1]), dim=-1)
+
+
+def relu_wrap_azimuth(x: torch.Tensor) -> torch.Tensor:
+    """``wrap_azimuth(relu(x))``; without autograd in one pass, the ReLU written straight into the padded copy."""
+    if torch.is_grad_enabled() and x.requires_grad:
+        return wrap_azimuth(F.relu(x))
+    B, C, H, W = x.shape
+    out = torch.empty(B, C, H, W + 2, dtype=x.dtype, device=x.device, memory_format=torch.channels_last)
+    torch.clamp(x, min=0, out=out[..., 1 : W + 1])
+    out[..., 0] = out[..., W]
+    out[..., W + 1] = out[..., 1]
+    return out
+
+
+def l2_normalize(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """``F.normalize`` (eps 1e-12) without its strided norm kernel, about 5x faster along channels."""
+    return x * torch.rsqrt(x.square().sum(dim, keepdim=True).clamp_min(1e-24))
+
+
 class CircularConv2d(nn.Module):
-    """3x3 conv over (elevation, azimuth): zero padding along elevation, circular along azimuth."""
+    """ReLU, then a 3x3 conv over (elevation, azimuth), zero padded along elevation and circular along azimuth,
+    then BatchNorm (``norm``; :func:`fuse_for_inference` folds it into the conv).
+
+    The ReLU of the layer before sits at this layer's input, so that it is done in the pass that pads.
+    """
 
     def __init__(self, cin: int, cout: int, norm: bool = True):
         super().__init__()
-        self.conv = nn.Conv2d(cin, cout, kernel_size=3, padding=0, bias=not norm)
+        self.conv = nn.Conv2d(cin, cout, kernel_size=3, padding=(1, 0), bias=not norm)
         self.bn = nn.BatchNorm2d(cout) if norm else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = F.pad(x, (1, 1, 0, 0), mode="circular")
-        x = F.pad(x, (0, 0, 1, 1))
-        x = self.conv(x)
-        return F.relu(self.bn(x)) if self.bn is not None else x
+        x = self.conv(relu_wrap_azimuth(x))
+        return self.bn(x) if self.bn is not None else x
 
 
 class MiniSpinNet(nn.Module):
@@ -45,7 +77,9 @@ class MiniSpinNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         c0 = point_channels
-        self.point_layer = nn.Sequential(nn.Linear(3, c0), nn.LayerNorm(c0), nn.ReLU(), nn.Linear(c0, c0), nn.ReLU())
+        # Shared point layer Linear-LN-ReLU-Linear-ReLU; its last ReLU is done by the max-pool into zero-initialized
+        # cells (max(0, max_i a_i) = max_i relu(a_i)), on the cells instead of on every point.
+        self.point_layer = nn.Sequential(nn.Linear(3, c0), nn.LayerNorm(c0), nn.ReLU(inplace=True), nn.Linear(c0, c0))
         self.radial_conv = nn.Conv3d(c0, widths[0], kernel_size=(cfg.radial, 3, 3), bias=False)
         self.radial_bn = nn.BatchNorm2d(widths[0])
         layers = []
@@ -62,20 +96,48 @@ class MiniSpinNet(nn.Module):
         B = patch_points.shape[0]
         R, H, W = cfg.radial, cfg.height, cfg.sectors
         cell, local = spherical_voxelize(patch_points, cfg)
-        feats = self.point_layer(local)  # (B, N, C), >= 0 after ReLU
+        feats = self.point_layer(local)  # (B, N, C), before the last ReLU
         C = feats.shape[-1]
-        grid = feats.new_zeros(B, R * H * W, C)
-        grid = grid.scatter_reduce(1, cell[..., None].expand(-1, -1, C), feats, reduce="amax", include_self=True)
-        grid = grid.view(B, R, H, W, C).permute(0, 4, 1, 2, 3)  # (B, C, R, H, W)
-        grid = F.pad(grid, (1, 1, 0, 0, 0, 0), mode="circular")
-        grid = F.pad(grid, (0, 0, 1, 1, 0, 0))
-        x = self.radial_conv(grid).squeeze(2)  # (B, C1, H, W)
-        x = F.relu(self.radial_bn(x))
-        cmap = self.cyl_convs(x)  # (B, D, H, W)
-        cmap = F.normalize(cmap.float(), dim=1)
+        # Max-pool per cell with the point layer's last ReLU: one flat (B * R*H*W, C) grid of zeros, amax into it.
+        flat = (cell + torch.arange(B, device=cell.device)[:, None] * (R * H * W)).reshape(-1)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="index_reduce", category=UserWarning)  # "beta" API notice
+            grid = feats.new_zeros(B * R * H * W, C).index_reduce_(0, flat, feats.reshape(-1, C), "amax")
+        # Gather the azimuth-wrapped layout (B, R, H, W + 2, C) and view it as a channels-last 2-D image with
+        # C*R channels: the (R, 3, 3) radial conv, spanning all radial shells, is then a 3x3 conv2d.
+        grid = grid.view(B, R * H * W, C).index_select(1, self._wrapped_cells(grid.device))
+        grid = grid.view(B, R, H, W + 2, C).permute(0, 2, 3, 4, 1).reshape(B, H, W + 2, C * R).permute(0, 3, 1, 2)
+        x = F.conv2d(grid, self.radial_conv.weight.flatten(1, 2), self.radial_conv.bias, padding=(1, 0))
+        x = self.radial_bn(x) if self.radial_bn is not None else x  # (B, C1, H, W), ReLU in cyl_convs[0]
+        cmap = l2_normalize(self.cyl_convs(x).float(), dim=1)  # (B, D, H, W)
         att = self.attention(cmap.to(x.dtype)).float().flatten(1).softmax(dim=1)  # (B, H*W)
         desc = (cmap.flatten(2) * att[:, None, :]).sum(-1)
-        return F.normalize(desc, dim=1), cmap
+        return l2_normalize(desc, dim=1), cmap.contiguous()
+
+    def _wrapped_cells(self, device: torch.device) -> torch.Tensor:
+        """Flat cell index of each (r, h, w') of the azimuth-wrapped grid, w' = 0..W+1 -> w = (w' - 1) mod W."""
+        R, H, W = self.cfg.radial, self.cfg.height, self.cfg.sectors
+        w = (torch.arange(W + 2, device=device) - 1) % W
+        r = torch.arange(R, device=device)[:, None, None]
+        h = torch.arange(H, device=device)[None, :, None]
+        return ((r * H + h) * W + w).reshape(-1)
+
+
+def fuse_for_inference(net: "BufferXNet") -> "BufferXNet":
+    """An eval copy of ``net`` with every BatchNorm of the descriptor folded into the conv before it.
+
+    Same outputs (to float rounding), one pass less per layer; the copy cannot be trained.
+    """
+    fused = copy.deepcopy(net).eval()
+    d = fused.descriptor
+    if d.radial_bn is not None:
+        d.radial_conv = fuse_conv_bn_eval(d.radial_conv, d.radial_bn)
+        d.radial_bn = None
+    for layer in d.cyl_convs:
+        if layer.bn is not None:
+            layer.conv = fuse_conv_bn_eval(layer.conv, layer.bn)
+            layer.bn = None
+    return fused
 
 
 class CostVolumeNet(nn.Module):

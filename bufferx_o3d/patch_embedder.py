@@ -23,7 +23,11 @@ from .sampling import ball_query
 
 @dataclass
 class Patches:
-    """Normalized patches of one cloud at one scale."""
+    """Normalized patches of one cloud at one scale.
+
+    A patch with ``c < N_patch`` distinct neighbours repeats them cyclically, so its first ``min(c, N_patch)``
+    slots always hold every neighbour (:func:`~bufferx_o3d.sampling.ball_query`).
+    """
 
     points: torch.Tensor  # (B, N_patch, 3) in the local frame, divided by the radius
     rotations: torch.Tensor  # (B, 3, 3) R_p: local = R_p (x - keypoint)
@@ -61,8 +65,8 @@ def local_reference_axes(
     offsets: torch.Tensor, keypoints: torch.Tensor, viewpoint: torch.Tensor
 ) -> torch.Tensor:
     """PCA v3 of each patch (B, N, 3 offsets from the keypoint), flipped to face the viewpoint."""
-    cov = offsets.transpose(1, 2) @ offsets / offsets.shape[1]
-    _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues
+    cov = (offsets.transpose(1, 2) @ offsets).double() / offsets.shape[1]
+    _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues, float64
     v3 = vecs[:, :, 0]
     towards = viewpoint[None, :] - keypoints
     sign = torch.where((v3 * towards).sum(-1) < 0, -1.0, 1.0).to(v3.dtype)
@@ -84,15 +88,17 @@ def extract_patches(
     frame, as real scans are); it disambiguates the sign of each patch's PCA axis.
     """
     idx, counts = ball_query(points, keypoints, radius, cfg.num_patch_points, rng)
+    # Offsets in float32 (the clouds are centred, so float32 keeps sub-micrometre steps at kilometre extents);
+    # the 3x3 covariances and the rotations in float64.
     kp = torch.from_numpy(keypoints)
-    offsets = torch.from_numpy(points)[torch.from_numpy(idx)] - kp[:, None, :]
+    offsets = torch.from_numpy(points.astype(np.float32))[torch.from_numpy(idx)] - kp.float()[:, None, :]
     if gravity_aligned:
-        rot = torch.eye(3, dtype=offsets.dtype).repeat(len(kp), 1, 1)
+        rot = torch.eye(3, dtype=torch.float64).repeat(len(kp), 1, 1)
     else:
-        vp = torch.zeros(3, dtype=offsets.dtype) if viewpoint is None else torch.from_numpy(np.asarray(viewpoint, float))
+        vp = torch.zeros(3, dtype=torch.float64) if viewpoint is None else torch.from_numpy(np.asarray(viewpoint, float))
         rot = rotation_to_z(local_reference_axes(offsets, kp, vp))
-    local = offsets @ rot.transpose(1, 2) / radius
-    return Patches(points=local.float(), rotations=rot, keypoints=keypoints, counts=counts, radius=radius)
+    local = offsets @ (rot.transpose(1, 2) / radius).float()
+    return Patches(points=local, rotations=rot, keypoints=keypoints, counts=counts, radius=radius)
 
 
 def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[torch.Tensor, torch.Tensor]:
@@ -101,25 +107,22 @@ def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[to
     Returns ``(cell_index (B, N) in [0, R*H*W), local (B, N, 3))`` where ``local`` is each point's
     offset from its cell centre, turned by minus the cell's azimuth and scaled to about [-1, 1].
     """
-    x, y, z = patch_points.unbind(-1)
-    rho = patch_points.norm(dim=-1).clamp(max=1.0 - 1e-6)
-    elev = torch.acos((z / rho.clamp_min(1e-9)).clamp(-1.0, 1.0))  # 0 at +z, pi at -z
-    azim = torch.atan2(y, x) % (2 * np.pi)
     R, H, W = cfg.radial, cfg.height, cfg.sectors
-    ri = (rho * R).long().clamp(0, R - 1)
-    hi = (elev / np.pi * H).long().clamp(0, H - 1)
+    x, y, z = patch_points.permute(2, 0, 1).contiguous().unbind(0)  # contiguous (B, N) planes: faster elementwise
+    rho = torch.sqrt(x * x + y * y + z * z).clamp(max=1.0 - 1e-6)
+    elev = torch.acos((z / rho.clamp_min(1e-9)).clamp_(-1.0, 1.0))  # 0 at +z, pi at -z
+    ri = (rho * R).long().clamp_(0, R - 1)
+    hi = (elev / np.pi * H).long().clamp_(0, H - 1)
     # Sector k covers azimuths [2 pi k / W - pi / W, 2 pi k / W + pi / W): centred on the cell centre.
-    wi = torch.floor(azim / (2 * np.pi) * W + 0.5).long() % W
-    cell = (ri * H + hi) * W + wi
-    rc = (ri.to(patch_points.dtype) + 0.5) / R
-    ec = (hi.to(patch_points.dtype) + 0.5) * np.pi / H
-    ac = wi.to(patch_points.dtype) * (2 * np.pi / W)
-    # Rotate each point by -azimuth of its cell, then subtract the (now azimuth-0) cell centre.
-    ca, sa = torch.cos(ac), torch.sin(ac)
-    xr = ca * x + sa * y
-    yr = -sa * x + ca * y
-    cx = rc * torch.sin(ec)
-    cz = rc * torch.cos(ec)
-    scale = float(R)
-    local = torch.stack(((xr - cx) * scale, yr * scale, (z - cz) * scale), dim=-1)
+    wi = torch.floor(torch.atan2(y, x) % (2 * np.pi) / (2 * np.pi) * W + 0.5).long() % W
+    shell = ri * H + hi  # (radial, elevation) ring of the cell
+    cell = shell * W + wi
+    # Rotate each point by minus its cell's azimuth, subtract the (now azimuth-0) cell centre, scale by R; the
+    # cell centres and sector angles come from small tables indexed per point.
+    k = torch.arange(R * H, device=patch_points.device, dtype=torch.float64)
+    rc, ec = (torch.div(k, H, rounding_mode="floor") + 0.5) / R, (k % H + 0.5) * (np.pi / H)
+    cx, cz = (rc * torch.sin(ec) * R).to(patch_points.dtype), (rc * torch.cos(ec) * R).to(patch_points.dtype)
+    angle = torch.arange(W, device=patch_points.device, dtype=torch.float64) * (2 * np.pi / W)
+    ca, sa = (torch.cos(angle) * R).to(patch_points.dtype)[wi], (torch.sin(angle) * R).to(patch_points.dtype)[wi]
+    local = torch.stack((ca * x + sa * y - cx[shell], ca * y - sa * x, z * R - cz[shell]), dim=-1)
     return cell, local

@@ -18,7 +18,7 @@ from .bootstrapping import Bootstrap, estimate
 from .config import BufferXConfig
 from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_offsets, mutual_matching, pairwise_transforms
 from .io import as_points
-from .networks import BufferXNet
+from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
 from .sampling import farthest_point_sampling, random_subset
 from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
@@ -97,7 +97,8 @@ class BufferX:
     ):
         self.config = config if config is not None else BufferXConfig()
         self.device = resolve_device(device)
-        self.net = (network if network is not None else load_network(self.config, weights)).to(self.device).eval()
+        net = network if network is not None else load_network(self.config, weights)
+        self.net = fuse_for_inference(net.to(self.device))
 
     # ----------------------------------------------------------------------------------- features
     def _autocast(self):
@@ -109,14 +110,29 @@ class BufferX:
 
     @torch.no_grad()
     def describe(self, patches: Patches) -> tuple[torch.Tensor, torch.Tensor]:
-        """Descriptors (K, D) and cylindrical maps (K, D, H, W) of patches, in bounded chunks."""
-        descs, maps = [], []
+        """Descriptors (K, D) and cylindrical maps (K, D, H, W) of patches, in bounded chunks.
+
+        Patches are taken in order of their distinct neighbour count, and each chunk is cut to the largest
+        count in it: the first ``min(count, N_patch)`` slots of a patch already hold every neighbour (see
+        :class:`Patches`), and a max-pool over repeats is the same max-pool, so the outputs are unchanged while
+        the per-point layers skip the repeats that fill sparse patches (LiDAR: about a third of all slots).
+        """
+        points = patches.points
+        K, N = points.shape[:2]
+        distinct = np.clip(patches.counts, 1, N)
+        order = np.argsort(distinct, kind="stable")
+        D, H, W = self.config.patch.descriptor_dim, self.config.patch.height, self.config.patch.sectors
+        descs = torch.empty(K, D, device=self.device)
+        maps = torch.empty(K, D, H, W, device=self.device)
         with self._autocast():
-            for chunk in torch.split(patches.points, self.config.patch.chunk_size):
+            for start in range(0, K, self.config.patch.chunk_size):
+                idx = order[start:start + self.config.patch.chunk_size]
+                chunk = points[torch.from_numpy(idx), : int(distinct[idx].max())]
                 d, m = self.net.descriptor(chunk.to(self.device))
-                descs.append(d.float())
-                maps.append(m.float())
-        return torch.cat(descs), torch.cat(maps)
+                idx_t = torch.from_numpy(idx).to(self.device)
+                descs[idx_t] = d.float()
+                maps[idx_t] = m.float()
+        return descs, maps
 
     def compute_features(
         self,

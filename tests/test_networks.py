@@ -106,3 +106,60 @@ def test_parameter_counts_are_a_few_hundred_thousand_at_most():
     counts = BufferXNet(CFG.patch).num_parameters()
     assert 20_000 < counts["descriptor"] < 1_000_000
     assert 1_000 < counts["pose"] < 600_000
+
+
+def _with_random_batchnorm_statistics(net, seed=0):
+    """BatchNorm layers with non-trivial running statistics and affine terms, so that folding them is tested."""
+    g = torch.Generator().manual_seed(seed)
+    for m in net.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.3)
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.weight.data.copy_(torch.randn(m.num_features, generator=g))
+            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.2)
+    return net.eval()
+
+
+def test_fused_inference_network_matches_the_trained_one():
+    from bufferx_o3d.networks import fuse_for_inference
+
+    net = _with_random_batchnorm_statistics(untrained_network(CFG, seed=5))
+    fused = fuse_for_inference(net)
+    assert all(layer.bn is None for layer in fused.descriptor.cyl_convs) and fused.descriptor.radial_bn is None
+    assert net.descriptor.radial_bn is not None  # the original is left trainable
+    pts = torch.rand(64, 512, 3) * 2 - 1
+    pts = pts / pts.norm(dim=-1, keepdim=True).clamp_min(1.0)
+    with torch.no_grad():
+        d0, m0 = net.descriptor(pts)
+        d1, m1 = fused.descriptor(pts)
+    assert torch.allclose(d0, d1, atol=1e-5) and torch.allclose(m0, m1, atol=1e-4)
+
+
+def test_relu_and_circular_padding_agree_with_and_without_autograd():
+    from bufferx_o3d.networks import relu_wrap_azimuth, wrap_azimuth
+
+    x = torch.randn(4, 8, 7, 20)
+    with torch.no_grad():
+        fast = relu_wrap_azimuth(x)
+    slow = relu_wrap_azimuth(x.clone().requires_grad_(True))
+    assert slow.requires_grad and torch.equal(fast, slow.detach())
+    assert torch.equal(fast, wrap_azimuth(torch.relu(x)))
+    assert torch.equal(fast[..., 0], fast[..., 20]) and torch.equal(fast[..., 21], fast[..., 1])
+
+
+def test_describe_skips_the_repeats_of_sparse_patches_without_changing_outputs():
+    """Patches with few neighbours repeat them; describe() cuts each chunk to its largest distinct count."""
+    from bufferx_o3d import BufferX
+    from bufferx_o3d.config import PatchConfig
+
+    rng = np.random.default_rng(4)
+    cloud = surface_cloud(rng, n=3000)  # sparse: most balls of radius 0.15 hold far fewer than 512 points
+    kps = cloud[rng.choice(len(cloud), 40, replace=False)]
+    cfg = BufferXConfig(bf16=False, patch=PatchConfig(chunk_size=16))
+    reg = BufferX(cfg, network=_with_random_batchnorm_statistics(untrained_network(cfg, seed=6)))
+    patches = extract_patches(cloud, kps, 0.15, cfg.patch, np.random.default_rng(0))
+    assert (patches.counts < 512).all() and len(set(patches.counts.tolist())) > 5
+    desc, maps = reg.describe(patches)
+    with torch.no_grad():
+        full_d, full_m = reg.net.descriptor(patches.points)  # every patch at all 512 slots, original order
+    assert torch.allclose(desc, full_d, atol=1e-5) and torch.allclose(maps, full_m, atol=1e-5)

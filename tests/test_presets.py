@@ -43,7 +43,8 @@ def test_kiss_matcher_as_final_solver_registers_the_pair(room_pair):
     from bufferx_o3d.config import MatchingConfig
 
     src, tgt, T = room_pair
-    r = BufferX(BufferXConfig(matching=MatchingConfig(solver="kiss_matcher"), patch=PatchConfig(num_keypoints=600))
+    # 1,000 keypoints: at 600 this pair keeps only ~20 consensus inliers, too few for a test of the solver.
+    r = BufferX(BufferXConfig(matching=MatchingConfig(solver="kiss_matcher"), patch=PatchConfig(num_keypoints=1000))
                 ).register(src, tgt)
     E = np.linalg.inv(T) @ r.transformation
     assert r.success and np.linalg.norm(E[:3, 3]) < 0.3

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .config import PatchConfig
-from .sampling import ball_query
+from .sampling import RadiusIndex, ball_query
 
 
 @dataclass
@@ -81,13 +81,18 @@ def extract_patches(
     rng: np.random.Generator,
     gravity_aligned: bool = False,
     viewpoint: Optional[np.ndarray] = None,
+    index: Optional[RadiusIndex] = None,
 ) -> Patches:
     """Ball-query, align and normalize one patch per keypoint.
 
     ``viewpoint`` is the sensor position in the cloud's frame (the origin for scans in the sensor
-    frame, as real scans are); it disambiguates the sign of each patch's PCA axis.
+    frame, as real scans are); it disambiguates the sign of each patch's PCA axis. ``index``: a
+    :class:`~bufferx_o3d.sampling.RadiusIndex` of ``points`` to reuse (built here otherwise).
     """
-    idx, counts = ball_query(points, keypoints, radius, cfg.num_patch_points, rng)
+    if index is None:
+        idx, counts = ball_query(points, keypoints, radius, cfg.num_patch_points, rng)
+    else:
+        idx, counts = index.ball_query(keypoints, radius, cfg.num_patch_points, rng)
     # Offsets in float32 (the clouds are centred, so float32 keeps sub-micrometre steps at kilometre extents);
     # the 3x3 covariances and the rotations in float64.
     kp = torch.from_numpy(keypoints)

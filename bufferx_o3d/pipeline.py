@@ -20,7 +20,7 @@ from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_of
 from .io import as_points
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
-from .sampling import farthest_point_sampling, random_subset
+from .sampling import RadiusIndex, farthest_point_sampling, random_subset
 from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
 from .timing import timed
 from .weights import load_network
@@ -143,11 +143,15 @@ class BufferX:
         gravity_aligned: bool,
         viewpoint: np.ndarray,
         timings: dict[str, float],
+        index: Optional[RadiusIndex] = None,
     ) -> ScaleFeatures:
-        """FPS keypoints, patches and their network outputs for one (voxelized, centred) cloud."""
+        """FPS keypoints, patches and their network outputs for one (voxelized, centred) cloud.
+
+        ``index``: the cloud's :class:`RadiusIndex` when several scales share it.
+        """
         with timed(timings, "sampling"):
             kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng, self.config.patch.fps_candidates)
-            patches = extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint)
+            patches = extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint, index)
         with timed(timings, "descriptor"):
             desc, cmap = self.describe(patches)
         return ScaleFeatures(scale, radius, kp, desc, cmap, patches.rotations)
@@ -206,10 +210,13 @@ class BufferX:
         used: list[str] = []
         spacing = None
         src_all = tgt_all = mask = None
+        with timed(timings, "sampling"):
+            largest = max(boot.radii[s] for s in cfg.scales)
+            src_index, tgt_index = RadiusIndex(src_v, largest), RadiusIndex(tgt_v, largest)
         for scale in cfg.scales:
             radius = boot.radii[scale]
-            fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, vp_s, timings)
-            fq = self.compute_features(tgt_v, radius, scale, rng, boot.gravity_aligned, vp_t, timings)
+            fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, vp_s, timings, src_index)
+            fq = self.compute_features(tgt_v, radius, scale, rng, boot.gravity_aligned, vp_t, timings, tgt_index)
             if spacing is None:
                 spacing = keypoint_spacing(fp.keypoints)
             matches.append(self.match_scale(fp, fq, timings))

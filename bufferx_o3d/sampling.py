@@ -45,6 +45,49 @@ def farthest_point_sampling(
     return np.asarray(sampled.points)
 
 
+class RadiusIndex:
+    """Open3D's fixed-radius hash index of one cloud, built once for the largest radius and searched at any radius
+    up to it (the three scales of a cloud share it)."""
+
+    def __init__(self, points: np.ndarray, max_radius: float):
+        if max_radius <= 0:
+            raise ValueError(f"radius must be positive, got {max_radius}")
+        self.max_radius = float(max_radius)
+        self.centre = points.mean(axis=0)
+        self._tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor((points - self.centre).astype(np.float32)))
+        self._tree.fixed_radius_index(self.max_radius)
+
+    def ball_query(
+        self,
+        queries: np.ndarray,
+        radius: float,
+        num_samples: int,
+        rng: np.random.Generator,
+        max_neighbours: int = 4_000_000,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """See :func:`ball_query`."""
+        if not 0 < radius <= self.max_radius:
+            raise ValueError(f"radius must be in (0, {self.max_radius:g}] for this index, got {radius}")
+        q32 = (queries - self.centre).astype(np.float32)
+        out = np.zeros((len(queries), num_samples), dtype=np.int64)
+        counts = np.zeros(len(queries), dtype=np.int64)
+        # Dense clouds can hold tens of thousands of points per ball: search in chunks of queries
+        # sized (from the first, small chunk) so that a chunk's neighbour list stays near max_neighbours.
+        chunk = min(64, len(queries))
+        start = 0
+        while start < len(queries):
+            stop = min(start + chunk, len(queries))
+            idx, _, splits = self._tree.fixed_radius_search(o3d.core.Tensor(q32[start:stop]), float(radius), sort=False)
+            idx, splits = idx.numpy().astype(np.int64), splits.numpy().astype(np.int64)
+            c = np.diff(splits)
+            counts[start:stop] = c
+            if idx.size:
+                out[start:stop] = _draw(idx, splits, c, num_samples, rng)
+            chunk = max(1, int(max_neighbours / max(idx.size / (stop - start), 1.0)))
+            start = stop
+        return out, counts
+
+
 def ball_query(
     points: np.ndarray,
     queries: np.ndarray,
@@ -58,30 +101,11 @@ def ball_query(
     Patches with more neighbours are subsampled uniformly at random; patches with fewer take all
     their neighbours and repeat them. Returns ``(indices (Q, num_samples),
     counts (Q,))`` where ``counts`` is the number of distinct neighbours (0 means an empty ball).
+    One-off form of :meth:`RadiusIndex.ball_query` (which reuses the index over several radii).
     """
     if radius <= 0:
         raise ValueError(f"radius must be positive, got {radius}")
-    centre = points.mean(axis=0)
-    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor((points - centre).astype(np.float32)))
-    tree.fixed_radius_index(float(radius))
-    q32 = (queries - centre).astype(np.float32)
-    out = np.zeros((len(queries), num_samples), dtype=np.int64)
-    counts = np.zeros(len(queries), dtype=np.int64)
-    # Dense clouds can hold tens of thousands of points per ball: search in chunks of queries
-    # sized (from the first, small chunk) so that a chunk's neighbour list stays near max_neighbours.
-    chunk = min(64, len(queries))
-    start = 0
-    while start < len(queries):
-        stop = min(start + chunk, len(queries))
-        idx, _, splits = tree.fixed_radius_search(o3d.core.Tensor(q32[start:stop]), float(radius), sort=False)
-        idx, splits = idx.numpy().astype(np.int64), splits.numpy().astype(np.int64)
-        c = np.diff(splits)
-        counts[start:stop] = c
-        if idx.size:
-            out[start:stop] = _draw(idx, splits, c, num_samples, rng)
-        chunk = max(1, int(max_neighbours / max(idx.size / (stop - start), 1.0)))
-        start = stop
-    return out, counts
+    return RadiusIndex(points, radius).ball_query(queries, radius, num_samples, rng, max_neighbours)
 
 
 def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int, rng: np.random.Generator) -> np.ndarray:

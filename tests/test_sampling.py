@@ -1,6 +1,7 @@
 import numpy as np
+import pytest
 
-from bufferx_o3d.sampling import ball_query, farthest_point_sampling, voxel_down
+from bufferx_o3d.sampling import RadiusIndex, ball_query, farthest_point_sampling, voxel_down
 
 
 def coverage(points, keypoints):
@@ -58,3 +59,17 @@ def test_voxel_down_keeps_large_offsets_exact():
     b = voxel_down(pts + off, 0.5) - off
     assert len(a) == len(b)
     assert np.abs(np.sort(a, axis=0) - np.sort(b, axis=0)).max() < 1e-6
+
+
+def test_radius_index_built_once_serves_every_smaller_radius_exactly():
+    rng = np.random.default_rng(3)
+    pts = rng.random((5000, 3)) * [4.0, 3.0, 1.0]
+    q = pts[rng.choice(len(pts), 50, replace=False)]
+    index = RadiusIndex(pts, 0.6)
+    for r in (0.05, 0.2, 0.6):
+        _, counts = index.ball_query(q, r, 32, np.random.default_rng(0))
+        truth = (np.linalg.norm(pts[None] - q[:, None], axis=-1) <= r).sum(1)
+        assert np.abs(counts - truth).max() <= 1  # float32 rounding at the sphere's surface
+        assert np.array_equal(counts, ball_query(pts, q, r, 32, np.random.default_rng(0))[1])
+    with pytest.raises(ValueError, match="radius must be in"):
+        index.ball_query(q, 0.7, 32, np.random.default_rng(0))

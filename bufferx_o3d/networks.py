@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import warnings
+from typing import Optional
 
 import torch
 import torch.nn.functional as F
@@ -38,11 +39,25 @@ def wrap_azimuth(x: torch.Tensor) -> torch.Tensor:
 
 def relu_wrap_azimuth(x: torch.Tensor) -> torch.Tensor:
     """``wrap_azimuth(relu(x))``; without autograd in one pass, the ReLU written straight into the padded copy."""
+    return relu_circular_pad(x, wrap_shift=False)
+
+
+def relu_circular_pad(x: torch.Tensor, wrap_shift: bool) -> torch.Tensor:
+    """ReLU, then circular padding by one along the last axis, and along the one before it with ``wrap_shift``.
+
+    Under autograd a ReLU and concatenations; otherwise the ReLU writes the interior of a channels-last buffer and
+    the wrapped borders are copied from it (one pass over the data instead of three).
+    """
     if torch.is_grad_enabled() and x.requires_grad:
-        return wrap_azimuth(F.relu(x))
-    B, C, H, W = x.shape
-    out = torch.empty(B, C, H, W + 2, dtype=x.dtype, device=x.device, memory_format=torch.channels_last)
-    torch.clamp(x, min=0, out=out[..., 1 : W + 1])
+        x = wrap_azimuth(F.relu(x))
+        return torch.cat((x[..., -1:, :], x, x[..., :1, :]), dim=-2) if wrap_shift else x
+    B, C, S, W = x.shape
+    rows = slice(1, S + 1) if wrap_shift else slice(0, S)
+    out = torch.empty(B, C, S + 2 * wrap_shift, W + 2, dtype=x.dtype, device=x.device, memory_format=torch.channels_last)
+    torch.clamp(x, min=0, out=out[:, :, rows, 1 : W + 1])
+    if wrap_shift:
+        out[:, :, 0, 1 : W + 1] = out[:, :, S, 1 : W + 1]
+        out[:, :, S + 1, 1 : W + 1] = out[:, :, 1, 1 : W + 1]
     out[..., 0] = out[..., W]
     out[..., W + 1] = out[..., 1]
     return out
@@ -124,7 +139,7 @@ class MiniSpinNet(nn.Module):
 
 
 def fuse_for_inference(net: "BufferXNet") -> "BufferXNet":
-    """An eval copy of ``net`` with every BatchNorm of the descriptor folded into the conv before it.
+    """An eval copy of ``net`` with every BatchNorm (descriptor and 3DCCN) folded into the conv before it.
 
     Same outputs (to float rounding), one pass less per layer; the copy cannot be trained.
     """
@@ -137,11 +152,21 @@ def fuse_for_inference(net: "BufferXNet") -> "BufferXNet":
         if layer.bn is not None:
             layer.conv = fuse_conv_bn_eval(layer.conv, layer.bn)
             layer.bn = None
+    pose = fused.pose
+    if pose.bn1 is not None:
+        pose.conv1, pose.bn1 = fuse_conv_bn_eval(pose.conv1, pose.bn1), None
+        pose.conv2, pose.bn2 = fuse_conv_bn_eval(pose.conv2, pose.bn2), None
     return fused
 
 
 class CostVolumeNet(nn.Module):
-    """3DCCN: pair of cylindrical maps -> W yaw scores (logits over circular shifts)."""
+    """3DCCN: pair of cylindrical maps -> W yaw scores (logits over circular shifts).
+
+    The 4-D cost volume (channel, shift s, elevation h, azimuth w) holds ``roll(map_p, s) - map_q`` on the inner
+    elevation rows. Its two 3x3x3 convs are circular along s and w and unpadded along h, so h is folded into the
+    channels: each 3-D conv is computed as one 2-D conv over (s, w) whose (channel, row) weights are the 3-D
+    kernel placed on the rows it reaches (:func:`rows_as_channels`), which runs as a channels-last 2-D conv.
+    """
 
     def __init__(self, cfg: PatchConfig, width: int = 8):
         super().__init__()
@@ -155,28 +180,46 @@ class CostVolumeNet(nn.Module):
         self.score = nn.Conv1d(width, 1, kernel_size=1)
 
     @staticmethod
-    def _pad(x: torch.Tensor) -> torch.Tensor:
-        # x: (B, C, S, H, W): circular along S (shift) and W (azimuth), none along H.
-        x = F.pad(x, (1, 1, 0, 0, 1, 1), mode="circular")
-        return x
+    def cost_volume(map_p: torch.Tensor, map_q: torch.Tensor) -> torch.Tensor:
+        """(B, C * (H-2), W + 2, W + 2): ``roll(map_p, s) - map_q`` on the inner rows, (channel, row) as channels and
+        the shift and azimuth axes already padded circularly, channels-last."""
+        B, C, H, W = map_p.shape
+        k = torch.arange(W + 2, device=map_p.device) - 1  # padded shift and azimuth indices -1 .. W
+        source_column = ((k[None, :] - k[:, None]) % W).reshape(-1)  # roll by s: column w - s
+        p = map_p[:, :, 1 : H - 1].permute(0, 3, 1, 2).reshape(B, W, C * (H - 2))
+        q = map_q[:, :, 1 : H - 1].permute(0, 3, 1, 2).reshape(B, W, C * (H - 2))
+        v = p.index_select(1, source_column).view(B, W + 2, W + 2, -1) - q.index_select(1, k % W)[:, None]
+        return v.permute(0, 3, 1, 2)
 
-    def cost_volume(self, map_p: torch.Tensor, map_q: torch.Tensor) -> torch.Tensor:
-        """(B, D, W_shift, H-2, W): shifted source map minus target map, inner elevation rows."""
-        W = map_p.shape[-1]
-        rows = slice(1, map_p.shape[-2] - 1)
-        shifted = torch.stack([torch.roll(map_p, s, dims=-1) for s in range(W)], dim=2)
-        return shifted[..., rows, :] - map_q[:, :, None, rows, :]
+    def _conv_rows(self, v: torch.Tensor, conv: nn.Conv3d, bn: Optional[nn.BatchNorm3d], rows: int) -> torch.Tensor:
+        weight, out_rows = rows_as_channels(conv.weight, rows)
+        bias = None if conv.bias is None else conv.bias.repeat_interleave(out_rows)
+        v = F.conv2d(v, weight, bias)  # (B, C * out_rows, S, W)
+        if bn is not None:  # per channel over (row, s, w), as the 3-D BatchNorm
+            B, _, S, W = v.shape
+            v = bn(v.reshape(B, -1, out_rows, S, W)).reshape(B, -1, S, W)
+        return v
 
     def forward(self, map_p: torch.Tensor, map_q: torch.Tensor) -> torch.Tensor:
         # The 1x1x1 reduction is linear, so it is applied to the maps before the W shifts are
         # built (the bias cancels in the difference): W times fewer channels in the volume.
         reduce_p = F.conv2d(map_p, self.reduce.weight.squeeze(-1))
         reduce_q = F.conv2d(map_q, self.reduce.weight.squeeze(-1))
-        v = self.cost_volume(reduce_p, reduce_q)
-        v = F.relu(self.bn1(self.conv1(self._pad(v))))
-        v = F.relu(self.bn2(self.conv2(self._pad(v))))
-        v = v.amax(dim=(3, 4))  # (B, C, S)
+        rows = map_p.shape[-2] - 2
+        v = self._conv_rows(self.cost_volume(reduce_p, reduce_q), self.conv1, self.bn1, rows)
+        v = self._conv_rows(relu_circular_pad(v, wrap_shift=True), self.conv2, self.bn2, rows - 2)
+        v = F.relu(v.reshape(v.shape[0], self.conv2.out_channels, -1, *v.shape[-2:]).amax(dim=(2, 4)))  # (B, C, S)
         return self.score(v).squeeze(1)  # (B, S)
+
+
+def rows_as_channels(weight: torch.Tensor, rows: int) -> tuple[torch.Tensor, int]:
+    """A (Co, Ci, kS, kH, kW) 3-D kernel, unpadded along its middle axis of ``rows`` rows, as the equivalent 2-D kernel
+    (Co * out_rows, Ci * rows, kS, kW) over (channel, row)-stacked channels; out_rows = rows - kH + 1."""
+    Co, Ci, kS, kH, kW = weight.shape
+    out_rows = rows - kH + 1
+    taps = weight.permute(0, 1, 3, 2, 4)  # (Co, Ci, kH, kS, kW)
+    blocks = [F.pad(taps, (0, 0, 0, 0, r, rows - kH - r)) for r in range(out_rows)]  # kH taps at rows r .. r + kH - 1
+    return torch.stack(blocks, dim=1).reshape(Co * out_rows, Ci * rows, kS, kW), out_rows
 
 
 def soft_argmax_offset(scores: torch.Tensor, window: int = 2) -> torch.Tensor:

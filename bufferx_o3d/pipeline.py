@@ -74,8 +74,8 @@ def check_geometry(points: np.ndarray, name: str) -> None:
     extent = points.max(axis=0) - points.min(axis=0)
     if float(extent.max()) <= 1e-9 * max(1.0, float(np.abs(points).max())):
         raise ValueError(f"{name}: all {len(points)} points coincide; there is no geometry to register")
-    centred = points - points.mean(axis=0)
-    sv = np.linalg.svd(centred[:: max(1, len(points) // 20000)], compute_uv=False)
+    sample = points[:: max(1, len(points) // 20000)]
+    sv = np.linalg.svd(sample - sample.mean(axis=0), compute_uv=False)
     if sv[1] <= 1e-6 * sv[0]:
         raise ValueError(f"{name}: the points are collinear; a rotation about their line cannot be determined")
 

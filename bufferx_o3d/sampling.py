@@ -112,9 +112,10 @@ def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: 
     """Balls with at most num_samples neighbours take all of them, repeated cyclically (the
     networks and the reference axis are invariant to order and repeats); larger balls take
     num_samples uniform random draws. O(Q x num_samples), never a sort over all neighbours."""
-    j = np.arange(num_samples)[None, :]
-    safe = np.maximum(counts, 1)[:, None]
-    pos = np.where(safe > num_samples, np.floor(rng.random((len(counts), num_samples)) * safe).astype(np.int64), j % safe)
+    pos = np.arange(num_samples)[None, :] % np.maximum(counts, 1)[:, None]
+    big = counts > num_samples
+    if big.any():  # random draws only for the balls that need them
+        pos[big] = (rng.random((int(big.sum()), num_samples)) * counts[big, None]).astype(np.int64)
     out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)]
     out[counts == 0] = 0
     return out

@@ -163,3 +163,37 @@ def test_describe_skips_the_repeats_of_sparse_patches_without_changing_outputs()
     with torch.no_grad():
         full_d, full_m = reg.net.descriptor(patches.points)  # every patch at all 512 slots, original order
     assert torch.allclose(desc, full_d, atol=1e-5) and torch.allclose(maps, full_m, atol=1e-5)
+
+
+def _cost_volume_scores_reference(pose, map_p, map_q):
+    """The 3DCCN written out directly: the W rolled differences stacked into a 4-D volume, 3-D convs, circular pads."""
+    import torch.nn.functional as F
+
+    rp = F.conv2d(map_p, pose.reduce.weight.squeeze(-1))
+    rq = F.conv2d(map_q, pose.reduce.weight.squeeze(-1))
+    W, rows = rp.shape[-1], slice(1, rp.shape[-2] - 1)
+    v = torch.stack([torch.roll(rp, s, dims=-1) for s in range(W)], dim=2)[..., rows, :] - rq[:, :, None, rows, :]
+    v = F.relu(pose.bn1(pose.conv1(F.pad(v, (1, 1, 0, 0, 1, 1), mode="circular"))))
+    v = F.relu(pose.bn2(pose.conv2(F.pad(v, (1, 1, 0, 0, 1, 1), mode="circular"))))
+    return pose.score(v.amax(dim=(3, 4))).squeeze(1)
+
+
+@pytest.mark.parametrize("mode", ["train", "eval", "fused"])
+def test_cost_volume_net_equals_the_direct_4d_volume_with_3d_convs(mode):
+    from bufferx_o3d.networks import fuse_for_inference
+
+    net = _with_random_batchnorm_statistics(untrained_network(CFG, seed=8))
+    g = torch.Generator().manual_seed(1)
+    mp, mq = (torch.nn.functional.normalize(torch.randn(24, 32, 7, 20, generator=g), dim=1) for _ in range(2))
+    ref_net = net.train() if mode == "train" else net.eval()
+    with torch.no_grad():
+        ref = _cost_volume_scores_reference(ref_net.pose, mp, mq)  # train mode: batch statistics, no update needed
+    model = fuse_for_inference(net) if mode == "fused" else ref_net
+    if mode == "train":
+        scores = model.pose(mp.requires_grad_(True), mq)
+        scores.sum().backward()
+        assert mp.grad is not None and torch.isfinite(mp.grad).all()
+    else:
+        with torch.no_grad():
+            scores = model.pose(mp, mq)
+    assert torch.allclose(scores.detach(), ref, atol=1e-4)

@@ -111,7 +111,11 @@ class MiniSpinNet(nn.Module):
         B = patch_points.shape[0]
         R, H, W = cfg.radial, cfg.height, cfg.sectors
         cell, local = spherical_voxelize(patch_points, cfg)
-        feats = self.point_layer(local)  # (B, N, C), before the last ReLU
+        # Linear(3, C) and LayerNorm in float32 even under autocast: K = 3 gives bf16 nothing to speed up and
+        # LayerNorm would cast back to float32 anyway; the second Linear runs in the autocast dtype.
+        with torch.autocast(device_type=local.device.type, enabled=False):
+            hidden = self.point_layer[:3](local.float())
+        feats = self.point_layer[3](hidden)  # (B, N, C), before the last ReLU
         C = feats.shape[-1]
         # Max-pool per cell with the point layer's last ReLU: one flat (B * R*H*W, C) grid of zeros, amax into it.
         flat = (cell + torch.arange(B, device=cell.device)[:, None] * (R * H * W)).reshape(-1)

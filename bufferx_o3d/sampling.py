@@ -78,7 +78,7 @@ class RadiusIndex:
         while start < len(queries):
             stop = min(start + chunk, len(queries))
             idx, _, splits = self._tree.fixed_radius_search(o3d.core.Tensor(q32[start:stop]), float(radius), sort=False)
-            idx, splits = idx.numpy().astype(np.int64), splits.numpy().astype(np.int64)
+            idx, splits = idx.numpy(), splits.numpy().astype(np.int64)  # idx stays int32: only drawn entries widen
             c = np.diff(splits)
             counts[start:stop] = c
             if idx.size:
@@ -116,6 +116,6 @@ def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: 
     big = counts > num_samples
     if big.any():  # random draws only for the balls that need them
         pos[big] = (rng.random((int(big.sum()), num_samples)) * counts[big, None]).astype(np.int64)
-    out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)]
+    out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)].astype(np.int64)
     out[counts == 0] = 0
     return out

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .config import PatchConfig
-from .sampling import RadiusIndex, ball_query
+from .sampling import RadiusIndex
 
 
 @dataclass
@@ -26,7 +26,7 @@ class Patches:
     """Normalized patches of one cloud at one scale.
 
     A patch with ``c < N_patch`` distinct neighbours repeats them cyclically, so its first ``min(c, N_patch)``
-    slots always hold every neighbour (:func:`~bufferx_o3d.sampling.ball_query`).
+    slots always hold every neighbour (:meth:`~bufferx_o3d.sampling.RadiusIndex.ball_query`).
     """
 
     points: torch.Tensor  # (B, N_patch, 3) in the local frame, divided by the radius
@@ -89,10 +89,8 @@ def extract_patches(
     frame, as real scans are); it disambiguates the sign of each patch's PCA axis. ``index``: a
     :class:`~bufferx_o3d.sampling.RadiusIndex` of ``points`` to reuse (built here otherwise).
     """
-    if index is None:
-        idx, counts = ball_query(points, keypoints, radius, cfg.num_patch_points, rng)
-    else:
-        idx, counts = index.ball_query(keypoints, radius, cfg.num_patch_points, rng)
+    index = index if index is not None else RadiusIndex(points, radius)
+    idx, counts = index.ball_query(keypoints, radius, cfg.num_patch_points, rng)
     # Offsets in float32 (the clouds are centred, so float32 keeps sub-micrometre steps at kilometre extents);
     # the 3x3 covariances and the rotations in float64.
     kp = torch.from_numpy(keypoints)

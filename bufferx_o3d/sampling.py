@@ -65,7 +65,12 @@ class RadiusIndex:
         rng: np.random.Generator,
         max_neighbours: int = 4_000_000,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """See :func:`ball_query`."""
+        """For each query, ``num_samples`` indices of points within ``radius``, drawn at random.
+
+        Patches with more neighbours are subsampled uniformly at random; patches with fewer take all
+        their neighbours and repeat them. Returns ``(indices (Q, num_samples),
+        counts (Q,))`` where ``counts`` is the number of distinct neighbours (0 means an empty ball).
+        """
         if not 0 < radius <= self.max_radius:
             raise ValueError(f"radius must be in (0, {self.max_radius:g}] for this index, got {radius}")
         q32 = (queries - self.centre).astype(np.float32)
@@ -86,26 +91,6 @@ class RadiusIndex:
             chunk = max(1, int(max_neighbours / max(idx.size / (stop - start), 1.0)))
             start = stop
         return out, counts
-
-
-def ball_query(
-    points: np.ndarray,
-    queries: np.ndarray,
-    radius: float,
-    num_samples: int,
-    rng: np.random.Generator,
-    max_neighbours: int = 4_000_000,
-) -> tuple[np.ndarray, np.ndarray]:
-    """For each query, ``num_samples`` indices of points within ``radius``, drawn at random.
-
-    Patches with more neighbours are subsampled uniformly at random; patches with fewer take all
-    their neighbours and repeat them. Returns ``(indices (Q, num_samples),
-    counts (Q,))`` where ``counts`` is the number of distinct neighbours (0 means an empty ball).
-    One-off form of :meth:`RadiusIndex.ball_query` (which reuses the index over several radii).
-    """
-    if radius <= 0:
-        raise ValueError(f"radius must be positive, got {radius}")
-    return RadiusIndex(points, radius).ball_query(queries, radius, num_samples, rng, max_neighbours)
 
 
 def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,7 +1,11 @@
 import numpy as np
 import pytest
 
-from bufferx_o3d.sampling import RadiusIndex, ball_query, farthest_point_sampling, voxel_down
+from bufferx_o3d.sampling import RadiusIndex, farthest_point_sampling, voxel_down
+
+
+def ball_query(points, queries, radius, num_samples, rng):
+    return RadiusIndex(points, radius).ball_query(queries, radius, num_samples, rng)
 
 
 def coverage(points, keypoints):

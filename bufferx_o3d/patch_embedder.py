@@ -91,10 +91,11 @@ def extract_patches(
     """
     index = index if index is not None else RadiusIndex(points, radius)
     idx, counts = index.ball_query(keypoints, radius, cfg.num_patch_points, rng)
-    # Offsets in float32 (the clouds are centred, so float32 keeps sub-micrometre steps at kilometre extents);
-    # the 3x3 covariances and the rotations in float64.
+    # Offsets from the keypoint taken in float64, then kept in float32 (a difference of float64 values turns float32
+    # the same way for a cloud and its shifted copy, so a UTM-offset pair stays the origin pair); the 3x3
+    # covariances and the rotations in float64.
     kp = torch.from_numpy(keypoints)
-    offsets = torch.from_numpy(points.astype(np.float32))[torch.from_numpy(idx)] - kp.float()[:, None, :]
+    offsets = (torch.from_numpy(points)[torch.from_numpy(idx)] - kp[:, None, :]).float()
     if gravity_aligned:
         rot = torch.eye(3, dtype=torch.float64).repeat(len(kp), 1, 1)
     else:

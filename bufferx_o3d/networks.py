@@ -16,6 +16,7 @@ is the soft-argmax of the scores (Eq. 8).
 from __future__ import annotations
 
 import copy
+import functools
 import warnings
 from typing import Optional
 
@@ -35,11 +36,6 @@ def wrap_azimuth(x: torch.Tensor) -> torch.Tensor:
     as NCHW ones here), where ``F.pad(mode="circular")`` copies into NCHW.
     """
     return torch.cat((x[..., -1:], x, x[..., :1]), dim=-1)
-
-
-def relu_wrap_azimuth(x: torch.Tensor) -> torch.Tensor:
-    """``wrap_azimuth(relu(x))``; without autograd in one pass, the ReLU written straight into the padded copy."""
-    return relu_circular_pad(x, wrap_shift=False)
 
 
 def relu_circular_pad(x: torch.Tensor, wrap_shift: bool) -> torch.Tensor:
@@ -81,7 +77,7 @@ class CircularConv2d(nn.Module):
         self.bn = nn.BatchNorm2d(cout) if norm else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.conv(relu_wrap_azimuth(x))
+        x = self.conv(relu_circular_pad(x, wrap_shift=False))
         return self.bn(x) if self.bn is not None else x
 
 
@@ -134,12 +130,16 @@ class MiniSpinNet(nn.Module):
         return l2_normalize(desc, dim=1), cmap.contiguous()
 
     def _wrapped_cells(self, device: torch.device) -> torch.Tensor:
-        """Flat cell index of each (r, h, w') of the azimuth-wrapped grid, w' = 0..W+1 -> w = (w' - 1) mod W."""
-        R, H, W = self.cfg.radial, self.cfg.height, self.cfg.sectors
-        w = (torch.arange(W + 2, device=device) - 1) % W
-        r = torch.arange(R, device=device)[:, None, None]
-        h = torch.arange(H, device=device)[None, :, None]
-        return ((r * H + h) * W + w).reshape(-1)
+        return _wrapped_cells(self.cfg.radial, self.cfg.height, self.cfg.sectors, device)
+
+
+@functools.lru_cache(maxsize=16)
+def _wrapped_cells(R: int, H: int, W: int, device: torch.device) -> torch.Tensor:
+    """Flat cell index of each (r, h, w') of the azimuth-wrapped grid, w' = 0..W+1 -> w = (w' - 1) mod W."""
+    w = (torch.arange(W + 2, device=device) - 1) % W
+    r = torch.arange(R, device=device)[:, None, None]
+    h = torch.arange(H, device=device)[None, :, None]
+    return ((r * H + h) * W + w).reshape(-1)
 
 
 def fuse_for_inference(net: "BufferXNet") -> "BufferXNet":

@@ -11,6 +11,7 @@ local coordinates, which makes the cylindrical maps built on top exactly SO(2)-e
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Optional
 
@@ -123,10 +124,16 @@ def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[to
     cell = shell * W + wi
     # Rotate each point by minus its cell's azimuth, subtract the (now azimuth-0) cell centre, scale by R; the
     # cell centres and sector angles come from small tables indexed per point.
-    k = torch.arange(R * H, device=patch_points.device, dtype=torch.float64)
-    rc, ec = (torch.div(k, H, rounding_mode="floor") + 0.5) / R, (k % H + 0.5) * (np.pi / H)
-    cx, cz = (rc * torch.sin(ec) * R).to(patch_points.dtype), (rc * torch.cos(ec) * R).to(patch_points.dtype)
-    angle = torch.arange(W, device=patch_points.device, dtype=torch.float64) * (2 * np.pi / W)
-    ca, sa = (torch.cos(angle) * R).to(patch_points.dtype)[wi], (torch.sin(angle) * R).to(patch_points.dtype)[wi]
+    cx, cz, cos_a, sin_a = _cell_tables(R, H, W, patch_points.device, patch_points.dtype)
+    ca, sa = cos_a[wi], sin_a[wi]
     local = torch.stack((ca * x + sa * y - cx[shell], ca * y - sa * x, z * R - cz[shell]), dim=-1)
     return cell, local
+
+
+@functools.lru_cache(maxsize=16)
+def _cell_tables(R: int, H: int, W: int, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+    """Per (radial, elevation) ring the cell centre's x and z, per sector cos and sin of its azimuth, all times R."""
+    k = torch.arange(R * H, device=device, dtype=torch.float64)
+    rc, ec = (torch.div(k, H, rounding_mode="floor") + 0.5) / R, (k % H + 0.5) * (np.pi / H)
+    angle = torch.arange(W, device=device, dtype=torch.float64) * (2 * np.pi / W)
+    return tuple((t * R).to(dtype) for t in (rc * torch.sin(ec), rc * torch.cos(ec), torch.cos(angle), torch.sin(angle)))

@@ -127,11 +127,10 @@ class BufferX:
         with self._autocast():
             for start in range(0, K, self.config.patch.chunk_size):
                 idx = order[start:start + self.config.patch.chunk_size]
-                chunk = points[torch.from_numpy(idx), : int(distinct[idx].max())]
-                d, m = self.net.descriptor(chunk.to(self.device))
-                idx_t = torch.from_numpy(idx).to(self.device)
-                descs[idx_t] = d.float()
-                maps[idx_t] = m.float()
+                idx_t = torch.from_numpy(idx)
+                d, m = self.net.descriptor(points[idx_t, : int(distinct[idx].max())].to(self.device))
+                at = idx_t.to(self.device)
+                descs[at], maps[at] = d.float(), m.float()
         return descs, maps
 
     def compute_features(

@@ -136,7 +136,10 @@ def test_fused_inference_network_matches_the_trained_one():
 
 
 def test_relu_and_circular_padding_agree_with_and_without_autograd():
-    from bufferx_o3d.networks import relu_wrap_azimuth, wrap_azimuth
+    from bufferx_o3d.networks import relu_circular_pad, wrap_azimuth
+
+    def relu_wrap_azimuth(t):
+        return relu_circular_pad(t, wrap_shift=False)
 
     x = torch.randn(4, 8, 7, 20)
     with torch.no_grad():

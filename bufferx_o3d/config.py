@@ -69,7 +69,7 @@ class PatchConfig(_Section):
     points_per_cell: int = Field(10, ge=1, description="points gathered around each spherical cell centre")
     cell_delta: float = Field(0.8, gt=0, description="cell gathering radius = delta / radial (normalized units)")
     descriptor_dim: int = Field(32, ge=4, description="D")
-    chunk_size: int = Field(512, ge=1, description="patches per network forward (bounds memory)")
+    chunk_size: int = Field(128, ge=1, description="patches per network forward (bounds memory)")
 
 
 class MatchingConfig(_Section):

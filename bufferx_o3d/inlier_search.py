@@ -43,7 +43,7 @@ def pairwise_transforms(
     return R, t
 
 
-def estimate_yaw_offsets(net: BufferXNet, map_p: torch.Tensor, map_q: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+def estimate_yaw_offsets(net: BufferXNet, map_p: torch.Tensor, map_q: torch.Tensor, chunk: int = 256) -> torch.Tensor:
     """The 3DCCN's soft-argmax yaw offset d (in sectors) for each matched map pair."""
     out = []
     for a, b in zip(torch.split(map_p, chunk), torch.split(map_q, chunk)):

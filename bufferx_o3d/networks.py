@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import warnings
 from typing import Optional
 
 import torch
@@ -91,6 +90,7 @@ class MiniSpinNet(nn.Module):
         # Shared point layer Linear-LN-ReLU-Linear-ReLU; its last ReLU is done by the max-pool into zero-initialized
         # cells (max(0, max_i a_i) = max_i relu(a_i)), on the cells instead of on every point.
         self.point_layer = nn.Sequential(nn.Linear(3, c0), nn.LayerNorm(c0), nn.ReLU(inplace=True), nn.Linear(c0, c0))
+        self.folded_point_input: Optional[LinearNormReLU] = None  # point_layer[:3] folded by fuse_for_inference
         self.radial_conv = nn.Conv3d(c0, widths[0], kernel_size=(cfg.radial, 3, 3), bias=False)
         self.radial_bn = nn.BatchNorm2d(widths[0])
         layers = []
@@ -106,23 +106,23 @@ class MiniSpinNet(nn.Module):
         cfg = self.cfg
         B = patch_points.shape[0]
         R, H, W = cfg.radial, cfg.height, cfg.sectors
-        cell, local = spherical_voxelize(patch_points, cfg)
+        cell, local = spherical_voxelize(patch_points, cfg)  # cells numbered (h, w, r), r fastest
         # Linear(3, C) and LayerNorm in float32 even under autocast: K = 3 gives bf16 nothing to speed up and
         # LayerNorm would cast back to float32 anyway; the second Linear runs in the autocast dtype.
         with torch.autocast(device_type=local.device.type, enabled=False):
-            hidden = self.point_layer[:3](local.float())
+            first = self.point_layer[:3] if self.folded_point_input is None else self.folded_point_input
+            hidden = first(local.float())
         feats = self.point_layer[3](hidden)  # (B, N, C), before the last ReLU
         C = feats.shape[-1]
         # Max-pool per cell with the point layer's last ReLU: one flat (B * R*H*W, C) grid of zeros, amax into it.
-        flat = (cell + torch.arange(B, device=cell.device)[:, None] * (R * H * W)).reshape(-1)
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="index_reduce", category=UserWarning)  # "beta" API notice
-            grid = feats.new_zeros(B * R * H * W, C).index_reduce_(0, flat, feats.reshape(-1, C), "amax")
-        # Gather the azimuth-wrapped layout (B, R, H, W + 2, C) and view it as a channels-last 2-D image with
-        # C*R channels: the (R, 3, 3) radial conv, spanning all radial shells, is then a 3x3 conv2d.
+        flat = (cell + torch.arange(B, device=cell.device)[:, None] * (R * H * W)).reshape(-1, 1).expand(-1, C)
+        grid = feats.new_zeros(B * R * H * W, C).scatter_reduce_(0, flat, feats.reshape(-1, C), "amax")
+        # Gather the azimuth-wrapped (B, H, W + 2, R, C) layout: a channels-last 2-D image with R*C channels (no
+        # copy), on which the (R, 3, 3) radial conv, spanning all radial shells, is a 3x3 conv2d.
         grid = grid.view(B, R * H * W, C).index_select(1, self._wrapped_cells(grid.device))
-        grid = grid.view(B, R, H, W + 2, C).permute(0, 2, 3, 4, 1).reshape(B, H, W + 2, C * R).permute(0, 3, 1, 2)
-        x = F.conv2d(grid, self.radial_conv.weight.flatten(1, 2), self.radial_conv.bias, padding=(1, 0))
+        grid = grid.view(B, H, W + 2, R * C).permute(0, 3, 1, 2)
+        weight = self.radial_conv.weight.transpose(1, 2).flatten(1, 2)  # (C1, C, R, 3, 3) -> (C1, R*C, 3, 3)
+        x = F.conv2d(grid, weight, self.radial_conv.bias, padding=(1, 0))
         x = self.radial_bn(x) if self.radial_bn is not None else x  # (B, C1, H, W), ReLU in cyl_convs[0]
         cmap = l2_normalize(self.cyl_convs(x).float(), dim=1)  # (B, D, H, W)
         att = self.attention(cmap.to(x.dtype)).float().flatten(1).softmax(dim=1)  # (B, H*W)
@@ -135,20 +135,53 @@ class MiniSpinNet(nn.Module):
 
 @functools.lru_cache(maxsize=16)
 def _wrapped_cells(R: int, H: int, W: int, device: torch.device) -> torch.Tensor:
-    """Flat cell index of each (r, h, w') of the azimuth-wrapped grid, w' = 0..W+1 -> w = (w' - 1) mod W."""
-    w = (torch.arange(W + 2, device=device) - 1) % W
-    r = torch.arange(R, device=device)[:, None, None]
-    h = torch.arange(H, device=device)[None, :, None]
-    return ((r * H + h) * W + w).reshape(-1)
+    """Flat cell index of each (h, w', r) of the azimuth-wrapped grid, w' = 0..W+1 -> w = (w' - 1) mod W."""
+    h = torch.arange(H, device=device)[:, None, None]
+    w = ((torch.arange(W + 2, device=device) - 1) % W)[None, :, None]
+    r = torch.arange(R, device=device)[None, None, :]
+    return ((h * W + w) * R + r).reshape(-1)
+
+
+class LinearNormReLU(nn.Module):
+    """``ReLU(LayerNorm(Linear(x)))`` for 3-D inputs, folded for inference (same outputs to float rounding).
+
+    The LayerNorm's mean is linear in x and its variance a quadratic form in (x, 1): with M = [W | b] centred over
+    the output channels, var(x) = |G (x, 1)|^2 for the 4 x 4 G = sqrt(M^T M / C), and the normalized output is
+    gamma * M (x, 1) / sqrt(var + eps) + beta: a 3 -> 4 linear for the scale, a 3 -> C linear and an in-place
+    multiply-add, where LayerNorm's kernel makes several passes over rows of only C = 16 values.
+    """
+
+    def __init__(self, linear: nn.Linear, norm: nn.LayerNorm):
+        super().__init__()
+        if linear.in_features != 3 or norm.normalized_shape != (linear.out_features,):
+            raise ValueError("LinearNormReLU folds a Linear(3, C) followed by LayerNorm(C)")
+        weight = linear.weight.detach().double()
+        bias = linear.bias.detach().double() if linear.bias is not None else weight.new_zeros(weight.shape[0])
+        m = torch.cat((weight - weight.mean(0), (bias - bias.mean())[:, None]), dim=1)  # (C, 4)
+        lam, vec = torch.linalg.eigh(m.T @ m / m.shape[0])
+        g = lam.clamp_min(0).sqrt()[:, None] * vec.T  # g^T g = M^T M / C
+        gamma = norm.weight.detach().double() if norm.weight is not None else weight.new_ones(weight.shape[0])
+        beta = norm.bias.detach().double() if norm.bias is not None else weight.new_zeros(weight.shape[0])
+        gm = gamma[:, None] * m
+        for name, value in (("scale_weight", g[:, :3]), ("scale_bias", g[:, 3]), ("weight", gm[:, :3]),
+                            ("bias", gm[:, 3]), ("beta", beta)):
+            self.register_buffer(name, value.to(linear.weight.dtype).contiguous(), persistent=False)
+        self.eps = float(norm.eps)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        scale = torch.rsqrt(F.linear(x, self.scale_weight, self.scale_bias).square_().sum(-1, keepdim=True) + self.eps)
+        return F.linear(x, self.weight, self.bias).mul_(scale).add_(self.beta).relu_()
 
 
 def fuse_for_inference(net: "BufferXNet") -> "BufferXNet":
-    """An eval copy of ``net`` with every BatchNorm (descriptor and 3DCCN) folded into the conv before it.
+    """An eval copy of ``net`` with every BatchNorm (descriptor and 3DCCN) folded into the conv before it, and the
+    point layer's Linear + LayerNorm + ReLU folded (:class:`LinearNormReLU`).
 
     Same outputs (to float rounding), one pass less per layer; the copy cannot be trained.
     """
     fused = copy.deepcopy(net).eval()
     d = fused.descriptor
+    d.folded_point_input = LinearNormReLU(d.point_layer[0], d.point_layer[1])
     if d.radial_bn is not None:
         d.radial_conv = fuse_conv_bn_eval(d.radial_conv, d.radial_bn)
         d.radial_bn = None

@@ -111,6 +111,8 @@ def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[to
 
     Returns ``(cell_index (B, N) in [0, R*H*W), local (B, N, 3))`` where ``local`` is each point's
     offset from its cell centre, turned by minus the cell's azimuth and scaled to about [-1, 1].
+    Cells are numbered ``(h * W + w) * R + r``: elevation, azimuth, then the radial shell fastest, so that a grid
+    of per-cell features laid out (B, H, W, R, C) is already a channels-last image with (R, C) channels.
     """
     R, H, W = cfg.radial, cfg.height, cfg.sectors
     x, y, z = patch_points.permute(2, 0, 1).contiguous().unbind(0)  # contiguous (B, N) planes: faster elementwise
@@ -118,16 +120,23 @@ def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[to
     elev = torch.acos((z / rho.clamp_min(1e-9)).clamp_(-1.0, 1.0))  # 0 at +z, pi at -z
     ri = (rho * R).long().clamp_(0, R - 1)
     hi = (elev / np.pi * H).long().clamp_(0, H - 1)
-    # Sector k covers azimuths [2 pi k / W - pi / W, 2 pi k / W + pi / W): centred on the cell centre.
-    wi = torch.floor(torch.atan2(y, x) % (2 * np.pi) / (2 * np.pi) * W + 0.5).long() % W
+    # Sector k covers azimuths [2 pi k / W - pi / W, 2 pi k / W + pi / W): centred on the cell centre. (This exact
+    # sequence of float operations decides the sector of points on a border, which scans on angular grids have.)
+    azimuth = torch.atan2(y, x).remainder_(2 * np.pi).div_(2 * np.pi).mul_(W).add_(0.5)
+    wi = azimuth.floor_().long().remainder_(W)
     shell = ri * H + hi  # (radial, elevation) ring of the cell
-    cell = shell * W + wi
+    cell = (hi * W + wi) * R + ri
     # Rotate each point by minus its cell's azimuth, subtract the (now azimuth-0) cell centre, scale by R; the
     # cell centres and sector angles come from small tables indexed per point.
     cx, cz, cos_a, sin_a = _cell_tables(R, H, W, patch_points.device, patch_points.dtype)
-    ca, sa = cos_a[wi], sin_a[wi]
-    local = torch.stack((ca * x + sa * y - cx[shell], ca * y - sa * x, z * R - cz[shell]), dim=-1)
+    ca, sa = _lookup(cos_a, wi), _lookup(sin_a, wi)
+    local = torch.stack((ca * x + sa * y - _lookup(cx, shell), ca * y - sa * x, z * R - _lookup(cz, shell)), dim=-1)
     return cell, local
+
+
+def _lookup(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``table[index]`` for a 1-D table, through index_select (a few times faster than advanced indexing)."""
+    return table.index_select(0, index.reshape(-1)).view(index.shape)
 
 
 @functools.lru_cache(maxsize=16)

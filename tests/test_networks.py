@@ -109,7 +109,8 @@ def test_parameter_counts_are_a_few_hundred_thousand_at_most():
 
 
 def _with_random_batchnorm_statistics(net, seed=0):
-    """BatchNorm layers with non-trivial running statistics and affine terms, so that folding them is tested."""
+    """BatchNorm layers with non-trivial running statistics and affine terms, and LayerNorms with non-trivial affine
+    terms, so that folding them is tested."""
     g = torch.Generator().manual_seed(seed)
     for m in net.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
@@ -117,7 +118,87 @@ def _with_random_batchnorm_statistics(net, seed=0):
             m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
             m.weight.data.copy_(torch.randn(m.num_features, generator=g))
             m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.2)
+        if isinstance(m, torch.nn.LayerNorm):
+            m.weight.data.copy_(torch.randn(m.weight.shape, generator=g))
+            m.bias.data.copy_(torch.randn(m.bias.shape, generator=g) * 0.5)
     return net.eval()
+
+
+def _unit_ball_points(n_patches, seed):
+    g = torch.Generator().manual_seed(seed)
+    pts = torch.rand(n_patches, 512, 3, generator=g) * 2 - 1
+    return pts / pts.norm(dim=-1, keepdim=True).clamp_min(1.0)
+
+
+def _descriptor_reference(d, pts):
+    """Mini-SpinNet written out directly: a dense (B, C, R, H, W) grid of per-cell maxima, the (R, 3, 3) 3-D conv with
+    circular padding along azimuth, then 2-D convs with F.pad, BatchNorm and ReLU as separate layers."""
+    import torch.nn.functional as F
+
+    cfg = d.cfg
+    R, H, W = cfg.radial, cfg.height, cfg.sectors
+    cell, local = spherical_voxelize(pts, cfg)
+    feats = d.point_layer(local)  # Linear, LayerNorm, ReLU, Linear
+    B, N, C = feats.shape
+    r, h, w = cell % R, (cell // R) // W, (cell // R) % W  # the documented numbering (h * W + w) * R + r
+    grid = torch.zeros(B, C, R, H, W)
+    for b in range(B):
+        for i in range(N):
+            cur = grid[b, :, r[b, i], h[b, i], w[b, i]]
+            grid[b, :, r[b, i], h[b, i], w[b, i]] = torch.maximum(cur, F.relu(feats[b, i]))
+    x = F.conv3d(F.pad(grid, (1, 1, 0, 0, 0, 0), mode="circular"), d.radial_conv.weight, padding=(0, 1, 0)).squeeze(2)
+    x = d.radial_bn(x)
+    for layer in d.cyl_convs:
+        x = layer.conv(F.pad(F.relu(x), (1, 1, 0, 0), mode="circular"))
+        x = layer.bn(x) if layer.bn is not None else x
+    cmap = F.normalize(x, dim=1)
+    att = d.attention(cmap).flatten(1).softmax(dim=1)
+    return F.normalize((cmap.flatten(2) * att[:, None, :]).sum(-1), dim=1), cmap
+
+
+@pytest.mark.parametrize("fused", [False, True])
+def test_descriptor_equals_the_direct_form_with_a_dense_grid_and_3d_conv(fused):
+    """The flat amax pool, the (h, w, r) cell layout read as channels-last R*C channels and the radial conv as a 2-D
+    conv are the dense spherical grid and the (R, 3, 3) 3-D conv of the description, for trained and fused nets."""
+    from bufferx_o3d.networks import fuse_for_inference
+
+    net = _with_random_batchnorm_statistics(untrained_network(CFG, seed=9))
+    model = fuse_for_inference(net) if fused else net
+    pts = _unit_ball_points(3, seed=2)
+    with torch.no_grad():
+        ref_d, ref_m = _descriptor_reference(net.descriptor, pts)
+        d, m = model.descriptor(pts)
+    assert torch.allclose(m, ref_m, atol=1e-4) and torch.allclose(d, ref_d, atol=1e-5)
+
+
+def test_spherical_cells_are_numbered_elevation_azimuth_radial():
+    """cell = (h * W + w) * R + r for points well inside their cells (the numbering the network's layout relies on)."""
+    R, H, W = CFG.patch.radial, CFG.patch.height, CFG.patch.sectors
+    g = np.random.default_rng(3)
+    r, h, w = g.integers(R, size=400), g.integers(H, size=400), g.integers(W, size=400)
+    rho = (r + g.uniform(0.2, 0.8, 400)) / R
+    el = (h + g.uniform(0.2, 0.8, 400)) * np.pi / H
+    az = (w + g.uniform(-0.3, 0.3, 400)) * 2 * np.pi / W
+    pts = np.stack([rho * np.sin(el) * np.cos(az), rho * np.sin(el) * np.sin(az), rho * np.cos(el)], -1)
+    cell, _ = spherical_voxelize(torch.from_numpy(pts[None]).float(), CFG.patch)
+    assert torch.equal(cell[0], torch.from_numpy((h * W + w) * R + r))
+
+
+def test_folded_point_input_equals_linear_layernorm_relu():
+    from bufferx_o3d.networks import LinearNormReLU
+
+    torch.manual_seed(0)
+    linear, norm = torch.nn.Linear(3, 16), torch.nn.LayerNorm(16)
+    norm.weight.data.normal_()
+    norm.bias.data.normal_()
+    x = torch.randn(64, 512, 3) * 2
+    with torch.no_grad():
+        ref = torch.relu(norm(linear(x)))
+        assert torch.allclose(LinearNormReLU(linear, norm)(x), ref, atol=1e-5)
+        linear.bias.data.fill_(0.3)  # equal biases: the centred bias column vanishes and M^T M is singular
+        assert torch.allclose(LinearNormReLU(linear, norm)(x), torch.relu(norm(linear(x))), atol=1e-5)
+    with pytest.raises(ValueError, match="Linear\\(3, C\\)"):
+        LinearNormReLU(torch.nn.Linear(4, 16), norm)
 
 
 def test_fused_inference_network_matches_the_trained_one():
@@ -127,8 +208,9 @@ def test_fused_inference_network_matches_the_trained_one():
     fused = fuse_for_inference(net)
     assert all(layer.bn is None for layer in fused.descriptor.cyl_convs) and fused.descriptor.radial_bn is None
     assert net.descriptor.radial_bn is not None  # the original is left trainable
-    pts = torch.rand(64, 512, 3) * 2 - 1
-    pts = pts / pts.norm(dim=-1, keepdim=True).clamp_min(1.0)
+    assert fused.descriptor.folded_point_input is not None and net.descriptor.folded_point_input is None
+    assert not any("folded_point_input" in k for k in fused.state_dict())  # not part of checkpoints
+    pts = _unit_ball_points(64, seed=0)
     with torch.no_grad():
         d0, m0 = net.descriptor(pts)
         d1, m1 = fused.descriptor(pts)

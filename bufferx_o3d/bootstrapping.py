@@ -96,11 +96,14 @@ def density_aware_radii(
     s = torch.from_numpy(support).float()
     d = torch.cat([torch.cdist(chunk, s).flatten() for chunk in torch.split(q, 256)]).numpy()
     ks = [min(max(int(round(tau * (len(d) - 1))), 0), len(d) - 1) for tau in cfg.tau_radius]
-    # Radii are truncated at r_max, so only distances up to r_max need ranking (most of them outdoors).
-    near = d[d <= cfg.r_max]
-    inside = sorted({k for k in ks if k < len(near)})
-    part = np.partition(near, inside) if inside else near  # O(n) selection of the tau-quantiles
-    r = [float(part[k]) if k < len(near) else cfg.r_max for k in ks]
+    # O(n) selection of the tau-quantiles: the largest rank over all distances, then the smaller ranks among the
+    # (at most tau_max share of) distances below it.
+    top = max(ks)
+    smallest = np.partition(d, top)[: top + 1]  # smallest[top] is the top-ranked distance, the rest lie below it
+    lower = sorted({k for k in ks if k < top})
+    ranked = dict(zip(lower, np.partition(smallest, lower)[lower])) if lower else {}
+    ranked[top] = smallest[top]
+    r = [float(ranked[k]) for k in ks]
     return {name: float(min(max(val, 1e-6), cfg.r_max)) for name, val in zip(SCALE_NAMES, r)}
 
 

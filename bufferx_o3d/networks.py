@@ -125,7 +125,8 @@ class MiniSpinNet(nn.Module):
         x = F.conv2d(grid, weight, self.radial_conv.bias, padding=(1, 0))
         x = self.radial_bn(x) if self.radial_bn is not None else x  # (B, C1, H, W), ReLU in cyl_convs[0]
         cmap = l2_normalize(self.cyl_convs(x).float(), dim=1)  # (B, D, H, W)
-        att = self.attention(cmap.to(x.dtype)).float().flatten(1).softmax(dim=1)  # (B, H*W)
+        with torch.autocast(device_type=cmap.device.type, enabled=False):  # 1x1 convs on D channels: fp32 is cheap
+            att = self.attention(cmap).flatten(1).softmax(dim=1)  # (B, H*W)
         desc = (cmap.flatten(2) * att[:, None, :]).sum(-1)
         return l2_normalize(desc, dim=1), cmap.contiguous()
 

@@ -96,7 +96,8 @@ def extract_patches(
     # the same way for a cloud and its shifted copy, so a UTM-offset pair stays the origin pair); the 3x3
     # covariances and the rotations in float64.
     kp = torch.from_numpy(keypoints)
-    offsets = (torch.from_numpy(points)[torch.from_numpy(idx)] - kp[:, None, :]).float()
+    neighbours = torch.from_numpy(points).index_select(0, torch.from_numpy(idx).view(-1)).view(*idx.shape, 3)
+    offsets = (neighbours - kp[:, None, :]).float()
     if gravity_aligned:
         rot = torch.eye(3, dtype=torch.float64).repeat(len(kp), 1, 1)
     else:

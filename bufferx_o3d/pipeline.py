@@ -37,7 +37,7 @@ class ScaleFeatures:
     radius: float
     keypoints: np.ndarray  # (K, 3), in the caller's frame
     descriptors: torch.Tensor  # (K, D)
-    maps: torch.Tensor  # (K, D, H, W)
+    maps: torch.Tensor  # (K, D, H, W), bfloat16 when the networks run in bf16
     rotations: torch.Tensor  # (K, 3, 3)
 
 
@@ -101,16 +101,19 @@ class BufferX:
         self.net = fuse_for_inference(net.to(self.device))
 
     # ----------------------------------------------------------------------------------- features
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        """The dtype the networks compute in: bfloat16 autocast (``config.bf16``) on CPU and CUDA, else float32."""
+        return torch.bfloat16 if self.config.bf16 and self.device.type in ("cpu", "cuda") else torch.float32
+
     def _autocast(self):
-        if self.config.bf16 and self.device.type == "cpu":
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        if self.config.bf16 and self.device.type == "cuda":
-            return torch.autocast("cuda", dtype=torch.bfloat16)
+        if self.compute_dtype == torch.bfloat16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return nullcontext()
 
     @torch.no_grad()
     def describe(self, patches: Patches) -> tuple[torch.Tensor, torch.Tensor]:
-        """Descriptors (K, D) and cylindrical maps (K, D, H, W) of patches, in bounded chunks.
+        """Descriptors (K, D, float32) and cylindrical maps (K, D, H, W, bfloat16 under bf16) of patches, in chunks.
 
         Patches are taken in order of their distinct neighbour count, and each chunk is cut to the largest
         count in it: the first ``min(count, N_patch)`` slots of a patch already hold every neighbour (see
@@ -123,14 +126,15 @@ class BufferX:
         order = np.argsort(distinct, kind="stable")
         D, H, W = self.config.patch.descriptor_dim, self.config.patch.height, self.config.patch.sectors
         descs = torch.empty(K, D, device=self.device)
-        maps = torch.empty(K, D, H, W, device=self.device)
+        # The maps are kept in the autocast dtype: the 3DCCN's first conv reads them in that dtype anyway.
+        maps = torch.empty(K, D, H, W, device=self.device, dtype=self.compute_dtype)
         with self._autocast():
             for start in range(0, K, self.config.patch.chunk_size):
                 idx = order[start:start + self.config.patch.chunk_size]
                 idx_t = torch.from_numpy(idx)
                 d, m = self.net.descriptor(points[idx_t, : int(distinct[idx].max())].to(self.device))
                 at = idx_t.to(self.device)
-                descs[at], maps[at] = d.float(), m.float()
+                descs[at], maps[at] = d.float(), m.to(maps.dtype)
         return descs, maps
 
     def compute_features(

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import torch
 
 from bufferx_o3d.bootstrapping import density_aware_radii, estimate, principal_axes, voxel_size_from_sphericity
 from bufferx_o3d.config import BootstrappingConfig
@@ -56,6 +57,24 @@ def test_radius_matches_brute_force_neighbour_share():
     for name, tau in zip(("global", "middle", "local"), cfg.tau_radius):
         share = (d <= radii[name]).mean()
         assert share == pytest.approx(tau, rel=0.35), (name, share, tau)
+
+
+@pytest.mark.parametrize("taus, r_max", [((0.05, 0.02, 0.005), 5.0), ((0.3, 0.3, 0.001), 5.0), ((0.05, 0.02, 0.005), 0.4)])
+def test_radii_are_exactly_the_tau_quantiles_of_the_query_support_distances(taus, r_max):
+    """The selection (largest rank first, then the smaller ones among the distances below it) gives the sorted
+    distances' entries, repeated shares and the r_max truncation included."""
+    from bufferx_o3d.sampling import farthest_point_sampling, random_subset
+
+    pts = room_like(np.random.default_rng(5), n=5000)
+    cfg = BootstrappingConfig(tau_radius=taus, r_max=r_max, num_radius_points=300, max_radius_support=2000)
+    radii = density_aware_radii(pts, cfg, np.random.default_rng(6))
+    rng = np.random.default_rng(6)  # the same draws, ranked by a full sort
+    q = torch.from_numpy(farthest_point_sampling(pts, cfg.num_radius_points, rng, candidates_per_point=16)).float()
+    s = torch.from_numpy(random_subset(pts, cfg.max_radius_support, rng)).float()
+    d = np.sort(torch.cdist(q, s).numpy().ravel())  # the same distances as the estimate's
+    for name, tau in zip(("global", "middle", "local"), taus):
+        expected = min(float(d[int(round(tau * (len(d) - 1)))]), r_max)
+        assert radii[name] == pytest.approx(expected, rel=1e-6), name
 
 
 def test_radius_truncated_at_r_max():

@@ -29,10 +29,8 @@ from bufferx_o3d.datasets.base import RegistrationPair, as_criteria
 from bufferx_o3d.datasets.formats import read_poses
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
 from bufferx_o3d.io import read_point_cloud
-from bufferx_o3d.patch_embedder import extract_patches
 from bufferx_o3d.pipeline import BufferX
 from bufferx_o3d.bootstrapping import estimate
-from bufferx_o3d.sampling import farthest_point_sampling
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SAMPLE_MIRRORS = {"3dmatch-sample": "3dmatch-like", "kitti-sample": "kitti-like"}
@@ -66,8 +64,7 @@ def descriptor_agreement(pairs: list[RegistrationPair], seed: int = 0) -> list[d
         cos = []
         for cloud in boot.voxelized(src, tgt):
             for scale in bf16.config.scales:
-                kp = farthest_point_sampling(cloud, bf16.config.patch.num_keypoints, rng)
-                patches = extract_patches(cloud, kp, boot.radii[scale], bf16.config.patch, rng, boot.gravity_aligned)
+                patches = bf16.sample_patches(cloud, boot.radii[scale], rng, boot.gravity_aligned)
                 d16, _ = bf16.describe(patches)
                 d32, _ = fp32.describe(patches)
                 cos.append((d16 * d32).sum(-1))

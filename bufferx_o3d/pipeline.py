@@ -153,11 +153,17 @@ class BufferX:
         ``index``: the cloud's :class:`RadiusIndex` when several scales share it.
         """
         with timed(timings, "sampling"):
-            kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng, self.config.patch.fps_candidates)
-            patches = extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint, index)
+            patches = self.sample_patches(points, radius, rng, gravity_aligned, viewpoint, index)
         with timed(timings, "descriptor"):
             desc, cmap = self.describe(patches)
-        return ScaleFeatures(scale, radius, kp, desc, cmap, patches.rotations)
+        return ScaleFeatures(scale, radius, patches.keypoints, desc, cmap, patches.rotations)
+
+    def sample_patches(self, points: np.ndarray, radius: float, rng: np.random.Generator, gravity_aligned: bool,
+                       viewpoint: Optional[np.ndarray] = None, index: Optional[RadiusIndex] = None) -> Patches:
+        """N_FPS keypoints by farthest point sampling and their patches of radius ``radius``, for one voxelized,
+        centred cloud (the sampling stage of :meth:`compute_features`)."""
+        kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng, self.config.patch.fps_candidates)
+        return extract_patches(points, kp, radius, self.config.patch, rng, gravity_aligned, viewpoint, index)
 
     def match_scale(self, fp: ScaleFeatures, fq: ScaleFeatures, timings: dict[str, float]) -> ScaleMatches:
         """Mutual matches of one scale and a rigid transform per match from the 3DCCN yaw."""

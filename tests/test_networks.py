@@ -282,3 +282,26 @@ def test_cost_volume_net_equals_the_direct_4d_volume_with_3d_convs(mode):
         with torch.no_grad():
             scores = model.pose(mp, mq)
     assert torch.allclose(scores.detach(), ref, atol=1e-4)
+
+
+def test_maps_kept_in_bf16_give_the_3dccn_the_same_yaw_as_float32_maps_under_autocast():
+    """describe() stores the maps in the autocast dtype: the 3DCCN's first conv casts float32 maps to exactly that."""
+    from bufferx_o3d import BufferX
+    from bufferx_o3d.inlier_search import estimate_yaw_offsets
+
+    reg = BufferX(BufferXConfig(bf16=True), network=_with_random_batchnorm_statistics(untrained_network(CFG, seed=11)))
+    assert reg.compute_dtype == torch.bfloat16
+    rng = np.random.default_rng(5)
+    cloud = surface_cloud(rng, n=5000)
+    patches = extract_patches(cloud, cloud[rng.choice(len(cloud), 24, replace=False)], 0.3, CFG.patch, rng)
+    _, maps = reg.describe(patches)
+    assert maps.dtype == torch.bfloat16
+    with torch.no_grad():
+        with reg._autocast():
+            _, m32 = reg.net.descriptor(patches.points)  # float32 maps, as the network returns them
+            assert m32.dtype == torch.float32
+            from_fp32 = estimate_yaw_offsets(reg.net, m32[:12], m32[12:])
+            from_bf16 = estimate_yaw_offsets(reg.net, m32[:12].bfloat16(), m32[12:].bfloat16())
+    assert torch.equal(from_bf16, from_fp32)
+    assert torch.allclose(maps.float(), m32, atol=1e-2)  # describe()'s maps are those, rounded to bf16
+    assert BufferX(BufferXConfig(bf16=False), network=reg.net).describe(patches)[1].dtype == torch.float32

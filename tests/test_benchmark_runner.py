@@ -158,6 +158,37 @@ def test_ready_datasets_are_served_while_others_are_being_made():
     assert out[0][0] == "fast"  # the slow set did not hold up the ready one
 
 
+def test_finish_waits_for_every_set_and_reraises_a_failure():
+    """What speed mode calls before timing anything: no set may still be in the making."""
+    from bufferx_o3d.benchmark.runner import Preparer
+
+    sets = [_SlowSet("a", 1, 0.2), _SlowSet("b", 1, 0.3)]
+    Preparer(sets).finish()
+    assert all(d.ready for d in sets)
+    Preparer(sets).finish()  # nothing pending: returns at once
+    with pytest.raises(ValueError, match="the simulator failed"):
+        Preparer([_SlowSet("bad", 1, 0.1, fail=True)]).finish()
+
+
+def test_speed_mode_makes_every_simulated_set_before_the_first_registration(tmp_path, monkeypatch):
+    from bufferx_o3d.benchmark import runner
+    from bufferx_o3d.datasets.registry import get_suite
+
+    sets = get_suite("sim", ["3dmatch-like", "kitti-like"], None, 1, 7)
+    assert not any(d.ready for d in sets)
+    seen = []
+    real = runner.run_method
+
+    def spy(pair, run, *args, **kw):
+        seen.append(all(d.ready for d in sets))
+        return real(pair, run, *args, **kw)
+
+    monkeypatch.setattr(runner, "run_method", spy)
+    runner.run_benchmark(sets, settings(methods=tuple(parse_methods("fpfh-ransac")), pairs_per_dataset=1,
+                                        calibration_pairs=1, warmup=True), tmp_path / "out")
+    assert seen and all(seen)
+
+
 def test_a_failed_preparation_stops_the_run_with_its_reason():
     from bufferx_o3d.benchmark.runner import Preparer, _interleave
 

@@ -54,7 +54,8 @@ class BenchmarkSettings:
     workers: int = 1
     progress: bool = True
     warmup: bool = False
-    """one discarded registration per method and worker before timing (for speed measurements)"""
+    """speed measurements: one discarded registration per method and worker before timing, and every simulated set
+    made before the first registration (not in the background while others are timed)"""
 
     def __post_init__(self) -> None:
         if not self.methods:
@@ -344,6 +345,13 @@ class Preparer:
     def busy(self) -> bool:
         return self._thread.is_alive()
 
+    def finish(self) -> None:
+        """Block until every dataset is ready; re-raise a failure of the preparation."""
+        if self._pending:
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
+
     def wait(self, timeout: float = 1.0) -> None:
         """Block until some dataset became ready (or ``timeout``); re-raise a failure of the preparation."""
         with self._changed:
@@ -490,6 +498,10 @@ def run_benchmark(
     calib = ({d.name: d.calibration_pairs(settings.calibration_pairs) for d in datasets}
              if _oracle_bases(specs) else {})
     preparer = Preparer(list(calib.values()) + list(datasets))
+    if settings.warmup:
+        # Speed mode: no set is made while registrations are timed (the simulator's ray casting takes every core,
+        # which made the first sets' pairs of an uncached run several times slower). Oracle ties go by time too.
+        preparer.finish()
     with _progress(settings.progress) as bar:
         oracle = _calibrate(datasets, calib, specs, settings, out, bar, preparer)
 

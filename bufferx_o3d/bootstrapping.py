@@ -99,11 +99,10 @@ def density_aware_radii(
     # O(n) selection of the tau-quantiles: the largest rank over all distances, then the smaller ranks among the
     # (at most tau_max share of) distances below it.
     top = max(ks)
-    smallest = np.partition(d, top)[: top + 1]  # smallest[top] is the top-ranked distance, the rest lie below it
+    smallest = np.partition(d, top)[: top + 1]  # smallest[top] has rank top; the ranks below it come before, unordered
     lower = sorted({k for k in ks if k < top})
-    ranked = dict(zip(lower, np.partition(smallest, lower)[lower])) if lower else {}
-    ranked[top] = smallest[top]
-    r = [float(ranked[k]) for k in ks]
+    below = np.partition(smallest[:top], lower) if lower else smallest[:top]
+    r = [float(smallest[top] if k == top else below[k]) for k in ks]
     return {name: float(min(max(val, 1e-6), cfg.r_max)) for name, val in zip(SCALE_NAMES, r)}
 
 

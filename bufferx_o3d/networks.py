@@ -128,7 +128,7 @@ class MiniSpinNet(nn.Module):
         with torch.autocast(device_type=cmap.device.type, enabled=False):  # 1x1 convs on D channels: fp32 is cheap
             att = self.attention(cmap).flatten(1).softmax(dim=1)  # (B, H*W)
         desc = (cmap.flatten(2) * att[:, None, :]).sum(-1)
-        return l2_normalize(desc, dim=1), cmap.contiguous()
+        return l2_normalize(desc, dim=1), cmap  # cmap channels-last, as the convs leave it
 
     def _wrapped_cells(self, device: torch.device) -> torch.Tensor:
         return _wrapped_cells(self.cfg.radial, self.cfg.height, self.cfg.sectors, device)

@@ -26,14 +26,16 @@ from .sampling import RadiusIndex
 class Patches:
     """Normalized patches of one cloud at one scale.
 
-    A patch with ``c < N_patch`` distinct neighbours repeats them cyclically, so its first ``min(c, N_patch)``
-    slots always hold every neighbour (:meth:`~bufferx_o3d.sampling.RadiusIndex.ball_query`).
+    Each patch's first ``distinct`` slots hold distinct points and the others repeat them: a patch with
+    ``c < N_patch`` neighbours repeats them cyclically, a larger one holds ``N_patch`` random draws, distinct ones
+    first (:meth:`~bufferx_o3d.sampling.RadiusIndex.ball_query`).
     """
 
     points: torch.Tensor  # (B, N_patch, 3) in the local frame, divided by the radius
     rotations: torch.Tensor  # (B, 3, 3) R_p: local = R_p (x - keypoint)
     keypoints: np.ndarray  # (B, 3) in the cloud's frame
-    counts: np.ndarray  # (B,) distinct neighbours found in the ball
+    counts: np.ndarray  # (B,) neighbours found in the ball
+    distinct: np.ndarray  # (B,) distinct points among the slots, which come first
     radius: float
 
 
@@ -91,7 +93,7 @@ def extract_patches(
     :class:`~bufferx_o3d.sampling.RadiusIndex` of ``points`` to reuse (built here otherwise).
     """
     index = index if index is not None else RadiusIndex(points, radius)
-    idx, counts = index.ball_query(keypoints, radius, cfg.num_patch_points, rng)
+    idx, counts, distinct = index.ball_query(keypoints, radius, cfg.num_patch_points, rng)
     # Offsets from the keypoint taken in float64, then kept in float32 (a difference of float64 values turns float32
     # the same way for a cloud and its shifted copy, so a UTM-offset pair stays the origin pair); the 3x3
     # covariances and the rotations in float64.
@@ -104,7 +106,8 @@ def extract_patches(
         vp = torch.zeros(3, dtype=torch.float64) if viewpoint is None else torch.from_numpy(np.asarray(viewpoint, float))
         rot = rotation_to_z(local_reference_axes(offsets, kp, vp))
     local = offsets @ (rot.transpose(1, 2) / radius).float()
-    return Patches(points=local, rotations=rot, keypoints=keypoints, counts=counts, radius=radius)
+    return Patches(points=local, rotations=rot, keypoints=keypoints, counts=counts, distinct=distinct,
+                   radius=radius)
 
 
 def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[torch.Tensor, torch.Tensor]:

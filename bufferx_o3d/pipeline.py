@@ -115,27 +115,29 @@ class BufferX:
     def describe(self, patches: Patches) -> tuple[torch.Tensor, torch.Tensor]:
         """Descriptors (K, D, float32) and cylindrical maps (K, D, H, W, bfloat16 under bf16) of patches, in chunks.
 
-        Patches are taken in order of their distinct neighbour count, and each chunk is cut to the largest
-        count in it: the first ``min(count, N_patch)`` slots of a patch already hold every neighbour (see
-        :class:`Patches`), and a max-pool over repeats is the same max-pool, so the outputs are unchanged while
-        the per-point layers skip the repeats that fill sparse patches (LiDAR: about a third of all slots).
+        Patches are taken in order of their distinct point count, and each chunk is cut to the largest count in
+        it: a patch's first ``distinct`` slots hold every point of its multiset (see :class:`Patches`), and a
+        max-pool over repeats is the same max-pool, so the outputs are unchanged while the per-point layers skip
+        the repeats: those that fill sparse patches (LiDAR: about a third of all slots) and the repeated random
+        draws of dense ones (a tenth to a quarter of their slots).
         """
         points = patches.points
         K, N = points.shape[:2]
-        distinct = np.clip(patches.counts, 1, N)
+        distinct = np.clip(patches.distinct, 1, N)
         order = np.argsort(distinct, kind="stable")
         D, H, W = self.config.patch.descriptor_dim, self.config.patch.height, self.config.patch.sectors
+        # Outputs in the order of the chunks; the maps in the autocast dtype (the 3DCCN's first conv reads them in that
+        # dtype anyway) and in the network's channels-last layout: (K, H, W, D) in memory, shown as (K, D, H, W).
         descs = torch.empty(K, D, device=self.device)
-        # The maps are kept in the autocast dtype: the 3DCCN's first conv reads them in that dtype anyway.
-        maps = torch.empty(K, D, H, W, device=self.device, dtype=self.compute_dtype)
+        maps = torch.empty(K, H, W, D, device=self.device, dtype=self.compute_dtype)
         with self._autocast():
             for start in range(0, K, self.config.patch.chunk_size):
                 idx = order[start:start + self.config.patch.chunk_size]
-                idx_t = torch.from_numpy(idx)
-                d, m = self.net.descriptor(points[idx_t, : int(distinct[idx].max())].to(self.device))
-                at = idx_t.to(self.device)
-                descs[at], maps[at] = d.float(), m.to(maps.dtype)
-        return descs, maps
+                d, m = self.net.descriptor(points[torch.from_numpy(idx), : int(distinct[idx].max())].to(self.device))
+                descs[start:start + len(idx)] = d
+                maps[start:start + len(idx)] = m.permute(0, 2, 3, 1)
+        back = torch.from_numpy(np.argsort(order)).to(self.device)  # back to patch order, one gather each
+        return descs.index_select(0, back), select_maps(maps.permute(0, 3, 1, 2), back)
 
     def compute_features(
         self,
@@ -171,7 +173,7 @@ class BufferX:
             ip, iq = mutual_matching(fp.descriptors, fq.descriptors)
             sim = (fp.descriptors[ip] * fq.descriptors[iq]).sum(-1).cpu().numpy()
         with timed(timings, "pose"), torch.no_grad(), self._autocast():
-            d = estimate_yaw_offsets(self.net, fp.maps[ip], fq.maps[iq]).float().cpu()
+            d = estimate_yaw_offsets(self.net, select_maps(fp.maps, ip), select_maps(fq.maps, iq)).float().cpu()
         ip_np, iq_np = ip.cpu().numpy(), iq.cpu().numpy()
         R, t = pairwise_transforms(
             fp.rotations[ip_np], fq.rotations[iq_np], fp.keypoints[ip_np], fq.keypoints[iq_np], d,
@@ -282,6 +284,14 @@ class BufferX:
             radii=dict(boot.radii), gravity_aligned=boot.gravity_aligned, scales_used=tuple(used or ()),
             timings=timings, message=message,
         )
+
+
+def select_maps(maps: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``maps[index]`` for channels-last (K, D, H, W) maps, as :meth:`BufferX.describe` returns them: one row gather
+    of the (K, H*W*D) memory, several times faster than indexing the 4-D tensor, which copies element by element."""
+    K, D, H, W = maps.shape
+    rows = maps.permute(0, 2, 3, 1).reshape(K, H * W * D)  # a view when the maps are channels-last
+    return rows.index_select(0, index).view(-1, H, W, D).permute(0, 3, 1, 2)
 
 
 def sensor_viewpoint(centred: np.ndarray, mean: np.ndarray) -> np.ndarray:

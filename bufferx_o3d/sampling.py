@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import open3d as o3d
 
@@ -45,6 +47,18 @@ def farthest_point_sampling(
     return np.asarray(sampled.points)
 
 
+class BallQuery(NamedTuple):
+    """The result of :meth:`RadiusIndex.ball_query`."""
+
+    indices: np.ndarray
+    """(Q, num_samples) point indices; each row's first ``distinct`` slots are distinct points, the rest repeat them"""
+    counts: np.ndarray
+    """(Q,) points within the radius (0: an empty ball)"""
+    distinct: np.ndarray
+    """(Q,) distinct points among a row's slots: ``counts`` for balls of at most num_samples points, fewer for larger
+    balls, whose num_samples random draws repeat some points"""
+
+
 class RadiusIndex:
     """Open3D's fixed-radius hash index of one cloud, built once for the largest radius and searched at any radius
     up to it (the three scales of a cloud share it)."""
@@ -64,18 +78,19 @@ class RadiusIndex:
         num_samples: int,
         rng: np.random.Generator,
         max_neighbours: int = 4_000_000,
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> BallQuery:
         """For each query, ``num_samples`` indices of points within ``radius``, drawn at random.
 
-        Patches with more neighbours are subsampled uniformly at random; patches with fewer take all
-        their neighbours and repeat them. Returns ``(indices (Q, num_samples),
-        counts (Q,))`` where ``counts`` is the number of distinct neighbours (0 means an empty ball).
+        Patches with more neighbours take ``num_samples`` uniform random draws (with replacement); patches with
+        fewer take all their neighbours and repeat them. Either way a row's distinct points come first (see
+        :class:`BallQuery`), so that order-invariant consumers can skip the repeats.
         """
         if not 0 < radius <= self.max_radius:
             raise ValueError(f"radius must be in (0, {self.max_radius:g}] for this index, got {radius}")
         q32 = (queries - self.centre).astype(np.float32)
         out = np.zeros((len(queries), num_samples), dtype=np.int64)
         counts = np.zeros(len(queries), dtype=np.int64)
+        distinct = np.zeros(len(queries), dtype=np.int64)
         # Dense clouds can hold tens of thousands of points per ball: search in chunks of queries
         # sized (from the first, small chunk) so that a chunk's neighbour list stays near max_neighbours.
         chunk = min(64, len(queries))
@@ -87,20 +102,32 @@ class RadiusIndex:
             c = np.diff(splits)
             counts[start:stop] = c
             if idx.size:
-                out[start:stop] = _draw(idx, splits, c, num_samples, rng)
+                out[start:stop], distinct[start:stop] = _draw(idx, splits, c, num_samples, rng)
             chunk = max(1, int(max_neighbours / max(idx.size / (stop - start), 1.0)))
             start = stop
-        return out, counts
+        return BallQuery(out, counts, distinct)
 
 
-def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int, rng: np.random.Generator) -> np.ndarray:
+def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int,
+          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Balls with at most num_samples neighbours take all of them, repeated cyclically (the
     networks and the reference axis are invariant to order and repeats); larger balls take
-    num_samples uniform random draws. O(Q x num_samples), never a sort over all neighbours."""
+    num_samples uniform random draws, with their distinct draws moved first (the multiset is unchanged).
+    O(Q x num_samples), never a sort over all neighbours. Returns ``(indices, distinct counts)``."""
     pos = np.arange(num_samples)[None, :] % np.maximum(counts, 1)[:, None]
+    distinct = np.minimum(counts, num_samples)
     big = counts > num_samples
     if big.any():  # random draws only for the balls that need them
-        pos[big] = (rng.random((int(big.sum()), num_samples)) * counts[big, None]).astype(np.int64)
+        draws = np.sort((rng.random((int(big.sum()), num_samples)) * counts[big, None]).astype(np.int32), axis=1)
+        first = np.ones(draws.shape, dtype=bool)
+        first[:, 1:] = draws[:, 1:] != draws[:, :-1]
+        k = first.sum(axis=1)
+        # A stable partition of each sorted row: first occurrences to the front, their repeats after them.
+        slot = np.where(first, np.cumsum(first, axis=1) - 1, k[:, None] + np.cumsum(~first, axis=1) - 1)
+        moved = np.empty_like(draws)
+        np.put_along_axis(moved, slot, draws, axis=1)
+        pos[big] = moved
+        distinct[big] = k
     out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)].astype(np.int64)
     out[counts == 0] = 0
-    return out
+    return out, distinct

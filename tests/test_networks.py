@@ -232,18 +232,25 @@ def test_relu_and_circular_padding_agree_with_and_without_autograd():
     assert torch.equal(fast[..., 0], fast[..., 20]) and torch.equal(fast[..., 21], fast[..., 1])
 
 
-def test_describe_skips_the_repeats_of_sparse_patches_without_changing_outputs():
-    """Patches with few neighbours repeat them; describe() cuts each chunk to its largest distinct count."""
+@pytest.mark.parametrize("density", ["sparse", "dense"])
+def test_describe_skips_the_repeats_without_changing_outputs(density):
+    """Sparse patches repeat their few neighbours, dense ones repeat some of their random draws; describe() cuts
+    each chunk to its largest distinct count and gives the outputs of every patch at all 512 slots."""
     from bufferx_o3d import BufferX
     from bufferx_o3d.config import PatchConfig
 
     rng = np.random.default_rng(4)
-    cloud = surface_cloud(rng, n=3000)  # sparse: most balls of radius 0.15 hold far fewer than 512 points
+    # sparse: balls of radius 0.15 hold ~50 points; dense: ~1,000, of which 512 draws hit ~400 distinct ones
+    cloud = surface_cloud(rng, n=3000 if density == "sparse" else 60000)
     kps = cloud[rng.choice(len(cloud), 40, replace=False)]
     cfg = BufferXConfig(bf16=False, patch=PatchConfig(chunk_size=16))
     reg = BufferX(cfg, network=_with_random_batchnorm_statistics(untrained_network(cfg, seed=6)))
     patches = extract_patches(cloud, kps, 0.15, cfg.patch, np.random.default_rng(0))
-    assert (patches.counts < 512).all() and len(set(patches.counts.tolist())) > 5
+    assert len(set(patches.distinct.tolist())) > 5
+    if density == "sparse":
+        assert (patches.counts < 512).all() and np.array_equal(patches.distinct, patches.counts)
+    else:
+        assert (patches.counts > 512).mean() > 0.8 and (patches.distinct < 450).mean() > 0.8
     desc, maps = reg.describe(patches)
     with torch.no_grad():
         full_d, full_m = reg.net.descriptor(patches.points)  # every patch at all 512 slots, original order

@@ -36,7 +36,7 @@ def test_ball_query_returns_points_inside_radius_and_random_subsets():
     rng = np.random.default_rng(0)
     pts = rng.random((20000, 3))
     q = pts[:10]
-    idx, counts = ball_query(pts, q, 0.2, 64, np.random.default_rng(1))
+    idx, counts, distinct = ball_query(pts, q, 0.2, 64, np.random.default_rng(1))
     assert idx.shape == (10, 64)
     d = np.linalg.norm(pts[idx] - q[:, None, :], axis=-1)
     assert (d <= 0.2 + 1e-5).all()
@@ -45,14 +45,39 @@ def test_ball_query_returns_points_inside_radius_and_random_subsets():
     # more than 64 neighbours: a random draw of them, mostly distinct, different per seed
     big = counts >= 128
     assert big.any() and all(len(set(row)) > 48 for row in idx[big])
-    idx2, _ = ball_query(pts, q, 0.2, 64, np.random.default_rng(2))
+    idx2, _, _ = ball_query(pts, q, 0.2, 64, np.random.default_rng(2))
     assert not np.array_equal(idx[big], idx2[big])
+    # each row: its `distinct` distinct points first, then only repeats of them
+    for row, k in zip(idx, distinct):
+        assert len(set(row[:k])) == k and set(row[k:]) <= set(row[:k])
+    assert (distinct[big] < 64).any() and (distinct[~big] == np.minimum(counts[~big], 64)).all()
+
+
+def test_ball_query_distinct_first_keeps_the_multiset_of_uniform_draws():
+    """Moving the distinct draws of a dense ball first reorders its slots only: the slots are still num_samples
+    independent uniform draws over the ball (each point drawn about num_samples / count times)."""
+    from bufferx_o3d.sampling import _draw
+
+    rng = np.random.default_rng(3)
+    counts = np.array([600, 2000, 5, 0, 64])
+    splits = np.concatenate([[0], np.cumsum(counts)])
+    idx = np.arange(splits[-1], dtype=np.int32)
+    out, distinct = _draw(idx, splits, counts, 64, rng)
+    ref = np.random.default_rng(3).random((2, 64)) * counts[:2, None]  # the same draws, unsorted
+    for i in range(2):
+        assert np.array_equal(np.sort(out[i]), np.sort(splits[i] + ref[i].astype(np.int64)))
+        assert distinct[i] == len(np.unique(out[i]))
+    assert list(distinct[2:]) == [5, 0, 64] and set(out[2]) == set(range(splits[2], splits[3]))
+    # uniformity over many draws: every point of a 600-point ball is drawn, none far more often than chance
+    many = np.concatenate([_draw(idx, splits, counts, 64, rng)[0][0] for _ in range(400)])
+    hits = np.bincount(many - splits[0], minlength=600)
+    assert hits.min() > 10 and hits.max() < 90  # mean 42.7
 
 
 def test_ball_query_pads_small_patches_by_repeating_neighbours():
     pts = np.array([[0, 0, 0], [0.01, 0, 0], [5, 5, 5]], float)
-    idx, counts = ball_query(pts, pts[:1], 0.1, 8, np.random.default_rng(0))
-    assert counts[0] == 2 and set(idx[0]) == {0, 1}
+    idx, counts, distinct = ball_query(pts, pts[:1], 0.1, 8, np.random.default_rng(0))
+    assert counts[0] == 2 and distinct[0] == 2 and set(idx[0]) == {0, 1}
 
 
 def test_voxel_down_keeps_large_offsets_exact():
@@ -71,7 +96,7 @@ def test_radius_index_built_once_serves_every_smaller_radius_exactly():
     q = pts[rng.choice(len(pts), 50, replace=False)]
     index = RadiusIndex(pts, 0.6)
     for r in (0.05, 0.2, 0.6):
-        _, counts = index.ball_query(q, r, 32, np.random.default_rng(0))
+        _, counts, _ = index.ball_query(q, r, 32, np.random.default_rng(0))
         truth = (np.linalg.norm(pts[None] - q[:, None], axis=-1) <= r).sum(1)
         assert np.abs(counts - truth).max() <= 1  # float32 rounding at the sphere's surface
         assert np.array_equal(counts, ball_query(pts, q, r, 32, np.random.default_rng(0))[1])

@@ -26,7 +26,7 @@ from ..config import BufferXConfig
 from ..inlier_search import estimate_yaw_offsets, mutual_matching
 from ..io import as_points, to_open3d
 from ..networks import BufferXNet
-from ..pipeline import BufferX
+from ..pipeline import BufferX, select_maps
 from ..sampling import voxel_down
 from .data import GroundTruthPair, gt_yaw_offset
 from .losses import circular_difference
@@ -92,7 +92,8 @@ def matching_metrics(
     yaw_acc = float("nan")
     if hit.any():
         with model._autocast():
-            d = estimate_yaw_offsets(net, fp.maps[ip[hit]], fq.maps[iq[hit]]).float().cpu()
+            d = estimate_yaw_offsets(net, select_maps(fp.maps, torch.from_numpy(ip[hit])),
+                                     select_maps(fq.maps, torch.from_numpy(iq[hit]))).float().cpu()
         good = agree > 0.95
         if good.any():
             err = circular_difference(d[torch.from_numpy(good)], torch.from_numpy(d_star[good]), cfg.patch.sectors)

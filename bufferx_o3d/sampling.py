@@ -119,14 +119,12 @@ def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: 
     big = counts > num_samples
     if big.any():  # random draws only for the balls that need them
         draws = np.sort((rng.random((int(big.sum()), num_samples)) * counts[big, None]).astype(np.int32), axis=1)
-        first = np.ones(draws.shape, dtype=bool)
-        first[:, 1:] = draws[:, 1:] != draws[:, :-1]
-        k = first.sum(axis=1)
-        # A stable partition of each sorted row: first occurrences to the front, their repeats after them.
-        slot = np.where(first, np.cumsum(first, axis=1) - 1, k[:, None] + np.cumsum(~first, axis=1) - 1)
-        moved = np.empty_like(draws)
-        np.put_along_axis(moved, slot, draws, axis=1)
-        pos[big] = moved
+        repeat = np.zeros(draws.shape, dtype=bool)
+        repeat[:, 1:] = draws[:, 1:] == draws[:, :-1]
+        # A second sort with the repeats flagged in bit 30 (positions in a ball are < 2^30) moves them after the
+        # first occurrences, each group still sorted: a stable partition of the row.
+        pos[big] = np.sort(draws | (repeat.astype(np.int32) << 30), axis=1) & ((1 << 30) - 1)
+        k = num_samples - repeat.sum(axis=1)
         distinct[big] = k
     out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)].astype(np.int64)
     out[counts == 0] = 0

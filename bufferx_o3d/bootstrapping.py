@@ -90,7 +90,7 @@ def density_aware_radii(
     point samples (as the keypoints will be); the support is a random subset of the cloud, which
     leaves the share unbiased. Radii are truncated at ``r_max``.
     """
-    queries = farthest_point_sampling(points, cfg.num_radius_points, rng, candidates_per_point=16)
+    queries = farthest_point_sampling(points, cfg.num_radius_points, rng, cfg.radius_fps_candidates)
     support = random_subset(points, cfg.max_radius_support, rng)
     q = torch.from_numpy(queries).float()
     s = torch.from_numpy(support).float()

@@ -69,7 +69,7 @@ def test_radii_are_exactly_the_tau_quantiles_of_the_query_support_distances(taus
     cfg = BootstrappingConfig(tau_radius=taus, r_max=r_max, num_radius_points=300, max_radius_support=2000)
     radii = density_aware_radii(pts, cfg, np.random.default_rng(6))
     rng = np.random.default_rng(6)  # the same draws, ranked by a full sort
-    q = torch.from_numpy(farthest_point_sampling(pts, cfg.num_radius_points, rng, candidates_per_point=16)).float()
+    q = torch.from_numpy(farthest_point_sampling(pts, cfg.num_radius_points, rng, cfg.radius_fps_candidates)).float()
     s = torch.from_numpy(random_subset(pts, cfg.max_radius_support, rng)).float()
     d = np.sort(torch.cdist(q, s).numpy().ravel())  # the same distances as the estimate's
     for name, tau in zip(("global", "middle", "local"), taus):

@@ -42,7 +42,7 @@ class BootstrappingConfig(_Section):
     )
     num_radius_points: int = Field(2000, ge=10, description="N_r query points for the radius estimate")
     radius_fps_candidates: int = Field(
-        8, ge=0, description="the N_r queries are farthest point samples of a random subset of at most "
+        16, ge=0, description="the N_r queries are farthest point samples of a random subset of at most "
         "radius_fps_candidates x N_r points (0: the whole cloud), as the keypoints are (see PatchConfig.fps_candidates)"
     )
     max_radius_support: int = Field(
@@ -63,7 +63,7 @@ class PatchConfig(_Section):
 
     num_keypoints: int = Field(1500, ge=4, description="N_FPS keypoints per scale and cloud")
     fps_candidates: int = Field(
-        12, ge=0, description="FPS runs on a random subset of at most fps_candidates x N_FPS points "
+        16, ge=0, description="FPS runs on a random subset of at most fps_candidates x N_FPS points "
         "(0: the whole cloud); same coverage, FPS cost O(N N_FPS) bounded on dense clouds"
     )
     num_patch_points: int = Field(512, ge=16, description="N_patch points per patch")

@@ -75,8 +75,9 @@ def check_geometry(points: np.ndarray, name: str) -> None:
     if float(extent.max()) <= 1e-9 * max(1.0, float(np.abs(points).max())):
         raise ValueError(f"{name}: all {len(points)} points coincide; there is no geometry to register")
     sample = points[:: max(1, len(points) // 20000)]
-    sv = np.linalg.svd(sample - sample.mean(axis=0), compute_uv=False)
-    if sv[1] <= 1e-6 * sv[0]:
+    centred = sample - sample.mean(axis=0)
+    ev = np.linalg.eigvalsh(centred.T @ centred)  # squared singular values of the sample, ascending
+    if ev[1] <= 1e-12 * ev[2]:
         raise ValueError(f"{name}: the points are collinear; a rotation about their line cannot be determined")
 
 

@@ -124,11 +124,24 @@ class MiniSpinNet(nn.Module):
         weight = self.radial_conv.weight.transpose(1, 2).flatten(1, 2)  # (C1, C, R, 3, 3) -> (C1, R*C, 3, 3)
         x = F.conv2d(grid, weight, self.radial_conv.bias, padding=(1, 0))
         x = self.radial_bn(x) if self.radial_bn is not None else x  # (B, C1, H, W), ReLU in cyl_convs[0]
-        cmap = l2_normalize(self.cyl_convs(x).float(), dim=1)  # (B, D, H, W)
-        with torch.autocast(device_type=cmap.device.type, enabled=False):  # 1x1 convs on D channels: fp32 is cheap
-            att = self.attention(cmap).flatten(1).softmax(dim=1)  # (B, H*W)
-        desc = (cmap.flatten(2) * att[:, None, :]).sum(-1)
-        return l2_normalize(desc, dim=1), cmap  # cmap channels-last, as the convs leave it
+        return self.attention_pool(self.cyl_convs(x))
+
+    def attention_pool(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, D, H, W) last conv output -> (descriptor (B, D), map (B, D, H, W), both float32).
+
+        The map is L2-normalized per cell, the 1x1-conv attention gives a softmax weight per cell, and the descriptor is
+        the weighted mean of the cells, L2-normalized. Computed on the (B*H*W, D) rows of the channels-last memory the
+        convs leave: the 1x1 convs as linears and the weighted mean as one batched product, in float32; the map is
+        returned channels-last.
+        """
+        B, D, H, W = x.shape
+        rows = l2_normalize(x.permute(0, 2, 3, 1).reshape(B * H * W, D).float(), dim=1)
+        hidden, score = self.attention[0], self.attention[2]
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            att = F.linear(F.relu(F.linear(rows, hidden.weight.flatten(1), hidden.bias)), score.weight.flatten(1), score.bias)
+            att = att.view(B, 1, H * W).softmax(dim=2)
+            desc = torch.bmm(att, rows.view(B, H * W, D)).squeeze(1)
+        return l2_normalize(desc, dim=1), rows.view(B, H, W, D).permute(0, 3, 1, 2)
 
     def _wrapped_cells(self, device: torch.device) -> torch.Tensor:
         return _wrapped_cells(self.cfg.radial, self.cfg.height, self.cfg.sectors, device)

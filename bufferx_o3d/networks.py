@@ -135,10 +135,11 @@ class MiniSpinNet(nn.Module):
         returned channels-last.
         """
         B, D, H, W = x.shape
-        rows = l2_normalize(x.permute(0, 2, 3, 1).reshape(B * H * W, D).float(), dim=1)
+        rows = x.permute(0, 2, 3, 1).reshape(B * H * W, D).float()
+        rows = rows / torch.linalg.vector_norm(rows, dim=1, keepdim=True).clamp_min(1e-12)  # contiguous rows: one pass
         hidden, score = self.attention[0], self.attention[2]
         with torch.autocast(device_type=x.device.type, enabled=False):
-            att = F.linear(F.relu(F.linear(rows, hidden.weight.flatten(1), hidden.bias)), score.weight.flatten(1), score.bias)
+            att = F.linear(F.linear(rows, hidden.weight.flatten(1), hidden.bias).relu_(), score.weight.flatten(1), score.bias)
             att = att.view(B, 1, H * W).softmax(dim=2)
             desc = torch.bmm(att, rows.view(B, H * W, D)).squeeze(1)
         return l2_normalize(desc, dim=1), rows.view(B, H, W, D).permute(0, 3, 1, 2)
@@ -161,8 +162,10 @@ class LinearNormReLU(nn.Module):
 
     The LayerNorm's mean is linear in x and its variance a quadratic form in (x, 1): with M = [W | b] centred over
     the output channels, var(x) = |G (x, 1)|^2 for the 4 x 4 G = sqrt(M^T M / C), and the normalized output is
-    gamma * M (x, 1) / sqrt(var + eps) + beta: a 3 -> 4 linear for the scale, a 3 -> C linear and an in-place
-    multiply-add, where LayerNorm's kernel makes several passes over rows of only C = 16 values.
+    gamma * M (x, 1) / sqrt(var + eps) + beta: products of (x, 1) with G^T (for the scale) and with (gamma M)^T, and
+    an in-place multiply-add, where LayerNorm's kernel makes several passes over rows of only C = 16 values. The
+    homogeneous 1 carries the biases: PyTorch's linear on 3-D inputs adds a bias in a pass of its own, which costs
+    more than these K = 3 products.
     """
 
     def __init__(self, linear: nn.Linear, norm: nn.LayerNorm):
@@ -176,15 +179,14 @@ class LinearNormReLU(nn.Module):
         g = lam.clamp_min(0).sqrt()[:, None] * vec.T  # g^T g = M^T M / C
         gamma = norm.weight.detach().double() if norm.weight is not None else weight.new_ones(weight.shape[0])
         beta = norm.bias.detach().double() if norm.bias is not None else weight.new_zeros(weight.shape[0])
-        gm = gamma[:, None] * m
-        for name, value in (("scale_weight", g[:, :3]), ("scale_bias", g[:, 3]), ("weight", gm[:, :3]),
-                            ("bias", gm[:, 3]), ("beta", beta)):
-            self.register_buffer(name, value.to(linear.weight.dtype).contiguous(), persistent=False)
+        for name, value in (("scale_weight", g.T), ("weight", (gamma[:, None] * m).T), ("beta", beta)):
+            self.register_buffer(name, value.to(linear.weight.dtype).contiguous(), persistent=False)  # (4, 4), (4, C)
         self.eps = float(norm.eps)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        scale = torch.rsqrt(F.linear(x, self.scale_weight, self.scale_bias).square_().sum(-1, keepdim=True) + self.eps)
-        return F.linear(x, self.weight, self.bias).mul_(scale).add_(self.beta).relu_()
+        xh = F.pad(x, (0, 1), value=1.0)  # (x, 1)
+        scale = torch.rsqrt((xh @ self.scale_weight).square_().sum(-1, keepdim=True) + self.eps)
+        return (xh @ self.weight).mul_(scale).add_(self.beta).relu_()
 
 
 def fuse_for_inference(net: "BufferXNet") -> "BufferXNet":

@@ -122,14 +122,15 @@ def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[to
     x, y, z = patch_points.permute(2, 0, 1).contiguous().unbind(0)  # contiguous (B, N) planes: faster elementwise
     rho = torch.sqrt(x * x + y * y + z * z).clamp(max=1.0 - 1e-6)
     elev = torch.acos((z / rho.clamp_min(1e-9)).clamp_(-1.0, 1.0))  # 0 at +z, pi at -z
-    ri = (rho * R).long().clamp_(0, R - 1)
-    hi = (elev / np.pi * H).long().clamp_(0, H - 1)
+    # Bin indices in int32 (half the memory traffic of int64); the cell index widens once, for the max-pool's scatter.
+    ri = (rho * R).int().clamp_(0, R - 1)
+    hi = (elev / np.pi * H).int().clamp_(0, H - 1)
     # Sector k covers azimuths [2 pi k / W - pi / W, 2 pi k / W + pi / W): centred on the cell centre. (This exact
     # sequence of float operations decides the sector of points on a border, which scans on angular grids have.)
     azimuth = torch.atan2(y, x).remainder_(2 * np.pi).div_(2 * np.pi).mul_(W).add_(0.5)
-    wi = azimuth.floor_().long().remainder_(W)
+    wi = azimuth.floor_().int().remainder_(W)
     shell = ri * H + hi  # (radial, elevation) ring of the cell
-    cell = (hi * W + wi) * R + ri
+    cell = ((hi * W + wi) * R + ri).long()
     # Rotate each point by minus its cell's azimuth, subtract the (now azimuth-0) cell centre, scale by R; the
     # cell centres and sector angles come from small tables indexed per point.
     cx, cz, cos_a, sin_a = _cell_tables(R, H, W, patch_points.device, patch_points.dtype)

@@ -139,7 +139,8 @@ class MiniSpinNet(nn.Module):
         rows = rows / torch.linalg.vector_norm(rows, dim=1, keepdim=True).clamp_min(1e-12)  # contiguous rows: one pass
         hidden, score = self.attention[0], self.attention[2]
         with torch.autocast(device_type=x.device.type, enabled=False):
-            att = F.linear(F.linear(rows, hidden.weight.flatten(1), hidden.bias).relu_(), score.weight.flatten(1), score.bias)
+            att = F.linear(rows, hidden.weight.flatten(1), hidden.bias).relu_()
+            att = F.linear(att, score.weight.flatten(1), score.bias)
             att = att.view(B, 1, H * W).softmax(dim=2)
             desc = torch.bmm(att, rows.view(B, H * W, D)).squeeze(1)
         return l2_normalize(desc, dim=1), rows.view(B, H, W, D).permute(0, 3, 1, 2)

@@ -111,9 +111,10 @@ class RadiusIndex:
 def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int,
           rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Balls with at most num_samples neighbours take all of them, repeated cyclically (the
-    networks and the reference axis are invariant to order and repeats); larger balls take
-    num_samples uniform random draws, with their distinct draws moved first (the multiset is unchanged).
-    O(Q x num_samples), never a sort over all neighbours. Returns ``(indices, distinct counts)``."""
+    networks are invariant to order and repeats); larger balls take num_samples uniform random draws,
+    with their distinct draws moved first (the multiset, which the reference axis weighs, is unchanged).
+    Two sorts of num_samples values per ball, never a sort over all neighbours.
+    Returns ``(indices, distinct counts)``."""
     pos = np.arange(num_samples)[None, :] % np.maximum(counts, 1)[:, None]
     distinct = np.minimum(counts, num_samples)
     big = counts > num_samples
@@ -124,8 +125,7 @@ def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: 
         # A second sort with the repeats flagged in bit 30 (positions in a ball are < 2^30) moves them after the
         # first occurrences, each group still sorted: a stable partition of the row.
         pos[big] = np.sort(draws | (repeat.astype(np.int32) << 30), axis=1) & ((1 << 30) - 1)
-        k = num_samples - repeat.sum(axis=1)
-        distinct[big] = k
+        distinct[big] = num_samples - repeat.sum(axis=1)
     out = idx[np.minimum(splits[:-1, None] + pos, idx.size - 1)].astype(np.int64)
     out[counts == 0] = 0
     return out, distinct

@@ -4,6 +4,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from .api import (
     compute_bufferx_feature,
+    matching_distance,
     registration_bufferx,
     registration_bufferx_based_on_feature_matching,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "BufferXConfig",
     "BufferXResult",
     "compute_bufferx_feature",
+    "matching_distance",
     "registration_bufferx",
     "registration_bufferx_based_on_feature_matching",
     "__version__",

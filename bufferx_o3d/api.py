@@ -3,7 +3,8 @@
 * :func:`registration_bufferx` — the zero-shot one-call form (no voxel size, no radius).
 * :func:`compute_bufferx_feature` — a drop-in for ``compute_fpfh_feature``: keypoints plus an
   ``o3d.pipelines.registration.Feature`` that Open3D's own
-  ``registration_ransac_based_on_feature_matching`` accepts unchanged.
+  ``registration_ransac_based_on_feature_matching`` accepts unchanged, with :func:`matching_distance` as its
+  ``max_correspondence_distance``.
 * :func:`registration_bufferx_based_on_feature_matching` — the same parameters, in the same order,
   as Open3D's ``registration_ransac_based_on_feature_matching``, with BUFFER-X's hierarchical
   inlier search in front of the RANSAC.
@@ -21,7 +22,7 @@ import torch
 from .bootstrapping import estimate
 from .config import BufferXConfig
 from .io import as_points, to_open3d
-from .pipeline import MIN_POINTS, BufferX, BufferXResult, check_geometry, sensor_viewpoint
+from .pipeline import BufferX, BufferXResult, keypoint_spacing, prepare_cloud
 from .sampling import voxel_down
 
 reg = o3d.pipelines.registration
@@ -42,14 +43,15 @@ def to_registration_result(
     result: BufferXResult, source: Any, target: Any, max_correspondence_distance: Optional[float] = None
 ) -> reg.RegistrationResult:
     """An Open3D ``RegistrationResult`` whose fitness, inlier RMSE and correspondences are measured
-    on the caller's clouds under the found transformation (Open3D's ``evaluate_registration``).
+    on the caller's clouds under the found (refined) transformation (Open3D's ``evaluate_registration``), within
+    ``max_correspondence_distance`` (default: ``result.inlier_distance``, 1.5 bootstrapped voxels).
 
     A failed registration (``result.success`` False) gives identity with fitness 0 and no
     correspondences.
     """
     if not result.success:
         return reg.RegistrationResult()
-    dist = max_correspondence_distance if max_correspondence_distance is not None else 1.5 * result.voxel_size
+    dist = max_correspondence_distance if max_correspondence_distance is not None else result.inlier_distance
     src = source if isinstance(source, o3d.geometry.PointCloud) else to_open3d(as_points(source, "source"))
     tgt = target if isinstance(target, o3d.geometry.PointCloud) else to_open3d(as_points(target, "target"))
     return reg.evaluate_registration(src, tgt, float(dist), result.transformation)
@@ -95,15 +97,14 @@ def compute_bufferx_feature(
     geometric bootstrapping on this cloud alone (``scale`` picks global / middle / local); give
     the same values for both clouds of a pair, e.g. from :func:`bufferx_o3d.bootstrapping.estimate`
     on the pair. ``viewpoint`` is the sensor position (default: the origin, as for sensor-frame scans,
-    or the cloud's centre when the origin is far outside the cloud).
+    or the cloud's centre when the origin is far outside the cloud). Give Open3D's RANSAC
+    :func:`matching_distance` of the two keypoint clouds as its distance, not a multiple of a voxel size.
     """
     registrar = _registrar(config, device, weights)
     cfg = registrar.config
-    pts = as_points(pcd, "pcd", MIN_POINTS)
-    check_geometry(pts, "pcd")
     rng = np.random.default_rng(cfg.seed)
-    mu = pts.mean(axis=0)
-    centred = pts - mu
+    cloud = prepare_cloud(pcd, "pcd", cfg.max_points, rng, viewpoint)
+    centred, mu = cloud.points, cloud.mean
     if voxel_size is None or radius is None:
         boot = estimate(centred, centred, cfg.bootstrapping, rng)
         voxel_size = boot.voxel_size if voxel_size is None else voxel_size
@@ -116,12 +117,31 @@ def compute_bufferx_feature(
     if voxel_size <= 0 or radius <= 0:
         raise ValueError(f"voxel_size and radius must be positive, got {voxel_size} and {radius}")
     down = voxel_down(centred, float(voxel_size))
-    vp = sensor_viewpoint(centred, mu) if viewpoint is None else np.asarray(viewpoint, dtype=float) - mu
-    feats = registrar.compute_features(down, float(radius), scale, rng, gravity, vp, {})
+    feats = registrar.compute_features(down, float(radius), scale, rng, gravity, cloud.viewpoint, {})
     keypoints = to_open3d(feats.keypoints + mu)
     feature = reg.Feature()
     feature.data = feats.descriptors.cpu().numpy().astype(np.float64).T
     return keypoints, feature
+
+
+def matching_distance(
+    source_keypoints: Any, target_keypoints: Any, *, config: Optional[BufferXConfig] = None
+) -> float:
+    """The ``max_correspondence_distance`` to give Open3D's RANSAC on BUFFER-X features.
+
+    ``source_keypoints`` / ``target_keypoints``: the keypoint clouds :func:`compute_bufferx_feature` returned. FPS
+    keypoints of two clouds are sampled independently, so a true match sits up to about half a keypoint spacing
+    from its partner: the distance is ``config.matching.spacing_factor`` (0.5) x the larger of the two clouds'
+    keypoint spacings (median distance to the nearest other keypoint), as BUFFER-X's own solver uses. Open3D's
+    tutorial distance of 1.5 voxels is far below that spacing on LiDAR scans, where RANSAC then finds nothing or
+    a wrong pose.
+    """
+    cfg = config if config is not None else BufferXConfig()
+    spacing = max(keypoint_spacing(as_points(source_keypoints, "source_keypoints", 2)),
+                  keypoint_spacing(as_points(target_keypoints, "target_keypoints", 2)))
+    if not spacing > 0:
+        raise ValueError("the keypoints coincide: no matching distance can be derived from their spacing")
+    return float(cfg.matching.spacing_factor * spacing)
 
 
 def registration_bufferx_based_on_feature_matching(

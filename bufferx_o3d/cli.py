@@ -39,6 +39,10 @@ def main(
     """BUFFER-X: register point clouds from any sensor with no parameter to tune."""
 
 
+def _finite_or_none(value: float) -> Optional[float]:
+    return float(value) if np.isfinite(value) else None
+
+
 def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[dict] = None) -> None:
     info = {
         "success": bool(result.success),
@@ -49,6 +53,9 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
         "radii": result.radii,
         "gravity_aligned": bool(result.gravity_aligned),
         "scales_used": list(result.scales_used),
+        "refined": bool(result.refined),
+        "fitness": _finite_or_none(result.fitness),
+        "inlier_rmse": _finite_or_none(result.inlier_rmse),
         "timings": {k: round(v, 4) for k, v in result.timings.items()},
         "message": result.message,
         **(extra or {}),
@@ -63,6 +70,9 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
         f"success: {info['success']}  inliers: {info['num_inliers']}/{info['num_matches']}  "
         f"voxel: {info['voxel_size']:.4f} m  radii: " + ", ".join(f"{k} {v:.3f} m" for k, v in result.radii.items())
     )
+    if result.success and info["fitness"] is not None:
+        typer.echo(f"refined: {info['refined']}  fitness: {info['fitness']:.3f}  inlier RMSE: {info['inlier_rmse']:.4f} m"
+                   + (f"  ({result.message})" if result.message else ""))
     if extra:
         typer.echo("  ".join(f"{k}: {v}" for k, v in extra.items()))
     typer.echo("time: " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()) + f"  total {sum(result.timings.values()):.2f}s")
@@ -78,6 +88,8 @@ def register(
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
     preset: str = typer.Option("accurate", help="accurate (paper defaults), balanced or fast."),
     keypoints: Optional[int] = typer.Option(None, help="FPS keypoints per scale (default: the preset's)."),
+    refinement: str = typer.Option("point_to_plane", help="Local refinement after the solver: point_to_plane, "
+                                   "generalized_icp or none (the paper's unrefined pose)."),
     weights: Optional[Path] = typer.Option(None, help="Checkpoint file (default: the bundled weights)."),
     visualize: Optional[Path] = typer.Option(None, "--visualize", help="Write a before/after PNG here."),
     seed: int = typer.Option(0, help="Random seed (results are reproducible for a seed)."),
@@ -93,6 +105,7 @@ def register(
         tgt = read_point_cloud(target)
         cfg = BufferXConfig.preset(preset)
         cfg.seed = seed
+        cfg.refinement = refinement
         if keypoints is not None:
             cfg.patch.num_keypoints = keypoints
         result = BufferX(cfg, device=device, weights=weights).register(src, tgt)

@@ -10,7 +10,7 @@ import hashlib
 import json
 from typing import Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class _Section(BaseModel):
@@ -97,12 +97,42 @@ class MatchingConfig(_Section):
     min_inliers: int = Field(6, ge=3, description="fewer consensus inliers than this: no pose found")
 
 
+class RefinementConfig(_Section):
+    """Local refinement after the solver (:mod:`bufferx_o3d.refinement`); every distance is in bootstrapped voxels
+    or derived from the solver's inlier distance, never in metres."""
+
+    method: Literal["point_to_plane", "generalized_icp", "none"] = Field(
+        "point_to_plane", description="Open3D ICP from the solver's pose: point-to-plane (target normals) or "
+        "generalized ICP (both clouds' covariances); 'none' returns the solver's pose, as in the paper"
+    )
+    stages: int = Field(3, ge=1, description="ICP runs, the correspondence distance shrinking geometrically from "
+                        "the solver's inlier distance to fine_factor voxels")
+    max_iterations: int = Field(20, ge=1, description="ICP iterations per stage")
+    fine_factor: float = Field(1.5, gt=0, description="last correspondence distance and the distance of the "
+                               "fitness / inlier RMSE, in voxels (Open3D's tutorial uses 1.5 voxels too)")
+    normal_neighbors: int = Field(20, ge=3, description="surface normals from this many nearest voxels")
+    min_planarity: float = Field(0.1, ge=0, lt=1, description="points whose neighbourhood has a planarity "
+                                 "(l2 - l3) / l1 below this (lines such as LiDAR rings, blobs) are not paired")
+    convergence: float = Field(0.05, gt=0, description="a stage ends when a step moves no point by more than this "
+                               "share of the stage's correspondence distance")
+    source_points: int = Field(1_500, ge=100, description="ICP moves a random subset of at most this many "
+                               "voxelized source points")
+    target_points: int = Field(20_000, ge=100, description="... onto a random subset of at most this many voxelized "
+                               "target points (the nearest-neighbour index and normals are built on it)")
+    max_motion_factor: float = Field(2.0, gt=0, description="the refined pose may move no consensus inlier by more "
+                                     "than this x the solver's inlier distance, or it is rejected")
+
+
 class BufferXConfig(_Section):
     """Everything BUFFER-X needs; `BufferXConfig()` is the paper's zero-shot setting."""
 
     bootstrapping: BootstrappingConfig = Field(default_factory=BootstrappingConfig)
     patch: PatchConfig = Field(default_factory=PatchConfig)
     matching: MatchingConfig = Field(default_factory=MatchingConfig)
+    refinement: RefinementConfig = Field(
+        default_factory=RefinementConfig, description="local refinement after the solver; a bare method name is "
+        "accepted too: BufferXConfig(refinement='none')"
+    )
     scales: tuple[Literal["global", "middle", "local"], ...] = ("global", "middle", "local")
     early_exit_inliers: Optional[int] = Field(
         None, description="BUFFER-X++: stop after a scale once the consensus has this many inliers"
@@ -110,6 +140,11 @@ class BufferXConfig(_Section):
     bf16: bool = Field(True, description="bf16 autocast for the networks on CPUs with AMX/AVX-512 bf16")
     max_points: int = Field(2_000_000, ge=100, description="larger inputs are randomly subsampled first")
     seed: int = 0
+
+    @field_validator("refinement", mode="before")
+    @classmethod
+    def _refinement_by_name(cls, value):
+        return {"method": value} if isinstance(value, str) else value
 
     @model_validator(mode="after")
     def _check(self) -> "BufferXConfig":

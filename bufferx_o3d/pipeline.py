@@ -20,13 +20,14 @@ from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_of
 from .io import as_points
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
+from .refinement import refine_pose
 from .sampling import RadiusIndex, farthest_point_sampling, random_subset
-from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
+from .solvers import get_solver
 from .timing import timed
 from .weights import load_network
 
 MIN_POINTS = 16
-STAGES = ("bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver")
+STAGES = ("bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver", "refinement")
 
 
 @dataclass
@@ -43,7 +44,8 @@ class ScaleFeatures:
 
 @dataclass
 class BufferXResult:
-    """What :meth:`BufferX.register` found. ``success`` is False when no pose could be trusted."""
+    """What :meth:`BufferX.register` found. ``success`` is False when no pose could be trusted (then the
+    transformation is the identity with fitness 0)."""
 
     transformation: np.ndarray
     success: bool
@@ -57,6 +59,18 @@ class BufferXResult:
     scales_used: tuple[str, ...]
     timings: dict[str, float] = field(default_factory=dict)
     message: str = ""
+    unrefined_transformation: Optional[np.ndarray] = None
+    """the solver's pose before the local refinement (the paper's output); None when no pose was found"""
+    refined: bool = False
+    """whether the local refinement's pose was accepted (``message`` says why not otherwise)"""
+    fitness: float = 0.0
+    """share of the voxelized source points (the refinement's random subset) with a target point within
+    ``inlier_distance`` under ``transformation`` (Open3D's meaning); 0 on failure, NaN with refinement 'none'"""
+    inlier_rmse: float = 0.0
+    """RMSE of those points' distances (NaN with refinement 'none')"""
+    inlier_distance: float = 0.0
+    """``refinement.fine_factor`` x the bootstrapped voxel: the distance of ``fitness``, ``inlier_rmse`` and of the
+    Open3D ``RegistrationResult`` that :mod:`bufferx_o3d.api` returns"""
 
 
 def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -185,7 +199,7 @@ class BufferX:
     # ------------------------------------------------------------------------------- registration
     def register(self, source: Any, target: Any, source_viewpoint: Optional[np.ndarray] = None,
                  target_viewpoint: Optional[np.ndarray] = None) -> BufferXResult:
-        """Register ``source`` onto ``target``; no voxel size or radius is asked of the caller.
+        """Register ``source`` onto ``target``; no voxel size or radius is asked of the caller (Algorithm 1).
 
         ``*_viewpoint``: where the sensor was, in the cloud's own coordinates. Not needed for scans in their sensor
         frame (the origin); for clouds in map or UTM coordinates it keeps the patch axes facing the sensor, which
@@ -193,35 +207,59 @@ class BufferX:
         """
         cfg = self.config
         timings = {k: 0.0 for k in STAGES}
-        src = as_points(source, "source", MIN_POINTS)
-        tgt = as_points(target, "target", MIN_POINTS)
-        check_geometry(src, "source")
-        check_geometry(tgt, "target")
         rng = np.random.default_rng(cfg.seed)
-        src = random_subset(src, cfg.max_points, rng)
-        tgt = random_subset(tgt, cfg.max_points, rng)
-        # Centre each cloud in float64 before anything turns float32 (UTM-sized coordinates).
-        mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
-        src_c, tgt_c = src - mu_s, tgt - mu_t
-        vp_s = sensor_viewpoint(src_c, mu_s) if source_viewpoint is None else _viewpoint(source_viewpoint, mu_s, "source")
-        vp_t = sensor_viewpoint(tgt_c, mu_t) if target_viewpoint is None else _viewpoint(target_viewpoint, mu_t, "target")
-
+        src = prepare_cloud(source, "source", cfg.max_points, rng, source_viewpoint)
+        tgt = prepare_cloud(target, "target", cfg.max_points, rng, target_viewpoint)
         with timed(timings, "bootstrapping"):
-            boot = estimate(src_c, tgt_c, cfg.bootstrapping, rng)
-            src_v, tgt_v = boot.voxelized(src_c, tgt_c)
-        if min(len(src_v), len(tgt_v)) < MIN_POINTS:
-            return self._failure(boot, timings, f"fewer than {MIN_POINTS} points left after voxelization")
-        smallest = min(boot.radii[s] for s in cfg.scales)
-        if smallest < boot.voxel_size:
-            # The metric floors (min_voxel_size 1 mm) exceed the geometry: a cloud in kilometres, or a speck.
-            return self._failure(boot, timings, f"the clouds are too small for metric units: patch radius "
-                                 f"{smallest:.3g} < voxel {boot.voxel_size:.3g} (extent "
-                                 f"{float(np.ptp(src_c, axis=0).max()):.3g}); BUFFER-X expects coordinates in metres")
+            boot = estimate(src.points, tgt.points, cfg.bootstrapping, rng)
+            src_v, tgt_v = boot.voxelized(src.points, tgt.points)
+        problem = unusable_bootstrap(boot, src_v, tgt_v, src.points, cfg.scales)
+        if problem:
+            return self._failure(boot, timings, problem)
+        search = self.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, timings)
+        if search.num_inliers < cfg.matching.min_inliers:
+            return self._failure(boot, timings, f"only {search.num_inliers} consensus inliers among "
+                                 f"{search.num_matches} matches", search.num_matches, search.scales_used)
+        s_in, t_in = search.inliers
+        with timed(timings, "solver"):
+            T_c, inl = get_solver(cfg.matching, cfg.seed)(s_in, t_in, search.distance)
+        if len(inl) < cfg.matching.min_inliers:
+            failed = self._failure(boot, timings, f"the solver kept only {len(inl)} inliers", search.num_matches,
+                                   search.scales_used)
+            failed.num_inliers = int(len(inl))
+            failed.source_inliers, failed.target_inliers = s_in[inl] + src.mean, t_in[inl] + tgt.mean
+            return failed
+        with timed(timings, "refinement"):
+            refined = refine_pose(src_v, tgt_v, T_c, boot.voxel_size, search.distance, s_in[inl], cfg.refinement, rng)
+        return BufferXResult(
+            transformation=_uncentre(refined.transformation, src.mean, tgt.mean),
+            success=True,
+            num_inliers=int(len(inl)),
+            num_matches=search.num_matches,
+            source_inliers=s_in[inl] + src.mean,
+            target_inliers=t_in[inl] + tgt.mean,
+            voxel_size=boot.voxel_size,
+            radii=dict(boot.radii),
+            gravity_aligned=boot.gravity_aligned,
+            scales_used=search.scales_used,
+            timings=timings,
+            message="" if refined.accepted or cfg.refinement.method == "none" else refined.message,
+            unrefined_transformation=_uncentre(T_c, src.mean, tgt.mean),
+            refined=refined.accepted,
+            fitness=refined.fitness,
+            inlier_rmse=refined.inlier_rmse,
+            inlier_distance=refined.fine_distance,
+        )
 
+    def hierarchical_inlier_search(self, src_v: np.ndarray, tgt_v: np.ndarray, vp_s: np.ndarray, vp_t: np.ndarray,
+                                   boot: Bootstrap, rng: np.random.Generator,
+                                   timings: dict[str, float]) -> InlierSearch:
+        """Sec. 4.2-4.3 over the scales: features, mutual matches and pairwise poses per scale, then the
+        cross-scale consensus; stops after a scale once ``early_exit_inliers`` consensus inliers are found."""
+        cfg = self.config
         matches: list[ScaleMatches] = []
-        used: list[str] = []
         spacing = None
-        src_all = tgt_all = mask = None
+        search = None
         with timed(timings, "sampling"):
             largest = max(boot.radii[s] for s in cfg.scales)
             src_index, tgt_index = RadiusIndex(src_v, largest), RadiusIndex(tgt_v, largest)
@@ -232,45 +270,15 @@ class BufferX:
             if spacing is None:
                 spacing = keypoint_spacing(fp.keypoints)
             matches.append(self.match_scale(fp, fq, timings))
-            used.append(scale)
             distance = self.solver_distance(boot.voxel_size, spacing)
             with timed(timings, "consensus"):
                 src_all, tgt_all, mask = consensus_maximization(
                     matches, cfg.matching.inlier_factor * distance, cfg.matching.range_factor * np.pi / cfg.patch.sectors
                 )
-            if cfg.early_exit_inliers is not None and int(mask.sum()) >= cfg.early_exit_inliers:
+            search = InlierSearch(src_all, tgt_all, mask, distance, tuple(m.scale for m in matches))
+            if cfg.early_exit_inliers is not None and search.num_inliers >= cfg.early_exit_inliers:
                 break
-
-        num_matches = len(src_all)
-        if mask is None or int(mask.sum()) < cfg.matching.min_inliers:
-            n = 0 if mask is None else int(mask.sum())
-            return self._failure(boot, timings, f"only {n} consensus inliers among {num_matches} matches", num_matches, used)
-
-        with timed(timings, "solver"):
-            s_in, t_in = src_all[mask], tgt_all[mask]
-            if cfg.matching.solver == "ransac":
-                T_c, inl = solve_ransac(s_in, t_in, distance, cfg.matching.ransac_iterations,
-                                        cfg.matching.ransac_confidence, cfg.seed)
-            elif cfg.matching.solver == "kiss_matcher":
-                T_c, inl = solve_kiss_matcher(s_in, t_in, distance)
-            else:
-                T_c, inl = solve_consensus(s_in, t_in, distance)
-        T = _uncentre(T_c, mu_s, mu_t)
-        ok = len(inl) >= cfg.matching.min_inliers
-        return BufferXResult(
-            transformation=T if ok else np.eye(4),
-            success=ok,
-            num_inliers=int(len(inl)),
-            num_matches=num_matches,
-            source_inliers=s_in[inl] + mu_s,
-            target_inliers=t_in[inl] + mu_t,
-            voxel_size=boot.voxel_size,
-            radii=dict(boot.radii),
-            gravity_aligned=boot.gravity_aligned,
-            scales_used=tuple(used),
-            timings=timings,
-            message="" if ok else f"the solver kept only {len(inl)} inliers",
-        )
+        return search
 
     def solver_distance(self, voxel_size: float, spacing: float) -> float:
         """RANSAC / consensus inlier distance from the voxel size and the keypoint spacing."""
@@ -278,13 +286,74 @@ class BufferX:
         return max(m.ransac_distance_factor * voxel_size, m.spacing_factor * spacing)
 
     def _failure(self, boot: Bootstrap, timings: dict[str, float], message: str, num_matches: int = 0,
-                 used: Optional[list[str]] = None) -> BufferXResult:
+                 used: tuple[str, ...] = ()) -> BufferXResult:
         return BufferXResult(
             transformation=np.eye(4), success=False, num_inliers=0, num_matches=num_matches,
             source_inliers=np.zeros((0, 3)), target_inliers=np.zeros((0, 3)), voxel_size=boot.voxel_size,
-            radii=dict(boot.radii), gravity_aligned=boot.gravity_aligned, scales_used=tuple(used or ()),
+            radii=dict(boot.radii), gravity_aligned=boot.gravity_aligned, scales_used=tuple(used),
             timings=timings, message=message,
+            inlier_distance=self.config.refinement.fine_factor * boot.voxel_size,
         )
+
+
+@dataclass
+class InlierSearch:
+    """The hierarchical inlier search's output: every scale's matches (keypoints, centred frames), the consensus
+    mask over them and the solver's inlier distance."""
+
+    source: np.ndarray
+    target: np.ndarray
+    mask: np.ndarray
+    distance: float
+    scales_used: tuple[str, ...]
+
+    @property
+    def num_matches(self) -> int:
+        return len(self.source)
+
+    @property
+    def num_inliers(self) -> int:
+        return int(self.mask.sum())
+
+    @property
+    def inliers(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.source[self.mask], self.target[self.mask]
+
+
+@dataclass
+class PreparedCloud:
+    """A cloud ready for bootstrapping: checked, subsampled to ``max_points``, centred in float64 (before anything
+    turns float32, for UTM-sized coordinates), with the sensor position in the centred frame."""
+
+    points: np.ndarray
+    mean: np.ndarray
+    viewpoint: np.ndarray
+
+
+def prepare_cloud(cloud: Any, name: str, max_points: int, rng: np.random.Generator,
+                  viewpoint: Optional[Any] = None) -> PreparedCloud:
+    """The preparation shared by :meth:`BufferX.register` and :func:`bufferx_o3d.api.compute_bufferx_feature`."""
+    pts = as_points(cloud, name, MIN_POINTS)
+    check_geometry(pts, name)
+    pts = random_subset(pts, max_points, rng)
+    mean = pts.mean(axis=0)
+    centred = pts - mean
+    vp = sensor_viewpoint(centred, mean) if viewpoint is None else _viewpoint(viewpoint, mean, name)
+    return PreparedCloud(centred, mean, vp)
+
+
+def unusable_bootstrap(boot: Bootstrap, src_v: np.ndarray, tgt_v: np.ndarray, src_c: np.ndarray,
+                       scales: tuple[str, ...]) -> str:
+    """Why the bootstrapped voxel grid cannot be registered ('' when it can)."""
+    if min(len(src_v), len(tgt_v)) < MIN_POINTS:
+        return f"fewer than {MIN_POINTS} points left after voxelization"
+    smallest = min(boot.radii[s] for s in scales)
+    if smallest < boot.voxel_size:
+        # The metric floors (min_voxel_size 1 mm) exceed the geometry: a cloud in kilometres, or a speck.
+        return (f"the clouds are too small for metric units: patch radius {smallest:.3g} < voxel "
+                f"{boot.voxel_size:.3g} (extent {float(np.ptp(src_c, axis=0).max()):.3g}); BUFFER-X expects "
+                "coordinates in metres")
+    return ""
 
 
 def select_maps(maps: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

@@ -3,17 +3,41 @@
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
+from functools import partial
+from typing import Callable, Iterator, Optional
 
 import numpy as np
 import open3d as o3d
 
+from .config import MatchingConfig
 from .io import to_open3d
 
+Solver = Callable[[np.ndarray, np.ndarray, float], "tuple[np.ndarray, np.ndarray]"]
+"""``solver(src, tgt, distance) -> (T, inlier indices)`` on row-aligned correspondences"""
+
 reg = o3d.pipelines.registration
-_OPEN3D_RNG = threading.Lock()
-"""Open3D's RANSAC draws from one process-wide generator, and with several OpenMP threads its result depends on
-their timing. It runs here on one thread (the consensus inliers are few, so this costs milliseconds) while holding
-this lock: the same seed gives the same pose, also when registrations run in parallel threads."""
+_OPEN3D_LOCK = threading.Lock()
+
+
+@contextmanager
+def single_threaded_open3d(seed: Optional[int] = None) -> Iterator[None]:
+    """Run Open3D on one thread (and seed its random generator) while holding a process-wide lock.
+
+    Open3D's RANSAC draws from one process-wide generator, and with several OpenMP threads its result (like the
+    sums of its ICP estimators) depends on their timing. The work done under this lock is small (the consensus
+    inliers, ICP on a few thousand points), so one thread costs milliseconds: the same seed gives the same pose,
+    also when registrations run in parallel threads.
+    """
+    with _OPEN3D_LOCK:
+        threads = o3d.utility.get_max_threads()
+        o3d.utility.set_max_threads(1)
+        if seed is not None:
+            o3d.utility.random.seed(int(seed))
+        try:
+            yield
+        finally:
+            o3d.utility.set_max_threads(threads)
 
 
 def kabsch(src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
@@ -36,23 +60,17 @@ def solve_ransac(
     Returns ``(T (4x4), inlier indices)``; the inliers are those within ``distance`` under T.
     """
     corres = o3d.utility.Vector2iVector(np.repeat(np.arange(len(src), dtype=np.int32)[:, None], 2, axis=1))
-    with _OPEN3D_RNG:
-        threads = o3d.utility.get_max_threads()
-        o3d.utility.set_max_threads(1)
-        o3d.utility.random.seed(int(seed))
-        try:
-            result = reg.registration_ransac_based_on_correspondence(
-                to_open3d(src),
-                to_open3d(tgt),
-                corres,
-                distance,
-                reg.TransformationEstimationPointToPoint(False),
-                3,
-                [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
-                reg.RANSACConvergenceCriteria(iterations, confidence),
-            )
-        finally:
-            o3d.utility.set_max_threads(threads)
+    with single_threaded_open3d(seed):
+        result = reg.registration_ransac_based_on_correspondence(
+            to_open3d(src),
+            to_open3d(tgt),
+            corres,
+            distance,
+            reg.TransformationEstimationPointToPoint(False),
+            3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
+            reg.RANSACConvergenceCriteria(iterations, confidence),
+        )
     T = np.asarray(result.transformation).copy()
     return T, inliers_under(T, src, tgt, distance)
 
@@ -93,3 +111,12 @@ def solve_consensus(src: np.ndarray, tgt: np.ndarray, distance: float, rounds: i
         keep = inl
         T = kabsch(src[keep], tgt[keep])
     return T, inliers_under(T, src, tgt, distance)
+
+
+def get_solver(cfg: MatchingConfig, seed: int) -> Solver:
+    """The solver ``cfg.solver`` names, with its settings bound."""
+    if cfg.solver == "ransac":
+        return partial(solve_ransac, iterations=cfg.ransac_iterations, confidence=cfg.ransac_confidence, seed=seed)
+    if cfg.solver == "kiss_matcher":
+        return solve_kiss_matcher
+    return solve_consensus

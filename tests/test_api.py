@@ -101,3 +101,34 @@ def test_same_seed_gives_bit_identical_results(moved_copy, untrained_weights):
     reg = bufferx_o3d.BufferX(FAST, weights=untrained_weights)
     a, b = reg.register(src, tgt), reg.register(src, tgt)
     assert np.array_equal(a.transformation, b.transformation) and a.num_inliers == b.num_inliers
+
+
+def _open3d_tutorial_ransac(source_down, target_down, source_fpfh, target_fpfh, distance_threshold):
+    """``execute_global_registration`` of Open3D's examples/python/pipelines/registration_ransac.py, unchanged."""
+    reg = o3d.pipelines.registration
+    return reg.registration_ransac_based_on_feature_matching(
+        source_down, target_down, source_fpfh, target_fpfh, True, distance_threshold,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+         reg.CorrespondenceCheckerBasedOnDistance(distance_threshold)],
+        reg.RANSACConvergenceCriteria(100000, 0.999))
+
+
+def test_open3d_ransac_recipe_registers_street_lidar_with_the_matching_distance():
+    """Open3D's RANSAC example with ``preprocess_point_cloud`` returning BUFFER-X features registers a simulated
+    street LiDAR pair 10 m apart when given :func:`matching_distance` (the bundled weights, no parameter set)."""
+    from bufferx_o3d.benchmark.metrics import rotation_error, translation_error
+    from bufferx_o3d.sim import generate_pairs, get_preset
+
+    pair = generate_pairs("kitti-like", 3, 5300)[2]
+    src_down, src_feat = compute_bufferx_feature(to_open3d(pair.source))
+    tgt_down, tgt_feat = compute_bufferx_feature(to_open3d(pair.target))
+    distance = bufferx_o3d.matching_distance(src_down, tgt_down)
+    assert 0.2 < distance < 1.0  # half the spacing of 1,500 keypoints on a street scan, metres
+    o3d.utility.random.seed(0)
+    result = _open3d_tutorial_ransac(src_down, tgt_down, src_feat, tgt_feat, distance)
+    criteria = get_preset("kitti-like").criteria
+    T = np.asarray(result.transformation)
+    assert translation_error(T, pair.T_gt) < criteria["rte"] and rotation_error(T, pair.T_gt) < criteria["rre"]
+    with pytest.raises(ValueError, match="coincide"):
+        bufferx_o3d.matching_distance(np.zeros((5, 3)), np.zeros((5, 3)))

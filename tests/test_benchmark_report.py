@@ -47,19 +47,22 @@ def test_method_order_covers_every_method():
 def test_speed_table_compares_medians_on_common_pairs():
     recs = [record("kitti-like", p, "fpfh-ransac+oracle", True, time=t) for p, t in (("a", 1.0), ("b", 3.0), ("c", 9.0))]
     # bufferx-fast ran on a and b only, so pair c is left out of both medians
-    recs += [record("kitti-like", p, "bufferx-fast", True, time=t) for p, t in (("a", 1.0), ("b", 1.5))]
+    recs += [record("kitti-like", p, "bufferx-fast", ok, time=t, rte=e)
+             for p, t, ok, e in (("a", 1.0, True, 0.02), ("b", 1.5, False, 3.0))]
     table = speed_table(recs, ["bufferx-fast", "fpfh-ransac+oracle"])
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in table.splitlines()[2:]}
     # common pairs a, b: fpfh median 2.0, fast median 1.25 -> ratio 0.62
-    assert rows["FPFH + RANSAC + oracle"][:4] == ["2", "100", "2.00", "1.00"]
-    assert rows["BUFFER-X fast"][:4] == ["2", "100", "1.25", "0.62"]
-    assert "features 0.62" in rows["BUFFER-X fast"][4]
+    # median errors over the successes only: fast's failed pair b (RTE 3 m) is left out
+    assert rows["FPFH + RANSAC + oracle"][:5] == ["2", "100", "10.0 / 1.00", "2.00", "1.00"]
+    assert rows["BUFFER-X fast"][:5] == ["2", "50", "2.0 / 1.00", "1.25", "0.62"]
+    assert "features 0.62" in rows["BUFFER-X fast"][5]
 
 
 def test_summary_uses_successes_only_for_errors():
     s = summarize(RECORDS)
     b = s[("kitti-like", "bufferx")]
     assert b["success_rate"] == 100.0 and b["rte_cm"] == pytest.approx(20.0) and b["rre_deg"] == pytest.approx(2.0)
+    assert b["rte_median_cm"] == pytest.approx(20.0) and b["rre_median_deg"] == pytest.approx(2.0)
     f = s[("kitti-like", "fpfh-ransac")]
     assert f["success_rate"] == 50.0 and f["rte_cm"] == pytest.approx(20.0) and f["stage_time_s"]["solver"] == 0.5
     assert s[("kitti-like", "kiss-matcher")]["errors"] == 1

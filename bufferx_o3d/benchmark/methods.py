@@ -25,7 +25,7 @@ import open3d as o3d
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.timing import timed
 
-BUFFERX_VARIANTS = ("bufferx", "bufferx-rm", "bufferx-km")
+BUFFERX_VARIANTS = ("bufferx", "bufferx-raw", "bufferx-rm", "bufferx-km")
 BUFFERX_PRESETS = ("bufferx-balanced", "bufferx-fast", "bufferx-fp32")
 """the speed presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate') and 'accurate' without bf16"""
 BUFFERX_METHODS = BUFFERX_VARIANTS + BUFFERX_PRESETS
@@ -34,10 +34,11 @@ ORACLE_SUFFIX = "+oracle"
 ALL_METHODS = BUFFERX_VARIANTS + BASELINES + tuple(b + ORACLE_SUFFIX for b in BASELINES)
 """what ``--methods all`` runs: the paper's Table 1 methods"""
 KNOWN_METHODS = ALL_METHODS + BUFFERX_PRESETS
-SPEED_METHODS = ("bufferx",) + BUFFERX_PRESETS + ("fpfh-ransac+oracle", "kiss-matcher+oracle")
+SPEED_METHODS = ("bufferx", "bufferx-raw") + BUFFERX_PRESETS + ("fpfh-ransac+oracle", "kiss-matcher+oracle")
 """what ``--methods speed`` runs: every BUFFER-X preset next to the tuned baselines"""
 LABELS = {
     "bufferx": "BUFFER-X (ours)",
+    "bufferx-raw": "BUFFER-X, no refinement (paper)",
     "bufferx-rm": "BUFFER-X, only r_m",
     "bufferx-km": "BUFFER-X + KISS-Matcher solver",
     "bufferx-balanced": "BUFFER-X balanced",
@@ -326,7 +327,9 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
         cfg[section][key] = value
     cfg["matching"]["ransac_iterations"] = options.ransac_iterations
     cfg["seed"] = options.seed
-    if base == "bufferx-rm":
+    if base == "bufferx-raw":
+        cfg["refinement"]["method"] = "none"
+    elif base == "bufferx-rm":
         cfg["scales"] = ("middle",)
     elif base == "bufferx-km":
         cfg["matching"]["solver"] = "kiss_matcher"

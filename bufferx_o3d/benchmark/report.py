@@ -21,7 +21,7 @@ from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, displ
 
 METHOD_ORDER = (
     "fpfh-ransac", "fpfh-ransac+oracle", "fpfh-fgr", "fpfh-fgr+oracle", "kiss-matcher", "kiss-matcher+oracle",
-    "bufferx-km", "bufferx-rm", "bufferx-fast", "bufferx-balanced", "bufferx-fp32", "bufferx",
+    "bufferx-km", "bufferx-rm", "bufferx-fast", "bufferx-balanced", "bufferx-fp32", "bufferx-raw", "bufferx",
 )
 """Table rows: baselines (default, then oracle voxel) first and ours last, as in the paper."""
 
@@ -36,8 +36,13 @@ def _mean(values: Iterable[Optional[float]]) -> Optional[float]:
     return float(np.mean(vals)) if vals else None
 
 
+def _median(values: Iterable[Optional[float]]) -> Optional[float]:
+    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return float(np.median(vals)) if vals else None
+
+
 def summarize(records: Sequence[dict]) -> dict[tuple[str, str], dict]:
-    """Per ``(dataset, method)``: pairs, successes, success rate [%], mean RTE [cm] / RRE [deg] on successes,
+    """Per ``(dataset, method)``: pairs, successes, success rate [%], mean and median RTE [cm] / RRE [deg] on successes,
     mean time per pair [s] and per stage, peak memory [MiB], errors, voxel sizes used."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in records:
@@ -58,6 +63,8 @@ def summarize(records: Sequence[dict]) -> dict[tuple[str, str], dict]:
             "success_rate": 100.0 * len(ok) / len(rs),
             "rte_cm": None if not ok else 100.0 * _mean(r["rte"] for r in ok),
             "rre_deg": _mean(r["rre"] for r in ok),
+            "rte_median_cm": None if not ok else 100.0 * _median(r["rte"] for r in ok),
+            "rre_median_deg": _median(r["rre"] for r in ok),
             "time_s": _mean(r.get("total_time") for r in rs),
             "stage_time_s": {k: float(np.sum(v)) / len(rs) for k, v in stages.items()},
             "peak_rss_mb": max((float(r.get("peak_rss_mb") or 0.0) for r in rs), default=0.0),
@@ -123,14 +130,14 @@ def success_table(summary: dict, datasets: Sequence[str], methods: Sequence[str]
 
 
 def error_table(summary: dict, datasets: Sequence[str], methods: Sequence[str]) -> str:
-    """Markdown: mean RTE [cm] / RRE [deg] over successful pairs."""
+    """Markdown: median RTE [cm] / RRE [deg] over successful pairs (the paper's tables give medians too)."""
     lines = ["| Method | " + " | ".join(display_name(d) for d in datasets) + " |",
              "|---|" + "---:|" * len(datasets)]
     for m in methods:
         cells = []
         for d in datasets:
             s = summary.get((d, m))
-            cells.append("n/a" if s is None else f"{_fmt(s['rte_cm'], 1)} / {_fmt(s['rre_deg'])}")
+            cells.append("n/a" if s is None else f"{_fmt(s['rte_median_cm'], 1)} / {_fmt(s['rre_median_deg'])}")
         lines.append(f"| {method_label(m)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -160,7 +167,8 @@ SPEED_REFERENCES = ("fpfh-ransac+oracle", "fpfh-ransac")
 
 
 def speed_table(records: Sequence[dict], methods: Sequence[str]) -> str:
-    """Markdown: per method, success over all pairs, median time per pair and its ratio to FPFH + RANSAC
+    """Markdown: per method, success over all pairs, median RTE / RRE over its successes, median time per pair and
+    its ratio to FPFH + RANSAC
     (oracle voxel when it ran) on the same pairs, median time per stage, and peak memory.
 
     Only pairs that every listed method ran are counted, so the medians compare like with like.
@@ -174,8 +182,8 @@ def speed_table(records: Sequence[dict], methods: Sequence[str]) -> str:
     rows = {m: [r for r in records if r["method"] == m and (r["dataset"], r["pair_id"]) in common] for m in ran}
     med = {m: float(np.median([float(r["total_time"]) for r in rs])) if rs else float("nan") for m, rs in rows.items()}
     ref_label = method_label(ref) if ref else "-"
-    lines = [f"| Method | pairs | success [%] | median time / pair [s] | x {ref_label} | median by stage [s] "
-             f"| peak RSS [MiB] |", "|---|---:|---:|---:|---:|---|---:|"]
+    lines = [f"| Method | pairs | success [%] | median RTE [cm] / RRE [deg] | median time / pair [s] | x {ref_label} "
+             f"| median by stage [s] | peak RSS [MiB] |", "|---|---:|---:|---:|---:|---:|---|---:|"]
     for m in methods:
         rs = rows.get(m)
         if not rs:
@@ -185,9 +193,11 @@ def speed_table(records: Sequence[dict], methods: Sequence[str]) -> str:
                           if (v := float(np.median([float((r.get('timings') or {}).get(k, 0.0)) for r in rs]))) >= 0.005)
         ratio = f"{med[m] / med[ref]:.2f}" if ref and med[ref] > 0 else "-"
         success = 100.0 * sum(bool(r["success"]) for r in rs) / len(rs)
+        ok = [r for r in rs if r["success"]]
+        rte, rre = _median(100.0 * float(r["rte"]) for r in ok), _median(r["rre"] for r in ok)
         peak = max(float(r.get("peak_rss_mb") or 0.0) for r in rs)
-        lines.append(f"| {method_label(m)} | {len(rs)} | {success:.0f} | {med[m]:.2f} | {ratio} | {split or '-'} "
-                     f"| {peak:.0f} |")
+        lines.append(f"| {method_label(m)} | {len(rs)} | {success:.0f} | {_fmt(rte, 1)} / {_fmt(rre)} | {med[m]:.2f} "
+                     f"| {ratio} | {split or '-'} | {peak:.0f} |")
     return "\n".join(lines)
 
 
@@ -350,7 +360,7 @@ def write_report(out: Path, records: Sequence[dict], oracle: dict, meta: dict,
         *_settings_lines(meta.get("settings") or {}),
         "## Success rate [%]", "", success_table(summary, datasets, methods), "",
         f"Success criteria: {crit_text}.", "",
-        "## RTE [cm] / RRE [deg] on successful pairs", "", error_table(summary, datasets, methods), "",
+        "## Median RTE [cm] / RRE [deg] on successful pairs", "", error_table(summary, datasets, methods), "",
         "## Time per pair and memory", "", timing_table(records, methods), "",
         "## Speed: medians on the pairs every method ran", "", speed_table(records, methods), "",
     ]

@@ -18,6 +18,7 @@ from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, parse_voxel_grid
 from bufferx_o3d.benchmark.runner import use_single_thread
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, display_name, sim_preset
 from bufferx_o3d.datasets.sim import SimDataset
+from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
 
 def main() -> None:
@@ -26,8 +27,9 @@ def main() -> None:
     ap.add_argument("--voxel-grid", default=",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID))
     ap.add_argument("--max-points", type=int, default=MethodOptions().baseline_max_points)
     ap.add_argument("--ransac-iterations", type=int, default=50_000)
-    ap.add_argument("--seed", type=int, default=0)
+    add_benchmark_seed_arguments(ap)
     args = ap.parse_args()
+    args.seed = seed_from_args(args)
     use_single_thread()
     grid = parse_voxel_grid(args.voxel_grid)
     options = MethodOptions(baseline_max_points=args.max_points, ransac_iterations=args.ransac_iterations,

@@ -19,6 +19,7 @@ from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.benchmark.metrics import score_registration
 from bufferx_o3d.datasets.registry import get_suite
 from bufferx_o3d.pipeline import STAGES, resolve_device
+from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
 
 def main() -> None:
@@ -28,8 +29,9 @@ def main() -> None:
     ap.add_argument("--datasets", default="3dmatch-like,kitti-like,scannetpp-faro-like,mit-like")
     ap.add_argument("--pairs", type=int, default=2, help="pairs per dataset")
     ap.add_argument("--fp32", action="store_true", help="also time each preset without bf16 autocast")
-    ap.add_argument("--seed", type=int, default=0)
+    add_benchmark_seed_arguments(ap)
     args = ap.parse_args()
+    args.seed = seed_from_args(args)
     device = resolve_device(args.device)
     pairs = [d.load(i) for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
              for i in range(args.pairs)]

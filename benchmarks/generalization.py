@@ -25,6 +25,7 @@ from bufferx_o3d.benchmark.report import (
 )
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
+from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
 
 def main() -> None:
@@ -40,10 +41,11 @@ def main() -> None:
     ap.add_argument("--ransac-iterations", type=int, default=50_000)
     ap.add_argument("--engine", default="process")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
+    add_benchmark_seed_arguments(ap)
     ap.add_argument("--allow-untrained", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("runs/generalization"))
     args = ap.parse_args()
+    args.seed = seed_from_args(args)
     settings = BenchmarkSettings(
         methods=tuple(parse_methods(args.methods)),
         options=MethodOptions(baseline_max_points=args.max_points, ransac_iterations=args.ransac_iterations,

@@ -17,6 +17,7 @@ import numpy as np
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.sim import generate_pairs
+from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
 
 def densify(points: np.ndarray, n: int, rng: np.random.Generator, jitter: float) -> np.ndarray:
@@ -33,8 +34,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=5_000_000)
     ap.add_argument("--preset", default="scannetpp-faro-like")
-    ap.add_argument("--seed", type=int, default=31337)
+    add_benchmark_seed_arguments(ap)
     args = ap.parse_args()
+    args.seed = seed_from_args(args)
     rng = np.random.default_rng(args.seed)
     pair = generate_pairs(args.preset, 1, args.seed)[0]
     src = densify(pair.source, args.points, rng, 0.002)

@@ -31,6 +31,7 @@ from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
 from bufferx_o3d.io import read_point_cloud
 from bufferx_o3d.pipeline import BufferX
 from bufferx_o3d.bootstrapping import estimate
+from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SAMPLE_MIRRORS = {"3dmatch-sample": "3dmatch-like", "kitti-sample": "kitti-like"}
@@ -80,10 +81,11 @@ def main() -> None:
     ap.add_argument("--calibration-pairs", type=int, default=1)
     ap.add_argument("--datasets", default=",".join(PAPER_DATASETS))
     ap.add_argument("--methods", default="speed")
-    ap.add_argument("--seed", type=int, default=0)
+    add_benchmark_seed_arguments(ap)
     ap.add_argument("--shared", type=Path, default=SHARED, help="folder of the real samples (skipped if absent)")
     ap.add_argument("--out", type=Path, default=Path("runs/speed"))
     args = ap.parse_args()
+    args.seed = seed_from_args(args)
 
     specs = tuple(parse_methods(args.methods))
     options = MethodOptions(seed=args.seed)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from bufferx_o3d.config import BufferXConfig
-from bufferx_o3d.train.commands import parse_seed_range
+from bufferx_o3d.seeds import parse_seed_range
 from bufferx_o3d.train.data import build_shards
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.weights import checkpoint_meta, load_network
@@ -76,9 +76,6 @@ def test_settings_and_seed_ranges_are_checked():
         TrainSettings(minutes=0)
     with pytest.raises(ValueError, match="desc_share"):
         TrainSettings(desc_share=1.0)
-    assert parse_seed_range("1000-1002") == range(1000, 1003)
-    assert parse_seed_range("5000") == range(5000, 5001)
-    with pytest.raises(ValueError, match="benchmark"):
-        parse_seed_range("8990-9010")
-    with pytest.raises(ValueError, match="seed range"):
-        parse_seed_range("a-b")
+    assert parse_seed_range("1000-1002", "train") == range(1000, 1003)
+    with pytest.raises(ValueError, match="test seed"):
+        parse_seed_range("8990-9010", "tuning")

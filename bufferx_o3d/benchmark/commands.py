@@ -21,6 +21,7 @@ from bufferx_o3d.benchmark.report import (
 )
 from bufferx_o3d.benchmark.runner import ENGINES, BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, SUITES, get_suite
+from bufferx_o3d.seeds import benchmark_seed
 
 
 def parse_datasets(text: str) -> list[str]:
@@ -47,7 +48,10 @@ def benchmark(
     root: Optional[Path] = typer.Option(None, help="real suite: folder with one sub-folder per dataset"),
     speed: bool = typer.Option(False, help="timing run: one worker and a warm-up per method, so the times "
                                            "per stage are not skewed by parallel work or start-up"),
-    seed: int = typer.Option(0, help="seed of the simulated pairs and of every method"),
+    seed: Optional[int] = typer.Option(None, help="seed of the simulated pairs and of every method (default: the "
+                                                  "split's first seed, 9000 for test, 0 for tuning)"),
+    split: str = typer.Option("test", help="test: the seeds reported figures come from (9000-9999); tuning: the "
+                                           "seeds decisions are taken on (0-999, 5000-8999)"),
     calibration_pairs: int = typer.Option(2, min=0, help="pairs per dataset held out for the oracle voxel "
                                                          "sweep (never tested)"),
     voxel_grid: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID),
@@ -68,6 +72,7 @@ def benchmark(
 
     console = Console()
     try:
+        seed = benchmark_seed(seed, split)
         if weights is not None and not weights.is_file():
             raise FileNotFoundError(f"weights file not found: {weights}")
         settings = BenchmarkSettings(
@@ -93,7 +98,7 @@ def benchmark(
         typer.echo("error: nothing was scored (no method could run)", err=True)
         raise typer.Exit(2)
     args = {"suite": suite, "pairs-per-dataset": pairs_per_dataset, "methods": methods, "datasets": datasets,
-            "engine": engine, "workers": settings.workers, "out": out, "seed": seed,
+            "engine": engine, "workers": settings.workers, "out": out, "split": split, "seed": seed,
             "calibration-pairs": calibration_pairs, "voxel-grid": voxel_grid, "default-voxel": default_voxel,
             "ransac-iterations": ransac_iterations, "baseline-max-points": baseline_max_points}
     for key, value in (("root", root), ("weights", weights)):

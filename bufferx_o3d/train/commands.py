@@ -8,8 +8,9 @@ GPU (one command, larger batch, longer)::
 
     bufferx train --preset 3dmatch-like --minutes 240 --batch-size 512 --device cuda --cache-workers 8 --out runs/train_gpu
 
-Seeds: training scenes come from ``--train-seeds`` (default 1000-1999), the validation patch pairs
-from ``--val-seeds`` (default 5000-5001); seeds 9000 and up are the benchmark's and never used here.
+Seeds follow the plan in :mod:`bufferx_o3d.seeds`: training scenes come from ``--train-seeds``
+(training split, 1000-4999), the validation patch pairs from ``--val-seeds`` (validation seeds
+5000-5999 of the tuning split); tuning and test seeds are refused for training.
 """
 
 from __future__ import annotations
@@ -24,21 +25,7 @@ from typing import Optional
 
 import typer
 
-TEST_SEEDS_FROM = 9000
-
-
-def parse_seed_range(text: str) -> range:
-    """``"1000-1999"`` -> range(1000, 2000); a single number is a one-seed range."""
-    try:
-        lo, _, hi = text.partition("-")
-        first, last = int(lo), int(hi or lo)
-    except ValueError:
-        raise ValueError(f"seed range must look like 1000-1999, got {text!r}") from None
-    if last < first:
-        raise ValueError(f"seed range {text!r} is empty")
-    if last >= TEST_SEEDS_FROM:
-        raise ValueError(f"seeds {TEST_SEEDS_FROM} and up belong to the benchmark; choose a range below it")
-    return range(first, last + 1)
+from ..seeds import TEST, VALIDATION_SEEDS, SeedPlanError, parse_seed_range
 
 
 def _cache_worker(preset: str, seeds: list[int], folder: str) -> None:
@@ -86,9 +73,14 @@ def train(
     from .data import build_sim_cache
     from .trainer import Trainer, TrainSettings
 
-    train_range, val_range = parse_seed_range(train_seeds), parse_seed_range(val_seeds)
-    if set(train_range) & set(val_range):
-        raise typer.BadParameter("training and validation seeds overlap")
+    try:
+        train_range = parse_seed_range(train_seeds, "train", "bufferx train --train-seeds")
+        val_range = parse_seed_range(val_seeds, "tuning", "bufferx train --val-seeds")
+        if val_range.start not in VALIDATION_SEEDS or val_range.stop - 1 not in VALIDATION_SEEDS:
+            raise SeedPlanError(f"--val-seeds must lie in the validation seeds "
+                                f"{VALIDATION_SEEDS.start}-{VALIDATION_SEEDS.stop - 1}")
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     if min_shards < 1 or min_shards > len(train_range):
         raise typer.BadParameter(f"min_shards must lie in [1, {len(train_range)}]")
     dev = resolve_device(device)
@@ -96,7 +88,7 @@ def train(
     config = BufferXConfig()
     train_dir, val_dir = cache / preset / "train", cache / preset / "val"
     t0 = time.monotonic()
-    build_sim_cache(preset, val_range, val_dir, config)
+    build_sim_cache(preset, val_range, val_dir, config, split="tuning")
     seeds = list(train_range)
     build_sim_cache(preset, seeds[:min_shards], train_dir, config,
                     on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"))
@@ -107,7 +99,8 @@ def train(
         "preset": preset,
         "train_seeds": [train_range.start, train_range.stop - 1],
         "val_seeds": [val_range.start, val_range.stop - 1],
-        "test_seeds_from": TEST_SEEDS_FROM,
+        "test_seeds_from": TEST.intervals[0][0],
+        "seed_plan": "bufferx_o3d.seeds: train 1000-4999, tuning 0-999 and 5000-8999, test 9000-9999",
         "command": "bufferx train " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
     }
 
@@ -133,7 +126,7 @@ def train(
 def validate(
     weights: Optional[Path] = typer.Option(None, help="checkpoint to check (default: the bundled weights)"),
     preset: str = typer.Option("3dmatch-like", help="simulator preset of the held-out pairs"),
-    seeds: str = typer.Option("5002-5006", help="held-out simulator seeds (validation range, never training)"),
+    seeds: str = typer.Option("5002-5006", help="held-out simulator seeds (tuning split, never training or test)"),
     pairs_per_seed: int = typer.Option(4, help="pairs drawn per seed"),
     fpfh_voxels: str = typer.Option("0.025,0.05,0.075", help="voxel sizes tried for FPFH + RANSAC"),
     pairs_cache: Optional[Path] = typer.Option(None, help="folder keeping the generated pairs (seedNNNNN.npz)"),
@@ -154,7 +147,11 @@ def validate(
     config = BufferXConfig()
     model = BufferX(config, device=device, weights=weights)
     voxels = [float(v) for v in fpfh_voxels.split(",")]
-    pairs = held_out_pairs(preset, parse_seed_range(seeds), pairs_per_seed, pairs_cache)
+    try:
+        seed_range = parse_seed_range(seeds, "tuning", "bufferx validate --seeds")
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    pairs = held_out_pairs(preset, seed_range, pairs_per_seed, pairs_cache)
     report: dict = {"weights": str(weights or "bundled"), "preset": preset, "seeds": seeds, "pairs": len(pairs)}
     match = [matching_metrics(model.net, config, p.source, p.target, p.T_gt, seed=i) for i, p in enumerate(pairs)]
     report["matching"] = {k: float(np.nanmean([m[k] for m in match])) for k in match[0]}

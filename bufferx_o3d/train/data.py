@@ -269,12 +269,21 @@ def build_sim_cache(
     num_keypoints: int = 128,
     repeats: int = 2,
     on_shard: Optional[Callable[[Path], None]] = None,
+    split: str = "train",
 ) -> list[Path]:
     """One shard per simulator seed: ``pairs_per_seed`` pairs, each extracted ``repeats`` times with
     fresh augmentation. Shards already on disk are kept, so an interrupted build resumes; a seed the
-    simulator fails on is skipped with a warning (and left out of the returned list)."""
+    simulator fails on is skipped with a warning (and left out of the returned list).
+
+    Every seed must belong to ``split`` of the seed plan (:mod:`bufferx_o3d.seeds`): ``"train"`` for
+    training shards, ``"tuning"`` for validation shards; test seeds are refused for both.
+    """
+    from ..seeds import check_seeds
     from ..sim import generate_pairs
 
+    if split not in ("train", "tuning"):
+        raise ValueError(f"a patch-pair cache holds train or tuning seeds, not {split!r}")
+    seeds = check_seeds(seeds, split, f"the {split} patch-pair cache")
     written = []
     for seed in seeds:
         path = Path(folder) / f"{preset}_seed{seed:05d}.npz"

@@ -67,7 +67,8 @@ def test_vehicle_loop_revisits_and_handheld_is_smooth():
     poses = vehicle_trajectory(scene, 400, np.random.default_rng(10), loop=True)
     pos = np.array([T[:3, 3] for T in poses])
     steps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
-    assert np.allclose(steps, 1.0, atol=0.05)
+    assert 0.95 < steps.mean() < 1.05 and steps.min() > 0.7 and steps.max() < 1.3  # speed varies, smoothly
+    assert steps.std() > 0.03 and np.abs(np.diff(steps)).max() < 0.1
     d = np.linalg.norm(pos[:, None, :2] - pos[None, :, :2], axis=2)
     gap = np.abs(np.arange(400)[:, None] - np.arange(400)[None])
     assert (d[gap > 100] < 2.0).any()  # the drive comes back to where it was
@@ -104,3 +105,27 @@ def test_cars_never_drive_through_campus_buildings(seed):
     sensors = np.array([T[:3, 3] for T in preset.trajectory(scene, 400, rng, loop=True)])
     t, _ = RayCaster(scene.mesh).cast(sensors + [0.0, 0.0, 0.6], np.tile([0.0, 0.0, -1.0], (len(sensors), 1)))
     assert np.all(t > 1.5), f"frames {np.flatnonzero(t <= 1.5).tolist()} are inside something"
+
+
+def test_streets_have_a_crowned_uneven_road_and_cars_move_like_cars():
+    """A perfect plane and exact 10 m translations made every scan's ground rings identical in the sensor
+    frame (the identity translation then matched); roads are crowned and uneven, and poses ten metres
+    apart differ in attitude, not only in position."""
+    scene = build_streets(np.random.default_rng(3), size=70.0)
+    xy = np.random.default_rng(4).uniform(-30, 30, size=(2000, 2))
+    z = scene.ground_height(xy)
+    assert 0.003 < z.std() < 0.1 and np.abs(z).max() < 0.2  # centimetres of relief and crown, below the curbs
+    caster = RayCaster(scene.mesh)
+    down = np.concatenate([xy, np.full((len(xy), 1), 5.0)], axis=1)
+    hit = caster.cast(down, np.tile([0.0, 0.0, -1.0], (len(xy), 1)))[0]
+    g = scene.ground
+    centre = np.minimum(np.abs(xy[:, :1] - g.xs[None]).min(1), np.abs(xy[:, 1:] - g.ys[None]).min(1))
+    road = centre < g.half - 2.5  # inside the carriageway, clear of curbs and parked cars
+    assert road.sum() > 100
+    agree = np.abs((5.0 - hit[road]) - z[road]) < 0.01  # the mesh is the surface vehicles stand on
+    assert agree.mean() > 0.9
+    poses = vehicle_trajectory(scene, 60, np.random.default_rng(5))
+    rel = [np.linalg.inv(poses[k]) @ poses[k + 10] for k in range(0, 50, 5)]
+    tilt = [np.degrees(np.arccos(np.clip(T[2, 2], -1, 1))) for T in rel]
+    assert max(tilt) > 0.05  # pitch / roll change between scans
+    assert len({round(float(np.linalg.norm(T[:3, 3])), 2) for T in rel}) > 3  # not one fixed gap

@@ -225,23 +225,50 @@ def _shortest_cycle(graph: RoadGraph, start: int, rng: np.random.Generator) -> l
 
 
 def vehicle_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, spacing: float = 1.0,
-                       height: float = 1.73, loop: bool = False) -> list[np.ndarray]:
-    """A car driving on ``scene.roads`` in the right lane, one pose every ``spacing`` metres (KITTI: ~1 m
-    at 10 Hz), sensor ``height`` m above the road, pitched and rolled by the terrain."""
+                       height: float = 1.73, loop: bool = False, speed_jitter: float = 0.15,
+                       lane_wander: float = 0.15, suspension_deg: float = 0.25) -> list[np.ndarray]:
+    """A car driving on ``scene.roads`` in the right lane, about one pose every ``spacing`` metres (KITTI:
+    ~1 m at 10 Hz), sensor ``height`` m above the road, pitched and rolled by the terrain.
+
+    As a real car does, it changes speed (the gap between poses varies by ``speed_jitter``, smoothly),
+    wanders within its lane (``lane_wander`` m) and pitches and rolls on its suspension
+    (``suspension_deg``), so that two scans ten poses apart differ by more than an exact translation.
+    """
     if scene.roads is None:
         raise PlacementError(f"scene {scene.kind!r} has no road network for a vehicle")
-    length = spacing * (n_frames + 1) + 30.0
+    length = spacing * (1 + speed_jitter) * (n_frames + 1) + 30.0
     nodes = graph_walk(rng, scene.roads, length, loop)
     path = _smooth_polyline(_densify(nodes, 0.5), 25)
     tangent = np.gradient(path, axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
-    path = path + np.stack([tangent[:, 1], -tangent[:, 0]], axis=1) * scene.roads.lane_offset
-    xy = resample_by_arc_length(path, spacing, n_frames)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    wander = (np.clip(lane_wander * smooth_noise(rng, arc, (40.0, 120.0), 1.0), -2 * lane_wander, 2 * lane_wander)
+              if lane_wander > 0 else 0.0)
+    path = path + np.stack([tangent[:, 1], -tangent[:, 0]], axis=1) * np.asarray(scene.roads.lane_offset + wander)[..., None]
+    steps = spacing * (1.0 + speed_jitter * np.clip(smooth_noise(rng, np.arange(n_frames) * spacing, (15.0, 60.0),
+                                                                 1.0), -1.5, 1.5)) if speed_jitter > 0 else None
+    if steps is None:
+        xy = resample_by_arc_length(path, spacing, n_frames)
+    else:
+        xy = _resample_at(path, np.concatenate([[0.0], np.cumsum(steps[:-1])]))
     d = np.gradient(xy, axis=0) if n_frames > 1 else np.array([[1.0, 0.0]])
     yaw = np.arctan2(d[:, 1], d[:, 0])
     pitch, roll = _terrain_attitude(scene, xy, yaw, 2.7)
+    if suspension_deg > 0:
+        s = np.arange(n_frames) * spacing
+        pitch = pitch + np.radians(suspension_deg) * smooth_noise(rng, s, (3.0, 20.0), 1.0)
+        roll = roll + np.radians(suspension_deg) * smooth_noise(rng, s, (3.0, 20.0), 1.0)
     z = scene.ground_height(xy) + height
     return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n_frames)]
+
+
+def _resample_at(curve: np.ndarray, arc_lengths: np.ndarray) -> np.ndarray:
+    """Points of ``curve`` at the given arc lengths (xy), like :func:`resample_by_arc_length` with uneven steps."""
+    seg = np.linalg.norm(np.diff(curve[:, :2], axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc_lengths[-1] > s[-1]:
+        raise PlacementError("the path is shorter than the trajectory asked for")
+    return np.stack([np.interp(arc_lengths, s, curve[:, k]) for k in range(curve.shape[1])], axis=1)
 
 
 def ground_robot_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, spacing: float, height: float,

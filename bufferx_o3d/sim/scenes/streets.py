@@ -1,5 +1,11 @@
 """Urban streets (KITTI / WOD-like): a grid of roads with curbs and sidewalks, facade-relief buildings
-along the blocks, parked cars, trees, street lights, signs, poles, bins and bus stops; some blocks are parks."""
+along the blocks, parked cars, trees, street lights, signs, poles, bins and bus stops; some blocks are parks.
+
+The road surface is not a plane: each road is crowned (cross slope 1-2.5 %, so a car in its lane rolls by about
+a degree, as on real roads) and the asphalt has a few centimetres of relief (wavelengths 1.5-8 m). A perfect plane
+made every scan's ground rings identical in the sensor frame, which matched the scans at the identity translation.
+Trees and lights stand at jittered, not exactly periodic, gaps.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,20 @@ from ..mesh import MeshBuilder
 from . import props
 from .base import FreeSpace, RoadGraph, Scene
 from .buildings import building
+from .terrain import HeightField, add_surface_mesh
+
+
+class StreetSurface:
+    """Road height ``z(x, y)``: a crown over each road of the grid (highest on the centre line, 0 at the
+    gutters and beyond) plus a small random relief. Callable on (N, 2) arrays, as ``Scene.ground`` is."""
+
+    def __init__(self, xs: np.ndarray, ys: np.ndarray, road_w: float, crown: float, relief: HeightField):
+        self.xs, self.ys, self.half, self.crown, self.relief = np.asarray(xs), np.asarray(ys), road_w / 2, crown, relief
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        d = np.minimum(np.abs(xy[:, :1] - self.xs[None]).min(1), np.abs(xy[:, 1:] - self.ys[None]).min(1))
+        return self.crown * np.clip(1.0 - (d / self.half) ** 2, 0.0, None) + self.relief(xy)
 
 
 def build_streets(rng: np.random.Generator, size: float = 160.0) -> Scene:
@@ -20,7 +40,9 @@ def build_streets(rng: np.random.Generator, size: float = 160.0) -> Scene:
     xs, ys = _lines(rng, size), _lines(rng, size)
     lo = np.array([xs[0] - road_w, ys[0] - road_w])
     hi = np.array([xs[-1] + road_w, ys[-1] + road_w])
-    b.add_box_minmax((lo[0], lo[1], -0.2), (hi[0], hi[1], 0.0))
+    relief = HeightField.random(rng, rng.uniform(0.01, 0.025), (1.5, 8.0), terms=8)
+    ground = StreetSurface(xs, ys, road_w, rng.uniform(0.01, 0.025) * road_w / 2, relief)
+    add_surface_mesh(b, ground, lo, hi, cell=0.5)
     free = FreeSpace.empty(lo, hi, resolution=0.5)
     free.mark(lo, hi, True)
     landmarks = []
@@ -40,10 +62,14 @@ def build_streets(rng: np.random.Generator, size: float = 160.0) -> Scene:
     ny = len(ys)
     edges = [(i * ny + j, (i + 1) * ny + j) for i in range(len(xs) - 1) for j in range(ny)]
     edges += [(i * ny + j, i * ny + j + 1) for i in range(len(xs)) for j in range(ny - 1)]
-    roads = RoadGraph(nodes=nodes, edges=edges, lane_offset=road_w / 4)
+    # The ego car drives right of the centre line, but never through the parked cars: their inner side lies up to
+    # road_w / 2 - 2.35 m from the centre (a truck 2.5 m wide), and the sensor keeps 1 m (half a car) plus 0.3 m
+    # of lane wander from it. Narrow streets are driven down the middle.
+    roads = RoadGraph(nodes=nodes, edges=edges, lane_offset=float(np.clip(road_w / 2 - 3.65, 0.0, road_w / 4)))
     meta = {"scene": "streets", "size_m": [round(float(hi[0] - lo[0]), 1), round(float(hi[1] - lo[1]), 1)],
             "road_width_m": round(road_w, 2), "blocks": [len(xs) - 1, len(ys) - 1], "triangles": mesh.num_triangles}
-    return Scene(kind="streets", mesh=mesh, free=free, roads=roads, meta=meta,
+    meta["road_crown_m"] = round(float(ground.crown), 3)
+    return Scene(kind="streets", mesh=mesh, free=free, roads=roads, meta=meta, ground=ground,
                  landmarks=np.array(landmarks).reshape(-1, 3))
 
 
@@ -108,9 +134,9 @@ def _sidewalk_props(b: MeshBuilder, rng, lo: np.ndarray, hi: np.ndarray, z: floa
             return (s, edge, z) if axis == 0 else (edge, s, z)
 
         if tree_gap:
-            for s in np.arange(a + rng.uniform(0, tree_gap), e, tree_gap):
+            for s in _jittered(rng, a + rng.uniform(0, tree_gap), e, tree_gap):
                 props.tree(b, rng, at(s), scale=rng.uniform(0.6, 1.0), branches=False)
-        for s in np.arange(a + rng.uniform(0, 25.0), e, rng.uniform(20.0, 35.0)):
+        for s in _jittered(rng, a + rng.uniform(0, 25.0), e, rng.uniform(20.0, 35.0)):
             props.streetlight(b, rng, at(s), arm_yaw)
         for _ in range(int(rng.poisson((e - a) / 30.0))):
             s = rng.uniform(a, e)
@@ -127,6 +153,13 @@ def _sidewalk_props(b: MeshBuilder, rng, lo: np.ndarray, hi: np.ndarray, z: floa
                 p = np.array(at(s))
                 p[1 - axis] += 0.9 * (1 if side < 2 else -1)
                 props.bus_stop(b, rng, p, arm_yaw - np.pi / 2)
+
+
+def _jittered(rng, start: float, end: float, gap: float) -> np.ndarray:
+    """Positions about ``gap`` apart from ``start`` to ``end``, each moved by up to 15 % of the gap (planted
+    rows are regular, not exactly periodic)."""
+    s = np.arange(start, end, gap)
+    return np.clip(s + rng.uniform(-0.15, 0.15, len(s)) * gap, start, end)
 
 
 def _parked_cars(b: MeshBuilder, rng, xs: np.ndarray, ys: np.ndarray, road_w: float) -> None:

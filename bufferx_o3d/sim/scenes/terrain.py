@@ -35,15 +35,21 @@ class HeightField:
 
     def add_mesh(self, b: MeshBuilder, lo: np.ndarray, hi: np.ndarray, cell: float, offset: float = 0.0) -> None:
         """Triangulate the field over the rectangle ``lo``-``hi`` with ``cell``-metre squares."""
-        nx = max(2, int(np.ceil((hi[0] - lo[0]) / cell)) + 1)
-        ny = max(2, int(np.ceil((hi[1] - lo[1]) / cell)) + 1)
-        X, Y = np.meshgrid(np.linspace(lo[0], hi[0], nx), np.linspace(lo[1], hi[1], ny), indexing="ij")
-        xy = np.stack([X.ravel(), Y.ravel()], axis=1)
-        v = np.concatenate([xy, (self(xy) + offset)[:, None]], axis=1)
-        i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="ij")
-        a = (i * ny + j).ravel()
-        tri = np.concatenate([np.stack([a, a + ny, a + 1], 1), np.stack([a + 1, a + ny, a + ny + 1], 1)])
-        b.add(v, tri)
+        add_surface_mesh(b, self, lo, hi, cell, offset)
+
+
+def add_surface_mesh(b: MeshBuilder, height, lo: np.ndarray, hi: np.ndarray, cell: float,
+                     offset: float = 0.0) -> None:
+    """Triangulate ``z = height(xy) + offset`` over the rectangle ``lo``-``hi`` with ``cell``-metre squares."""
+    nx = max(2, int(np.ceil((hi[0] - lo[0]) / cell)) + 1)
+    ny = max(2, int(np.ceil((hi[1] - lo[1]) / cell)) + 1)
+    X, Y = np.meshgrid(np.linspace(lo[0], hi[0], nx), np.linspace(lo[1], hi[1], ny), indexing="ij")
+    xy = np.stack([X.ravel(), Y.ravel()], axis=1)
+    v = np.concatenate([xy, (height(xy) + offset)[:, None]], axis=1)
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="ij")
+    a = (i * ny + j).ravel()
+    tri = np.concatenate([np.stack([a, a + ny, a + 1], 1), np.stack([a + 1, a + ny, a + ny + 1], 1)])
+    b.add(v, tri)
 
 
 def flat() -> HeightField:

@@ -12,12 +12,14 @@ ICP may not turn a right pose into a wrong one. The refined pose is kept only wh
   surface patch, where point-to-plane ICP slides freely);
 * it fits better: a larger share of the source points has a target point within ``fine_factor`` voxels
   (ties broken by the inlier RMSE);
-* it stays near the unrefined pose: it moves none of the consensus inliers (the matched keypoints that support
-  the pose) by more than ``max_motion_factor`` x the solver's inlier distance, the error a right pose can still
-  have at those keypoints.
+* it stays near the unrefined pose: it moves the consensus inliers (the matched keypoints that support the pose)
+  by a median of at most ``max_motion_factor`` (2) x the solver's inlier distance. Under a right pose the true
+  matches lie within that distance of their partners, and under the true pose too, so the two poses differ by at
+  most twice that at those keypoints; the median ignores the few consensus inliers that are wrong matches.
 
 Otherwise the unrefined pose is kept and :attr:`Refinement.message` says why. Nothing here raises on degenerate
-input: Open3D errors, missing normals and NaNs all fall back to the unrefined pose.
+input: Open3D errors, missing normals and NaNs all fall back to the unrefined pose. ``docs/refinement.md`` has the
+measurements behind the defaults.
 """
 
 from __future__ import annotations
@@ -89,6 +91,7 @@ def refine_pose(
     if cfg.method == "none":
         return Refinement(T, False, float("nan"), float("nan"), fine, message="refinement off")
     src = random_subset(source, cfg.source_points, rng)
+    before = Fit(0.0, 0.0)  # what is reported if scoring itself fails
     try:
         tgt = Surface(random_subset(target, cfg.target_points, rng), cfg.normal_neighbors, cfg.min_planarity)
         before = tgt.fit(src, T, fine)
@@ -102,7 +105,7 @@ def refine_pose(
         if not problem:
             problem = tgt.degeneracy(src, T_icp, fine)
     except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:  # Open3D's errors are RuntimeErrors
-        return _keep(T, Fit(0.0, 0.0), fine, f"refinement failed ({err}); the solver's pose is kept")
+        return _keep(T, before, fine, f"refinement failed ({err}); the solver's pose is kept")
     if problem:
         return _keep(T, before, fine, f"refinement rejected: {problem}; the solver's pose is kept")
     if not _is_rigid(T_icp):

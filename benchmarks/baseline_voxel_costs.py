@@ -13,7 +13,7 @@ import importlib.util
 import time
 
 from bufferx_o3d.benchmark.methods import BASELINES, MethodOptions, build_method, parse_method
-from bufferx_o3d.benchmark.metrics import score_registration
+from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, parse_voxel_grid
 from bufferx_o3d.benchmark.runner import use_single_thread
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, display_name, sim_preset

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from bufferx_o3d import BufferX, BufferXConfig
-from bufferx_o3d.benchmark.metrics import score_registration
+from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.datasets.registry import get_suite
 from bufferx_o3d.pipeline import STAGES, resolve_device
 

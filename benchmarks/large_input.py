@@ -17,6 +17,7 @@ import numpy as np
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.sim import generate_pairs
+from bufferx_o3d.transforms import rotation_error, translation_error
 
 
 def densify(points: np.ndarray, n: int, rng: np.random.Generator, jitter: float) -> np.ndarray:
@@ -44,10 +45,9 @@ def main() -> None:
     res = BufferX(BufferXConfig()).register(src, tgt)
     wall = time.perf_counter() - t0
     T = res.transformation
-    rte = float(np.linalg.norm(T[:3, 3] - pair.T_gt[:3, 3]))
-    rre = float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3].T @ pair.T_gt[:3, :3]) - 1) / 2, -1, 1))))
-    print(f"| points per cloud | peak RSS [GiB] (before registering) | wall [s] | success | RTE [m] | RRE [deg] |")
-    print(f"|---|---|---|---|---|---|")
+    rte, rre = translation_error(T, pair.T_gt), rotation_error(T, pair.T_gt)
+    print("| points per cloud | peak RSS [GiB] (before registering) | wall [s] | success | RTE [m] | RRE [deg] |")
+    print("|---|---|---|---|---|---|")
     print(f"| {args.points:,} | {peak_rss_gib():.2f} ({base:.2f}) | {wall:.1f} | {res.success} | {rte:.3f} | {rre:.2f} |")
     print("stages: " + ", ".join(f"{k} {v:.1f}s" for k, v in res.timings.items()))
 

@@ -26,7 +26,7 @@ from bufferx_o3d.benchmark.report import speed_table, write_report
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, MethodRun, run_benchmark, run_method, use_single_thread
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.datasets.base import RegistrationPair, as_criteria
-from bufferx_o3d.datasets.formats import read_poses
+from bufferx_o3d.io import read_poses
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
 from bufferx_o3d.io import read_point_cloud
 from bufferx_o3d.pipeline import BufferX

@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from typing import Any, Optional, Union
 
 import numpy as np
-import open3d as o3d
 import torch
 
 from .bootstrapping import Bootstrap, estimate
@@ -20,7 +19,7 @@ from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_of
 from .io import as_points
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
-from .sampling import RadiusIndex, farthest_point_sampling, random_subset
+from .sampling import RadiusIndex, farthest_point_sampling, keypoint_spacing, random_subset
 from .solvers import solve_consensus, solve_kiss_matcher, solve_ransac
 from .timing import timed
 from .weights import load_network
@@ -309,16 +308,6 @@ def _viewpoint(value: Any, mean: np.ndarray, name: str) -> np.ndarray:
     if vp.shape != (3,) or not np.all(np.isfinite(vp)):
         raise ValueError(f"{name}_viewpoint must be 3 finite coordinates, got {value!r}")
     return vp - mean
-
-
-def keypoint_spacing(keypoints: np.ndarray) -> float:
-    """Median distance from a keypoint to its nearest other keypoint (FPS spacing)."""
-    if len(keypoints) < 2:
-        return 0.0
-    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(keypoints.astype(np.float32)))
-    tree.knn_index()
-    _, d2 = tree.knn_search(o3d.core.Tensor(keypoints.astype(np.float32)), 2)
-    return float(np.median(np.sqrt(d2.numpy()[:, 1])))
 
 
 def _uncentre(T_c: np.ndarray, mu_s: np.ndarray, mu_t: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Voxel downsampling, farthest point sampling and ball query (Open3D / numpy, no compiled extension)."""
+"""Voxel downsampling, farthest point sampling, nearest neighbours and ball query (Open3D / numpy, no compiled
+extension)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,22 @@ def voxel_down(points: np.ndarray, voxel_size: float) -> np.ndarray:
     lo = points.min(axis=0)
     down = np.asarray(to_open3d(points - lo).voxel_down_sample(voxel_size).points)
     return down + lo
+
+
+def nearest_neighbours(points: np.ndarray, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` nearest ``points`` of each query (Open3D's k-NN index, float32 coordinates): indices ``(Q, k)``
+    int64 and Euclidean distances ``(Q, k)`` float64, nearest first."""
+    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.asarray(points, dtype=np.float32)))
+    tree.knn_index()
+    idx, d2 = tree.knn_search(o3d.core.Tensor(np.asarray(queries, dtype=np.float32)), k)
+    return idx.numpy().astype(np.int64), np.sqrt(d2.numpy().astype(np.float64))
+
+
+def keypoint_spacing(keypoints: np.ndarray) -> float:
+    """Median distance from a keypoint to its nearest other keypoint (FPS spacing)."""
+    if len(keypoints) < 2:
+        return 0.0
+    return float(np.median(nearest_neighbours(keypoints, keypoints, 2)[1][:, 1]))
 
 
 def random_subset(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -7,11 +7,8 @@ from typing import Optional
 
 import numpy as np
 
-
-def _subsample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
-    if len(points) <= n:
-        return points
-    return points[np.random.default_rng(seed).choice(len(points), n, replace=False)]
+from .sampling import random_subset
+from .transforms import transform_points
 
 
 def render_registration(
@@ -31,9 +28,9 @@ def render_registration(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    src = _subsample(np.asarray(source), max_points, 1)
-    tgt = _subsample(np.asarray(target), max_points, 2)
-    moved = src @ transformation[:3, :3].T + transformation[:3, 3]
+    src = random_subset(np.asarray(source), max_points, np.random.default_rng(1))
+    tgt = random_subset(np.asarray(target), max_points, np.random.default_rng(2))
+    moved = transform_points(transformation, src)
     fig, axes = plt.subplots(1, 2, figsize=(12, 6), dpi=100)
     for ax, s, name in ((axes[0], src, "before (identity)"), (axes[1], moved, "after BUFFER-X")):
         ax.scatter(tgt[:, 0], tgt[:, 1], s=0.3, c="#1f77b4", alpha=0.5, linewidths=0, label="target")

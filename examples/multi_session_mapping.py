@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from pipelines import (
+from bufferx_o3d.pipelines import (
     MultiSessionConfig,
     Session,
     absolute_trajectory_error,
@@ -28,10 +28,11 @@ from pipelines import (
     global_registration_for_example,
     registration_error,
 )
-from pipelines.mapping import write_map
-from pipelines.sequence import read_poses, read_scan_folder
-from pipelines.simulation import simulate_drives
-from pipelines.transforms import inverse
+from bufferx_o3d.pipelines.mapping import write_map
+from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder
+from bufferx_o3d.pipelines.simulation import simulate_drives
+from bufferx_o3d.transforms import inverse
+from bufferx_o3d.weights import WeightsError
 
 
 def load_sessions(args) -> tuple[list[list[np.ndarray]], Optional[list[list[np.ndarray]]]]:
@@ -72,7 +73,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     keyframes = args.keyframes or (2 if args.quick else 5)
 
     scans, gt = load_sessions(args)
-    register = global_registration_for_example(args.method, args.quick, args.weights)
+    try:
+        register = global_registration_for_example(args.method, args.quick, args.weights)
+    except WeightsError as exc:
+        raise SystemExit(str(exc)) from None
     start = time.perf_counter()
     a, b = (Session(s, compute_odometry(s)) for s in scans)
     result = align_sessions(a, b, register, MultiSessionConfig(keyframes_per_session=keyframes))

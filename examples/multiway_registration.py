@@ -20,9 +20,10 @@ from typing import Optional
 import numpy as np
 
 from bufferx_o3d.sampling import voxel_down
-from pipelines import MultiwayConfig, absolute_trajectory_error, global_registration_for_example, multiway_registration
-from pipelines.mapping import write_map
-from pipelines.sequence import read_poses, read_scan_folder, write_poses
+from bufferx_o3d.pipelines import MultiwayConfig, absolute_trajectory_error, global_registration_for_example, multiway_registration
+from bufferx_o3d.pipelines.mapping import write_map
+from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
+from bufferx_o3d.weights import WeightsError
 
 
 def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
@@ -57,7 +58,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     args.frames = args.frames or (6 if args.quick else 12)
 
     scans, gt = load_sequence(args)
-    register = global_registration_for_example(args.method, args.quick, args.weights)
+    try:
+        register = global_registration_for_example(args.method, args.quick, args.weights)
+    except WeightsError as exc:
+        raise SystemExit(str(exc)) from None
     start = time.perf_counter()
     result = multiway_registration(scans, register, MultiwayConfig())
     seconds = time.perf_counter() - start

@@ -22,7 +22,7 @@ import open3d as o3d
 import bufferx_o3d
 from bufferx_o3d.io import read_point_cloud, to_open3d
 from bufferx_o3d.weights import WeightsError
-from pipelines.metrics import registration_error
+from bufferx_o3d.metrics import registration_error
 
 
 def preprocess_point_cloud(pcd: o3d.geometry.PointCloud, voxel_size: float):

@@ -21,15 +21,16 @@ from typing import Optional
 
 import numpy as np
 
-from pipelines import (
+from bufferx_o3d.pipelines import (
     LoopClosingSLAM,
     PoseGraphConfig,
     SLAMConfig,
     absolute_trajectory_error,
     global_registration_for_example,
 )
-from pipelines.sequence import read_poses, read_scan_folder, write_poses
-from pipelines.simulation import lap_length, simulate_drives
+from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
+from bufferx_o3d.pipelines.simulation import lap_length, simulate_drives
+from bufferx_o3d.weights import WeightsError
 
 
 def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
@@ -75,7 +76,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     query_every = args.query_every or (8 if args.quick else 4)
 
     scans, gt = load_sequence(args)
-    register = global_registration_for_example(args.method, args.quick, args.weights)
+    try:
+        register = global_registration_for_example(args.method, args.quick, args.weights)
+    except WeightsError as exc:
+        raise SystemExit(str(exc)) from None
     config = SLAMConfig(pose_graph=PoseGraphConfig(optimizer=args.optimizer), query_every=query_every)
     slam = LoopClosingSLAM(register, config)
     start = time.perf_counter()

@@ -41,14 +41,15 @@ def make_global_registration(
 def global_registration_for_example(method: str, quick: bool, weights: Optional[str]) -> GlobalRegistration:
     """The examples' choice: BUFFER-X's 'fast' preset in quick mode, 'accurate' otherwise, or FPFH.
 
-    A missing or damaged checkpoint ends the script with the reason and what to pass instead.
+    A missing or damaged checkpoint raises :class:`bufferx_o3d.weights.WeightsError` with the reason and what to
+    pass instead (the examples print it and exit).
     """
     from bufferx_o3d.weights import WeightsError
 
     try:
         return make_global_registration(method, "fast" if quick else "accurate", weights)
     except WeightsError as exc:
-        raise SystemExit(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
+        raise WeightsError(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
 
 
 def default_global_registration() -> GlobalRegistration:

@@ -10,7 +10,7 @@ drifted odometry does not matter), refines the pose, and rejects the closure whe
 * the pose disagrees with odometry by more than the drift odometry could have accumulated between
   the two scans (``consistency_*``; skipped between sessions, where there is no odometry link).
 
-Closures that pass go into the pose graph as robust factors (:mod:`pipelines.pose_graph`), which
+Closures that pass go into the pose graph as robust factors (:mod:`bufferx_o3d.pipelines.pose_graph`), which
 is the second line of defence for the wrong ones that pass.
 """
 
@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from .global_registration import GlobalRegistration, default_global_registration
 from .refine import RefinementConfig, refine_registration
 from .scale import RegistrationScale
-from .transforms import as_transform, relative_pose, rotation_error_deg, translation_error
+from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
 
 class LoopClosureConfig(BaseModel):
@@ -145,7 +145,7 @@ def verify_loop_closure(
         return closure(False, f"{n} correspondences < {cfg.min_correspondences}")
     if odometry_T_i_j is not None:
         dt = translation_error(refined.transformation, odometry_T_i_j)
-        dr = rotation_error_deg(refined.transformation, odometry_T_i_j)
+        dr = rotation_error(refined.transformation, odometry_T_i_j)
         t_tol = cfg.consistency_translation + cfg.drift_per_metre * distance_travelled
         r_tol = cfg.consistency_rotation_deg + cfg.drift_deg_per_metre * distance_travelled
         if dt > t_tol or dr > r_tol:
@@ -157,7 +157,7 @@ def verify_loop_closure(
 def odometry_consistency_inputs(poses: Sequence[np.ndarray], i: int, j: int) -> tuple[np.ndarray, float]:
     """``(T_i_j, distance travelled)`` from odometry poses, for :func:`verify_loop_closure`."""
     lengths = path_lengths(poses)
-    return relative_pose(poses[i], poses[j]), float(abs(lengths[j] - lengths[i]))
+    return relative_pose(poses[j], poses[i]), float(abs(lengths[j] - lengths[i]))
 
 
 def find_loop_closures(

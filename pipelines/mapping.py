@@ -10,7 +10,7 @@ import numpy as np
 from bufferx_o3d.io import as_points, write_point_cloud
 from bufferx_o3d.sampling import voxel_down
 
-from .transforms import as_transform, transform_points
+from bufferx_o3d.transforms import as_transform, transform_points
 
 
 def merge_scans(scans: Sequence[Any], poses: Sequence[np.ndarray], voxel_size: float) -> np.ndarray:

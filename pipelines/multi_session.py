@@ -27,7 +27,7 @@ from .loop_closure import (
 )
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
-from .transforms import as_transform, inverse, relative_pose, rotation_error_deg, translation_error
+from bufferx_o3d.transforms import as_transform, inverse, relative_pose, rotation_error, translation_error
 
 
 class SessionAlignmentError(RuntimeError):
@@ -94,7 +94,7 @@ def largest_consensus(
         return []
     T = [implied_alignment(a, b, c) for c in closures]
     groups = [[c for c, Tc in zip(closures, T)
-               if translation_error(Th, Tc) <= translation and rotation_error_deg(Th, Tc) <= rotation_deg]
+               if translation_error(Th, Tc) <= translation and rotation_error(Th, Tc) <= rotation_deg]
               for Th in T]
     return max(groups, key=lambda g: (len(g), sum(c.fitness for c in g)))
 
@@ -127,11 +127,11 @@ def align_sessions(
     for k, T in enumerate(a.poses):
         graph.add_node(k, T, fixed=k == 0)
         if k:
-            graph.add_edge(k - 1, k, relative_pose(a.poses[k - 1], T))
+            graph.add_edge(k - 1, k, relative_pose(T, a.poses[k - 1]))
     for k, T in enumerate(b.poses):
         graph.add_node(offset + k, T_init @ T)
         if k:
-            graph.add_edge(offset + k - 1, offset + k, relative_pose(b.poses[k - 1], T))
+            graph.add_edge(offset + k - 1, offset + k, relative_pose(T, b.poses[k - 1]))
     for c in accepted:
         graph.add_edge(c.i, offset + c.j, c.T_i_j, kind="loop")
     est = graph.optimize()

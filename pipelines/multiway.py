@@ -5,9 +5,9 @@ ICP-from-identity, so consecutive scans need no initial alignment:
 
 1. odometry edges: each consecutive pair ``(k, k+1)`` registered globally and refined;
 2. loop-closure edges: non-adjacent pairs near each other under the chained odometry, verified by
-   global registration + refinement + the rejection tests of :mod:`pipelines.loop_closure`;
+   global registration + refinement + the rejection tests of :mod:`bufferx_o3d.pipelines.loop_closure`;
 3. a GTSAM pose graph, robust on the closures (Cauchy kernel, LM), optimized;
-4. the scans merged into a voxel-downsampled map (:mod:`pipelines.mapping`).
+4. the scans merged into a voxel-downsampled map (:mod:`bufferx_o3d.pipelines.mapping`).
 """
 
 from __future__ import annotations

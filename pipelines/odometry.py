@@ -7,8 +7,9 @@ from typing import Any, Iterable, Optional
 import numpy as np
 
 from bufferx_o3d.io import as_points
+from bufferx_o3d.optional import require
 
-from .transforms import as_transform
+from bufferx_o3d.transforms import as_transform
 
 KISS_MAX_RANGE = 100.0
 
@@ -21,7 +22,7 @@ def default_kiss_config(first_scan: Any, num_threads: int = 1):
     timestamps. (Capping matters: on simulated streets the 1.2 m voxel of a 120 m HDL-64E return
     drifted 12 m over 60 m where KISS-ICP's own 1 m gave 0.2 m.)
     """
-    from kiss_icp.config import KISSConfig
+    KISSConfig = require("kiss_icp.config", "KISS-ICP odometry").KISSConfig
 
     pts = as_points(first_scan, name="first scan", min_points=10)
     max_range = min(float(np.linalg.norm(pts, axis=1).max()), KISS_MAX_RANGE)
@@ -45,7 +46,7 @@ class KissOdometry:
 
     def register(self, scan: Any) -> np.ndarray:
         """Register the next scan (sensor frame) and return its pose."""
-        from kiss_icp.kiss_icp import KissICP
+        KissICP = require("kiss_icp.kiss_icp", "KISS-ICP odometry").KissICP
 
         pts = as_points(scan, name="scan", min_points=10)
         if self._pipeline is None:

@@ -27,12 +27,11 @@ import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
-from .transforms import as_transform
+from bufferx_o3d.transforms import as_transform
 
-try:
-    import gtsam
-except ImportError as exc:  # an optional extra of the distribution
-    raise ImportError("pipelines.pose_graph needs GTSAM: pip install 'bufferx-o3d[pipelines]'") from exc
+from bufferx_o3d.optional import require
+
+gtsam = require("gtsam", "bufferx_o3d.pipelines.pose_graph")
 
 Kernel = Literal["none", "huber", "cauchy", "geman_mcclure", "dcs"]
 EdgeKind = Literal["odometry", "loop"]

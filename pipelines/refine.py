@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points, to_open3d
 
 from .scale import RegistrationScale, compute_registration_scale
-from .transforms import as_transform
+from bufferx_o3d.transforms import as_transform
 
 RefineMethod = Literal["kiss_icp", "point_to_point", "point_to_plane", "gicp", "small_gicp"]
 reg = o3d.pipelines.registration

@@ -8,10 +8,10 @@ from typing import Optional
 
 import numpy as np
 
-from bufferx_o3d.datasets import formats
+from bufferx_o3d import io
 from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike, read_point_cloud
 
-from .transforms import as_transform
+from bufferx_o3d.transforms import as_transform
 
 
 def list_scan_files(folder: PathLike) -> list[Path]:
@@ -36,9 +36,9 @@ def read_scan_folder(folder: PathLike, limit: Optional[int] = None) -> list[np.n
 
 def read_poses(path: PathLike) -> list[np.ndarray]:
     """Poses from a KITTI-format text file (3x4 row-major per line), each checked to be rigid."""
-    return [as_transform(T, name=f"{Path(path).name} line {k + 1}", atol=1e-2) for k, T in enumerate(formats.read_poses(path))]
+    return [as_transform(T, name=f"{Path(path).name} line {k + 1}", atol=1e-2) for k, T in enumerate(io.read_poses(path))]
 
 
 def write_poses(path: PathLike, poses: list[np.ndarray]) -> Path:
     """Write poses in the KITTI format read by :func:`read_poses`."""
-    return formats.write_poses(path, np.stack([np.asarray(T, dtype=np.float64) for T in poses]))
+    return io.write_poses(path, np.stack([np.asarray(T, dtype=np.float64) for T in poses]))

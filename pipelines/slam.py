@@ -2,7 +2,7 @@
 
 Each scan becomes a node linked to the previous one by a KISS-ICP odometry factor; every
 ``query_every``-th scan looks for loop closures against earlier scans near its current estimate,
-verifies them (:mod:`pipelines.loop_closure`), adds the accepted ones as robust factors and
+verifies them (:mod:`bufferx_o3d.pipelines.loop_closure`), adds the accepted ones as robust factors and
 re-optimizes: by default a batch LM solve (Cauchy kernel on closures) whenever a closure is accepted
 (between closures a new node's odometry-chained pose is already optimal), or iSAM2 after every
 scan with ``pose_graph.optimizer = "isam2"``.
@@ -29,7 +29,7 @@ from .loop_closure import (
 from .odometry import KissOdometry
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
-from .transforms import relative_pose
+from bufferx_o3d.transforms import relative_pose
 
 
 class SLAMConfig(BaseModel):
@@ -76,7 +76,7 @@ class LoopClosingSLAM:
         if k == 0:
             self.graph.add_node(0, T_odo, fixed=True)
         else:
-            delta = relative_pose(self.odometry_poses[k - 1], T_odo)
+            delta = relative_pose(T_odo, self.odometry_poses[k - 1])
             self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
             self.graph.add_edge(k - 1, k, delta, kind="odometry")
         if k == 1:

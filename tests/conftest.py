@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bufferx_o3d.transforms import transform_points
+
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
@@ -58,4 +60,4 @@ def rigid(rng: np.random.Generator, translation_scale: float = 1.0) -> np.ndarra
 
 
 def apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T, pts)

@@ -12,7 +12,6 @@ import pytest
 
 import bufferx_o3d
 from bufferx_o3d import BufferXConfig, compute_bufferx_feature, registration_bufferx
-from bufferx_o3d.config import PatchConfig
 from bufferx_o3d.io import to_open3d
 
 from conftest import apply, rigid

@@ -8,7 +8,7 @@ import typer
 from typer.testing import CliRunner
 
 from bufferx_o3d.benchmark.commands import benchmark, parse_datasets
-from bufferx_o3d.datasets.formats import write_log
+from bufferx_o3d.io import write_log
 from bufferx_o3d.io import read_point_cloud, write_point_cloud
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_pair"

@@ -19,7 +19,8 @@ from bufferx_o3d.benchmark.methods import (
     parse_method,
     parse_methods,
 )
-from bufferx_o3d.benchmark.metrics import SuccessCriteria, as_transform, score_registration
+from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.metrics import SuccessCriteria, score_registration
 from bufferx_o3d.io import read_point_cloud
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_pair"

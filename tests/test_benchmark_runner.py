@@ -10,7 +10,7 @@ import pytest
 from bufferx_o3d.benchmark.methods import MethodOptions, parse_methods
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets import get_dataset
-from bufferx_o3d.datasets.formats import write_info, write_log
+from bufferx_o3d.io import write_info, write_log
 from bufferx_o3d.datasets.sim import overlap_information_matrix
 from bufferx_o3d.io import read_point_cloud, write_point_cloud
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from bufferx_o3d.datasets import get_dataset, get_suite, list_datasets
-from bufferx_o3d.datasets.formats import read_bin_scan, read_info, read_kitti_calib, read_log, read_poses, write_log
+from bufferx_o3d.io import read_bin_scan, read_info, read_kitti_calib, read_log, read_poses, write_log
 
 
 def test_missing_roots_and_files_are_named(tmp_path):

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from bufferx_o3d.datasets import get_dataset
-from bufferx_o3d.datasets.formats import write_info, write_log, write_poses
-from bufferx_o3d.benchmark.metrics import compute_information_matrix
+from bufferx_o3d.io import write_info, write_log, write_poses
+from bufferx_o3d.metrics import compute_information_matrix
 from bufferx_o3d.io import write_point_cloud
 
 WORLD = np.random.default_rng(0).uniform(-8, 8, size=(60, 3))

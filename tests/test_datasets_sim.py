@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bufferx_o3d.benchmark.metrics import compute_rmse_3dmatch, score_registration
+from bufferx_o3d.metrics import compute_rmse_3dmatch, score_registration
 from bufferx_o3d.datasets import get_dataset
 
 pytest.importorskip("bufferx_o3d.sim")

@@ -7,9 +7,9 @@ import open3d as o3d
 import pytest
 
 from bufferx_o3d.io import to_open3d
-from pipelines.loop_closure import LoopClosureConfig, path_lengths, propose_candidates, verify_loop_closure
-from pipelines.metrics import registration_error
-from pipelines.scale import compute_registration_scale
+from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig, path_lengths, propose_candidates, verify_loop_closure
+from bufferx_o3d.metrics import registration_error
+from bufferx_o3d.pipelines.scale import compute_registration_scale
 
 
 def _line_then_back(n: int = 20, step: float = 1.0) -> list[np.ndarray]:

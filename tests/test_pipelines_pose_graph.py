@@ -6,9 +6,9 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from pipelines.metrics import absolute_trajectory_error
-from pipelines.pose_graph import EdgeNoise, PoseGraph, PoseGraphConfig
-from pipelines.transforms import relative_pose
+from bufferx_o3d.metrics import absolute_trajectory_error
+from bufferx_o3d.pipelines.pose_graph import EdgeNoise, PoseGraph, PoseGraphConfig
+from bufferx_o3d.transforms import relative_pose
 
 
 def _pose(x: float, y: float, yaw: float) -> np.ndarray:
@@ -31,7 +31,7 @@ def _drifting_odometry(gt: list[np.ndarray], seed: int = 0) -> list[np.ndarray]:
     out = [gt[0]]
     for a, b in zip(gt[:-1], gt[1:]):
         noise = _pose(*rng.normal(0, 0.02, 2), 0.01 + rng.normal(0, 0.002))
-        out.append(out[-1] @ relative_pose(a, b) @ noise)
+        out.append(out[-1] @ relative_pose(b, a) @ noise)
     return out
 
 
@@ -40,7 +40,7 @@ def _graph(gt, odom, config, closures=()) -> PoseGraph:
     for k, T in enumerate(odom):
         g.add_node(k, T, fixed=k == 0)
         if k:
-            g.add_edge(k - 1, k, relative_pose(odom[k - 1], T))
+            g.add_edge(k - 1, k, relative_pose(T, odom[k - 1]))
     for i, j, T in closures:
         g.add_edge(i, j, T, kind="loop")
     return g
@@ -57,7 +57,7 @@ def test_loop_closure_removes_drift_and_survives_a_wrong_closure(optimizer: str)
     odom = _drifting_odometry(gt)
     n = len(gt)
     ate_odometry = absolute_trajectory_error(odom, gt)
-    correct = [(0, n - 1, relative_pose(gt[0], gt[n - 1])), (1, n - 2, relative_pose(gt[1], gt[n - 2]))]
+    correct = [(0, n - 1, relative_pose(gt[n - 1], gt[0])), (1, n - 2, relative_pose(gt[n - 2], gt[1]))]
     wrong = (5, 25, _pose(3.0, -2.0, 0.8))  # two far-apart poses claimed to be 3.6 m / 46 deg apart
 
     cfg = PoseGraphConfig(optimizer=optimizer)
@@ -80,7 +80,7 @@ def test_without_a_robust_kernel_a_wrong_closure_bends_the_map() -> None:
     gt = _circle()
     odom = _drifting_odometry(gt)
     n = len(gt)
-    correct = [(0, n - 1, relative_pose(gt[0], gt[n - 1])), (1, n - 2, relative_pose(gt[1], gt[n - 2]))]
+    correct = [(0, n - 1, relative_pose(gt[n - 1], gt[0])), (1, n - 2, relative_pose(gt[n - 2], gt[1]))]
     wrong = (5, 25, _pose(3.0, -2.0, 0.8))
     plain = _graph(gt, odom, PoseGraphConfig(optimizer="lm", loop_kernel="none"), correct + [wrong])
     plain.optimize()
@@ -98,8 +98,8 @@ def test_isam2_updates_incrementally() -> None:
     g.add_node(0, gt[0], fixed=True)
     g.optimize()
     for k in range(1, len(gt)):
-        g.add_node(k, g.poses[k - 1] @ relative_pose(gt[k - 1], gt[k]))
-        g.add_edge(k - 1, k, relative_pose(gt[k - 1], gt[k]))
+        g.add_node(k, g.poses[k - 1] @ relative_pose(gt[k], gt[k - 1]))
+        g.add_edge(k - 1, k, relative_pose(gt[k], gt[k - 1]))
         g.optimize()
     assert _ate(g, gt) < 1e-6
 
@@ -112,8 +112,8 @@ def test_open3d_export_round_trip(tmp_path) -> None:
     for k, T in enumerate(odom):
         g.add_node(k, T, fixed=k == 0)
         if k:
-            g.add_edge(k - 1, k, relative_pose(odom[k - 1], T))
-    g.add_edge(0, 11, relative_pose(gt[0], gt[11]), kind="loop", information=info)
+            g.add_edge(k - 1, k, relative_pose(T, odom[k - 1]))
+    g.add_edge(0, 11, relative_pose(gt[11], gt[0]), kind="loop", information=info)
     g.optimize()
     path = g.write(tmp_path / "graph.json")
     back = o3d.io.read_pose_graph(str(path))

@@ -8,11 +8,11 @@ import pytest
 
 from conftest import shared_data
 from bufferx_o3d.io import read_point_cloud
-from pipelines.baseline import registration_fpfh_ransac
-from pipelines.metrics import registration_error
-from pipelines.refine import RefinementConfig, refine_registration, small_gicp_available
-from pipelines.scale import RegistrationScale, compute_registration_scale, scale_from_bootstrap
-from pipelines.transforms import as_transform
+from bufferx_o3d.pipelines.baseline import registration_fpfh_ransac
+from bufferx_o3d.metrics import registration_error
+from bufferx_o3d.pipelines.refine import RefinementConfig, refine_registration, small_gicp_available
+from bufferx_o3d.pipelines.scale import RegistrationScale, compute_registration_scale, scale_from_bootstrap
+from bufferx_o3d.transforms import as_transform
 
 
 def _perturb(T: np.ndarray, translation: float, degrees: float, seed: int = 0) -> np.ndarray:

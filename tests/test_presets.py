@@ -5,6 +5,7 @@ import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.config import PatchConfig
+from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.weights import bundled_weights_available
 
 pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
@@ -33,9 +34,8 @@ def test_early_exit_stops_after_the_first_confident_scale(room_pair, threshold, 
 def test_fast_preset_registers_the_pair(room_pair):
     src, tgt, T = room_pair
     r = BufferX(BufferXConfig.preset("fast")).register(src, tgt)
-    E = np.linalg.inv(T) @ r.transformation
     assert r.success and r.scales_used == ("middle",)
-    assert np.linalg.norm(E[:3, 3]) < 0.3 and np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))) < 15
+    assert translation_error(r.transformation, T) < 0.3 and rotation_error(r.transformation, T) < 15
 
 
 def test_kiss_matcher_as_final_solver_registers_the_pair(room_pair):

@@ -12,10 +12,10 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from bufferx_o3d.io import read_point_cloud
+from bufferx_o3d.io import read_log, read_point_cloud, read_poses
 from bufferx_o3d.sim import generate_pairs, generate_sequence
 from bufferx_o3d.sim.commands import render, simulate
-from bufferx_o3d.sim.export import export_3dmatch, export_kitti, read_3dmatch_log, read_kitti_poses
+from bufferx_o3d.sim.export import export_3dmatch, export_kitti
 from bufferx_o3d.sim.render import render_clouds
 
 
@@ -40,8 +40,9 @@ def test_3dmatch_layout_round_trip(mit_pairs, tmp_path):
         tgt = np.asarray(o3d.io.read_point_cloud(str(tmp_path / rec["target"])).points)
         np.testing.assert_allclose(src, pair.source, atol=1e-4)  # float32 on disk
         np.testing.assert_allclose(tgt, pair.target, atol=1e-4)
-    entries = read_3dmatch_log(tmp_path / "scene_000" / "gt.log")
-    i, j, n, T = entries[0]
+    log = tmp_path / "scene_000" / "gt.log"
+    (i, j), T = next(iter(read_log(log).items()))
+    n = int(log.read_text().split()[2])
     assert n == len(list((tmp_path / "scene_000").glob("cloud_bin_*.ply")))
     np.testing.assert_allclose(T, mit_pairs[0].T_gt, atol=1e-9)
     src = read_point_cloud(tmp_path / "scene_000" / f"cloud_bin_{j}.ply")
@@ -57,7 +58,7 @@ def test_kitti_layout_round_trip_and_same_bytes(tmp_path):
         raw = np.fromfile(tmp_path / "a" / "velodyne" / f"{k:06d}.bin", dtype="<f4").reshape(-1, 4)
         np.testing.assert_allclose(raw[:, :3], scan, atol=1e-4)
         np.testing.assert_allclose(read_point_cloud(tmp_path / "a" / "velodyne" / f"{k:06d}.bin"), raw[:, :3])
-    poses = read_kitti_poses(tmp_path / "a" / "poses.txt")
+    poses = read_poses(tmp_path / "a" / "poses.txt")
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)
     np.testing.assert_allclose(poses[2], np.linalg.inv(seq.poses[0]) @ seq.poses[2], atol=1e-6)
     assert len((tmp_path / "a" / "times.txt").read_text().split()) == 3
@@ -82,4 +83,4 @@ def test_cli_simulate_list_render_and_errors(tmp_path):
     with pytest.raises(ValueError, match="empty"):
         render_clouds(tmp_path / "x.png", [np.zeros((0, 3))])
     with pytest.raises(FileNotFoundError):
-        read_3dmatch_log(tmp_path / "missing" / "gt.log")
+        read_log(tmp_path / "missing" / "gt.log")

@@ -7,7 +7,8 @@ import pytest
 
 from bufferx_o3d.sim import generate_pairs, generate_sequence, get_preset, list_presets
 from bufferx_o3d.sim.overlap import compute_overlap
-from bufferx_o3d.sim.pairs import overlap_ok, pairs_by_distance, relative_pose
+from bufferx_o3d.sim.pairs import overlap_ok, pairs_by_distance
+from bufferx_o3d.transforms import relative_pose
 
 ALL_PRESETS = ["3dmatch-like", "3dlomatch-like", "scannetpp-iphone-like", "scannetpp-faro-like", "tiers-like",
                "kitti-like", "wod-like", "kaist-like", "mit-like", "oxford-like", "eth-like", "objects-like",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bufferx_o3d.benchmark.metrics import rotation_error, translation_error
+from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.weights import bundled_weights_available, checkpoint_meta
 
 pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights yet")

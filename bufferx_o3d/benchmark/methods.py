@@ -22,6 +22,7 @@ from typing import Any, Optional
 import numpy as np
 import open3d as o3d
 
+from bufferx_o3d.fpfh import compute_fpfh, ransac_on_features
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.timing import timed
 
@@ -81,16 +82,6 @@ def downsample(points: np.ndarray, voxel_size: float, max_points: int = 0, seed:
     return pts
 
 
-def compute_fpfh(points: np.ndarray, voxel_size: float) -> tuple[o3d.geometry.PointCloud, Any]:
-    """A downsampled cloud with normals (radius 2v, 30 neighbours) and FPFH features (5v, 100), as in the tutorial."""
-    pcd = to_open3d(points)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_size, max_nn=30))
-    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
-        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_size, max_nn=100)
-    )
-    return pcd, fpfh
-
-
 def _check_voxel(voxel_size: float) -> float:
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size!r}")
@@ -145,14 +136,8 @@ class FpfhRansac(_FpfhMethod):
         self.name = "fpfh-ransac"
 
     def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any:
-        reg = o3d.pipelines.registration
-        distance = 1.5 * self.voxel_size
-        return reg.registration_ransac_based_on_feature_matching(
-            ps, pt, fs, ft, False, distance,
-            reg.TransformationEstimationPointToPoint(False), 3,
-            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
-            reg.RANSACConvergenceCriteria(self.iterations, self.confidence),
-        )
+        return ransac_on_features(ps, pt, fs, ft, 1.5 * self.voxel_size, mutual_filter=False,
+                                  max_iterations=self.iterations, confidence=self.confidence)
 
 
 class FpfhFgr(_FpfhMethod):

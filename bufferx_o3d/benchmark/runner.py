@@ -32,7 +32,7 @@ from bufferx_o3d.benchmark.methods import (
     build_method,
     parse_method,
 )
-from bufferx_o3d.benchmark.metrics import score_registration
+from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, choose_voxel
 from bufferx_o3d.benchmark.store import RecordStore, calibration_key, result_key
 from bufferx_o3d.datasets.base import PairDataset, RegistrationPair
@@ -383,18 +383,6 @@ def _interleave(datasets: Sequence[PairDataset], jobs_of: Callable[[PairDataset]
                 del iters[name]
 
 
-@contextmanager
-def _progress(enabled: bool) -> Iterator[Any]:
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)
-
-    with Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("elapsed"),
-        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), disable=not enabled,
-    ) as bar:
-        yield bar
-
-
 def _oracle_bases(specs: Sequence[MethodSpec]) -> list[str]:
     return sorted({s.base for s in specs if s.oracle}, key=BASELINES.index)
 
@@ -502,7 +490,9 @@ def run_benchmark(
         # Speed mode: no set is made while registrations are timed (the simulator's ray casting takes every core,
         # which made the first sets' pairs of an uncached run several times slower). Oracle ties go by time too.
         preparer.finish()
-    with _progress(settings.progress) as bar:
+    from bufferx_o3d.progress import progress_bar
+
+    with progress_bar(settings.progress) as bar:
         oracle = _calibrate(datasets, calib, specs, settings, out, bar, preparer)
 
         def runs_for(d: PairDataset, pid: str) -> list[MethodRun]:

@@ -18,8 +18,9 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
-from bufferx_o3d.benchmark.metrics import SuccessCriteria, as_transform
-from bufferx_o3d.datasets.formats import read_info, read_log, read_poses
+from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.metrics import SuccessCriteria
+from bufferx_o3d.io import read_info, read_log, read_poses
 from bufferx_o3d.datasets.pairing import select_pairs_by_distance
 from bufferx_o3d.io import read_point_cloud
 

@@ -19,7 +19,7 @@ from bufferx_o3d.datasets.base import (
     require_dir,
     require_file,
 )
-from bufferx_o3d.datasets.formats import read_poses
+from bufferx_o3d.io import read_poses
 from bufferx_o3d.datasets.pairing import select_pairs_by_distance
 from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike
 

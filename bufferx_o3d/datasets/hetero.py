@@ -21,7 +21,7 @@ from bufferx_o3d.datasets.base import (
     resolve_sequences,
     scan_frames,
 )
-from bufferx_o3d.datasets.formats import read_poses
+from bufferx_o3d.io import read_poses
 from bufferx_o3d.datasets.pairing import nearest_frame, select_pairs_by_distance
 
 

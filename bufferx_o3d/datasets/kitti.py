@@ -14,7 +14,7 @@ from typing import Optional, Sequence
 import numpy as np
 import open3d as o3d
 
-from bufferx_o3d.benchmark.metrics import SuccessCriteria
+from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import (
     SequencePairDataset,
     require_dir,
@@ -22,7 +22,7 @@ from bufferx_o3d.datasets.base import (
     scan_frames,
     sequence_pairs,
 )
-from bufferx_o3d.datasets.formats import read_kitti_calib, read_poses
+from bufferx_o3d.io import read_kitti_calib, read_poses
 from bufferx_o3d.io import PathLike, to_open3d
 
 SEQUENCES = ("08", "09", "10")

@@ -13,7 +13,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from bufferx_o3d.benchmark.metrics import SuccessCriteria, as_transform, compute_information_matrix
+from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix
 from bufferx_o3d.datasets.base import PairDataset, RegistrationPair, as_criteria
 from bufferx_o3d.io import as_points, to_open3d
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.benchmark.metrics import SuccessCriteria
+from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import SequencePairDataset, posed_sequence_pairs, resolve_sequences
 from bufferx_o3d.datasets.hetero import cross_sensor_pairs
 from bufferx_o3d.io import PathLike

@@ -10,9 +10,9 @@ from functools import partial
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.benchmark.metrics import SuccessCriteria
+from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import SequencePairDataset, posed_sequence_pairs, require_dir
-from bufferx_o3d.datasets.formats import read_bin_scan
+from bufferx_o3d.io import read_bin_scan
 from bufferx_o3d.io import PathLike
 
 CRITERIA = SuccessCriteria(rte=2.0, rre=5.0)

@@ -6,7 +6,8 @@ import numpy as np
 
 from .fusion import fuse_fragment
 from .overlap import compute_overlap
-from .pairs import ScanPair, overlap_ok, pairs_by_distance, relative_pose
+from ..transforms import relative_pose
+from .pairs import ScanPair, overlap_ok, pairs_by_distance
 from .raycast import RayCaster
 from .scenes.base import Scene
 from .sensors.base import RangeSensor

@@ -3,16 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 
+from ..sampling import nearest_neighbours
+from ..transforms import transform_points
 from .voxel import voxel_downsample
 
 
 def _share_near(query: np.ndarray, ref: np.ndarray, radius: float) -> float:
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(ref.astype(np.float32)))
-    nns.knn_index()
-    _, d2 = nns.knn_search(o3d.core.Tensor(query.astype(np.float32)), 1)
-    return float((d2.numpy()[:, 0] <= radius**2).mean())
+    return float((nearest_neighbours(ref, query)[1][:, 0] <= radius).mean())
 
 
 def compute_overlap(source: np.ndarray, target: np.ndarray, T: np.ndarray, voxel_size: float = 0.025,
@@ -20,7 +18,7 @@ def compute_overlap(source: np.ndarray, target: np.ndarray, T: np.ndarray, voxel
     """Share of points with a counterpart within ``radius`` (default 1.5 voxels) after mapping ``source``
     by ``T``; both clouds are first voxelized at ``voxel_size``. The larger of the two directions is
     returned (source->target and target->source), as a pair is usable when either side is covered."""
-    src = voxel_downsample(np.asarray(source, dtype=np.float64) @ T[:3, :3].T + T[:3, 3], voxel_size)
+    src = voxel_downsample(transform_points(T, source), voxel_size)
     tgt = voxel_downsample(np.asarray(target, dtype=np.float64), voxel_size)
     if len(src) == 0 or len(tgt) == 0:
         return 0.0

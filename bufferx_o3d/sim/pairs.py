@@ -30,11 +30,6 @@ class ScanSequence:
     meta: dict[str, Any] = field(default_factory=dict)
 
 
-def relative_pose(T_world_source: np.ndarray, T_world_target: np.ndarray) -> np.ndarray:
-    """``T_gt`` taking points from the source frame to the target frame."""
-    return np.linalg.inv(T_world_target) @ T_world_source
-
-
 def overlap_ok(overlap: float, bounds: tuple[float, float]) -> bool:
     """Indoor rule: 3DMatch >= 0.3, 3DLoMatch 0.1-0.3, ScanNet++ iPhone >= 0.4 (``[lo, hi)``)."""
     lo, hi = bounds

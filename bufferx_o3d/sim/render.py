@@ -7,11 +7,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-
-def _subsample(points: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
-    if len(points) <= max_points:
-        return points
-    return points[rng.choice(len(points), max_points, replace=False)]
+from ..sampling import random_subset
+from ..transforms import transform_points
 
 
 def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "",
@@ -34,7 +31,7 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
     clouds = [np.asarray(c, dtype=np.float64).reshape(-1, 3) for c in clouds]
     if crop_radius is not None:
         clouds = [c[np.linalg.norm(c[:, :2], axis=1) <= crop_radius] for c in clouds]
-    clouds = [_subsample(c, max_points // len(clouds), rng) for c in clouds]
+    clouds = [random_subset(c, max_points // len(clouds), rng) for c in clouds]
     if any(len(c) == 0 for c in clouds):
         raise ValueError("cannot render an empty cloud")
     palette = colors or ["tab:blue", "tab:orange", "tab:green", "tab:red"]
@@ -79,5 +76,5 @@ def render_pair(path: str | Path, source: np.ndarray, target: np.ndarray, T: np.
                 **kwargs) -> Path:
     """Render ``source`` mapped by ``T`` (blue) over ``target`` (orange), in the target frame."""
     T = np.asarray(T, dtype=np.float64)
-    moved = np.asarray(source, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    moved = transform_points(T, source)
     return render_clouds(path, [moved, np.asarray(target, dtype=np.float64)], title=title, **kwargs)

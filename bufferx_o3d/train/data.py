@@ -23,14 +23,14 @@ from pathlib import Path
 from typing import Callable, Iterable, Optional, Protocol, Sequence, Union
 
 import numpy as np
-import open3d as o3d
 import torch
 
 from ..bootstrapping import estimate
 from ..config import BufferXConfig
 from ..io import as_points
 from ..patch_embedder import extract_patches
-from ..sampling import farthest_point_sampling, voxel_down
+from ..sampling import farthest_point_sampling, nearest_neighbours, voxel_down
+from ..transforms import transform_points
 
 
 class GroundTruthPair(Protocol):
@@ -99,13 +99,6 @@ def rotate_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     return torch.stack((c * x - s * y, s * x + c * y, z), dim=-1)
 
 
-def _nearest(points: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points.astype(np.float32)))
-    tree.knn_index()
-    idx, d2 = tree.knn_search(o3d.core.Tensor(queries.astype(np.float32)), 1)
-    return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0].astype(np.float64))
-
-
 def extract_patch_pairs(
     source: np.ndarray,
     target: np.ndarray,
@@ -142,9 +135,9 @@ def extract_patch_pairs(
     voxel = boot.voxel_size
     src = voxel_down(source + rng.normal(scale=noise_voxels * voxel, size=source.shape), voxel)
     tgt = voxel_down(target + rng.normal(scale=noise_voxels * voxel, size=target.shape), voxel)
-    R, t = T_gt[:3, :3], T_gt[:3, 3]
+    R = T_gt[:3, :3]
     candidates = farthest_point_sampling(src, 4 * num_keypoints, rng)
-    nn_idx, nn_dist = _nearest(tgt, candidates @ R.T + t)
+    nn_idx, nn_dist = (a[:, 0] for a in nearest_neighbours(tgt, transform_points(T_gt, candidates)))
     ok = np.flatnonzero(nn_dist < match_voxels * voxel)
     ok = rng.permutation(ok)[:num_keypoints]
     if len(ok) == 0:

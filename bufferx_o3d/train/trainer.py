@@ -25,10 +25,10 @@ from typing import Any, Callable, Optional, Union
 import numpy as np
 import torch
 import torch.nn.functional as F
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from ..config import BufferXConfig
 from ..networks import BufferXNet, soft_argmax_offset
+from ..progress import progress_bar
 from ..weights import save_checkpoint, untrained_network
 from .data import PatchPairs, load_shards, read_shard, sample_batch
 from .losses import contrastive_loss, equivariance_loss, offset_loss, yaw_accuracy
@@ -271,10 +271,9 @@ class Trainer:
         torch.set_num_threads(s.threads)
         total = self._budget(0) + self._budget(1)
         last_ckpt = last_val = time.monotonic()
-        progress = Progress(TextColumn("[bold]{task.fields[stage]}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                            TimeRemainingColumn(), disable=not show_progress)
+        progress = progress_bar(show_progress, counts=False)
         with progress:
-            task = progress.add_task("train", total=total, completed=sum(self.elapsed), stage=STAGES[self.stage], info="")
+            task = progress.add_task(STAGES[self.stage], total=total, completed=sum(self.elapsed))
             while self.stage < 2:
                 if self.elapsed[self.stage] >= self._budget(self.stage):
                     self._log({"event": "stage_done", "stage": STAGES[self.stage], "step": self.step,
@@ -298,8 +297,8 @@ class Trainer:
                 self._log({"stage": STAGES[self.stage], "step": self.step, "elapsed_s": round(sum(self.elapsed), 2),
                            "lr": self._lr(), "step_s": round(now - t0, 3), "num_pairs": len(self.data), **stats})
                 info = " ".join(f"{k}={v:.3f}" for k, v in stats.items() if not k.startswith("val_"))
-                progress.update(task, completed=min(sum(self.elapsed), total), stage=STAGES[self.stage],
-                                info=f"step {self.step} {info}")
+                progress.update(task, completed=min(sum(self.elapsed), total),
+                                description=f"{STAGES[self.stage]}[/bold] step {self.step} {info}")
                 if time.monotonic() - last_ckpt >= 60 * s.checkpoint_minutes:
                     self.save_state()
                     last_ckpt = time.monotonic()

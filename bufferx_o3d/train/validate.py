@@ -20,35 +20,30 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from ..benchmark.metrics import rotation_error, translation_error
+from ..transforms import rotation_error, transform_points, translation_error
 from ..bootstrapping import estimate
 from ..config import BufferXConfig
+from ..fpfh import compute_fpfh, registration_fpfh_ransac
 from ..inlier_search import estimate_yaw_offsets, mutual_matching
-from ..io import as_points, to_open3d
+from ..io import as_points
 from ..networks import BufferXNet
 from ..pipeline import BufferX, select_maps
-from ..sampling import voxel_down
+from ..sampling import nearest_neighbours, voxel_down
 from .data import GroundTruthPair, gt_yaw_offset
 from .losses import circular_difference
 
 reg = o3d.pipelines.registration
 
 
-def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ T[:3, :3].T + T[:3, 3]
-
-
 def _fpfh(points: np.ndarray, voxel: float) -> np.ndarray:
-    pcd = to_open3d(points)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.0 * voxel, max_nn=30))
-    f = reg.compute_fpfh_feature(pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * voxel, max_nn=100))
-    return np.asarray(f.data).T.copy()
+    """FPFH descriptors of ``points`` as ``(N, 33)`` rows."""
+    return np.asarray(compute_fpfh(points, voxel)[1].data).T.copy()
 
 
 def _inlier_ratio(kp_p: np.ndarray, kp_q: np.ndarray, T_gt: np.ndarray, tol: float) -> float:
     if len(kp_p) == 0:
         return 0.0
-    return float((np.linalg.norm(_apply(T_gt, kp_p) - kp_q, axis=1) < tol).mean())
+    return float((np.linalg.norm(transform_points(T_gt, kp_p) - kp_q, axis=1) < tol).mean())
 
 
 @torch.no_grad()
@@ -85,7 +80,7 @@ def matching_metrics(
     fq = model.compute_features(tv, r, "middle", rng, boot.gravity_aligned, -mu_t, {})
     ip, iq = (x.cpu().numpy() for x in mutual_matching(fp.descriptors, fq.descriptors))
     tol = tolerance_voxels * v
-    hit = np.linalg.norm(_apply(T_c, fp.keypoints[ip]) - fq.keypoints[iq], axis=1) < tol
+    hit = np.linalg.norm(transform_points(T_c, fp.keypoints[ip]) - fq.keypoints[iq], axis=1) < tol
     # Yaw accuracy on the correct matches whose reference axes agree.
     d_star, agree = gt_yaw_offset(fp.rotations[ip[hit]].numpy(), fq.rotations[iq[hit]].numpy(), T_c[:3, :3],
                                   cfg.patch.sectors)
@@ -102,11 +97,11 @@ def matching_metrics(
     fv = v if fpfh_voxel is None else fpfh_voxel
     sf, tf = voxel_down(src - mu_s, fv), voxel_down(tgt - mu_t, fv)
     fs, ft = _fpfh(sf, fv), _fpfh(tf, fv)
-    ks = _nearest_index(sf, fp.keypoints)
-    kt = _nearest_index(tf, fq.keypoints)
+    ks = nearest_neighbours(sf, fp.keypoints)[0][:, 0]
+    kt = nearest_neighbours(tf, fq.keypoints)[0][:, 0]
     jp, jq = (x.numpy() for x in mutual_matching(_unit(fs[ks]), _unit(ft[kt])))
     # Upper bound for any descriptor: share of source keypoints with some target keypoint within tol.
-    _, gap = _nearest_index(fq.keypoints, _apply(T_c, fp.keypoints), with_distance=True)
+    gap = nearest_neighbours(fq.keypoints, transform_points(T_c, fp.keypoints))[1][:, 0]
     return {
         "voxel_size": v,
         "keypoint_repeatability": float((gap < tol).mean()),
@@ -124,29 +119,10 @@ def _unit(f: np.ndarray) -> torch.Tensor:
     return t / t.norm(dim=1, keepdim=True).clamp_min(1e-12)
 
 
-def _nearest_index(points: np.ndarray, queries: np.ndarray, with_distance: bool = False):
-    """Index of each query's nearest point (and the distance to it when ``with_distance``)."""
-    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points.astype(np.float32)))
-    tree.knn_index()
-    idx, d2 = tree.knn_search(o3d.core.Tensor(queries.astype(np.float32)), 1)
-    idx = idx.numpy()[:, 0].astype(np.int64)
-    return (idx, np.sqrt(d2.numpy()[:, 0].astype(np.float64))) if with_distance else idx
-
-
-def registration_fpfh_ransac(source: np.ndarray, target: np.ndarray, voxel: float, seed: int = 0) -> np.ndarray:
-    """Open3D's FPFH + RANSAC tutorial recipe at ``voxel``: the 4x4 source-to-target estimate."""
-    o3d.utility.random.seed(seed)
-    s = to_open3d(source).voxel_down_sample(voxel)
-    t = to_open3d(target).voxel_down_sample(voxel)
-    fs, ft = (reg.Feature() for _ in range(2))
-    fs.data, ft.data = _fpfh(np.asarray(s.points), voxel).T, _fpfh(np.asarray(t.points), voxel).T
-    distance = 1.5 * voxel
-    result = reg.registration_ransac_based_on_feature_matching(
-        s, t, fs, ft, True, distance, reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
-        reg.RANSACConvergenceCriteria(100_000, 0.999),
-    )
-    return np.asarray(result.transformation)
+def fpfh_ransac_pose(source: np.ndarray, target: np.ndarray, voxel: float, seed: int = 0) -> np.ndarray:
+    """:func:`bufferx_o3d.fpfh.registration_fpfh_ransac` at ``voxel`` (mutual filter, inliers within 1.5 voxels,
+    100k iterations): the 4x4 source-to-target estimate."""
+    return np.asarray(registration_fpfh_ransac(source, target, voxel, seed=seed).transformation)
 
 
 def success_rate(
@@ -181,7 +157,7 @@ def compare_registration(
         log(f"bufferx: {out['bufferx']['success_rate']:.3f}")
     fpfh = {}
     for v in fpfh_voxels:
-        fpfh[f"{v:g}"] = success_rate(lambda s, t, v=v: registration_fpfh_ransac(s, t, v), pairs, rte, rre)
+        fpfh[f"{v:g}"] = success_rate(lambda s, t, v=v: fpfh_ransac_pose(s, t, v), pairs, rte, rre)
         if log:
             log(f"fpfh voxel {v:g}: {fpfh[f'{v:g}']['success_rate']:.3f}")
     best = max(fpfh, key=lambda k: fpfh[k]["success_rate"])

@@ -1,68 +1,22 @@
-"""Registration error metrics: RTE, RRE, the 3DMatch RMSE criterion, and success per criteria.
+"""Registration errors and success: RTE / RRE, the 3DMatch RMSE criterion, per-dataset success criteria, and the
+trajectory error (ATE).
 
-Conventions: ``T_gt`` and ``T_est`` are 4x4 rigid transforms mapping the source cloud into the target frame.
+Conventions (:mod:`bufferx_o3d.transforms`): ``T_gt`` and ``T_est`` map the source cloud into the target frame.
 RTE is the Euclidean norm of the translation error (metres), RRE the geodesic rotation angle (degrees), both as
 in the paper (Sec. 5, after Yew and Lee, 3DFeat-Net). The 3DMatch criterion (Zeng et al., Choi et al.) is the
 RMSE over ground-truth correspondences, approximated from the pair's 6x6 information matrix (``gt.info``).
+The simulator, the datasets, the benchmark and the pipelines all score with this module.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
-
-def as_transform(T: Any, name: str = "transform") -> np.ndarray:
-    """Return ``T`` as a finite 4x4 float64 rigid transform, or raise a ``ValueError`` naming the problem."""
-    arr = np.asarray(T, dtype=np.float64)
-    if arr.shape != (4, 4):
-        raise ValueError(f"{name}: expected a 4x4 matrix, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name}: contains NaN or inf")
-    if not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
-        raise ValueError(f"{name}: last row must be [0, 0, 0, 1], got {arr[3].tolist()}")
-    R = arr[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-        raise ValueError(f"{name}: the upper-left 3x3 block is not a rotation matrix")
-    return arr
-
-
-def translation_error(T_est: Any, T_gt: Any) -> float:
-    """RTE: ``||t_gt - t_est||`` in the units of the clouds (metres)."""
-    a, b = as_transform(T_est, "T_est"), as_transform(T_gt, "T_gt")
-    return float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
-
-
-def rotation_error(T_est: Any, T_gt: Any) -> float:
-    """RRE: ``arccos((tr(R_est^T R_gt) - 1) / 2)`` in degrees, the cosine clipped to [-1, 1]."""
-    a, b = as_transform(T_est, "T_est"), as_transform(T_gt, "T_gt")
-    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-
-
-def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` of a rotation matrix with ``w >= 0`` (Shepperd's method)."""
-    R = np.asarray(R, dtype=np.float64)
-    tr = np.trace(R)
-    diag = np.array([tr, R[0, 0], R[1, 1], R[2, 2]])
-    k = int(np.argmax(diag))
-    if k == 0:
-        w = 0.5 * math.sqrt(1.0 + tr)
-        q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
-    else:
-        i, j, m = k - 1, k % 3, (k + 1) % 3
-        s = 0.5 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[m, m], 0.0))
-        q = np.empty(4)
-        q[0] = (R[m, j] - R[j, m]) / (4 * s)
-        q[1 + i] = s
-        q[1 + j] = (R[j, i] + R[i, j]) / (4 * s)
-        q[1 + m] = (R[m, i] + R[i, m]) / (4 * s)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
+from .transforms import as_transform, inverse, quaternion_from_rotation, rotation_error, transform_points, translation_error
 
 def compute_information_matrix(points: Any) -> np.ndarray:
     """The 6x6 information matrix of correspondences at ``points`` (target frame), as in 3DMatch's ``gt.info``.
@@ -95,7 +49,7 @@ def compute_rmse_3dmatch(T_est: Any, T_gt: Any, info: Any) -> float:
     (quaternion with ``w >= 0``). In 3DMatch's ``gt.log`` convention (``T_log = inv(T_gt)``) this is the official
     evaluation's ``inv(T_log_gt) @ T_log_est``, so ``gt.info`` matrices are used unchanged.
     """
-    E = as_transform(T_gt, "T_gt") @ np.linalg.inv(as_transform(T_est, "T_est"))
+    E = as_transform(T_gt, "T_gt") @ inverse(as_transform(T_est, "T_est"))
     sigma = np.asarray(info, dtype=np.float64)
     if sigma.shape != (6, 6) or not np.isfinite(sigma).all():
         raise ValueError(f"info: expected a finite 6x6 information matrix, got shape {sigma.shape}")
@@ -174,3 +128,46 @@ def score_registration(
         and (criteria.rmse is None or rmse <= criteria.rmse)
     )
     return PairScore(rte=rte, rre=rre, rmse=rmse, success=bool(ok))
+
+
+@dataclass(frozen=True)
+class RegistrationError:
+    """RTE (m) and RRE (deg) of an estimated ``T_target_source`` against ground truth."""
+
+    rte: float
+    rre: float
+
+    def within(self, rte: float, rre: float) -> bool:
+        """Whether both errors are under the thresholds (a 'successful' registration)."""
+        return self.rte < rte and self.rre < rre
+
+
+def registration_error(T_estimated: Any, T_gt: Any) -> RegistrationError:
+    """RTE / RRE as in the paper: translation distance and geodesic rotation angle."""
+    return RegistrationError(rte=translation_error(T_estimated, T_gt), rre=rotation_error(T_estimated, T_gt))
+
+
+def align_trajectories(estimated: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
+    """The rigid ``T`` minimising ``sum |T @ estimated_k - gt_k|^2`` over positions (Umeyama, no scale)."""
+    from .solvers import kabsch  # the core's one Kabsch/Umeyama solver
+
+    return kabsch(np.asarray(estimated, dtype=np.float64), np.asarray(ground_truth, dtype=np.float64))
+
+
+def absolute_trajectory_error(
+    estimated_poses: Sequence[np.ndarray], gt_poses: Sequence[np.ndarray], align: bool = True
+) -> float:
+    """RMSE of sensor positions (m) after a rigid alignment of the whole trajectory (ATE).
+
+    With ``align=False`` the trajectories are compared in their given frames (use it when both
+    already share a frame, e.g. both start at the identity).
+    """
+    if len(estimated_poses) != len(gt_poses):
+        raise ValueError(f"trajectories differ in length: {len(estimated_poses)} vs {len(gt_poses)} poses")
+    if len(estimated_poses) == 0:
+        raise ValueError("trajectories are empty")
+    est = np.array([np.asarray(T)[:3, 3] for T in estimated_poses])
+    gt = np.array([np.asarray(T)[:3, 3] for T in gt_poses])
+    if align and len(est) >= 3:
+        est = transform_points(align_trajectories(est, gt), est)
+    return float(np.sqrt(np.mean(np.sum((est - gt) ** 2, axis=1))))

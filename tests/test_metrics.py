@@ -5,15 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from bufferx_o3d.benchmark.metrics import (
-    SuccessCriteria,
-    compute_information_matrix,
-    compute_rmse_3dmatch,
-    quaternion_from_rotation,
-    rotation_error,
-    score_registration,
-    translation_error,
-)
+from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix, compute_rmse_3dmatch, score_registration
+from bufferx_o3d.transforms import quaternion_from_rotation, rotation_error, translation_error
 
 
 def rot_z(deg: float) -> np.ndarray:

@@ -6,15 +6,47 @@ Errors go to stderr on one line.
 
 from __future__ import annotations
 
+import importlib
 import json
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
-import numpy as np
+import click
 import typer
+from typer.core import TyperGroup
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="BUFFER-X zero-shot point cloud registration.")
+if TYPE_CHECKING:
+    import numpy as np
+
+LAZY_COMMANDS = {
+    "simulate": ("bufferx_o3d.sim.commands", "simulate"),
+    "train": ("bufferx_o3d.train.commands", "train"),
+    "validate": ("bufferx_o3d.train.commands", "validate"),
+    "render": ("bufferx_o3d.sim.commands", "render"),
+    "benchmark": ("bufferx_o3d.benchmark.commands", "benchmark"),
+}
+"""the commands that live beside the core (simulator, training, benchmark): their modules are imported only when
+the command runs or its help is asked for, so that ``bufferx register`` starts without them"""
+
+
+class LazyGroup(TyperGroup):
+    """A typer group that builds the :data:`LAZY_COMMANDS` from their modules on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(super().list_commands(ctx)) + [n for n in LAZY_COMMANDS if n not in self.commands]
+
+    def get_command(self, ctx: click.Context, name: str) -> Optional[click.Command]:
+        if name not in self.commands and name in LAZY_COMMANDS:
+            module, attr = LAZY_COMMANDS[name]
+            single = typer.Typer(add_completion=False)
+            single.command(name)(getattr(importlib.import_module(module), attr))
+            self.add_command(typer.main.get_command(single), name)
+        return super().get_command(ctx, name)
+
+
+app = typer.Typer(cls=LazyGroup, add_completion=False, no_args_is_help=True,
+                  help="BUFFER-X zero-shot point cloud registration.")
 
 EXIT_OK, EXIT_NO_POSE, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -40,6 +72,8 @@ def main(
 
 
 def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[dict] = None) -> None:
+    import numpy as np
+
     info = {
         "success": bool(result.success),
         "transformation": np.asarray(transformation).tolist(),
@@ -84,6 +118,8 @@ def register(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of text."),
 ) -> None:
     """Register SOURCE onto TARGET and print the 4x4 transformation."""
+    import numpy as np
+
     from .config import BufferXConfig
     from .io import read_point_cloud
     from .pipeline import BufferX
@@ -116,10 +152,13 @@ def demo(
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
 ) -> None:
     """Simulate a scan pair, register it with the bundled weights and compare with the ground truth."""
+    import numpy as np
+
     from .config import BufferXConfig
     from .io import write_point_cloud
     from .pipeline import BufferX
     from .sim import generate_pairs
+    from .transforms import rotation_error, translation_error
     from .visualize import render_registration
 
     pair = generate_pairs(preset, 1, seed)[0]
@@ -129,9 +168,7 @@ def demo(
     np.savetxt(out / "gt.txt", pair.T_gt, fmt="%.9f")
     result = BufferX(BufferXConfig(), device=device).register(pair.source, pair.target)
     T = result.transformation
-    rte = float(np.linalg.norm(T[:3, 3] - pair.T_gt[:3, 3]))
-    cos = (np.trace(T[:3, :3].T @ pair.T_gt[:3, :3]) - 1) / 2
-    rre = float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    rte, rre = translation_error(T, pair.T_gt), rotation_error(T, pair.T_gt)
     ok = result.success and rte < pair.criteria["rte"] and rre < pair.criteria["rre"]
     _report(result, T, False, {"RTE [m]": f"{rte:.3f}", "RRE [deg]": f"{rre:.2f}", "within criteria": ok})
     np.savetxt(out / "pose.txt", T, fmt="%.9f")
@@ -139,22 +176,6 @@ def demo(
     typer.echo(f"wrote {out / 'source.ply'}, {out / 'target.ply'}, {out / 'pose.txt'}, {png}")
     raise typer.Exit(EXIT_OK if ok else EXIT_NO_POSE)
 
-
-def _register_subcommands() -> None:
-    """Commands that live beside the core: the simulator, training and the benchmark."""
-    from .sim.commands import render as sim_render, simulate
-
-    from .benchmark.commands import benchmark
-    from .train.commands import train, validate as validate_weights
-
-    app.command("simulate")(simulate)
-    app.command("train")(train)
-    app.command("validate")(validate_weights)
-    app.command("render")(sim_render)
-    app.command("benchmark")(benchmark)
-
-
-_register_subcommands()
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())

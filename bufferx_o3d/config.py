@@ -50,7 +50,6 @@ class BootstrappingConfig(_Section):
         "stays unbiased, and N_r x support distances are ranked, so this bounds the estimate's cost"
     )
     r_max: float = Field(5.0, gt=0, description="radii are truncated at r_max (paper: min(r, r_max))")
-    radius_tolerance: float = Field(1e-4, gt=0, description="bisection stops at this share tolerance")
     # Gravity alignment (official code, not in the paper): use global z as patch reference axis
     # when both clouds' smallest PCA axes point along z.
     gravity_alignment: bool = True
@@ -70,8 +69,6 @@ class PatchConfig(_Section):
     height: int = Field(7, ge=3, description="H: elevation bins of the cylindrical map")
     sectors: int = Field(20, ge=4, description="W: azimuth sectors of the cylindrical map")
     radial: int = Field(3, ge=1, description="radial shells of the spherical voxelization")
-    points_per_cell: int = Field(10, ge=1, description="points gathered around each spherical cell centre")
-    cell_delta: float = Field(0.8, gt=0, description="cell gathering radius = delta / radial (normalized units)")
     descriptor_dim: int = Field(32, ge=4, description="D")
     chunk_size: int = Field(128, ge=1, description="patches per network forward (bounds memory)")
 
@@ -128,7 +125,6 @@ class BufferXConfig(_Section):
             "height": p.height,
             "sectors": p.sectors,
             "radial": p.radial,
-            "points_per_cell": p.points_per_cell,
             "descriptor_dim": p.descriptor_dim,
         }
 
@@ -154,5 +150,3 @@ class BufferXConfig(_Section):
             return cls(scales=("middle",), patch=PatchConfig(num_keypoints=1000))
         raise ValueError(f"unknown preset {name!r}; choose accurate, balanced or fast")
 
-
-SCALE_INDEX = {"global": 0, "middle": 1, "local": 2}

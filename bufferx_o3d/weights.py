@@ -20,6 +20,9 @@ from .config import BufferXConfig
 from .networks import BufferXNet
 
 FORMAT_VERSION = 1
+RETIRED_SIGNATURE_KEYS = frozenset({"points_per_cell"})
+"""network-signature fields that older checkpoints store but no network setting reads any more (the bundled
+weights have ``points_per_cell``): ignored when a checkpoint is matched to a config"""
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 BUNDLED_WEIGHTS = WEIGHTS_DIR / "bufferx_sim3dmatch.pt"
 
@@ -96,7 +99,7 @@ def load_network(
             )
         path = BUNDLED_WEIGHTS
     blob = read_checkpoint(path)
-    if blob["network_hash"] != config.network_hash():
+    if not signature_matches(blob, config):
         raise WeightsError(
             f"{path}: trained for network settings {blob['network_signature']}, but the config asks for "
             f"{config.network_signature()}; use the matching patch settings or re-train"
@@ -107,6 +110,15 @@ def load_network(
     except RuntimeError as exc:
         raise WeightsError(f"{path}: the weights do not fit this network version ({str(exc).splitlines()[0]})") from None
     return net.to(device).eval()
+
+
+def signature_matches(blob: dict[str, Any], config: BufferXConfig) -> bool:
+    """Whether a checkpoint read by :func:`read_checkpoint` was trained for ``config``'s network settings: its
+    stored signature, less :data:`RETIRED_SIGNATURE_KEYS`, equals ``config.network_signature()``."""
+    stored = blob.get("network_signature")
+    if not isinstance(stored, dict):
+        return blob.get("network_hash") == config.network_hash()
+    return {k: v for k, v in stored.items() if k not in RETIRED_SIGNATURE_KEYS} == config.network_signature()
 
 
 def untrained_network(config: BufferXConfig, device: Union[str, torch.device] = "cpu", seed: int = 0) -> BufferXNet:

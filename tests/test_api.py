@@ -13,6 +13,7 @@ import pytest
 import bufferx_o3d
 from bufferx_o3d import BufferXConfig, compute_bufferx_feature, registration_bufferx
 from bufferx_o3d.io import to_open3d
+from bufferx_o3d.transforms import rotation_error, translation_error
 
 from conftest import apply, rigid
 
@@ -21,7 +22,12 @@ FAST = BufferXConfig()  # paper defaults: an untrained network needs all 1500 ke
 
 def is_rigid(T):
     T = np.asarray(T)
-    return T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) and np.isclose(np.linalg.det(T[:3, :3]), 1) and np.allclose(T[3], [0, 0, 0, 1])
+    return (
+        T.shape == (4, 4)
+        and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+        and np.isclose(np.linalg.det(T[:3, :3]), 1)
+        and np.allclose(T[3], [0, 0, 0, 1])
+    )
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +42,7 @@ def test_one_call_api_recovers_a_rigid_motion_of_the_same_cloud(moved_copy, untr
     result = registration_bufferx(to_open3d(src), tgt, config=FAST, weights=untrained_weights)
     assert isinstance(result, o3d.pipelines.registration.RegistrationResult)
     assert is_rigid(result.transformation)
-    assert np.linalg.norm(result.transformation[:3, 3] - T[:3, 3]) < 0.05
+    assert translation_error(result.transformation, T) < 0.05 and rotation_error(result.transformation, T) < 1.0
     assert result.fitness > 0.9 and len(result.correspondence_set) > 0.9 * len(src)
 
 
@@ -55,6 +61,7 @@ def test_large_offsets_register_like_the_same_pair_at_the_origin(moved_copy, unt
     reg = bufferx_o3d.BufferX(FAST, weights=untrained_weights)
     near = reg.register(src, tgt).transformation
     far = reg.register(src + off, tgt + off).transformation
+    assert rotation_error(near, T) < 1.0 and rotation_error(far, T) < 1.0  # an offset changes no rotation
     # Errors against the truth, each pose applied in its own frame: both at voxel level
     # (the far cloud's sensor origin is unknown, so its patch axes are flipped toward its centre instead).
     err_near = np.abs(apply(near, src) - tgt).max()
@@ -71,28 +78,50 @@ def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
     assert isinstance(f_s, reg.Feature) and f_s.dimension() == 32 and f_s.num() == len(kp_s.points) == 1500
     dist = 0.1
     result = reg.registration_ransac_based_on_feature_matching(
-        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
+        kp_s,
+        kp_t,
+        f_s,
+        f_t,
+        True,
+        dist,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
         reg.RANSACConvergenceCriteria(20000, 0.999),
     )
     assert is_rigid(result.transformation)
-    assert np.linalg.norm(np.asarray(result.transformation)[:3, 3] - T[:3, 3]) < 0.1
+    assert translation_error(result.transformation, T) < 0.1 and rotation_error(result.transformation, T) < 2.0
     # the drop-in with the same argument order gives the same kind of answer
     same = bufferx_o3d.registration_bufferx_based_on_feature_matching(
-        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3, [],
+        kp_s,
+        kp_t,
+        f_s,
+        f_t,
+        True,
+        dist,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [],
         reg.RANSACConvergenceCriteria(20000, 0.999),
     )
-    assert np.linalg.norm(np.asarray(same.transformation)[:3, 3] - T[:3, 3]) < 0.1
+    assert translation_error(same.transformation, T) < 0.1 and rotation_error(same.transformation, T) < 2.0
 
 
 def test_drop_in_without_features_runs_the_full_pipeline(moved_copy, untrained_weights):
     src, tgt, T = moved_copy
     reg = o3d.pipelines.registration
     result = bufferx_o3d.registration_bufferx_based_on_feature_matching(
-        to_open3d(src), to_open3d(tgt), None, None, True, 0.05,
-        criteria=reg.RANSACConvergenceCriteria(5000, 0.999), config=FAST, weights=untrained_weights,
+        to_open3d(src),
+        to_open3d(tgt),
+        None,
+        None,
+        True,
+        0.05,
+        criteria=reg.RANSACConvergenceCriteria(5000, 0.999),
+        config=FAST,
+        weights=untrained_weights,
     )
-    assert np.linalg.norm(np.asarray(result.transformation)[:3, 3] - T[:3, 3]) < 0.05
+    assert translation_error(result.transformation, T) < 0.05 and rotation_error(result.transformation, T) < 1.0
 
 
 def test_same_seed_gives_bit_identical_results(moved_copy, untrained_weights):

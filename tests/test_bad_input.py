@@ -44,8 +44,13 @@ def test_not_a_cloud_is_a_type_error():
 
 
 def test_dtypes_and_layouts_are_accepted():
-    for arr in (GOOD.astype(np.float16), GOOD.astype(np.float32), (GOOD * 100).astype(np.int32),
-                np.asfortranarray(GOOD), np.column_stack([GOOD, np.ones(len(GOOD))])):
+    for arr in (
+        GOOD.astype(np.float16),
+        GOOD.astype(np.float32),
+        (GOOD * 100).astype(np.int32),
+        np.asfortranarray(GOOD),
+        np.column_stack([GOOD, np.ones(len(GOOD))]),
+    ):
         pts = as_points(arr)
         assert pts.shape == (500, 3) and pts.dtype == np.float64 and pts.flags.c_contiguous
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(GOOD))

@@ -5,23 +5,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bufferx_o3d.config import BufferXConfig
-
 from bufferx_o3d.benchmark.methods import (
     ALL_METHODS,
     FpfhFgr,
     FpfhRansac,
     MethodOptions,
     MethodUnavailable,
-    build_method,
     bufferx_config,
+    build_method,
     downsample,
     parse_method,
     parse_methods,
 )
-from bufferx_o3d.transforms import as_transform
-from bufferx_o3d.metrics import SuccessCriteria, score_registration
+from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.io import read_point_cloud
+from bufferx_o3d.metrics import SuccessCriteria, score_registration
+from bufferx_o3d.transforms import as_transform
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_pair"
 CRITERIA = SuccessCriteria(rte=0.3, rre=15.0)

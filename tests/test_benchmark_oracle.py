@@ -10,8 +10,16 @@ def rec(v, success, rte=0.1, t=1.0):
 
 
 def test_most_successes_then_lower_median_rte_then_faster():
-    records = [rec(0.1, True, 0.3), rec(0.1, True, 0.5), rec(0.2, True, 0.2), rec(0.2, False, 9.0),
-               rec(0.4, True, 0.2, t=5.0), rec(0.4, True, 0.2, t=5.0), rec(0.05, True, 0.2), rec(0.05, True, 0.2)]
+    records = [
+        rec(0.1, True, 0.3),
+        rec(0.1, True, 0.5),
+        rec(0.2, True, 0.2),
+        rec(0.2, False, 9.0),
+        rec(0.4, True, 0.2, t=5.0),
+        rec(0.4, True, 0.2, t=5.0),
+        rec(0.05, True, 0.2),
+        rec(0.05, True, 0.2),
+    ]
     choice = choose_voxel(records)
     # 0.4 and 0.05 both 2/2 with median RTE 0.2 (better than 0.1's 0.4); 0.05 is faster.
     assert choice["voxel_size"] == 0.05 and (choice["successes"], choice["pairs"]) == (2, 2)

@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from bufferx_o3d.benchmark.methods import ALL_METHODS, KNOWN_METHODS
 from bufferx_o3d.benchmark.report import (
     METHOD_ORDER,
     average_ranks,
@@ -13,14 +14,28 @@ from bufferx_o3d.benchmark.report import (
     summarize,
     write_report,
 )
-from bufferx_o3d.benchmark.methods import ALL_METHODS, KNOWN_METHODS
 
 
 def record(dataset, pair, method, success, rte=0.1, rre=1.0, time=1.0, **kw):
-    r = {"dataset": dataset, "pair_id": pair, "method": method, "label": method, "success": success,
-         "found": True, "rte": rte, "rre": rre, "rmse": None, "voxel_size": 0.05, "total_time": time,
-         "timings": {"features": time / 2, "solver": time / 2}, "peak_rss_mb": 500.0, "peak_delta_mb": 50.0,
-         "criteria": {"rte": 2.0, "rre": 5.0}, "error": None, "overlap": None}
+    r = {
+        "dataset": dataset,
+        "pair_id": pair,
+        "method": method,
+        "label": method,
+        "success": success,
+        "found": True,
+        "rte": rte,
+        "rre": rre,
+        "rmse": None,
+        "voxel_size": 0.05,
+        "total_time": time,
+        "timings": {"features": time / 2, "solver": time / 2},
+        "peak_rss_mb": 500.0,
+        "peak_delta_mb": 50.0,
+        "criteria": {"rte": 2.0, "rre": 5.0},
+        "error": None,
+        "overlap": None,
+    }
     r.update(kw)
     return r
 
@@ -45,7 +60,9 @@ def test_method_order_covers_every_method():
 
 
 def test_speed_table_compares_medians_on_common_pairs():
-    recs = [record("kitti-like", p, "fpfh-ransac+oracle", True, time=t) for p, t in (("a", 1.0), ("b", 3.0), ("c", 9.0))]
+    recs = [
+        record("kitti-like", p, "fpfh-ransac+oracle", True, time=t) for p, t in (("a", 1.0), ("b", 3.0), ("c", 9.0))
+    ]
     # bufferx-fast ran on a and b only, so pair c is left out of both medians
     recs += [record("kitti-like", p, "bufferx-fast", True, time=t) for p, t in (("a", 1.0), ("b", 1.5))]
     table = speed_table(recs, ["bufferx-fast", "fpfh-ransac+oracle"])
@@ -82,8 +99,14 @@ def test_success_table_layout():
 
 def test_write_report_files(tmp_path):
     oracle = {"kitti-like": {"fpfh-ransac": {"voxel_size": 0.4, "successes": 2, "pairs": 2, "sweep": {}}}}
-    meta = {"started": "2026-12-13T00:00:00+00:00", "wall_time_s": 90.0, "engine": "process", "workers": 2,
-            "cpu_count": 2, "unavailable": {"bufferx-km": "no kiss"}}
+    meta = {
+        "started": "2026-12-13T00:00:00+00:00",
+        "wall_time_s": 90.0,
+        "engine": "process",
+        "workers": 2,
+        "cpu_count": 2,
+        "unavailable": {"bufferx-km": "no kiss"},
+    }
     files = write_report(tmp_path, RECORDS, oracle, meta, command="bufferx benchmark --suite sim")
     text = files["markdown"].read_text()
     assert "`bufferx benchmark --suite sim`" in text and "wall time 1.5 min" in text

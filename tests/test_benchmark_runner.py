@@ -10,9 +10,8 @@ import pytest
 from bufferx_o3d.benchmark.methods import MethodOptions, parse_methods
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets import get_dataset
-from bufferx_o3d.io import write_info, write_log
 from bufferx_o3d.datasets.sim import overlap_information_matrix
-from bufferx_o3d.io import read_point_cloud, write_point_cloud
+from bufferx_o3d.io import read_point_cloud, write_info, write_log, write_point_cloud
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "3dmatch_pair"
 
@@ -36,9 +35,14 @@ def root(tmp_path_factory):
 
 
 def settings(**kw) -> BenchmarkSettings:
-    base = dict(methods=tuple(parse_methods("fpfh-ransac,fpfh-ransac+oracle")),
-                options=MethodOptions(ransac_iterations=10000), pairs_per_dataset=2, calibration_pairs=1,
-                voxel_grid=(0.06, 0.1), progress=False)
+    base = dict(
+        methods=tuple(parse_methods("fpfh-ransac,fpfh-ransac+oracle")),
+        options=MethodOptions(ransac_iterations=10000),
+        pairs_per_dataset=2,
+        calibration_pairs=1,
+        voxel_grid=(0.06, 0.1),
+        progress=False,
+    )
     base.update(kw)
     return BenchmarkSettings(**base)
 
@@ -85,8 +89,9 @@ def test_an_unreadable_pair_is_a_recorded_failure(root, tmp_path):
     for name in ("gt.log", "gt.info", "cloud_bin_0.ply", "cloud_bin_1.ply"):
         (broken / "scene" / name).write_bytes((root / "scene" / name).read_bytes())
     ds = get_dataset("3dmatch", broken)  # fragments 2 and 3 are missing
-    run = run_benchmark([ds], settings(methods=tuple(parse_methods("fpfh-ransac")), pairs_per_dataset=None),
-                        tmp_path / "out")
+    run = run_benchmark(
+        [ds], settings(methods=tuple(parse_methods("fpfh-ransac")), pairs_per_dataset=None), tmp_path / "out"
+    )
     by_pair = {r["pair_id"]: r for r in run.records}
     assert by_pair["scene/0_1"]["success"]
     assert not by_pair["scene/2_3"]["success"] and "cloud_bin_2.ply" in by_pair["scene/2_3"]["error"]
@@ -111,9 +116,13 @@ def test_speed_mode_warm_up_leaves_the_results_unchanged(root, tmp_path):
 
 
 def test_settings_are_checked_up_front():
-    for kw, message in ((dict(engine="dask"), "unknown engine"), (dict(workers=0), "workers"),
-                        (dict(calibration_pairs=0), "calibration pair"), (dict(methods=()), "no methods"),
-                        (dict(pairs_per_dataset=0), "pairs_per_dataset")):
+    for kw, message in (
+        (dict(engine="dask"), "unknown engine"),
+        (dict(workers=0), "workers"),
+        (dict(calibration_pairs=0), "calibration pair"),
+        (dict(methods=()), "no methods"),
+        (dict(pairs_per_dataset=0), "pairs_per_dataset"),
+    ):
         with pytest.raises(ValueError, match=message):
             settings(**kw)
 
@@ -184,8 +193,11 @@ def test_speed_mode_makes_every_simulated_set_before_the_first_registration(tmp_
         return real(pair, run, *args, **kw)
 
     monkeypatch.setattr(runner, "run_method", spy)
-    runner.run_benchmark(sets, settings(methods=tuple(parse_methods("fpfh-ransac")), pairs_per_dataset=1,
-                                        calibration_pairs=1, warmup=True), tmp_path / "out")
+    runner.run_benchmark(
+        sets,
+        settings(methods=tuple(parse_methods("fpfh-ransac")), pairs_per_dataset=1, calibration_pairs=1, warmup=True),
+        tmp_path / "out",
+    )
     assert seen and all(seen)
 
 

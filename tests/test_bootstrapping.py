@@ -2,7 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from bufferx_o3d.bootstrapping import density_aware_radii, estimate, principal_axes, voxel_size_from_sphericity
+from bufferx_o3d.bootstrapping import (
+    PrincipalAxes,
+    density_aware_radii,
+    estimate,
+    principal_axes,
+    voxel_size_from_sphericity,
+)
 from bufferx_o3d.config import BootstrappingConfig
 
 
@@ -12,9 +18,12 @@ def room_like(rng, n=40000, size=(6.0, 5.0, 3.0)):
     face = rng.integers(6, size=n)
     u, v = rng.random(n), rng.random(n)
     pts = np.stack([u * sx, v * sy, rng.random(n) * sz], 1)
-    pts[face == 0, 0] = 0; pts[face == 1, 0] = sx
-    pts[face == 2, 1] = 0; pts[face == 3, 1] = sy
-    pts[face == 4, 2] = 0; pts[face == 5, 2] = sz
+    pts[face == 0, 0] = 0
+    pts[face == 1, 0] = sx
+    pts[face == 2, 1] = 0
+    pts[face == 3, 1] = sy
+    pts[face == 4, 2] = 0
+    pts[face == 5, 2] = sz
     return pts
 
 
@@ -26,23 +35,29 @@ def disc_like(rng, n=40000, extent=6.0, height=3.0):
     return pts
 
 
-def test_voxel_rule_gives_larger_voxels_for_disc_clouds_of_same_extent():
+def test_voxel_rule_picks_its_coefficient_by_sphericity():
+    # Eq. 3: v = kappa sqrt(s) with the spread s along v3 and kappa chosen by sphericity (paper: 0.10 spheric,
+    # 0.15 disc); the official code's v = alpha sqrt(s) / 100 (alpha 1.5 spheric, 1.0 disc). A room of 60 m is
+    # spheric, a LiDAR-like disc of the same extent is not; the disc's smaller spread gives it the smaller voxel
+    # under both rules, and at equal spread the coefficients' ratio decides.
     rng = np.random.default_rng(0)
     extent = 60.0
     room = room_like(rng, size=(extent, extent, extent / 2))
     disc = disc_like(rng, extent=extent, height=extent / 2)
-    # The paper's rule (kappa_disc > kappa_spheric, Eq. 3) with its spread term; both rules checked.
-    for rule in ("paper", "official"):
+    a_room, a_disc = principal_axes(room), principal_axes(disc)
+    for rule, spheric, flat, scale in (("paper", 0.10, 0.15, 1.0), ("official", 1.5, 1.0, 0.01)):
         cfg = BootstrappingConfig(voxel_rule=rule)
-        a_room, a_disc = principal_axes(room), principal_axes(disc)
         assert a_room.sphericity >= cfg.tau_v > a_disc.sphericity
         v_room = voxel_size_from_sphericity(a_room, cfg)
         v_disc = voxel_size_from_sphericity(a_disc, cfg)
-        if rule == "paper":
-            # same spread, larger coefficient for discs
-            a_disc.spread = a_room.spread
-            assert voxel_size_from_sphericity(a_disc, cfg) > v_room
-        assert v_room > 0 and v_disc > 0
+        assert v_room == pytest.approx(spheric * scale * np.sqrt(a_room.spread), rel=1e-12)
+        assert v_disc == pytest.approx(flat * scale * np.sqrt(a_disc.spread), rel=1e-12)
+        assert a_disc.spread < a_room.spread and v_disc < v_room
+        same_spread = PrincipalAxes(a_disc.eigenvalues, a_disc.eigenvectors, a_room.spread)
+        assert voxel_size_from_sphericity(same_spread, cfg) / v_room == pytest.approx(flat / spheric, rel=1e-12)
+    # the metric floor
+    tiny = PrincipalAxes(a_room.eigenvalues, a_room.eigenvectors, 1e-12)
+    assert voxel_size_from_sphericity(tiny, BootstrappingConfig()) == BootstrappingConfig().min_voxel_size
 
 
 def test_radius_matches_brute_force_neighbour_share():
@@ -59,7 +74,9 @@ def test_radius_matches_brute_force_neighbour_share():
         assert share == pytest.approx(tau, rel=0.35), (name, share, tau)
 
 
-@pytest.mark.parametrize("taus, r_max", [((0.05, 0.02, 0.005), 5.0), ((0.3, 0.3, 0.001), 5.0), ((0.05, 0.02, 0.005), 0.4)])
+@pytest.mark.parametrize(
+    "taus, r_max", [((0.05, 0.02, 0.005), 5.0), ((0.3, 0.3, 0.001), 5.0), ((0.05, 0.02, 0.005), 0.4)]
+)
 def test_radii_are_exactly_the_tau_quantiles_of_the_query_support_distances(taus, r_max):
     """The selection (largest rank first, then the smaller ones among the distances below it) gives the sorted
     distances' entries, repeated shares and the r_max truncation included."""

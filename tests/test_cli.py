@@ -37,8 +37,18 @@ def test_version_and_help():
 
 def test_register_two_files_prints_pose_writes_it_and_a_picture(files, untrained_weights):
     d, T = files
-    out = run("register", d / "src.ply", d / "tgt.pcd", "--weights", untrained_weights, "--output", d / "pose.txt",
-              "--visualize", d / "ba.png", "--json")
+    out = run(
+        "register",
+        d / "src.ply",
+        d / "tgt.pcd",
+        "--weights",
+        untrained_weights,
+        "--output",
+        d / "pose.txt",
+        "--visualize",
+        d / "ba.png",
+        "--json",
+    )
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout)
     pose = np.loadtxt(d / "pose.txt")
@@ -63,5 +73,19 @@ def test_unrelated_clouds_exit_1_no_pose(tmp_path, untrained_weights):
     write_point_cloud(tmp_path / "b.npy", rng.random((800, 3)) * [5, 1, 0.2])
     out = run("register", tmp_path / "a.npy", tmp_path / "b.npy", "--weights", untrained_weights, "--json")
     info = json.loads(out.stdout)
-    assert out.returncode == (0 if info["success"] else 1)
-    assert info["success"] or np.allclose(info["transformation"], np.eye(4))
+    assert out.returncode == 1 and not info["success"]
+    assert np.array_equal(info["transformation"], np.eye(4)) and "consensus inliers" in info["message"]
+
+
+def test_simulate_list_through_a_pipe_is_untruncated_and_parseable():
+    from bufferx_o3d.sim.presets import list_presets
+
+    # stdout is a pipe here, as in `bufferx simulate --list | cut -f1`
+    out = run("simulate", "--list")
+    assert out.returncode == 0, out.stderr
+    header, *rows = out.stdout.splitlines()
+    assert header.split("\t")[0] == "preset" and "\u2026" not in out.stdout
+    assert [r.split("\t")[0] for r in rows] == list(list_presets())
+    assert all(len(r.split("\t")) == len(header.split("\t")) for r in rows)
+    out = run("simulate", "--list", "--json")
+    assert [p["preset"] for p in json.loads(out.stdout)] == list(list_presets())

@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from bufferx_o3d.datasets import get_dataset
-from bufferx_o3d.io import write_info, write_log, write_poses
+from bufferx_o3d.io import write_info, write_log, write_point_cloud, write_poses
 from bufferx_o3d.metrics import compute_information_matrix
-from bufferx_o3d.io import write_point_cloud
 
 WORLD = np.random.default_rng(0).uniform(-8, 8, size=(60, 3))
 
@@ -53,8 +52,9 @@ def line(n: int, step: float, y: float = 0.0) -> list:
     return [pose(step * k, y, yaw_deg=3.0 * k) for k in range(n)]
 
 
-def write_fragments(scene: Path, poses: list, name: str, log_maps_target_to_source: bool,
-                    with_info: bool = False) -> dict:
+def write_fragments(
+    scene: Path, poses: list, name: str, log_maps_target_to_source: bool, with_info: bool = False
+) -> dict:
     for i, T in enumerate(poses):
         write_point_cloud(scene / name.format(i), seen_from(T))
     log, info = {}, {}

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from bufferx_o3d.metrics import compute_rmse_3dmatch, score_registration
 from bufferx_o3d.datasets import get_dataset
+from bufferx_o3d.metrics import compute_rmse_3dmatch, score_registration
 
 pytest.importorskip("bufferx_o3d.sim")
 

@@ -59,7 +59,8 @@ def test_slam_loop_closure(tmp_path, capsys) -> None:
 def test_multi_session_mapping(tmp_path, capsys) -> None:
     _run("multi_session_mapping", f"--method={METHOD}", f"--out={tmp_path}")
     out = capsys.readouterr().out
-    rte, rre, ate = _numbers(r"alignment error: ([\d.]+) m / ([\d.]+) deg; merged-trajectory ATE [^)]*\) ([\d.]+) m",
-                             out)
+    rte, rre, ate = _numbers(
+        r"alignment error: ([\d.]+) m / ([\d.]+) deg; merged-trajectory ATE [^)]*\) ([\d.]+) m", out
+    )
     assert rte < 0.3 and rre < 2.0 and ate < 0.5
     assert (tmp_path / "map.ply").is_file()

@@ -1,11 +1,14 @@
-"""Extreme but valid inputs (issue 8): units, planar and duplicated points, strided views — each registers
-correctly or comes back as an honest failure (``success`` False with the reason), never a confident wrong pose."""
+"""Extreme but valid inputs: units, planar and duplicated points, strided views. Each case pins its outcome:
+registered within the pair's criteria, or refused with the reason (``success`` False, the identity) — never a
+confident wrong pose."""
 
 import numpy as np
 import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.config import PatchConfig
+from bufferx_o3d.io import as_points
+from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.weights import bundled_weights_available
 
 pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
@@ -21,27 +24,23 @@ def light():
     return BufferX(BufferXConfig(patch=PatchConfig(num_keypoints=600)))
 
 
-def errors(T_est, T_gt, scale=1.0):
-    E = np.linalg.inv(T_gt) @ T_est
-    rte = float(np.linalg.norm(T_est[:3, 3] / scale - T_gt[:3, 3]))
-    return rte, float(np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1) / 2, -1, 1))))
+def errors(T_est, T_gt):
+    return translation_error(T_est, T_gt), rotation_error(T_est, T_gt)
 
 
-@pytest.mark.parametrize("scale", [1000.0, 0.001], ids=["millimetres", "kilometres"])
-def test_other_units_register_or_fail_honestly(reg, room_pair, scale):
-    src, tgt, T = room_pair
-    r = reg.register(src * scale, tgt * scale)
-    if r.success:
-        rte, rre = errors(r.transformation, T, scale)
-        assert rte < 0.3 and rre < 15, f"confident wrong pose in units x{scale}: {rte:.2f} m, {rre:.1f} deg"
-    else:
-        assert r.message and np.array_equal(r.transformation, np.eye(4))
+def test_a_room_in_millimetres_is_refused_for_want_of_consensus(reg, room_pair):
+    # The metric floors (voxel >= 1 mm, radius <= r_max = 5 m) assume metres: in millimetres the patches are far
+    # too small for the room, the matches do not agree, and the pair is refused rather than misregistered.
+    src, tgt, _ = room_pair
+    r = reg.register(src * 1000.0, tgt * 1000.0)
+    assert not r.success and "consensus inliers" in r.message
+    assert np.array_equal(r.transformation, np.eye(4))
 
 
 def test_a_room_in_kilometres_names_the_units(reg, room_pair):
     src, tgt, _ = room_pair
     r = reg.register(src / 1000.0, tgt / 1000.0)
-    assert not r.success and "metres" in r.message
+    assert not r.success and "metres" in r.message and np.array_equal(r.transformation, np.eye(4))
 
 
 def test_duplicated_points_register_like_the_originals(light, room_pair):
@@ -51,20 +50,32 @@ def test_duplicated_points_register_like_the_originals(light, room_pair):
     assert r.success and rte < 0.3 and rre < 15
 
 
-def test_strided_views_give_the_result_of_their_copies(light, room_pair):
+def test_strided_and_fortran_views_read_the_right_coordinates(light, room_pair):
+    # Views into wider, reordered buffers must yield the points they show: compared with clouds built without
+    # any view (every other row of the source, taken by index into a fresh array), not with copies of the views.
     src, tgt, _ = room_pair
-    wide = np.column_stack([src, np.ones(len(src))])[::2, :3]  # non-contiguous, stride 2 rows, 4 columns
-    assert not wide.flags.c_contiguous
-    a, b = light.register(wide, tgt), light.register(np.ascontiguousarray(wide), tgt)
-    assert np.array_equal(a.transformation, b.transformation)
+    rows = np.arange(0, len(src), 2)
+    clean = np.array([src[k] for k in rows])
+    buffer = np.column_stack([np.full(len(src), 7.0), src, -np.ones(len(src))])  # x y z in columns 1-3
+    wide = buffer[::2, 1:4]  # stride 2 rows, 5 columns
+    fortran = np.asfortranarray(clean)
+    transposed = np.ascontiguousarray(clean.T).T
+    for view in (wide, fortran, transposed):
+        assert not view.flags.c_contiguous
+        assert np.array_equal(as_points(view), clean)
+    expected = light.register(clean, tgt).transformation
+    for view in (wide, fortran):
+        assert np.array_equal(light.register(view, tgt).transformation, expected)
 
 
-def test_a_plane_shifted_in_itself_is_recovered_or_refused(light):
+def test_a_plane_shifted_in_itself_is_recovered(light):
     rng = np.random.default_rng(0)
     plane = np.column_stack([rng.random((4000, 2)) * 10, np.zeros(4000)])
     r = light.register(plane, plane + [1.0, 0.0, 0.0])
-    if r.success:
-        assert np.allclose(r.transformation[:3, 3], [1.0, 0.0, 0.0], atol=0.1)
+    # random points in a plane are not self-similar: the shift is found, in the plane and without a turn
+    assert r.success, r.message
+    assert np.allclose(r.transformation[:3, 3], [1.0, 0.0, 0.0], atol=0.05)
+    assert rotation_error(r.transformation, np.eye(4)) < 0.5
 
 
 def test_utm_offset_with_the_sensor_position_registers_like_at_the_origin(light, room_pair):
@@ -78,6 +89,8 @@ def test_utm_offset_with_the_sensor_position_registers_like_at_the_origin(light,
     S[:3, 3] = off
     back = np.linalg.inv(S) @ far.transformation @ S  # the far pose expressed at the origin
     assert at_origin.success and far.success
+    rte, rre = errors(at_origin.transformation, T)
+    assert rte < 0.3 and rre < 15
     assert np.abs(back - at_origin.transformation).max() < 1e-3
     with pytest.raises(ValueError, match="source_viewpoint"):
         light.register(src, tgt, source_viewpoint=[0.0, np.nan, 0.0])

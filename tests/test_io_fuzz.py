@@ -35,7 +35,11 @@ def test_random_bytes_never_crash_the_readers(tmp_path, data, suffix):
 
 
 @SETTINGS
-@given(cut=st.integers(min_value=0, max_value=2000), flip=st.integers(min_value=0, max_value=2000), byte=st.integers(0, 255))
+@given(
+    cut=st.integers(min_value=0, max_value=2000),
+    flip=st.integers(min_value=0, max_value=2000),
+    byte=st.integers(0, 255),
+)
 def test_damaged_ply_files_are_rejected_or_read_cleanly(tmp_path, valid_ply_bytes, cut, flip, byte):
     data = bytearray(valid_ply_bytes[: max(1, len(valid_ply_bytes) - cut)])
     data[flip % len(data)] = byte
@@ -45,8 +49,12 @@ def test_damaged_ply_files_are_rejected_or_read_cleanly(tmp_path, valid_ply_byte
 
 
 @SETTINGS
-@given(arr=arrays(dtype=st.sampled_from([np.float16, np.float32, np.float64, np.int16, np.int64]),
-                  shape=st.tuples(st.integers(0, 40), st.integers(0, 6))))
+@given(
+    arr=arrays(
+        dtype=st.sampled_from([np.float16, np.float32, np.float64, np.int16, np.int64]),
+        shape=st.tuples(st.integers(0, 40), st.integers(0, 6)),
+    )
+)
 def test_arrays_of_any_shape_and_dtype_give_points_or_value_error(arr):
     try:
         pts = as_points(arr)

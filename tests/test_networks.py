@@ -5,7 +5,7 @@ import torch
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.networks import BufferXNet, soft_argmax_offset, yaw_rotation
 from bufferx_o3d.patch_embedder import extract_patches, rotation_to_z, spherical_voxelize
-from bufferx_o3d.weights import untrained_network
+from bufferx_o3d.weights import bundled_weights_available, load_network, untrained_network
 
 from conftest import random_rotation
 
@@ -39,7 +39,9 @@ def test_k_sector_rotation_about_z_shifts_the_cylindrical_map_by_k(net):
     az = 2 * np.pi * (rng.integers(W, size=(6, 512)) + rng.uniform(-0.45, 0.45, size=(6, 512))) / W
     el = rng.uniform(0.2, np.pi - 0.2, size=(6, 512))
     rho = rng.uniform(0.05, 0.95, size=(6, 512))
-    pts = torch.from_numpy(np.stack([rho * np.sin(el) * np.cos(az), rho * np.sin(el) * np.sin(az), rho * np.cos(el)], -1))
+    pts = torch.from_numpy(
+        np.stack([rho * np.sin(el) * np.cos(az), rho * np.sin(el) * np.sin(az), rho * np.cos(el)], -1)
+    )
     for k in (1, 3, 7):
         R = torch.from_numpy(rz(2 * np.pi * k / CFG.patch.sectors))
         with torch.no_grad():
@@ -90,22 +92,29 @@ def test_spherical_voxelization_bins_every_point_into_the_grid():
 
 
 def test_cost_volume_net_and_soft_argmax_shapes_and_wraparound(net):
-    maps = torch.nn.functional.normalize(torch.randn(4, CFG.patch.descriptor_dim, CFG.patch.height, CFG.patch.sectors), dim=1)
+    maps = torch.nn.functional.normalize(
+        torch.randn(4, CFG.patch.descriptor_dim, CFG.patch.height, CFG.patch.sectors), dim=1
+    )
     with torch.no_grad():
         scores = net.pose(maps, torch.roll(maps, 5, dims=-1))
     assert scores.shape == (4, CFG.patch.sectors)
     # soft-argmax around the wrap-around: mass on shifts 19 and 0 gives ~19.5, not ~10
     s = torch.full((1, 20), -50.0)
     s[0, 19] = s[0, 0] = 10.0
-    assert soft_argmax_offset(s).item() == pytest.approx(19.5, abs=1e-3) or soft_argmax_offset(s).item() == pytest.approx(-0.5, abs=1e-3)
+    assert soft_argmax_offset(s).item() == pytest.approx(19.5, abs=1e-3) or soft_argmax_offset(
+        s
+    ).item() == pytest.approx(-0.5, abs=1e-3)
     R = yaw_rotation(torch.tensor([5.0]), 20)[0].numpy()
     assert np.allclose(R, rz(np.pi / 2), atol=1e-9)
 
 
-def test_parameter_counts_are_a_few_hundred_thousand_at_most():
+def test_parameter_counts_are_those_of_the_bundled_checkpoint():
+    # The documented sizes (docs/how-it-works.md: descriptor 98k, 3DCCN 4k). A change of the architecture changes
+    # them, and the bundled weights must then be re-trained: this test says so instead of a load error later.
     counts = BufferXNet(CFG.patch).num_parameters()
-    assert 20_000 < counts["descriptor"] < 1_000_000
-    assert 1_000 < counts["pose"] < 600_000
+    assert counts == {"descriptor": 98_097, "pose": 3_769}
+    if bundled_weights_available():
+        assert load_network(CFG).num_parameters() == counts
 
 
 def _with_random_batchnorm_statistics(net, seed=0):

@@ -7,8 +7,8 @@ import open3d as o3d
 import pytest
 
 from bufferx_o3d.io import to_open3d
-from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig, path_lengths, propose_candidates, verify_loop_closure
 from bufferx_o3d.metrics import registration_error
+from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig, path_lengths, propose_candidates, verify_loop_closure
 from bufferx_o3d.pipelines.scale import compute_registration_scale
 
 
@@ -60,8 +60,17 @@ def test_correct_closure_is_accepted_and_refined(room_setup) -> None:
     source, target, T_gt, scale = room_setup
     coarse = T_gt.copy()
     coarse[:3, 3] += [0.05, -0.04, 0.02]  # a coarse pose off by ~7 cm, as a global registration gives
-    c = verify_loop_closure(3, 17, target, source, scale, _fixed_pose_registration(coarse), LoopClosureConfig(),
-                            odometry_T_i_j=T_gt, distance_travelled=5.0)
+    c = verify_loop_closure(
+        3,
+        17,
+        target,
+        source,
+        scale,
+        _fixed_pose_registration(coarse),
+        LoopClosureConfig(),
+        odometry_T_i_j=T_gt,
+        distance_travelled=5.0,
+    )
     assert c.accepted, c.reason
     assert (c.i, c.j) == (3, 17)
     err = registration_error(c.T_i_j, T_gt)
@@ -91,10 +100,12 @@ def test_closure_inconsistent_with_odometry_is_rejected(room_setup) -> None:
     far = T_gt.copy()
     far[:3, 3] += [3.0, 0.0, 0.0]  # odometry says the scans are 3 m from where registration puts them
     cfg = LoopClosureConfig()
-    c = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg,
-                            odometry_T_i_j=far, distance_travelled=10.0)
+    c = verify_loop_closure(
+        0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg, odometry_T_i_j=far, distance_travelled=10.0
+    )
     assert not c.accepted and "inconsistent with odometry" in c.reason
     # Enough travel between the scans and the same offset is within the drift odometry may have.
-    ok = verify_loop_closure(0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg,
-                             odometry_T_i_j=far, distance_travelled=150.0)
+    ok = verify_loop_closure(
+        0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg, odometry_T_i_j=far, distance_travelled=150.0
+    )
     assert ok.accepted, ok.reason

@@ -8,16 +8,17 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from conftest import shared_data
 from bufferx_o3d.io import read_point_cloud, write_point_cloud
-from bufferx_o3d.sampling import voxel_down
+from bufferx_o3d.metrics import absolute_trajectory_error
 from bufferx_o3d.pipelines.baseline import registration_fpfh_ransac
 from bufferx_o3d.pipelines.mapping import write_map
-from bufferx_o3d.metrics import absolute_trajectory_error
 from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, SessionAlignmentError, align_sessions
 from bufferx_o3d.pipelines.multiway import multiway_registration
 from bufferx_o3d.pipelines.odometry import compute_odometry
 from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
+from bufferx_o3d.sampling import voxel_down
+
+from conftest import shared_data
 
 # FPFH + RANSAC stands in for BUFFER-X where the test needs correct global poses without trained weights.
 fpfh = partial(registration_fpfh_ransac, max_iterations=20_000)

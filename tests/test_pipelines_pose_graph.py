@@ -75,7 +75,6 @@ def test_loop_closure_removes_drift_and_survives_a_wrong_closure(optimizer: str)
     assert min(weights[(0, n - 1)], weights[(1, n - 2)]) > 0.1
 
 
-
 def test_without_a_robust_kernel_a_wrong_closure_bends_the_map() -> None:
     gt = _circle()
     odom = _drifting_odometry(gt)

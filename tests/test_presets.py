@@ -23,8 +23,9 @@ def test_presets_are_valid_and_distinct():
 @pytest.mark.parametrize("threshold, used", [(1, ("middle",)), (10**6, ("middle", "global", "local"))])
 def test_early_exit_stops_after_the_first_confident_scale(room_pair, threshold, used):
     src, tgt, T = room_pair
-    cfg = BufferXConfig(scales=("middle", "global", "local"), early_exit_inliers=threshold,
-                        patch=PatchConfig(num_keypoints=600))
+    cfg = BufferXConfig(
+        scales=("middle", "global", "local"), early_exit_inliers=threshold, patch=PatchConfig(num_keypoints=600)
+    )
     r = BufferX(cfg).register(src, tgt)
     assert r.scales_used == used
     if threshold == 1:
@@ -44,7 +45,8 @@ def test_kiss_matcher_as_final_solver_registers_the_pair(room_pair):
 
     src, tgt, T = room_pair
     # 1,000 keypoints: at 600 this pair keeps only ~20 consensus inliers, too few for a test of the solver.
-    r = BufferX(BufferXConfig(matching=MatchingConfig(solver="kiss_matcher"), patch=PatchConfig(num_keypoints=1000))
-                ).register(src, tgt)
+    r = BufferX(
+        BufferXConfig(matching=MatchingConfig(solver="kiss_matcher"), patch=PatchConfig(num_keypoints=1000))
+    ).register(src, tgt)
     E = np.linalg.inv(T) @ r.transformation
     assert r.success and np.linalg.norm(E[:3, 3]) < 0.3

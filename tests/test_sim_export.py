@@ -25,8 +25,11 @@ def mit_pairs():
 
 
 def _digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_3dmatch_layout_round_trip(mit_pairs, tmp_path):
@@ -70,8 +73,22 @@ def test_cli_simulate_list_render_and_errors(tmp_path):
     app.command("render")(render)
     runner = CliRunner()
     assert runner.invoke(app, ["simulate", "--list"]).exit_code == 0
-    res = runner.invoke(app, ["simulate", "--preset", "objects-like", "--pairs", "1", "--out", str(tmp_path),
-                              "--seed", "3", "--renders", "1"])
+    res = runner.invoke(
+        app,
+        [
+            "simulate",
+            "--preset",
+            "objects-like",
+            "--pairs",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--seed",
+            "3",
+            "--renders",
+            "1",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "pairs" / "scene_000" / "gt.log").exists()
     assert (tmp_path / "renders" / "pair_000.png").stat().st_size > 5000

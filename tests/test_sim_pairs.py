@@ -10,9 +10,22 @@ from bufferx_o3d.sim.overlap import compute_overlap
 from bufferx_o3d.sim.pairs import overlap_ok, pairs_by_distance
 from bufferx_o3d.transforms import relative_pose
 
-ALL_PRESETS = ["3dmatch-like", "3dlomatch-like", "scannetpp-iphone-like", "scannetpp-faro-like", "tiers-like",
-               "kitti-like", "wod-like", "kaist-like", "mit-like", "oxford-like", "eth-like", "objects-like",
-               "tiers-hetero-like", "kaist-hetero-like"]
+ALL_PRESETS = [
+    "3dmatch-like",
+    "3dlomatch-like",
+    "scannetpp-iphone-like",
+    "scannetpp-faro-like",
+    "tiers-like",
+    "kitti-like",
+    "wod-like",
+    "kaist-like",
+    "mit-like",
+    "oxford-like",
+    "eth-like",
+    "objects-like",
+    "tiers-hetero-like",
+    "kaist-hetero-like",
+]
 
 
 def test_every_named_preset_exists_with_table_a2_criteria():

@@ -6,22 +6,40 @@ import numpy as np
 import pytest
 
 from bufferx_o3d.sim.raycast import RayCaster
-from bufferx_o3d.sim.scenes import (PlacementError, build_campus, build_forest, build_interior, build_object,
-                                    build_room, build_streets)
+from bufferx_o3d.sim.scenes import (
+    PlacementError,
+    build_campus,
+    build_forest,
+    build_interior,
+    build_object,
+    build_room,
+    build_streets,
+)
 from bufferx_o3d.sim.scenes.objects import OBJECT_KINDS
 from bufferx_o3d.sim.sensors import get_sensor, structured_light_scanner
-from bufferx_o3d.sim.trajectories import (ground_robot_trajectory, handheld_trajectory, orbit_views,
-                                          tripod_stations, vehicle_trajectory)
+from bufferx_o3d.sim.trajectories import (
+    ground_robot_trajectory,
+    handheld_trajectory,
+    orbit_views,
+    tripod_stations,
+    vehicle_trajectory,
+)
 
 CASES = {
     "room": (lambda r: build_room(r, apartment=False), lambda s, r: handheld_trajectory(s, 3, r), "kinect"),
     "apartment": (lambda r: build_room(r, apartment=True), lambda s, r: handheld_trajectory(s, 3, r), "iphone_lidar"),
     "interior": (build_interior, lambda s, r: ground_robot_trajectory(s, 3, r, 0.1, 1.0), "os0_128"),
     "streets": (lambda r: build_streets(r, size=70.0), lambda s, r: vehicle_trajectory(s, 3, r), "hdl64e"),
-    "campus": (lambda r: build_campus(r, size=60.0), lambda s, r: ground_robot_trajectory(s, 3, r, 0.15, 0.45,
-                                                                                          jitter_deg=2.0), "vlp16"),
-    "forest": (lambda r: build_forest(r, size=30.0, gazebo=True), lambda s, r: tripod_stations(s, 3, r, (3.0, 6.0)),
-               "hokuyo_utm30lx_rotating"),
+    "campus": (
+        lambda r: build_campus(r, size=60.0),
+        lambda s, r: ground_robot_trajectory(s, 3, r, 0.15, 0.45, jitter_deg=2.0),
+        "vlp16",
+    ),
+    "forest": (
+        lambda r: build_forest(r, size=30.0, gazebo=True),
+        lambda s, r: tripod_stations(s, 3, r, (3.0, 6.0)),
+        "hokuyo_utm30lx_rotating",
+    ),
 }
 
 

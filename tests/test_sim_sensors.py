@@ -7,8 +7,16 @@ import pytest
 
 from bufferx_o3d.sim.mesh import MeshBuilder
 from bufferx_o3d.sim.raycast import RayCaster
-from bufferx_o3d.sim.sensors import (SENSORS, DepthCamera, SpinningLidar, TerrestrialScanner, get_sensor,
-                                     hokuyo_rotating, kinect, livox_avia)
+from bufferx_o3d.sim.sensors import (
+    SENSORS,
+    DepthCamera,
+    SpinningLidar,
+    TerrestrialScanner,
+    get_sensor,
+    hokuyo_rotating,
+    kinect,
+    livox_avia,
+)
 from bufferx_o3d.sim.trajectories import look_at, pose_from_ypr
 
 
@@ -16,10 +24,14 @@ def _box_room(half: float, height: float = 3.0) -> RayCaster:
     """The inside of a closed box (walls 0.2 m thick) around the origin, floor at z = -1.5."""
     b = MeshBuilder()
     h, z0 = half, -1.5
-    for lo, hi in [((-h - .2, -h - .2, z0 - .2), (h + .2, h + .2, z0)), ((-h - .2, -h - .2, z0 + height),
-                   (h + .2, h + .2, z0 + height + .2)), ((-h - .2, -h - .2, z0), (-h, h + .2, z0 + height)),
-                   ((h, -h - .2, z0), (h + .2, h + .2, z0 + height)), ((-h, -h - .2, z0), (h, -h, z0 + height)),
-                   ((-h, h, z0), (h, h + .2, z0 + height))]:
+    for lo, hi in [
+        ((-h - 0.2, -h - 0.2, z0 - 0.2), (h + 0.2, h + 0.2, z0)),
+        ((-h - 0.2, -h - 0.2, z0 + height), (h + 0.2, h + 0.2, z0 + height + 0.2)),
+        ((-h - 0.2, -h - 0.2, z0), (-h, h + 0.2, z0 + height)),
+        ((h, -h - 0.2, z0), (h + 0.2, h + 0.2, z0 + height)),
+        ((-h, -h - 0.2, z0), (h, -h, z0 + height)),
+        ((-h, h, z0), (h, h + 0.2, z0 + height)),
+    ]:
         b.add_box_minmax(lo, hi)
     b.add_box((1.5, 0.5, -0.5), (0.6, 0.6, 2.0))  # a pillar to make occlusions
     return RayCaster(b.build())
@@ -36,9 +48,17 @@ def _rings(elevations: np.ndarray, gap_deg: float = 0.05) -> np.ndarray:
     return s[starts]
 
 
-@pytest.mark.parametrize("name,beams,columns", [("vlp16", 16, 1800), ("hdl64e", 64, 2000), ("os1_64", 64, 1024),
-                                                ("os0_128", 128, 1024), ("os2_128", 128, 1024),
-                                                ("laser_bear_honeycomb", 64, 2650)])
+@pytest.mark.parametrize(
+    "name,beams,columns",
+    [
+        ("vlp16", 16, 1800),
+        ("hdl64e", 64, 2000),
+        ("os1_64", 64, 1024),
+        ("os0_128", 128, 1024),
+        ("os2_128", 128, 1024),
+        ("laser_bear_honeycomb", 64, 2650),
+    ],
+)
 def test_spinning_lidar_rings(name, beams, columns):
     lidar = get_sensor(name)
     assert isinstance(lidar, SpinningLidar) and lidar.rings == beams
@@ -69,8 +89,13 @@ def test_range_limits_noise_and_mesh_distance_for_every_sensor():
     for name in SENSORS:
         sensor = get_sensor(name)
         if isinstance(sensor, TerrestrialScanner):
-            sensor = TerrestrialScanner(name="coarse_tls", min_range=sensor.min_range, max_range=sensor.max_range,
-                                        sigma=sensor.sigma, step_deg=1.0)
+            sensor = TerrestrialScanner(
+                name="coarse_tls",
+                min_range=sensor.min_range,
+                max_range=sensor.max_range,
+                sigma=sensor.sigma,
+                step_deg=1.0,
+            )
         if isinstance(sensor, DepthCamera):
             near = sensor.max_range < 2.0  # the object scanner looks at the pillar from 0.6 m
             T = look_at(np.array([0.6 if near else -2.0, 0.5 if near else -1.0, 0.0]), np.array([1.5, 0.5, -0.5]))

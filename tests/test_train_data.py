@@ -45,9 +45,15 @@ def _exact_copy_pairs(room_pair, seed: int = 0) -> PatchPairs:
     assert (pp.counts < cfg.num_patch_points).all()  # every neighbour is in both patches
     d, agree = gt_yaw_offset(pp.rotations.numpy(), pq.rotations.numpy(), T[:3, :3], W)
     n = len(kp)
-    return PatchPairs(source=pp.points.numpy().astype(np.float16), target=pq.points.numpy().astype(np.float16),
-                      yaw=d, axis_agreement=agree, keypoints=kp.astype(np.float32),
-                      radius=np.full(n, 0.15, np.float32), pair_id=np.zeros(n, np.int64))
+    return PatchPairs(
+        source=pp.points.numpy().astype(np.float16),
+        target=pq.points.numpy().astype(np.float16),
+        yaw=d,
+        axis_agreement=agree,
+        keypoints=kp.astype(np.float32),
+        radius=np.full(n, 0.15, np.float32),
+        pair_id=np.zeros(n, np.int64),
+    )
 
 
 def _turned_chamfer(P: torch.Tensor, Q: torch.Tensor, yaw: torch.Tensor, extra_sectors: float) -> torch.Tensor:
@@ -67,8 +73,11 @@ def test_gt_yaw_turns_the_source_patch_onto_the_target_patch(room_pair):
     # Neighbours are drawn again with replacement to fill a patch, so the two PCA axes differ a little.
     assert np.median(pairs.axis_agreement) > 0.9999 and pairs.axis_agreement.min() > 0.99
     assert ((pairs.yaw >= 0) & (pairs.yaw < W)).all()
-    _assert_yaw_fits(torch.from_numpy(pairs.source.astype(np.float32)), torch.from_numpy(pairs.target.astype(np.float32)),
-                     torch.from_numpy(pairs.yaw))
+    _assert_yaw_fits(
+        torch.from_numpy(pairs.source.astype(np.float32)),
+        torch.from_numpy(pairs.target.astype(np.float32)),
+        torch.from_numpy(pairs.yaw),
+    )
 
 
 def test_random_yaw_augmentation_keeps_the_ground_truth_consistent(room_pair):

@@ -59,7 +59,8 @@ def test_a_short_run_finishes_both_stages_and_writes_loadable_weights(tiny_cache
     cfg = BufferXConfig()
     out = tmp_path / "run"
     final = Trainer(cfg, _settings(), tiny_cache / "train", out, tiny_cache / "val", meta={"preset": "test"}).run(
-        show_progress=False)
+        show_progress=False
+    )
     log = (out / "log.jsonl").read_text().splitlines()
     assert any('"stage": "pose"' in line for line in log) and any('"stage": "desc"' in line for line in log)
     meta = checkpoint_meta(final)

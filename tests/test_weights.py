@@ -54,3 +54,21 @@ def test_not_a_checkpoint(tmp_path):
     torch.save({"hello": 1}, path)
     with pytest.raises(WeightsError, match="not a BUFFER-X checkpoint"):
         read_checkpoint(path)
+
+
+def test_checkpoints_with_retired_signature_fields_still_load(tmp_path):
+    # The bundled weights store points_per_cell, a setting no network reads any more; it must not block loading,
+    # while a real difference (another number of sectors) still does.
+    from bufferx_o3d.weights import BUNDLED_WEIGHTS, RETIRED_SIGNATURE_KEYS, bundled_weights_available
+
+    cfg = BufferXConfig()
+    path = save_checkpoint(untrained_network(cfg), cfg, tmp_path / "old.pt")
+    blob = read_checkpoint(path)
+    blob["network_signature"] = {**blob["network_signature"], "points_per_cell": 10}
+    torch.save(blob, path)
+    load_network(cfg, path)
+    with pytest.raises(WeightsError, match="sectors"):
+        load_network(BufferXConfig(patch=PatchConfig(sectors=16)), path)
+    if bundled_weights_available():
+        assert set(read_checkpoint(BUNDLED_WEIGHTS)["network_signature"]) & RETIRED_SIGNATURE_KEYS
+        load_network(cfg)

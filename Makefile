@@ -1,12 +1,12 @@
 # Two commands for a fresh machine:
 #   make demo   set up the environment and register a simulated pair with the bundled weights
-#   make test   set up the environment and run the test suite
+#   make test   set up the environment, check lint and formatting (ruff), and run the test suite
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 
-.PHONY: setup demo test clean
+.PHONY: setup demo lint test clean
 
 $(VENV)/.installed: pyproject.toml
 	@# Open3D needs libusb-1.0 at import time (Debian: libusb-1.0-0).
@@ -24,7 +24,11 @@ setup: $(VENV)/.installed
 demo: setup
 	$(VENV)/bin/bufferx demo
 
-test: setup
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: setup lint
 	$(PY) -m pytest -q -x --durations=15 tests
 
 clean:

@@ -13,11 +13,11 @@ import importlib.util
 import time
 
 from bufferx_o3d.benchmark.methods import BASELINES, MethodOptions, build_method, parse_method
-from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, parse_voxel_grid
 from bufferx_o3d.benchmark.runner import use_single_thread
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, display_name, sim_preset
 from bufferx_o3d.datasets.sim import SimDataset
+from bufferx_o3d.metrics import score_registration
 
 
 def main() -> None:
@@ -30,8 +30,9 @@ def main() -> None:
     args = ap.parse_args()
     use_single_thread()
     grid = parse_voxel_grid(args.voxel_grid)
-    options = MethodOptions(baseline_max_points=args.max_points, ransac_iterations=args.ransac_iterations,
-                            seed=args.seed)
+    options = MethodOptions(
+        baseline_max_points=args.max_points, ransac_iterations=args.ransac_iterations, seed=args.seed
+    )
     bases = [b for b in BASELINES if b != "kiss-matcher" or importlib.util.find_spec("kiss_matcher")]
     print("| dataset | points | " + " | ".join(f"{b} @ {v:g}" for b in bases for v in grid) + " |")
     print("|---|---:|" + "---:|" * (len(bases) * len(grid)))
@@ -46,11 +47,17 @@ def main() -> None:
                 t0 = time.perf_counter()
                 result = method.register(pair.source, pair.target)
                 dt = time.perf_counter() - t0
-                ok = result.found and score_registration(result.transformation, pair.T_gt, pair.criteria,
-                                                         pair.info).success
+                ok = (
+                    result.found
+                    and score_registration(result.transformation, pair.T_gt, pair.criteria, pair.info).success
+                )
                 cells.append(f"{dt:.1f}" + ("" if ok else " x"))
-        print(f"| {display_name(pair.dataset)} ({made:.0f} s to make) | {len(pair.source)}/{len(pair.target)} | "
-              + " | ".join(cells) + " |", flush=True)
+        print(
+            f"| {display_name(pair.dataset)} ({made:.0f} s to make) | {len(pair.source)}/{len(pair.target)} | "
+            + " | ".join(cells)
+            + " |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from bufferx_o3d import BufferX, BufferXConfig
-from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipeline import STAGES, resolve_device
 
 
@@ -31,14 +31,17 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     device = resolve_device(args.device)
-    pairs = [d.load(i) for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
-             for i in range(args.pairs)]
+    pairs = [
+        d.load(i)
+        for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
+        for i in range(args.pairs)
+    ]
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"device: {name}; {len(pairs)} pairs from {args.datasets}")
     print("| preset | bf16 | pairs/s | median time [s] | success | " + " | ".join(STAGES) + " |")
     print("|---|---|---:|---:|---:|" + "---:|" * len(STAGES))
     for preset in args.presets.split(","):
-        for bf16 in ([True, False] if args.fp32 else [True]):
+        for bf16 in [True, False] if args.fp32 else [True]:
             cfg = BufferXConfig.preset(preset).model_copy(update={"bf16": bf16})
             reg = BufferX(cfg, device=device)
             reg.register(pairs[0].source, pairs[0].target)  # warm-up (kernels, allocator)
@@ -54,8 +57,10 @@ def main() -> None:
                     stages[k].append(r.timings.get(k, 0.0))
                 ok += bool(r.success and score_registration(r.transformation, p.T_gt, p.criteria, p.info).success)
             wall = time.perf_counter() - t_all
-            print(f"| {preset} | {'yes' if bf16 else 'no'} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
-                  f"{ok}/{len(pairs)} | " + " | ".join(f"{np.median(stages[k]):.3f}" for k in STAGES) + " |")
+            print(
+                f"| {preset} | {'yes' if bf16 else 'no'} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
+                f"{ok}/{len(pairs)} | " + " | ".join(f"{np.median(stages[k]):.3f}" for k in STAGES) + " |"
+            )
 
 
 if __name__ == "__main__":

@@ -46,8 +46,12 @@ def main() -> None:
     args = ap.parse_args()
     settings = BenchmarkSettings(
         methods=tuple(parse_methods(args.methods)),
-        options=MethodOptions(baseline_max_points=args.max_points, ransac_iterations=args.ransac_iterations,
-                              seed=args.seed, allow_untrained=args.allow_untrained),
+        options=MethodOptions(
+            baseline_max_points=args.max_points,
+            ransac_iterations=args.ransac_iterations,
+            seed=args.seed,
+            allow_untrained=args.allow_untrained,
+        ),
         pairs_per_dataset=args.pairs,
         calibration_pairs=args.calibration_pairs,
         voxel_grid=parse_voxel_grid(args.voxel_grid),

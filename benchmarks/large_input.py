@@ -48,7 +48,9 @@ def main() -> None:
     rte, rre = translation_error(T, pair.T_gt), rotation_error(T, pair.T_gt)
     print("| points per cloud | peak RSS [GiB] (before registering) | wall [s] | success | RTE [m] | RRE [deg] |")
     print("|---|---|---|---|---|---|")
-    print(f"| {args.points:,} | {peak_rss_gib():.2f} ({base:.2f}) | {wall:.1f} | {res.success} | {rte:.3f} | {rre:.2f} |")
+    print(
+        f"| {args.points:,} | {peak_rss_gib():.2f} ({base:.2f}) | {wall:.1f} | {res.success} | {rte:.3f} | {rre:.2f} |"
+    )
     print("stages: " + ", ".join(f"{k} {v:.1f}s" for k, v in res.timings.items()))
 
 

@@ -24,13 +24,12 @@ import torch
 from bufferx_o3d.benchmark.methods import BUFFERX_METHODS, MethodOptions, parse_methods
 from bufferx_o3d.benchmark.report import speed_table, write_report
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, MethodRun, run_benchmark, run_method, use_single_thread
+from bufferx_o3d.bootstrapping import estimate
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.datasets.base import RegistrationPair, as_criteria
-from bufferx_o3d.io import read_poses
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
-from bufferx_o3d.io import read_point_cloud
+from bufferx_o3d.io import read_point_cloud, read_poses
 from bufferx_o3d.pipeline import BufferX
-from bufferx_o3d.bootstrapping import estimate
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SAMPLE_MIRRORS = {"3dmatch-sample": "3dmatch-like", "kitti-sample": "kitti-like"}
@@ -41,15 +40,33 @@ def shared_samples(root: Path) -> list[RegistrationPair]:
     pairs = []
     m = root / "3dmatch_pair"
     if m.is_dir():
-        pairs.append(RegistrationPair(
-            "3dmatch-sample", "3dmatch_pair", read_point_cloud(m / "source.ply"), read_point_cloud(m / "target.ply"),
-            np.loadtxt(m / "gt.txt"), as_criteria({"rte": 0.3, "rre": 15.0}), None, {}))
+        pairs.append(
+            RegistrationPair(
+                "3dmatch-sample",
+                "3dmatch_pair",
+                read_point_cloud(m / "source.ply"),
+                read_point_cloud(m / "target.ply"),
+                np.loadtxt(m / "gt.txt"),
+                as_criteria({"rte": 0.3, "rre": 15.0}),
+                None,
+                {},
+            )
+        )
     k = root / "kitti00_seq"
     if k.is_dir():
         poses = read_poses(k / "poses_velo.txt")  # p_scan0 = P_k p_scank
-        pairs.append(RegistrationPair(
-            "kitti-sample", "kitti00/5-0", read_point_cloud(k / "scan_000005.ply"),
-            read_point_cloud(k / "scan_000000.ply"), poses[5], as_criteria({"rte": 2.0, "rre": 5.0}), None, {}))
+        pairs.append(
+            RegistrationPair(
+                "kitti-sample",
+                "kitti00/5-0",
+                read_point_cloud(k / "scan_000005.ply"),
+                read_point_cloud(k / "scan_000000.ply"),
+                poses[5],
+                as_criteria({"rte": 2.0, "rre": 5.0}),
+                None,
+                {},
+            )
+        )
     return pairs
 
 
@@ -69,8 +86,15 @@ def descriptor_agreement(pairs: list[RegistrationPair], seed: int = 0) -> list[d
                 d32, _ = fp32.describe(patches)
                 cos.append((d16 * d32).sum(-1))
         c = torch.cat(cos)
-        rows.append({"pair": f"{pair.dataset}/{pair.pair_id}", "patches": len(c), "mean": float(c.mean()),
-                     "min": float(c.min()), "p01": float(torch.quantile(c, 0.01))})
+        rows.append(
+            {
+                "pair": f"{pair.dataset}/{pair.pair_id}",
+                "patches": len(c),
+                "mean": float(c.mean()),
+                "min": float(c.min()),
+                "p01": float(torch.quantile(c, 0.01)),
+            }
+        )
     return rows
 
 
@@ -87,12 +111,23 @@ def main() -> None:
 
     specs = tuple(parse_methods(args.methods))
     options = MethodOptions(seed=args.seed)
-    settings = BenchmarkSettings(methods=specs, options=options, pairs_per_dataset=args.pairs,
-                                 calibration_pairs=args.calibration_pairs, workers=1, warmup=True)
+    settings = BenchmarkSettings(
+        methods=specs,
+        options=options,
+        pairs_per_dataset=args.pairs,
+        calibration_pairs=args.calibration_pairs,
+        workers=1,
+        warmup=True,
+    )
     datasets = get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
     run = run_benchmark(datasets, settings, args.out)
-    write_report(args.out, run.records, run.oracle, run.meta,
-                 command=f"benchmarks/speed.py --pairs {args.pairs} --calibration-pairs {args.calibration_pairs}")
+    write_report(
+        args.out,
+        run.records,
+        run.oracle,
+        run.meta,
+        command=f"benchmarks/speed.py --pairs {args.pairs} --calibration-pairs {args.calibration_pairs}",
+    )
     keys = [s.key for s in specs if s.key not in run.unavailable]
     sections = ["## Simulated mirrors", "", speed_table(run.records, keys), ""]
 
@@ -109,28 +144,53 @@ def main() -> None:
                 if spec.oracle and voxel is None:
                     continue
                 sample_records.append(run_method(pair, MethodRun(spec, voxel), options, warmup=True))
-        sections += ["## Real samples (../shared/data), baselines at the simulated mirror's oracle voxel", "",
-                     speed_table(sample_records, keys), ""]
-        sections += ["Per pair: " + "; ".join(
-            f"{r['dataset']} {r['method']} {r['total_time']:.2f} s {'ok' if r['success'] else 'FAIL'}"
-            for r in sample_records), ""]
+        sections += [
+            "## Real samples (../shared/data), baselines at the simulated mirror's oracle voxel",
+            "",
+            speed_table(sample_records, keys),
+            "",
+        ]
+        sections += [
+            "Per pair: "
+            + "; ".join(
+                f"{r['dataset']} {r['method']} {r['total_time']:.2f} s {'ok' if r['success'] else 'FAIL'}"
+                for r in sample_records
+            ),
+            "",
+        ]
 
     all_records = list(run.records) + sample_records
     sections += ["## All pairs", "", speed_table(all_records, keys), ""]
     if any(s.base in BUFFERX_METHODS for s in specs):
         agree = descriptor_agreement(samples + [d.load(0) for d in datasets], args.seed)
-        sections += ["## bf16 vs fp32 descriptors (same patches)", "",
-                     "| pair | patches | mean cosine | 1% quantile | min |", "|---|---:|---:|---:|---:|",
-                     *[f"| {a['pair']} | {a['patches']} | {a['mean']:.6f} | {a['p01']:.6f} | {a['min']:.6f} |"
-                       for a in agree], ""]
+        sections += [
+            "## bf16 vs fp32 descriptors (same patches)",
+            "",
+            "| pair | patches | mean cosine | 1% quantile | min |",
+            "|---|---:|---:|---:|---:|",
+            *[f"| {a['pair']} | {a['patches']} | {a['mean']:.6f} | {a['p01']:.6f} | {a['min']:.6f} |" for a in agree],
+            "",
+        ]
         by = {(r["dataset"], r["pair_id"], r["method"]): r["success"] for r in all_records}
-        both = [(by[(d, p, "bufferx")], by[(d, p, "bufferx-fp32")]) for (d, p, m) in by
-                if m == "bufferx" and (d, p, "bufferx-fp32") in by]
+        both = [
+            (by[(d, p, "bufferx")], by[(d, p, "bufferx-fp32")])
+            for (d, p, m) in by
+            if m == "bufferx" and (d, p, "bufferx-fp32") in by
+        ]
         if both:
-            sections.append(f"Success with bf16 {sum(a for a, _ in both)}/{len(both)}, with fp32 "
-                            f"{sum(b for _, b in both)}/{len(both)} on the same pairs.")
-    text = "\n".join(["# Speed: BUFFER-X presets vs FPFH + RANSAC and KISS-Matcher (one thread each)", "",
-                      f"Wall time of the simulated part {run.meta['wall_time_s'] / 60:.1f} min.", "", *sections])
+            sections.append(
+                f"Success with bf16 {sum(a for a, _ in both)}/{len(both)}, with fp32 "
+                f"{sum(b for _, b in both)}/{len(both)} on the same pairs."
+            )
+    text = "\n".join(
+        [
+            "# Speed: BUFFER-X presets vs FPFH + RANSAC and KISS-Matcher (one thread each)",
+            "",
+            f"Wall time of the simulated part {run.meta['wall_time_s'] / 60:.1f} min.",
+            "",
+            *sections,
+        ]
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.md").write_text(text + "\n")
     print(text)

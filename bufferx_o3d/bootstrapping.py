@@ -53,8 +53,9 @@ class Bootstrap:
     def voxelized(self, source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both clouds voxelized at ``voxel_size``, reusing the one computed for the radius estimate."""
         done = {0 if self.larger_is_source else 1: self.larger_voxelized} if self.larger_voxelized is not None else {}
-        src, tgt = (done[k] if k in done else voxel_down(cloud, self.voxel_size)
-                    for k, cloud in enumerate((source, target)))
+        src, tgt = (
+            done[k] if k in done else voxel_down(cloud, self.voxel_size) for k, cloud in enumerate((source, target))
+        )
         return src, tgt
 
 
@@ -79,9 +80,7 @@ def voxel_size_from_sphericity(axes: PrincipalAxes, cfg: BootstrappingConfig) ->
     return max(v, cfg.min_voxel_size)
 
 
-def density_aware_radii(
-    points: np.ndarray, cfg: BootstrappingConfig, rng: np.random.Generator
-) -> dict[str, float]:
+def density_aware_radii(points: np.ndarray, cfg: BootstrappingConfig, rng: np.random.Generator) -> dict[str, float]:
     """Eq. 5 for each scale: the radius at which the mean neighbour share equals tau.
 
     The mean share over query points of ``card(N(p_q, P, r)) / |P|`` is the share of all
@@ -117,8 +116,7 @@ def is_gravity_aligned(axes_p: PrincipalAxes, axes_q: PrincipalAxes, cfg: Bootst
     return (
         axes_p.sphericity < cfg.tau_v
         and axes_q.sphericity < cfg.tau_v
-        and
-        abs(np_ @ z) > cfg.gravity_axis_dot
+        and abs(np_ @ z) > cfg.gravity_axis_dot
         and abs(nq @ z) > cfg.gravity_axis_dot
         and abs(np_ @ nq) > cfg.gravity_agreement_dot
     )
@@ -142,9 +140,17 @@ def estimate(
     radii = density_aware_radii(down, cfg, rng)
     gravity = False
     if cfg.gravity_alignment:
-        axes_small = principal_axes(random_subset(smaller, max(int(round(cfg.delta_v * len(smaller))), min(len(smaller), 100)), rng))
+        axes_small = principal_axes(
+            random_subset(smaller, max(int(round(cfg.delta_v * len(smaller))), min(len(smaller), 100)), rng)
+        )
         gravity = is_gravity_aligned(axes, axes_small, cfg)
     return Bootstrap(
-        voxel_size=voxel, radii=radii, sphericity=axes.sphericity, spread=axes.spread,
-        gravity_aligned=gravity, axes=axes, larger_is_source=source_larger, larger_voxelized=down,
+        voxel_size=voxel,
+        radii=radii,
+        sphericity=axes.sphericity,
+        spread=axes.spread,
+        gravity_aligned=gravity,
+        axes=axes,
+        larger_is_source=source_larger,
+        larger_voxelized=down,
     )

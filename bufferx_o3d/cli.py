@@ -45,8 +45,9 @@ class LazyGroup(TyperGroup):
         return super().get_command(ctx, name)
 
 
-app = typer.Typer(cls=LazyGroup, add_completion=False, no_args_is_help=True,
-                  help="BUFFER-X zero-shot point cloud registration.")
+app = typer.Typer(
+    cls=LazyGroup, add_completion=False, no_args_is_help=True, help="BUFFER-X zero-shot point cloud registration."
+)
 
 EXIT_OK, EXIT_NO_POSE, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -66,7 +67,9 @@ def _version_callback(value: bool) -> None:
 
 @app.callback()
 def main(
-    version: bool = typer.Option(False, "--version", callback=_version_callback, is_eager=True, help="Print the version."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version."
+    ),
 ) -> None:
     """BUFFER-X: register point clouds from any sensor with no parameter to tune."""
 
@@ -99,7 +102,11 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
     )
     if extra:
         typer.echo("  ".join(f"{k}: {v}" for k, v in extra.items()))
-    typer.echo("time: " + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items()) + f"  total {sum(result.timings.values()):.2f}s")
+    typer.echo(
+        "time: "
+        + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items())
+        + f"  total {sum(result.timings.values()):.2f}s"
+    )
     if not result.success:
         typer.echo(f"no pose found: {result.message}", err=True)
 

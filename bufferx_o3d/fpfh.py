@@ -40,8 +40,14 @@ def ransac_on_features(
     """Open3D's RANSAC on feature matches: 3-point samples, edge-length (0.9) and distance checkers at
     ``distance``, which is also the inlier distance."""
     return reg.registration_ransac_based_on_feature_matching(
-        source, target, source_fpfh, target_fpfh, mutual_filter, distance,
-        reg.TransformationEstimationPointToPoint(False), 3,
+        source,
+        target,
+        source_fpfh,
+        target_fpfh,
+        mutual_filter,
+        distance,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance)],
         reg.RANSACConvergenceCriteria(max_iterations, confidence),
     )
@@ -67,5 +73,13 @@ def registration_fpfh_ransac(
     tgt = to_open3d(as_points(target, name="target", min_points=10)).voxel_down_sample(voxel_size)
     src, src_fpfh = compute_fpfh(src, voxel_size)
     tgt, tgt_fpfh = compute_fpfh(tgt, voxel_size)
-    return ransac_on_features(src, tgt, src_fpfh, tgt_fpfh, 1.5 * voxel_size if distance is None else distance,
-                              mutual_filter, max_iterations, confidence)
+    return ransac_on_features(
+        src,
+        tgt,
+        src_fpfh,
+        tgt_fpfh,
+        1.5 * voxel_size if distance is None else distance,
+        mutual_filter,
+        max_iterations,
+        confidence,
+    )

@@ -75,10 +75,10 @@ def consensus_maximization(
     R_t, t_t = torch.from_numpy(R).float(), torch.from_numpy(t).float()
     best_count, best_mask = -1, None
     for start in range(0, len(src), chunk):
-        Rc, tc = R_t[start:start + chunk], t_t[start:start + chunk]
+        Rc, tc = R_t[start : start + chunk], t_t[start : start + chunk]
         moved = torch.matmul(src_t[None], Rc.transpose(1, 2)) + tc[:, None, :]
         err2 = (moved - tgt_t[None]).square().sum(-1)
-        thr = base + range_slope * torch.cdist(src_t[start:start + chunk], src_t)
+        thr = base + range_slope * torch.cdist(src_t[start : start + chunk], src_t)
         inl = err2 < thr.square()
         counts = inl.sum(dim=1)
         k = int(counts.argmax())

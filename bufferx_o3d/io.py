@@ -45,9 +45,7 @@ def as_points(cloud: Any, name: str = "cloud", min_points: int = 1) -> np.ndarra
     elif isinstance(cloud, (np.ndarray, list, tuple)):
         arr = np.asarray(cloud)
     else:
-        raise TypeError(
-            f"{name}: expected an Open3D PointCloud or an (N, 3) array, got {type(cloud).__name__}"
-        )
+        raise TypeError(f"{name}: expected an Open3D PointCloud or an (N, 3) array, got {type(cloud).__name__}")
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
         raise ValueError(f"{name}: coordinates must be numeric, got dtype {arr.dtype}")
     if np.iscomplexobj(arr):
@@ -56,14 +54,10 @@ def as_points(cloud: Any, name: str = "cloud", min_points: int = 1) -> np.ndarra
         raise ValueError(f"{name}: expected an (N, 3) array, got shape {arr.shape}")
     if arr.shape[1] < 3:
         if arr.shape[0] == 3 and arr.shape[1] >= 1 and arr.shape[1] != 3:
-            raise ValueError(
-                f"{name}: got shape {arr.shape}; points must be rows (N, 3) - transpose a (3, N) array"
-            )
+            raise ValueError(f"{name}: got shape {arr.shape}; points must be rows (N, 3) - transpose a (3, N) array")
         raise ValueError(f"{name}: expected an (N, 3) array, got shape {arr.shape}")
     if arr.shape[1] > 3 and arr.shape[0] == 3 and arr.shape[1] > 4:
-        raise ValueError(
-            f"{name}: got shape {arr.shape}, which looks like a (3, N) array; pass points as rows (N, 3)"
-        )
+        raise ValueError(f"{name}: got shape {arr.shape}, which looks like a (3, N) array; pass points as rows (N, 3)")
     pts = np.ascontiguousarray(arr[:, :3], dtype=np.float64)
     if pts.shape[0] == 0:
         raise ValueError(f"{name} is empty (0 points)")
@@ -173,14 +167,27 @@ def _check_ply_header(p: Path) -> None:
     expected = sum(count * row for count, row in elements)
     actual = p.stat().st_size - body_start
     if actual < expected:
-        raise ValueError(
-            f"{p}: truncated PLY: the header promises {expected} bytes of data, the file has {actual}"
-        )
+        raise ValueError(f"{p}: truncated PLY: the header promises {expected} bytes of data, the file has {actual}")
 
 
-_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
-              "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4,
-              "double": 8, "float64": 8}
+_PLY_SIZES = {
+    "char": 1,
+    "uchar": 1,
+    "int8": 1,
+    "uint8": 1,
+    "short": 2,
+    "ushort": 2,
+    "int16": 2,
+    "uint16": 2,
+    "int": 4,
+    "uint": 4,
+    "int32": 4,
+    "uint32": 4,
+    "float": 4,
+    "float32": 4,
+    "double": 8,
+    "float64": 8,
+}
 
 
 def write_point_cloud(path: PathLike, points: Any, float32: bool = False) -> Path:
@@ -344,8 +351,7 @@ def read_bin_scan(path: PathLike, columns: int) -> np.ndarray:
     size = p.stat().st_size
     if size == 0 or size % (4 * columns) != 0:
         raise ValueError(
-            f"{p}: {size} bytes is not a whole, non-zero number of {columns}-float32 records "
-            f"({4 * columns} bytes each)"
+            f"{p}: {size} bytes is not a whole, non-zero number of {columns}-float32 records ({4 * columns} bytes each)"
         )
     pts = np.fromfile(p, dtype="<f4").reshape(-1, columns)[:, :3].astype(np.float64)
     return as_points(pts[np.isfinite(pts).all(axis=1)], name=str(p))

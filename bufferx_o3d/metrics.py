@@ -16,7 +16,15 @@ from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .transforms import as_transform, inverse, quaternion_from_rotation, rotation_error, transform_points, translation_error
+from .transforms import (
+    as_transform,
+    inverse,
+    quaternion_from_rotation,
+    rotation_error,
+    transform_points,
+    translation_error,
+)
+
 
 def compute_information_matrix(points: Any) -> np.ndarray:
     """The 6x6 information matrix of correspondences at ``points`` (target frame), as in 3DMatch's ``gt.info``.

@@ -48,7 +48,9 @@ def relu_circular_pad(x: torch.Tensor, wrap_shift: bool) -> torch.Tensor:
         return torch.cat((x[..., -1:, :], x, x[..., :1, :]), dim=-2) if wrap_shift else x
     B, C, S, W = x.shape
     rows = slice(1, S + 1) if wrap_shift else slice(0, S)
-    out = torch.empty(B, C, S + 2 * wrap_shift, W + 2, dtype=x.dtype, device=x.device, memory_format=torch.channels_last)
+    out = torch.empty(
+        B, C, S + 2 * wrap_shift, W + 2, dtype=x.dtype, device=x.device, memory_format=torch.channels_last
+    )
     torch.clamp(x, min=0, out=out[:, :, rows, 1 : W + 1])
     if wrap_shift:
         out[:, :, 0, 1 : W + 1] = out[:, :, S, 1 : W + 1]
@@ -98,9 +100,7 @@ class MiniSpinNet(nn.Module):
             layers.append(CircularConv2d(cin, cout))
         layers.append(CircularConv2d(widths[-1], cfg.descriptor_dim, norm=False))
         self.cyl_convs = nn.Sequential(*layers)
-        self.attention = nn.Sequential(
-            nn.Conv2d(cfg.descriptor_dim, 16, 1), nn.ReLU(), nn.Conv2d(16, 1, 1)
-        )
+        self.attention = nn.Sequential(nn.Conv2d(cfg.descriptor_dim, 16, 1), nn.ReLU(), nn.Conv2d(16, 1, 1))
 
     def forward(self, patch_points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         cfg = self.cfg

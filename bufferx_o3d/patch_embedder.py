@@ -64,9 +64,7 @@ def rotation_to_z(axis: torch.Tensor) -> torch.Tensor:
     return r
 
 
-def local_reference_axes(
-    offsets: torch.Tensor, keypoints: torch.Tensor, viewpoint: torch.Tensor
-) -> torch.Tensor:
+def local_reference_axes(offsets: torch.Tensor, keypoints: torch.Tensor, viewpoint: torch.Tensor) -> torch.Tensor:
     """PCA v3 of each patch (B, N, 3 offsets from the keypoint), flipped to face the viewpoint."""
     cov = (offsets.transpose(1, 2) @ offsets).double() / offsets.shape[1]
     _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues, float64
@@ -103,11 +101,12 @@ def extract_patches(
     if gravity_aligned:
         rot = torch.eye(3, dtype=torch.float64).repeat(len(kp), 1, 1)
     else:
-        vp = torch.zeros(3, dtype=torch.float64) if viewpoint is None else torch.from_numpy(np.asarray(viewpoint, float))
+        vp = (
+            torch.zeros(3, dtype=torch.float64) if viewpoint is None else torch.from_numpy(np.asarray(viewpoint, float))
+        )
         rot = rotation_to_z(local_reference_axes(offsets, kp, vp))
     local = offsets @ (rot.transpose(1, 2) / radius).float()
-    return Patches(points=local, rotations=rot, keypoints=keypoints, counts=counts, distinct=distinct,
-                   radius=radius)
+    return Patches(points=local, rotations=rot, keypoints=keypoints, counts=counts, distinct=distinct, radius=radius)
 
 
 def spherical_voxelize(patch_points: torch.Tensor, cfg: PatchConfig) -> tuple[torch.Tensor, torch.Tensor]:
@@ -150,4 +149,6 @@ def _cell_tables(R: int, H: int, W: int, device: torch.device, dtype: torch.dtyp
     k = torch.arange(R * H, device=device, dtype=torch.float64)
     rc, ec = (torch.div(k, H, rounding_mode="floor") + 0.5) / R, (k % H + 0.5) * (np.pi / H)
     angle = torch.arange(W, device=device, dtype=torch.float64) * (2 * np.pi / W)
-    return tuple((t * R).to(dtype) for t in (rc * torch.sin(ec), rc * torch.cos(ec), torch.cos(angle), torch.sin(angle)))
+    return tuple(
+        (t * R).to(dtype) for t in (rc * torch.sin(ec), rc * torch.cos(ec), torch.cos(angle), torch.sin(angle))
+    )

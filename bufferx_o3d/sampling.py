@@ -21,20 +21,25 @@ def voxel_down(points: np.ndarray, voxel_size: float) -> np.ndarray:
     return down + lo
 
 
-def nearest_neighbours(points: np.ndarray, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def nearest_neighbours(
+    points: np.ndarray, queries: np.ndarray, k: int = 1, squared: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` nearest ``points`` of each query (Open3D's k-NN index, float32 coordinates): indices ``(Q, k)``
-    int64 and Euclidean distances ``(Q, k)`` float64, nearest first."""
+    int64 and Euclidean distances ``(Q, k)`` float64, nearest first (``squared``: Open3D's float32 squared
+    distances as they come, for comparisons against a squared radius)."""
     tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.asarray(points, dtype=np.float32)))
     tree.knn_index()
     idx, d2 = tree.knn_search(o3d.core.Tensor(np.asarray(queries, dtype=np.float32)), k)
-    return idx.numpy().astype(np.int64), np.sqrt(d2.numpy().astype(np.float64))
+    d2 = d2.numpy()
+    return idx.numpy().astype(np.int64), d2 if squared else np.sqrt(d2.astype(np.float64))
 
 
 def keypoint_spacing(keypoints: np.ndarray) -> float:
     """Median distance from a keypoint to its nearest other keypoint (FPS spacing)."""
     if len(keypoints) < 2:
         return 0.0
-    return float(np.median(nearest_neighbours(keypoints, keypoints, 2)[1][:, 1]))
+    d2 = nearest_neighbours(keypoints, keypoints, 2, squared=True)[1]
+    return float(np.median(np.sqrt(d2[:, 1])))
 
 
 def random_subset(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -125,8 +130,9 @@ class RadiusIndex:
         return BallQuery(out, counts, distinct)
 
 
-def _draw(idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int,
-          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _draw(
+    idx: np.ndarray, splits: np.ndarray, counts: np.ndarray, num_samples: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Balls with at most num_samples neighbours take all of them, repeated cyclically (the
     networks are invariant to order and repeats); larger balls take num_samples uniform random draws,
     with their distinct draws moved first (the multiset, which the reference axis weighs, is unchanged).

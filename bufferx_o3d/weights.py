@@ -108,7 +108,9 @@ def load_network(
     try:
         net.load_state_dict(blob["state_dict"])
     except RuntimeError as exc:
-        raise WeightsError(f"{path}: the weights do not fit this network version ({str(exc).splitlines()[0]})") from None
+        raise WeightsError(
+            f"{path}: the weights do not fit this network version ({str(exc).splitlines()[0]})"
+        ) from None
     return net.to(device).eval()
 
 

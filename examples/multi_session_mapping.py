@@ -84,16 +84,20 @@ def main(argv: Optional[list[str]] = None) -> None:
     for c in result.closures:
         mark = "*" if any(c is k for k in result.consensus) else " "
         print(f" {mark} A{c.i:3d} <- B{c.j:3d}: {c.reason} (fitness {c.fitness:.2f})")
-    print(f"{sum(c.accepted for c in result.closures)} of {len(result.closures)} inter-session closures accepted, "
-          f"{len(result.consensus)} in the consensus (*), {seconds:.1f} s")
+    print(
+        f"{sum(c.accepted for c in result.closures)} of {len(result.closures)} inter-session closures accepted, "
+        f"{len(result.consensus)} in the consensus (*), {seconds:.1f} s"
+    )
     if gt is not None:
         gt_a, gt_b = gt
         T_gt = inverse(gt_a[0]) @ gt_b[0]
         err = registration_error(result.T_a_b, T_gt)
         in_a = [inverse(gt_a[0]) @ T for T in gt_a + gt_b]
         ate = absolute_trajectory_error(result.poses_a + result.poses_b, in_a, align=False)
-        print(f"inter-session alignment error: {err.rte:.3f} m / {err.rre:.2f} deg; "
-              f"merged-trajectory ATE (A's frame, no re-alignment) {ate:.3f} m")
+        print(
+            f"inter-session alignment error: {err.rte:.3f} m / {err.rre:.2f} deg; "
+            f"merged-trajectory ATE (A's frame, no re-alignment) {ate:.3f} m"
+        )
     out = Path(args.out)
     path = write_map(out / "map.ply", a.scans + b.scans, result.poses_a + result.poses_b, result.scale.voxel_size)
     print(f"wrote {path} and {result.graph.write(out / 'pose_graph.json')}")

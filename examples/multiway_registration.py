@@ -19,10 +19,15 @@ from typing import Optional
 
 import numpy as np
 
-from bufferx_o3d.sampling import voxel_down
-from bufferx_o3d.pipelines import MultiwayConfig, absolute_trajectory_error, global_registration_for_example, multiway_registration
+from bufferx_o3d.pipelines import (
+    MultiwayConfig,
+    absolute_trajectory_error,
+    global_registration_for_example,
+    multiway_registration,
+)
 from bufferx_o3d.pipelines.mapping import write_map
 from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
+from bufferx_o3d.sampling import voxel_down
 from bufferx_o3d.weights import WeightsError
 
 
@@ -37,8 +42,10 @@ def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
 
     seq = generate_sequence(args.preset, args.frames, args.seed)
     scans = [voxel_down(s, 0.25) for s in seq.scans] if args.quick else seq.scans
-    print(f"simulated {args.preset} sequence (seed {args.seed}): {len(scans)} scans, "
-          f"{np.mean([len(s) for s in scans]):.0f} points each")
+    print(
+        f"simulated {args.preset} sequence (seed {args.seed}): {len(scans)} scans, "
+        f"{np.mean([len(s) for s in scans]):.0f} points each"
+    )
     return scans, seq.poses
 
 
@@ -52,8 +59,9 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--method", choices=["bufferx", "fpfh"], default="bufferx", help="global registration")
     parser.add_argument("--weights", help="BUFFER-X checkpoint (default: the bundled weights)")
     parser.add_argument("--out", default="out/multiway", help="output folder")
-    parser.add_argument("--quick", action="store_true",
-                        help="fewer, thinner simulated scans and BUFFER-X's 'fast' preset")
+    parser.add_argument(
+        "--quick", action="store_true", help="fewer, thinner simulated scans and BUFFER-X's 'fast' preset"
+    )
     args = parser.parse_args(argv)
     args.frames = args.frames or (6 if args.quick else 12)
 
@@ -68,14 +76,18 @@ def main(argv: Optional[list[str]] = None) -> None:
 
     accepted = [c for c in result.closures if c.accepted]
     failed_odometry = [e for e in result.odometry if not e.accepted]
-    print(f"{len(result.odometry)} odometry edges ({len(failed_odometry)} refined from identity), "
-          f"{len(accepted)} of {len(result.closures)} loop closures accepted, {seconds:.1f} s")
+    print(
+        f"{len(result.odometry)} odometry edges ({len(failed_odometry)} refined from identity), "
+        f"{len(accepted)} of {len(result.closures)} loop closures accepted, {seconds:.1f} s"
+    )
     for c in result.closures:
         note = f", fitness {c.fitness:.2f}, graph weight {_weight(result, c):.2f}" if c.accepted else ""
         print(f"  closure {c.i:3d} <- {c.j:3d}: {c.reason}{note}")
     if gt is not None:
-        print(f"ATE: chained odometry {absolute_trajectory_error(result.odometry_poses, gt):.3f} m, "
-              f"pose graph {absolute_trajectory_error(result.poses, gt):.3f} m")
+        print(
+            f"ATE: chained odometry {absolute_trajectory_error(result.odometry_poses, gt):.3f} m, "
+            f"pose graph {absolute_trajectory_error(result.poses, gt):.3f} m"
+        )
 
     out = Path(args.out)
     map_path = write_map(out / "map.ply", scans, result.poses, result.scale.voxel_size)

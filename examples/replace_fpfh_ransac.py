@@ -21,8 +21,8 @@ import open3d as o3d
 
 import bufferx_o3d
 from bufferx_o3d.io import read_point_cloud, to_open3d
-from bufferx_o3d.weights import WeightsError
 from bufferx_o3d.metrics import registration_error
+from bufferx_o3d.weights import WeightsError
 
 
 def preprocess_point_cloud(pcd: o3d.geometry.PointCloud, voxel_size: float):
@@ -30,7 +30,8 @@ def preprocess_point_cloud(pcd: o3d.geometry.PointCloud, voxel_size: float):
     pcd_down = pcd.voxel_down_sample(voxel_size)
     pcd_down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_size * 2, max_nn=30))
     pcd_fpfh = o3d.pipelines.registration.compute_fpfh_feature(
-        pcd_down, o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_size * 5, max_nn=100))
+        pcd_down, o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_size * 5, max_nn=100)
+    )
     return pcd_down, pcd_fpfh
 
 
@@ -38,11 +39,20 @@ def execute_global_registration(source_down, target_down, source_fpfh, target_fp
     """The tutorial's RANSAC on FPFH correspondences."""
     distance_threshold = voxel_size * 1.5
     return o3d.pipelines.registration.registration_ransac_based_on_feature_matching(
-        source_down, target_down, source_fpfh, target_fpfh, True, distance_threshold,
-        o3d.pipelines.registration.TransformationEstimationPointToPoint(False), 3,
-        [o3d.pipelines.registration.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-         o3d.pipelines.registration.CorrespondenceCheckerBasedOnDistance(distance_threshold)],
-        o3d.pipelines.registration.RANSACConvergenceCriteria(100000, 0.999))
+        source_down,
+        target_down,
+        source_fpfh,
+        target_fpfh,
+        True,
+        distance_threshold,
+        o3d.pipelines.registration.TransformationEstimationPointToPoint(False),
+        3,
+        [
+            o3d.pipelines.registration.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+            o3d.pipelines.registration.CorrespondenceCheckerBasedOnDistance(distance_threshold),
+        ],
+        o3d.pipelines.registration.RANSACConvergenceCriteria(100000, 0.999),
+    )
 
 
 def refine_registration(source, target, result_global, voxel_size: float):
@@ -51,18 +61,20 @@ def refine_registration(source, target, result_global, voxel_size: float):
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_size * 2, max_nn=30))
     distance_threshold = voxel_size * 0.4
     return o3d.pipelines.registration.registration_icp(
-        source, target, distance_threshold, result_global.transformation,
-        o3d.pipelines.registration.TransformationEstimationPointToPlane())
+        source,
+        target,
+        distance_threshold,
+        result_global.transformation,
+        o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+    )
 
 
-def register(source, target, method: str, voxel_size: float, config: bufferx_o3d.BufferXConfig,
-             weights: Optional[str]):
+def register(source, target, method: str, voxel_size: float, config: bufferx_o3d.BufferXConfig, weights: Optional[str]):
     """Global registration then ICP; returns both results."""
     if method == "fpfh":
         source_down, source_fpfh = preprocess_point_cloud(source, voxel_size)
         target_down, target_fpfh = preprocess_point_cloud(target, voxel_size)
-        result_global = execute_global_registration(source_down, target_down, source_fpfh, target_fpfh,
-                                                    voxel_size)
+        result_global = execute_global_registration(source_down, target_down, source_fpfh, target_fpfh, voxel_size)
     else:
         # BUFFER-X: replaces preprocess_point_cloud + execute_global_registration; no voxel size needed.
         result_global = bufferx_o3d.registration_bufferx(source, target, config=config, weights=weights)
@@ -82,8 +94,10 @@ def load_pair(args) -> tuple[o3d.geometry.PointCloud, o3d.geometry.PointCloud, O
     source, target = to_open3d(pair.source), to_open3d(pair.target)
     if args.quick:  # thinner clouds: the same flow, a few seconds faster
         source, target = source.voxel_down_sample(0.02), target.voxel_down_sample(0.02)
-    print(f"simulated 3dmatch-like pair (seed {args.seed}): overlap {pair.overlap:.2f}, "
-          f"{len(source.points)} / {len(target.points)} points")
+    print(
+        f"simulated 3dmatch-like pair (seed {args.seed}): overlap {pair.overlap:.2f}, "
+        f"{len(source.points)} / {len(target.points)} points"
+    )
     return source, target, pair.T_gt
 
 
@@ -102,14 +116,16 @@ def main(argv: Optional[list[str]] = None) -> None:
 
     source, target, T_gt = load_pair(args)
     config = bufferx_o3d.BufferXConfig.preset("fast" if args.quick else "accurate")
-    for method in (["fpfh", "bufferx"] if args.compare else [args.method]):
+    for method in ["fpfh", "bufferx"] if args.compare else [args.method]:
         start = time.perf_counter()
         try:
             result_global, result_icp = register(source, target, method, args.voxel_size, config, args.weights)
         except WeightsError as exc:
             raise SystemExit(f"{exc}\nRun with --method fpfh, or pass --weights CHECKPOINT.") from None
-        line = (f"{method:8s} global fitness {result_global.fitness:.3f} -> ICP fitness {result_icp.fitness:.3f}, "
-                f"inlier RMSE {result_icp.inlier_rmse:.4f} m, {time.perf_counter() - start:.1f} s")
+        line = (
+            f"{method:8s} global fitness {result_global.fitness:.3f} -> ICP fitness {result_icp.fitness:.3f}, "
+            f"inlier RMSE {result_icp.inlier_rmse:.4f} m, {time.perf_counter() - start:.1f} s"
+        )
         if T_gt is not None:
             g = registration_error(np.asarray(result_global.transformation), T_gt)
             f = registration_error(np.asarray(result_icp.transformation), T_gt)

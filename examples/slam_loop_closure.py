@@ -39,8 +39,10 @@ def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
         scans = read_scan_folder(args.folder, limit=args.frames)
         return scans, (read_poses(args.gt)[: len(scans)] if args.gt else None)
     drive = simulate_drives(args.preset, [(args.sensor, 0, 0, args.frames)], args.seed)[0]
-    print(f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
-          f"one lap is {lap_length(drive.poses)} scans")
+    print(
+        f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
+        f"one lap is {lap_length(drive.poses)} scans"
+    )
     return drive.scans, drive.poses
 
 
@@ -88,11 +90,15 @@ def main(argv: Optional[list[str]] = None) -> None:
             print(f"scan {k:3d}: closure with scan {c.i:3d}: {c.reason} (fitness {c.fitness:.2f})")
     seconds = time.perf_counter() - start
     accepted = sum(c.accepted for c in slam.closures)
-    print(f"{len(scans)} scans, {accepted} of {len(slam.closures)} closures accepted, {seconds:.1f} s "
-          f"({seconds / len(scans):.2f} s per scan)")
+    print(
+        f"{len(scans)} scans, {accepted} of {len(slam.closures)} closures accepted, {seconds:.1f} s "
+        f"({seconds / len(scans):.2f} s per scan)"
+    )
     if gt is not None:
-        print(f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "
-              f"with loop closures {absolute_trajectory_error(slam.poses, gt):.3f} m")
+        print(
+            f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "
+            f"with loop closures {absolute_trajectory_error(slam.poses, gt):.3f} m"
+        )
     if args.inject_wrong_closure:
         i, j, T = wrong_closure(slam.poses)
         edge = slam.graph.add_edge(i, j, T, kind="loop")

@@ -33,5 +33,13 @@ def registration_fpfh_ransac(
     src = as_points(source, name="source", min_points=10)
     tgt = as_points(target, name="target", min_points=10)
     sc = scale or compute_registration_scale(src, tgt)
-    return fpfh.registration_fpfh_ransac(src, tgt, sc.voxel_size, distance=sc.fine_distance, mutual_filter=True,
-                                         max_iterations=max_iterations, confidence=confidence, seed=seed)
+    return fpfh.registration_fpfh_ransac(
+        src,
+        tgt,
+        sc.voxel_size,
+        distance=sc.fine_distance,
+        mutual_filter=True,
+        max_iterations=max_iterations,
+        confidence=confidence,
+        seed=seed,
+    )

@@ -22,10 +22,11 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
+
 from .global_registration import GlobalRegistration, default_global_registration
 from .refine import RefinementConfig, refine_registration
 from .scale import RegistrationScale
-from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
 
 class LoopClosureConfig(BaseModel):
@@ -128,16 +129,19 @@ def verify_loop_closure(
     coarse = global_registration(source, target)
     if coarse.fitness == 0 and len(coarse.correspondence_set) == 0:
         # BUFFER-X's way of saying it found no pose it trusts (identity, fitness 0): nothing to refine.
-        return LoopClosure(i, j, np.asarray(coarse.transformation), 0.0, 0.0, 0, False,
-                           "global registration found no pose")
-    refined = refine_registration(source, target, as_transform(coarse.transformation, "global registration"),
-                                  cfg.refinement, scale=scale)
+        return LoopClosure(
+            i, j, np.asarray(coarse.transformation), 0.0, 0.0, 0, False, "global registration found no pose"
+        )
+    refined = refine_registration(
+        source, target, as_transform(coarse.transformation, "global registration"), cfg.refinement, scale=scale
+    )
     res = refined.result
     n = len(res.correspondence_set)
 
     def closure(accepted: bool, reason: str) -> LoopClosure:
-        return LoopClosure(i, j, refined.transformation, float(res.fitness), float(res.inlier_rmse), n,
-                           accepted, reason)
+        return LoopClosure(
+            i, j, refined.transformation, float(res.fitness), float(res.inlier_rmse), n, accepted, reason
+        )
 
     if res.fitness < cfg.min_fitness:
         return closure(False, f"fitness {res.fitness:.2f} < {cfg.min_fitness}")
@@ -149,8 +153,10 @@ def verify_loop_closure(
         t_tol = cfg.consistency_translation + cfg.drift_per_metre * distance_travelled
         r_tol = cfg.consistency_rotation_deg + cfg.drift_deg_per_metre * distance_travelled
         if dt > t_tol or dr > r_tol:
-            return closure(False, f"inconsistent with odometry: {dt:.2f} m / {dr:.1f} deg off "
-                                  f"(allowed {t_tol:.2f} m / {r_tol:.1f} deg)")
+            return closure(
+                False,
+                f"inconsistent with odometry: {dt:.2f} m / {dr:.1f} deg off (allowed {t_tol:.2f} m / {r_tol:.1f} deg)",
+            )
     return closure(True, "accepted")
 
 
@@ -176,8 +182,9 @@ def find_loop_closures(
     out = []
     for j in range(len(scans)) if queries is None else queries:
         radius = cfg.search_radius or median_range(scans[j])
-        for i in propose_candidates(poses, j, radius, cfg.min_frame_gap, cfg.max_candidates,
-                                    cfg.min_travel_factor * radius):
+        for i in propose_candidates(
+            poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius
+        ):
             T_odo, travelled = odometry_consistency_inputs(poses, i, j)
             out.append(verify_loop_closure(i, j, scans[i], scans[j], scale, register, cfg, T_odo, travelled))
     return out

@@ -9,7 +9,6 @@ import numpy as np
 
 from bufferx_o3d.io import as_points, write_point_cloud
 from bufferx_o3d.sampling import voxel_down
-
 from bufferx_o3d.transforms import as_transform, transform_points
 
 
@@ -21,8 +20,10 @@ def merge_scans(scans: Sequence[Any], poses: Sequence[np.ndarray], voxel_size: f
         raise ValueError("no scans to merge")
     if not voxel_size > 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size}")
-    world = [transform_points(as_transform(T, f"pose {k}"), voxel_down(as_points(s, f"scan {k}"), voxel_size))
-             for k, (s, T) in enumerate(zip(scans, poses))]
+    world = [
+        transform_points(as_transform(T, f"pose {k}"), voxel_down(as_points(s, f"scan {k}"), voxel_size))
+        for k, (s, T) in enumerate(zip(scans, poses))
+    ]
     return voxel_down(np.concatenate(world), voxel_size)
 
 

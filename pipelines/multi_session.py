@@ -18,6 +18,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
+from bufferx_o3d.transforms import as_transform, inverse, relative_pose, rotation_error, translation_error
 
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
@@ -27,7 +28,6 @@ from .loop_closure import (
 )
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
-from bufferx_o3d.transforms import as_transform, inverse, relative_pose, rotation_error, translation_error
 
 
 class SessionAlignmentError(RuntimeError):
@@ -93,9 +93,14 @@ def largest_consensus(
     if not closures:
         return []
     T = [implied_alignment(a, b, c) for c in closures]
-    groups = [[c for c, Tc in zip(closures, T)
-               if translation_error(Th, Tc) <= translation and rotation_error(Th, Tc) <= rotation_deg]
-              for Th in T]
+    groups = [
+        [
+            c
+            for c, Tc in zip(closures, T)
+            if translation_error(Th, Tc) <= translation and rotation_error(Th, Tc) <= rotation_deg
+        ]
+        for Th in T
+    ]
     return max(groups, key=lambda g: (len(g), sum(c.fitness for c in g)))
 
 
@@ -111,14 +116,18 @@ def align_sessions(
     keys_a = keyframes(len(a.scans), cfg.keyframes_per_session)
     keys_b = keyframes(len(b.scans), cfg.keyframes_per_session)
     scale = compute_registration_scale(b.scans[keys_b[0]], a.scans[keys_a[0]])
-    closures = [verify_loop_closure(i, j, a.scans[i], b.scans[j], scale, register, cfg.loop_closure)
-                for i in keys_a for j in keys_b]
+    closures = [
+        verify_loop_closure(i, j, a.scans[i], b.scans[j], scale, register, cfg.loop_closure)
+        for i in keys_a
+        for j in keys_b
+    ]
     accepted = [c for c in closures if c.accepted]
     consensus = largest_consensus(a, b, accepted, cfg.consensus_translation, cfg.consensus_rotation_deg)
     if len(consensus) < cfg.min_consensus:
         reasons = "; ".join(f"A{c.i}-B{c.j}: {c.reason}" for c in closures)
         raise SessionAlignmentError(
-            f"{len(consensus)} agreeing inter-session closures, {cfg.min_consensus} needed ({reasons})")
+            f"{len(consensus)} agreeing inter-session closures, {cfg.min_consensus} needed ({reasons})"
+        )
     best = max(consensus, key=lambda c: c.fitness)
     T_init = implied_alignment(a, b, best)
 
@@ -137,5 +146,4 @@ def align_sessions(
     est = graph.optimize()
     poses_a = [est[k] for k in range(offset)]
     poses_b = [est[offset + k] for k in range(len(b.scans))]
-    return MultiSessionResult(poses_b[0] @ inverse(b.poses[0]), poses_a, poses_b, closures, consensus, graph,
-                              scale)
+    return MultiSessionResult(poses_b[0] @ inverse(b.poses[0]), poses_a, poses_b, closures, consensus, graph, scale)

@@ -82,9 +82,16 @@ def multiway_registration(
         edge = verify_loop_closure(k, k + 1, pts[k], pts[k + 1], scale, register, cfg.loop_closure)
         if not edge.accepted:
             fallback = refine_registration(pts[k + 1], pts[k], np.eye(4), cfg.loop_closure.refinement, scale)
-            edge = LoopClosure(k, k + 1, fallback.transformation, float(fallback.result.fitness),
-                               float(fallback.result.inlier_rmse), len(fallback.result.correspondence_set),
-                               False, f"global registration rejected ({edge.reason}); refined from identity")
+            edge = LoopClosure(
+                k,
+                k + 1,
+                fallback.transformation,
+                float(fallback.result.fitness),
+                float(fallback.result.inlier_rmse),
+                len(fallback.result.correspondence_set),
+                False,
+                f"global registration rejected ({edge.reason}); refined from identity",
+            )
         odometry.append(edge)
     chained = [np.eye(4)]
     for edge in odometry:

@@ -8,7 +8,6 @@ import numpy as np
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
-
 from bufferx_o3d.transforms import as_transform
 
 KISS_MAX_RANGE = 100.0

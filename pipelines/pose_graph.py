@@ -27,9 +27,8 @@ import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
-from bufferx_o3d.transforms import as_transform
-
 from bufferx_o3d.optional import require
+from bufferx_o3d.transforms import as_transform
 
 gtsam = require("gtsam", "bufferx_o3d.pipelines.pose_graph")
 
@@ -204,8 +203,9 @@ class PoseGraph:
         for _ in range(self.config.isam2_iterations - 1):
             self._isam.update()
             new = self._isam.calculateEstimate()
-            moved = max(np.abs(gtsam.Pose3.Logmap(result.atPose3(n).between(new.atPose3(n)))).max()
-                        for n in self._initial)
+            moved = max(
+                np.abs(gtsam.Pose3.Logmap(result.atPose3(n).between(new.atPose3(n)))).max() for n in self._initial
+            )
             result = new
             if moved < 1e-6:
                 break
@@ -247,8 +247,11 @@ class PoseGraph:
         for node in self._initial:
             graph.nodes.append(o3d.pipelines.registration.PoseGraphNode(self._estimate[node]))
         for e in self.edges:
-            graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(
-                index[e.j], index[e.i], e.T_i_j, e.information, uncertain=e.kind == "loop"))
+            graph.edges.append(
+                o3d.pipelines.registration.PoseGraphEdge(
+                    index[e.j], index[e.i], e.T_i_j, e.information, uncertain=e.kind == "loop"
+                )
+            )
         return graph
 
     def write(self, path: str | Path) -> Path:

@@ -62,6 +62,7 @@ def compute_registration_scale(
     """Bootstrap the scale of a pair of clouds (any input :func:`bufferx_o3d.io.as_points` accepts)."""
     src = as_points(source, name="source", min_points=10)
     tgt = as_points(target, name="target", min_points=10)
-    boot = estimate(src - src.mean(axis=0), tgt - tgt.mean(axis=0), config or BootstrappingConfig(),
-                    rng=np.random.default_rng(seed))
+    boot = estimate(
+        src - src.mean(axis=0), tgt - tgt.mean(axis=0), config or BootstrappingConfig(), rng=np.random.default_rng(seed)
+    )
     return scale_from_bootstrap(boot.voxel_size, boot.radii)

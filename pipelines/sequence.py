@@ -10,7 +10,6 @@ import numpy as np
 
 from bufferx_o3d import io
 from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike, read_point_cloud
-
 from bufferx_o3d.transforms import as_transform
 
 
@@ -21,8 +20,11 @@ def list_scan_files(folder: PathLike) -> list[Path]:
         raise FileNotFoundError(f"scan folder not found: {root}")
     if (root / "velodyne").is_dir():
         root = root / "velodyne"
-    files = sorted(p for p in root.iterdir() if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES
-                   and p.suffix.lower() != ".txt")
+    files = sorted(
+        p
+        for p in root.iterdir()
+        if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES and p.suffix.lower() != ".txt"
+    )
     if not files:
         raise ValueError(f"{root}: no scan files ({', '.join(s for s in SUPPORTED_SUFFIXES if s != '.txt')})")
     return files
@@ -36,7 +38,9 @@ def read_scan_folder(folder: PathLike, limit: Optional[int] = None) -> list[np.n
 
 def read_poses(path: PathLike) -> list[np.ndarray]:
     """Poses from a KITTI-format text file (3x4 row-major per line), each checked to be rigid."""
-    return [as_transform(T, name=f"{Path(path).name} line {k + 1}", atol=1e-2) for k, T in enumerate(io.read_poses(path))]
+    return [
+        as_transform(T, name=f"{Path(path).name} line {k + 1}", atol=1e-2) for k, T in enumerate(io.read_poses(path))
+    ]
 
 
 def write_poses(path: PathLike, poses: list[np.ndarray]) -> Path:

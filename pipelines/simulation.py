@@ -67,7 +67,7 @@ def simulate_drives(
         for name, laps, offset, frames in drives:
             sensor = get_sensor(name)
             first = laps * lap + offset
-            poses = path[first:first + frames]
+            poses = path[first : first + frames]
             out.append(SimulatedDrive([sensor.scan(caster, T, rng) for T in poses], poses, name))
         return out
     raise ValueError(f"preset {preset_name!r}: no scene could host the requested drives")

@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
+from bufferx_o3d.transforms import relative_pose
 
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
@@ -29,7 +30,6 @@ from .loop_closure import (
 from .odometry import KissOdometry
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
-from bufferx_o3d.transforms import relative_pose
 
 
 class SLAMConfig(BaseModel):
@@ -90,11 +90,13 @@ class LoopClosingSLAM:
         cfg = self.config.loop_closure
         radius = cfg.search_radius or median_range(self.scans[j])
         found = []
-        for i in propose_candidates(self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates,
-                                    cfg.min_travel_factor * radius):
+        for i in propose_candidates(
+            self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius
+        ):
             T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
-            closure = verify_loop_closure(i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg,
-                                          T_odo, travelled)
+            closure = verify_loop_closure(
+                i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg, T_odo, travelled
+            )
             if closure.accepted:
                 self.graph.add_edge(i, j, closure.T_i_j, kind="loop")
             found.append(closure)

@@ -38,24 +38,33 @@ def parse_datasets(text: str) -> list[str]:
 def benchmark(
     suite: str = typer.Option("sim", help=f"{' | '.join(SUITES)}: simulated mirrors, or files under --root"),
     pairs_per_dataset: int = typer.Option(5, min=1, help="test pairs per dataset"),
-    methods: str = typer.Option("all", help="'all' (Table 1's methods), 'speed' (the BUFFER-X presets and the tuned "
-                                            "baselines) or a comma list, e.g. bufferx,fpfh-ransac,fpfh-ransac+oracle"),
+    methods: str = typer.Option(
+        "all",
+        help="'all' (Table 1's methods), 'speed' (the BUFFER-X presets and the tuned "
+        "baselines) or a comma list, e.g. bufferx,fpfh-ransac,fpfh-ransac+oracle",
+    ),
     out: Path = typer.Option(Path("runs/benchmark"), help="output folder (resumed when it holds a run)"),
     engine: str = typer.Option("process", help=f"{' | '.join(ENGINES)}"),
     workers: int = typer.Option(os.cpu_count() or 1, min=1, help="parallel workers (one thread each)"),
     datasets: str = typer.Option("all", help="'all' (the paper's 11), 'all+hetero', or a comma list"),
     root: Optional[Path] = typer.Option(None, help="real suite: folder with one sub-folder per dataset"),
-    speed: bool = typer.Option(False, help="timing run: one worker and a warm-up per method, so the times "
-                                           "per stage are not skewed by parallel work or start-up"),
+    speed: bool = typer.Option(
+        False,
+        help="timing run: one worker and a warm-up per method, so the times "
+        "per stage are not skewed by parallel work or start-up",
+    ),
     seed: int = typer.Option(0, help="seed of the simulated pairs and of every method"),
-    calibration_pairs: int = typer.Option(2, min=0, help="pairs per dataset held out for the oracle voxel "
-                                                         "sweep (never tested)"),
-    voxel_grid: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID),
-                                   help="voxel sizes of the oracle sweep, in metres"),
+    calibration_pairs: int = typer.Option(
+        2, min=0, help="pairs per dataset held out for the oracle voxel sweep (never tested)"
+    ),
+    voxel_grid: str = typer.Option(
+        ",".join(f"{v:g}" for v in DEFAULT_VOXEL_GRID), help="voxel sizes of the oracle sweep, in metres"
+    ),
     default_voxel: float = typer.Option(0.05, help="the baselines' fixed voxel size in metres (Open3D tutorial)"),
     ransac_iterations: int = typer.Option(50_000, min=1, help="RANSAC iterations (paper: 50k)"),
-    baseline_max_points: int = typer.Option(20_000, min=0, help="baselines keep at most this many points per "
-                                                                "cloud after voxelization (0: all)"),
+    baseline_max_points: int = typer.Option(
+        20_000, min=0, help="baselines keep at most this many points per cloud after voxelization (0: all)"
+    ),
     weights: Optional[Path] = typer.Option(None, help="BUFFER-X checkpoint (default: the bundled weights)"),
     resume: bool = typer.Option(True, help="skip pairs already scored in --out"),
 ) -> None:
@@ -72,9 +81,13 @@ def benchmark(
             raise FileNotFoundError(f"weights file not found: {weights}")
         settings = BenchmarkSettings(
             methods=tuple(parse_methods(methods)),
-            options=MethodOptions(default_voxel=default_voxel, baseline_max_points=baseline_max_points,
-                                  ransac_iterations=ransac_iterations, seed=seed,
-                                  weights=None if weights is None else str(weights)),
+            options=MethodOptions(
+                default_voxel=default_voxel,
+                baseline_max_points=baseline_max_points,
+                ransac_iterations=ransac_iterations,
+                seed=seed,
+                weights=None if weights is None else str(weights),
+            ),
             pairs_per_dataset=pairs_per_dataset,
             calibration_pairs=calibration_pairs,
             voxel_grid=parse_voxel_grid(voxel_grid),
@@ -92,15 +105,28 @@ def benchmark(
     if not run.records:
         typer.echo("error: nothing was scored (no method could run)", err=True)
         raise typer.Exit(2)
-    args = {"suite": suite, "pairs-per-dataset": pairs_per_dataset, "methods": methods, "datasets": datasets,
-            "engine": engine, "workers": settings.workers, "out": out, "seed": seed,
-            "calibration-pairs": calibration_pairs, "voxel-grid": voxel_grid, "default-voxel": default_voxel,
-            "ransac-iterations": ransac_iterations, "baseline-max-points": baseline_max_points}
+    args = {
+        "suite": suite,
+        "pairs-per-dataset": pairs_per_dataset,
+        "methods": methods,
+        "datasets": datasets,
+        "engine": engine,
+        "workers": settings.workers,
+        "out": out,
+        "seed": seed,
+        "calibration-pairs": calibration_pairs,
+        "voxel-grid": voxel_grid,
+        "default-voxel": default_voxel,
+        "ransac-iterations": ransac_iterations,
+        "baseline-max-points": baseline_max_points,
+    }
     for key, value in (("root", root), ("weights", weights)):
         if value is not None:
             args[key] = value
-    command = shlex.join(["bufferx", "benchmark", *[x for k, v in args.items() for x in (f"--{k}", str(v))]]
-                         + (["--speed"] if speed else []))
+    command = shlex.join(
+        ["bufferx", "benchmark", *[x for k, v in args.items() for x in (f"--{k}", str(v))]]
+        + (["--speed"] if speed else [])
+    )
     files = write_report(out, run.records, run.oracle, run.meta, command=command)
     summary = summarize(run.records)
     console.print(Markdown(success_table(summary, ordered_datasets(run.records), ordered_methods(run.records))))

@@ -116,8 +116,9 @@ class _FpfhMethod(Method):
         with timed(timings, "solver"):
             result = self._solve(ps, pt, fs, ft)
         details["num_inliers"] = len(result.correspondence_set)
-        return MethodResult(np.asarray(result.transformation).copy(), len(result.correspondence_set) >= 3,
-                            timings, details)
+        return MethodResult(
+            np.asarray(result.transformation).copy(), len(result.correspondence_set) >= 3, timings, details
+        )
 
     @abstractmethod
     def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any: ...
@@ -126,8 +127,9 @@ class _FpfhMethod(Method):
 class FpfhRansac(_FpfhMethod):
     """Open3D FPFH + RANSAC (tutorial settings; ``iterations`` defaults to the paper's 50k)."""
 
-    def __init__(self, voxel_size: float, iterations: int = 50_000, confidence: float = 0.999,
-                 max_points: int = 0, seed: int = 0):
+    def __init__(
+        self, voxel_size: float, iterations: int = 50_000, confidence: float = 0.999, max_points: int = 0, seed: int = 0
+    ):
         super().__init__(voxel_size, max_points, seed)
         if iterations < 1:
             raise ValueError(f"iterations must be positive, got {iterations}")
@@ -136,8 +138,16 @@ class FpfhRansac(_FpfhMethod):
         self.name = "fpfh-ransac"
 
     def _solve(self, ps: Any, pt: Any, fs: Any, ft: Any) -> Any:
-        return ransac_on_features(ps, pt, fs, ft, 1.5 * self.voxel_size, mutual_filter=False,
-                                  max_iterations=self.iterations, confidence=self.confidence)
+        return ransac_on_features(
+            ps,
+            pt,
+            fs,
+            ft,
+            1.5 * self.voxel_size,
+            mutual_filter=False,
+            max_iterations=self.iterations,
+            confidence=self.confidence,
+        )
 
 
 class FpfhFgr(_FpfhMethod):
@@ -182,9 +192,15 @@ class KissMatcher(Method):
             src = downsample(src, self.voxel_size, self.max_points, self.seed)
             tgt = downsample(tgt, self.voxel_size, self.max_points, self.seed)
         if min(len(src), len(tgt)) < MIN_POINTS:
-            return MethodResult(np.eye(4), False, {"downsample": time.perf_counter() - t_start},
-                                {"voxel_size": self.voxel_size,
-                                 "message": f"fewer than {MIN_POINTS} points left at voxel {self.voxel_size:g} m"})
+            return MethodResult(
+                np.eye(4),
+                False,
+                {"downsample": time.perf_counter() - t_start},
+                {
+                    "voxel_size": self.voxel_size,
+                    "message": f"fewer than {MIN_POINTS} points left at voxel {self.voxel_size:g} m",
+                },
+            )
         pre = time.perf_counter() - t_start
         matcher = self.km.KISSMatcher(self.km.KISSMatcherConfig(voxel_size=self.voxel_size))
         t0 = time.perf_counter()
@@ -203,8 +219,12 @@ class KissMatcher(Method):
         timings["other"] = max(wall - sum(timings.values()), 0.0)
         inliers = int(matcher.get_num_final_inliers())
         found = bool(solution.valid) and inliers >= 3
-        return MethodResult(T if found else np.eye(4), found, timings,
-                            {"voxel_size": self.voxel_size, "num_inliers": inliers, "points": [len(src), len(tgt)]})
+        return MethodResult(
+            T if found else np.eye(4),
+            found,
+            timings,
+            {"voxel_size": self.voxel_size, "num_inliers": inliers, "points": [len(src), len(tgt)]},
+        )
 
 
 class BufferXMethod(Method):
@@ -214,8 +234,14 @@ class BufferXMethod(Method):
     ``allow_untrained`` (a randomly initialised network: only for exercising the harness).
     """
 
-    def __init__(self, config: Any, name: str = "bufferx", weights: Optional[str] = None,
-                 allow_untrained: bool = False, device: str = "cpu"):
+    def __init__(
+        self,
+        config: Any,
+        name: str = "bufferx",
+        weights: Optional[str] = None,
+        allow_untrained: bool = False,
+        device: str = "cpu",
+    ):
         from bufferx_o3d import weights as bx_weights
         from bufferx_o3d.pipeline import BufferX
 
@@ -242,8 +268,12 @@ class BufferXMethod(Method):
         }
         if r.message:
             details["message"] = r.message
-        return MethodResult(np.asarray(r.transformation, dtype=np.float64), bool(r.success),
-                            {k: float(v) for k, v in r.timings.items()}, details)
+        return MethodResult(
+            np.asarray(r.transformation, dtype=np.float64),
+            bool(r.success),
+            {k: float(v) for k, v in r.timings.items()},
+            details,
+        )
 
 
 @dataclass(frozen=True)
@@ -323,8 +353,9 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
 def build_method(spec: MethodSpec, options: MethodOptions, voxel_size: Optional[float] = None) -> Method:
     """Instantiate ``spec``; baselines use ``voxel_size`` (required for oracle specs) or the default voxel."""
     if spec.base in BUFFERX_METHODS:
-        return BufferXMethod(bufferx_config(spec.base, options), spec.key, options.weights,
-                             options.allow_untrained, options.device)
+        return BufferXMethod(
+            bufferx_config(spec.base, options), spec.key, options.weights, options.allow_untrained, options.device
+        )
     if spec.oracle and voxel_size is None:
         raise ValueError(f"{spec.key}: the oracle voxel size has not been chosen")
     v = options.default_voxel if voxel_size is None else voxel_size

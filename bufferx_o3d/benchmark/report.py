@@ -20,8 +20,18 @@ from bufferx_o3d.benchmark.methods import LABELS, ORACLE_SUFFIX
 from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, display_name
 
 METHOD_ORDER = (
-    "fpfh-ransac", "fpfh-ransac+oracle", "fpfh-fgr", "fpfh-fgr+oracle", "kiss-matcher", "kiss-matcher+oracle",
-    "bufferx-km", "bufferx-rm", "bufferx-fast", "bufferx-balanced", "bufferx-fp32", "bufferx",
+    "fpfh-ransac",
+    "fpfh-ransac+oracle",
+    "fpfh-fgr",
+    "fpfh-fgr+oracle",
+    "kiss-matcher",
+    "kiss-matcher+oracle",
+    "bufferx-km",
+    "bufferx-rm",
+    "bufferx-fast",
+    "bufferx-balanced",
+    "bufferx-fp32",
+    "bufferx",
 )
 """Table rows: baselines (default, then oracle voxel) first and ours last, as in the paper."""
 
@@ -80,8 +90,9 @@ def ordered_datasets(records: Sequence[dict]) -> list[str]:
     return sorted(present, key=lambda d: (rank[d], present.index(d)))
 
 
-def average_ranks(summary: dict[tuple[str, str], dict], datasets: Sequence[str],
-                  methods: Sequence[str]) -> dict[str, float]:
+def average_ranks(
+    summary: dict[tuple[str, str], dict], datasets: Sequence[str], methods: Sequence[str]
+) -> dict[str, float]:
     """Mean over datasets of each method's rank by success rate (1 = best; ties share their mean rank)."""
     ranks: dict[str, list[float]] = {m: [] for m in methods}
     for d in datasets:
@@ -101,11 +112,14 @@ def _fmt(value: Optional[float], digits: int = 2) -> str:
 def success_table(summary: dict, datasets: Sequence[str], methods: Sequence[str]) -> str:
     """Markdown: success rate [%] per dataset (columns) and method (rows), best in bold, plus average rank."""
     ranks = average_ranks(summary, datasets, methods)
-    best = {d: max((summary[(d, m)]["success_rate"] for m in methods if (d, m) in summary), default=None)
-            for d in datasets}
+    best = {
+        d: max((summary[(d, m)]["success_rate"] for m in methods if (d, m) in summary), default=None) for d in datasets
+    }
     best_rank = min(ranks.values(), default=None)
-    lines = ["| Method | " + " | ".join(display_name(d) for d in datasets) + " | Avg. rank |",
-             "|---|" + "---:|" * (len(datasets) + 1)]
+    lines = [
+        "| Method | " + " | ".join(display_name(d) for d in datasets) + " | Avg. rank |",
+        "|---|" + "---:|" * (len(datasets) + 1),
+    ]
     for m in methods:
         cells = []
         for d in datasets:
@@ -124,8 +138,7 @@ def success_table(summary: dict, datasets: Sequence[str], methods: Sequence[str]
 
 def error_table(summary: dict, datasets: Sequence[str], methods: Sequence[str]) -> str:
     """Markdown: mean RTE [cm] / RRE [deg] over successful pairs."""
-    lines = ["| Method | " + " | ".join(display_name(d) for d in datasets) + " |",
-             "|---|" + "---:|" * len(datasets)]
+    lines = ["| Method | " + " | ".join(display_name(d) for d in datasets) + " |", "|---|" + "---:|" * len(datasets)]
     for m in methods:
         cells = []
         for d in datasets:
@@ -137,8 +150,10 @@ def error_table(summary: dict, datasets: Sequence[str], methods: Sequence[str]) 
 
 def timing_table(records: Sequence[dict], methods: Sequence[str]) -> str:
     """Markdown: per method, mean time per pair [s] split by stage, and the peak memory of a worker [MiB]."""
-    lines = ["| Method | pairs | time / pair [s] | by stage [s] | peak RSS [MiB] | peak above start [MiB] |",
-             "|---|---:|---:|---|---:|---:|"]
+    lines = [
+        "| Method | pairs | time / pair [s] | by stage [s] | peak RSS [MiB] | peak above start [MiB] |",
+        "|---|---:|---:|---|---:|---:|",
+    ]
     for m in methods:
         rs = [r for r in records if r["method"] == m]
         if not rs:
@@ -150,8 +165,10 @@ def timing_table(records: Sequence[dict], methods: Sequence[str]) -> str:
         split = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if v >= 0.005) or "-"
         peak = max(float(r.get("peak_rss_mb") or 0.0) for r in rs)
         delta = max(float(r.get("peak_delta_mb") or 0.0) for r in rs)
-        lines.append(f"| {method_label(m)} | {len(rs)} | {_fmt(_mean(r.get('total_time') for r in rs))} | "
-                     f"{split} | {peak:.0f} | {delta:.0f} |")
+        lines.append(
+            f"| {method_label(m)} | {len(rs)} | {_fmt(_mean(r.get('total_time') for r in rs))} | "
+            f"{split} | {peak:.0f} | {delta:.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -174,20 +191,27 @@ def speed_table(records: Sequence[dict], methods: Sequence[str]) -> str:
     rows = {m: [r for r in records if r["method"] == m and (r["dataset"], r["pair_id"]) in common] for m in ran}
     med = {m: float(np.median([float(r["total_time"]) for r in rs])) if rs else float("nan") for m, rs in rows.items()}
     ref_label = method_label(ref) if ref else "-"
-    lines = [f"| Method | pairs | success [%] | median time / pair [s] | x {ref_label} | median by stage [s] "
-             f"| peak RSS [MiB] |", "|---|---:|---:|---:|---:|---|---:|"]
+    lines = [
+        f"| Method | pairs | success [%] | median time / pair [s] | x {ref_label} | median by stage [s] "
+        f"| peak RSS [MiB] |",
+        "|---|---:|---:|---:|---:|---|---:|",
+    ]
     for m in methods:
         rs = rows.get(m)
         if not rs:
             continue
         stages = list(dict.fromkeys(k for r in rs for k in (r.get("timings") or {})))  # pipeline order
-        split = ", ".join(f"{k} {v:.2f}" for k in stages
-                          if (v := float(np.median([float((r.get('timings') or {}).get(k, 0.0)) for r in rs]))) >= 0.005)
+        split = ", ".join(
+            f"{k} {v:.2f}"
+            for k in stages
+            if (v := float(np.median([float((r.get("timings") or {}).get(k, 0.0)) for r in rs]))) >= 0.005
+        )
         ratio = f"{med[m] / med[ref]:.2f}" if ref and med[ref] > 0 else "-"
         success = 100.0 * sum(bool(r["success"]) for r in rs) / len(rs)
         peak = max(float(r.get("peak_rss_mb") or 0.0) for r in rs)
-        lines.append(f"| {method_label(m)} | {len(rs)} | {success:.0f} | {med[m]:.2f} | {ratio} | {split or '-'} "
-                     f"| {peak:.0f} |")
+        lines.append(
+            f"| {method_label(m)} | {len(rs)} | {success:.0f} | {med[m]:.2f} | {ratio} | {split or '-'} | {peak:.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -206,8 +230,23 @@ def oracle_table(oracle: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines)
 
 
-CSV_FIELDS = ("dataset", "pair_id", "method", "label", "success", "found", "rte", "rre", "rmse", "voxel_size",
-              "total_time", "peak_rss_mb", "peak_delta_mb", "overlap", "error")
+CSV_FIELDS = (
+    "dataset",
+    "pair_id",
+    "method",
+    "label",
+    "success",
+    "found",
+    "rte",
+    "rre",
+    "rmse",
+    "voxel_size",
+    "total_time",
+    "peak_rss_mb",
+    "peak_delta_mb",
+    "overlap",
+    "error",
+)
 
 
 def write_csv(path: Path, records: Sequence[dict]) -> Path:
@@ -239,8 +278,16 @@ def plot_success_rates(path: Path, summary: dict, datasets: Sequence[str], metho
     x = np.arange(len(datasets))
     for k, (m, c) in enumerate(zip(methods, _colors(len(methods)))):
         rates = [summary[(d, m)]["success_rate"] if (d, m) in summary else 0.0 for d in datasets]
-        ax.bar(x - 0.4 + width * (k + 0.5), rates, width, label=method_label(m), color=c,
-               hatch="//" if m.endswith(ORACLE_SUFFIX) else None, edgecolor="white", linewidth=0.3)
+        ax.bar(
+            x - 0.4 + width * (k + 0.5),
+            rates,
+            width,
+            label=method_label(m),
+            color=c,
+            hatch="//" if m.endswith(ORACLE_SUFFIX) else None,
+            edgecolor="white",
+            linewidth=0.3,
+        )
     ax.set_xticks(x, [display_name(d) for d in datasets], rotation=30, ha="right")
     ax.set_ylabel("success rate [%]")
     ax.set_ylim(0, 105)
@@ -261,9 +308,15 @@ def plot_errors(path: Path, records: Sequence[dict], methods: Sequence[str]) -> 
             rs = [r for r in records if r["method"] == m]
             vals = np.sort([max(float(r[key]), 1e-4) for r in rs if r.get("found") and r.get(key) is not None])
             if len(vals) and rs:
-                ax.step(vals, np.arange(1, len(vals) + 1) / len(rs) * 100, where="post", color=c,
-                        linestyle="--" if m.endswith(ORACLE_SUFFIX) else "-", label=method_label(m),
-                        linewidth=2.2 if m.startswith("bufferx") else 1.2)
+                ax.step(
+                    vals,
+                    np.arange(1, len(vals) + 1) / len(rs) * 100,
+                    where="post",
+                    color=c,
+                    linestyle="--" if m.endswith(ORACLE_SUFFIX) else "-",
+                    label=method_label(m),
+                    linewidth=2.2 if m.startswith("bufferx") else 1.2,
+                )
         ax.set_xscale("log")
         ax.set_xlabel(unit)
         ax.set_ylabel("pairs with a smaller error [%]")
@@ -311,12 +364,14 @@ def _settings_lines(settings: dict) -> list[str]:
         f"Baselines: fixed voxel {opts.get('default_voxel'):g} m, or the oracle voxel from {{{grid}}} m chosen on "
         f"{settings.get('calibration_pairs')} calibration pair(s) per dataset; at most "
         f"{cap if cap else 'all'} points per cloud after voxelization; RANSAC {opts.get('ransac_iterations')} "
-        f"iterations (BUFFER-X's solver too); seed {opts.get('seed')}.", "",
+        f"iterations (BUFFER-X's solver too); seed {opts.get('seed')}.",
+        "",
     ]
 
 
-def write_report(out: Path, records: Sequence[dict], oracle: dict, meta: dict,
-                 command: Optional[str] = None) -> dict[str, Path]:
+def write_report(
+    out: Path, records: Sequence[dict], oracle: dict, meta: dict, command: Optional[str] = None
+) -> dict[str, Path]:
     """Write ``report.md``, ``pairs.csv``, ``pairs.json``, ``summary.json`` and the figures under ``out``."""
     out = Path(out)
     if not records:
@@ -331,32 +386,56 @@ def write_report(out: Path, records: Sequence[dict], oracle: dict, meta: dict,
         "timing_plot": plot_timings(out / "timings.png", records, methods),
     }
     (out / "pairs.json").write_text(json.dumps(list(records), indent=1))
-    (out / "summary.json").write_text(json.dumps(
-        {"per_dataset": [dict(v) for v in summary.values()], "average_rank": ranks, "oracle": oracle, "run": meta},
-        indent=2))
+    (out / "summary.json").write_text(
+        json.dumps(
+            {"per_dataset": [dict(v) for v in summary.values()], "average_rank": ranks, "oracle": oracle, "run": meta},
+            indent=2,
+        )
+    )
     files["json"], files["summary"] = out / "pairs.json", out / "summary.json"
     criteria = {r["dataset"]: r.get("criteria") or {} for r in records}
     crit_text = "; ".join(
-        f"{display_name(d)}: " + ", ".join(f"{k.upper()} {'<=' if k == 'rmse' else '<'} {v:g}"
-                                           + (" deg" if k == "rre" else " m") for k, v in c.items())
-        for d, c in criteria.items())
+        f"{display_name(d)}: "
+        + ", ".join(
+            f"{k.upper()} {'<=' if k == 'rmse' else '<'} {v:g}" + (" deg" if k == "rre" else " m") for k, v in c.items()
+        )
+        for d, c in criteria.items()
+    )
     lines = ["# Generalization benchmark", ""]
     if command:
         lines += [f"Command: `{command}`", ""]
     lines += [
         f"Started {meta.get('started', '?')}, wall time {_fmt((meta.get('wall_time_s') or 0) / 60, 1)} min, "
         f"engine {meta.get('engine', '?')} with {meta.get('workers', '?')} workers "
-        f"on a machine with {meta.get('cpu_count', '?')} CPUs.", "",
+        f"on a machine with {meta.get('cpu_count', '?')} CPUs.",
+        "",
         *_settings_lines(meta.get("settings") or {}),
-        "## Success rate [%]", "", success_table(summary, datasets, methods), "",
-        f"Success criteria: {crit_text}.", "",
-        "## RTE [cm] / RRE [deg] on successful pairs", "", error_table(summary, datasets, methods), "",
-        "## Time per pair and memory", "", timing_table(records, methods), "",
-        "## Speed: medians on the pairs every method ran", "", speed_table(records, methods), "",
+        "## Success rate [%]",
+        "",
+        success_table(summary, datasets, methods),
+        "",
+        f"Success criteria: {crit_text}.",
+        "",
+        "## RTE [cm] / RRE [deg] on successful pairs",
+        "",
+        error_table(summary, datasets, methods),
+        "",
+        "## Time per pair and memory",
+        "",
+        timing_table(records, methods),
+        "",
+        "## Speed: medians on the pairs every method ran",
+        "",
+        speed_table(records, methods),
+        "",
     ]
     if oracle:
-        lines += ["## Oracle voxel sizes (chosen on calibration pairs, not the test pairs)", "",
-                  oracle_table(oracle), ""]
+        lines += [
+            "## Oracle voxel sizes (chosen on calibration pairs, not the test pairs)",
+            "",
+            oracle_table(oracle),
+            "",
+        ]
     notes = []
     for m, why in (meta.get("unavailable") or {}).items():
         notes.append(f"- {method_label(m)} was not run: {why}")

@@ -32,10 +32,10 @@ from bufferx_o3d.benchmark.methods import (
     build_method,
     parse_method,
 )
-from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.benchmark.oracle import DEFAULT_VOXEL_GRID, choose_voxel
 from bufferx_o3d.benchmark.store import RecordStore, calibration_key, result_key
 from bufferx_o3d.datasets.base import PairDataset, RegistrationPair
+from bufferx_o3d.metrics import score_registration
 
 ENGINES = ("process", "ray")
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -149,8 +149,9 @@ def _register(method: Any, pair: RegistrationPair) -> tuple[Any, Optional[tuple[
         return None, (f"{type(exc).__name__}: {exc}", traceback.format_exc(limit=4))
 
 
-def run_method(pair: RegistrationPair, run: MethodRun, options: MethodOptions, phase: str = "test",
-               warmup: bool = False) -> dict:
+def run_method(
+    pair: RegistrationPair, run: MethodRun, options: MethodOptions, phase: str = "test", warmup: bool = False
+) -> dict:
     """Register ``pair`` with one method and score it; a failure inside the method is a failed pair.
 
     The method is built (networks loaded) before the clock starts; with ``warmup`` its first use in this process
@@ -210,11 +211,23 @@ def run_job(job: PairJob) -> list[dict]:
         pair = job.pair()
     except (OSError, ValueError) as exc:
         return [
-            {"phase": job.phase, "dataset": job.dataset, "pair_id": job.pair_id,
-             "method": run.spec.base if job.phase == "calibration" else run.spec.key, "label": run.spec.label,
-             "oracle": run.spec.oracle, "voxel_size": run.voxel_size, "found": False, "success": False,
-             "rte": None, "rre": None, "rmse": None, "timings": {}, "total_time": 0.0,
-             "error": f"could not load the pair: {type(exc).__name__}: {exc}"}
+            {
+                "phase": job.phase,
+                "dataset": job.dataset,
+                "pair_id": job.pair_id,
+                "method": run.spec.base if job.phase == "calibration" else run.spec.key,
+                "label": run.spec.label,
+                "oracle": run.spec.oracle,
+                "voxel_size": run.voxel_size,
+                "found": False,
+                "success": False,
+                "rte": None,
+                "rre": None,
+                "rmse": None,
+                "timings": {},
+                "total_time": 0.0,
+                "error": f"could not load the pair: {type(exc).__name__}: {exc}",
+            }
             for run in job.runs
         ]
     return [run_method(pair, run, job.options, job.phase, job.warmup) for run in job.runs]
@@ -271,8 +284,12 @@ def _run_ray(jobs: Iterable[PairJob], workers: int, on_done: Callable[[list[dict
         raise ValueError("engine 'ray' needs Ray: pip install 'bufferx-o3d[ray]'") from None
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {k: "1" for k in THREAD_VARS}})
+        ray.init(
+            num_cpus=workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env={"env_vars": {k: "1" for k in THREAD_VARS}},
+        )
     try:
         remote = ray.remote(num_cpus=1)(run_job)
         pending: list = []
@@ -309,12 +326,12 @@ def method_unavailable(spec: MethodSpec, options: MethodOptions) -> Optional[str
     return None
 
 
-def _job(dataset: PairDataset, index: int, runs: list[MethodRun], settings: BenchmarkSettings,
-         phase: str) -> PairJob:
+def _job(dataset: PairDataset, index: int, runs: list[MethodRun], settings: BenchmarkSettings, phase: str) -> PairJob:
     source: Union[tuple[PairDataset, int], RegistrationPair]
     source = (dataset, index) if dataset.loads_in_worker else dataset.load(index)
-    return PairJob(dataset.name, dataset.pair_id(index), runs, settings.options, phase, source,
-                   settings.warmup and phase == "test")
+    return PairJob(
+        dataset.name, dataset.pair_id(index), runs, settings.options, phase, source, settings.warmup and phase == "test"
+    )
 
 
 class Preparer:
@@ -361,8 +378,11 @@ class Preparer:
                 raise self._error
 
 
-def _interleave(datasets: Sequence[PairDataset], jobs_of: Callable[[PairDataset], Iterator[PairJob]],
-                preparer: Optional[Preparer] = None) -> Iterator[PairJob]:
+def _interleave(
+    datasets: Sequence[PairDataset],
+    jobs_of: Callable[[PairDataset], Iterator[PairJob]],
+    preparer: Optional[Preparer] = None,
+) -> Iterator[PairJob]:
     """Round-robin over the datasets that are ready, so the ETA reflects the mix early on and no worker waits
     for a set that is still being made while another one has pairs to register."""
     iters = {d.name: jobs_of(d) for d in datasets}
@@ -387,9 +407,15 @@ def _oracle_bases(specs: Sequence[MethodSpec]) -> list[str]:
     return sorted({s.base for s in specs if s.oracle}, key=BASELINES.index)
 
 
-def _calibrate(datasets: Sequence[PairDataset], calib: dict[str, PairDataset], specs: Sequence[MethodSpec],
-               settings: BenchmarkSettings, out: Path, bar: Any,
-               preparer: Optional[Preparer] = None) -> dict[str, dict[str, dict]]:
+def _calibrate(
+    datasets: Sequence[PairDataset],
+    calib: dict[str, PairDataset],
+    specs: Sequence[MethodSpec],
+    settings: BenchmarkSettings,
+    out: Path,
+    bar: Any,
+    preparer: Optional[Preparer] = None,
+) -> dict[str, dict[str, dict]]:
     """Sweep the voxel grid of every oracle baseline on each dataset's calibration pairs; choose per dataset."""
     bases = _oracle_bases(specs)
     if not bases:
@@ -400,28 +426,44 @@ def _calibrate(datasets: Sequence[PairDataset], calib: dict[str, PairDataset], s
 
     def jobs_of(c: PairDataset) -> Iterator[PairJob]:  # c: a dataset's calibration set (same name)
         for i in range(len(c)):
-            runs = [MethodRun(parse_method(b), v) for b in bases for v in grid
-                    if (c.name, c.pair_id(i), b, float(v)) not in done]
+            runs = [
+                MethodRun(parse_method(b), v)
+                for b in bases
+                for v in grid
+                if (c.name, c.pair_id(i), b, float(v)) not in done
+            ]
             if runs:
                 yield _job(c, i, runs, settings, "calibration")
 
-    keys = {(d.name, calib[d.name].pair_id(i), b, float(v))
-            for d in datasets for i in range(len(calib[d.name])) for b in bases for v in grid}
+    keys = {
+        (d.name, calib[d.name].pair_id(i), b, float(v))
+        for d in datasets
+        for i in range(len(calib[d.name]))
+        for b in bases
+        for v in grid
+    }
     task = bar.add_task("oracle sweep", total=len(keys), completed=len(keys & done))
 
     def on_done(records: list[dict]) -> None:
         store.append(records)
         bar.advance(task, len(records))
 
-    execute(_interleave([calib[d.name] for d in datasets], jobs_of, preparer), settings.engine, settings.workers,
-            on_done)
+    execute(
+        _interleave([calib[d.name] for d in datasets], jobs_of, preparer), settings.engine, settings.workers, on_done
+    )
     records = store.load()
     oracle: dict[str, dict[str, dict]] = {}
     for d in datasets:
         ids = {calib[d.name].pair_id(i) for i in range(len(calib[d.name]))}
         for b in bases:
-            rs = [r for r in records if r["dataset"] == d.name and r["method"] == b and r["pair_id"] in ids
-                  and float(r["voxel_size"]) in {float(v) for v in grid}]
+            rs = [
+                r
+                for r in records
+                if r["dataset"] == d.name
+                and r["method"] == b
+                and r["pair_id"] in ids
+                and float(r["voxel_size"]) in {float(v) for v in grid}
+            ]
             oracle.setdefault(d.name, {})[b] = choose_voxel(rs)
     (out / "oracle.json").write_text(json.dumps(oracle, indent=2))
     return oracle
@@ -483,8 +525,7 @@ def run_benchmark(
 
     # Calibration sets first (the sweep runs first), then the test sets: made in the background while the
     # workers register whatever is ready.
-    calib = ({d.name: d.calibration_pairs(settings.calibration_pairs) for d in datasets}
-             if _oracle_bases(specs) else {})
+    calib = {d.name: d.calibration_pairs(settings.calibration_pairs) for d in datasets} if _oracle_bases(specs) else {}
     preparer = Preparer(list(calib.values()) + list(datasets))
     if settings.warmup:
         # Speed mode: no set is made while registrations are timed (the simulator's ray casting takes every core,
@@ -496,8 +537,11 @@ def run_benchmark(
         oracle = _calibrate(datasets, calib, specs, settings, out, bar, preparer)
 
         def runs_for(d: PairDataset, pid: str) -> list[MethodRun]:
-            return [MethodRun(s, oracle[d.name][s.base]["voxel_size"] if s.oracle else None)
-                    for s in specs if (d.name, pid, s.key) not in done]
+            return [
+                MethodRun(s, oracle[d.name][s.base]["voxel_size"] if s.oracle else None)
+                for s in specs
+                if (d.name, pid, s.key) not in done
+            ]
 
         def jobs_of(d: PairDataset) -> Iterator[PairJob]:
             for i in tests[d.name]:
@@ -516,9 +560,15 @@ def run_benchmark(
 
     records = [r for r in store.load() if result_key(r) in wanted]
     finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    sessions.append({"started": meta["started"], "finished": finished, "wall_time_s": time.time() - started,
-                     "engine": settings.engine, "workers": settings.workers})
-    meta.update(started=sessions[0]["started"], finished=finished,
-                wall_time_s=sum(x["wall_time_s"] for x in sessions))
+    sessions.append(
+        {
+            "started": meta["started"],
+            "finished": finished,
+            "wall_time_s": time.time() - started,
+            "engine": settings.engine,
+            "workers": settings.workers,
+        }
+    )
+    meta.update(started=sessions[0]["started"], finished=finished, wall_time_s=sum(x["wall_time_s"] for x in sessions))
     (out / "run.json").write_text(json.dumps(meta, indent=2))
     return BenchmarkRun(records, oracle, meta, out, unavailable)

@@ -18,11 +18,10 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
-from bufferx_o3d.transforms import as_transform
-from bufferx_o3d.metrics import SuccessCriteria
-from bufferx_o3d.io import read_info, read_log, read_poses
 from bufferx_o3d.datasets.pairing import select_pairs_by_distance
-from bufferx_o3d.io import read_point_cloud
+from bufferx_o3d.io import read_info, read_log, read_point_cloud, read_poses
+from bufferx_o3d.metrics import SuccessCriteria
+from bufferx_o3d.transforms import as_transform
 
 
 @dataclass
@@ -86,9 +85,7 @@ class PairDataset(ABC):
         if n < 0:
             raise ValueError(f"{self.name}: the number of calibration pairs must be >= 0, got {n}")
         if n >= len(self):
-            raise ValueError(
-                f"{self.name}: {len(self)} pairs leave none for testing after {n} calibration pairs"
-            )
+            raise ValueError(f"{self.name}: {len(self)} pairs leave none for testing after {n} calibration pairs")
         return Subset(self, list(range(len(self) - n, len(self))))
 
     def test_indices(self, n: Optional[int], calibration: int = 0) -> list[int]:
@@ -192,8 +189,11 @@ class LogPairDataset(PairDataset):
         for scene in scenes:
             folder = log_dir(scene)
             log = read_log(require_file(folder / "gt.log", f"{name} ground truth (scene {scene})"))
-            info = read_info(require_file(folder / "gt.info", f"{name} information matrices (scene {scene})")) \
-                if use_info else {}
+            info = (
+                read_info(require_file(folder / "gt.info", f"{name} information matrices (scene {scene})"))
+                if use_info
+                else {}
+            )
             for (i, j), T in log.items():
                 if skip_consecutive and j - i <= 1:
                     continue
@@ -345,8 +345,13 @@ def sequence_pairs(
     return out
 
 
-def resolve_sequences(root: Path, requested: Optional[Sequence[str]], default: Optional[Sequence[str]],
-                      is_sequence: Callable[[Path], bool], what: str) -> list[str]:
+def resolve_sequences(
+    root: Path,
+    requested: Optional[Sequence[str]],
+    default: Optional[Sequence[str]],
+    is_sequence: Callable[[Path], bool],
+    what: str,
+) -> list[str]:
     """Sequence names: ``requested`` or ``default`` (each must exist), or every sub-folder passing ``is_sequence``."""
     require_dir(root, f"{what} root")
     names = requested if requested is not None else default

@@ -9,9 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import LogPairDataset, require_dir
 from bufferx_o3d.io import PathLike
+from bufferx_o3d.metrics import SuccessCriteria
 
 SCENES = ("gazebo_summer", "gazebo_winter", "wood_autmn", "wood_summer")
 """The sequences used by BUFFER and BUFFER-X (``wood_autmn`` is spelled as in the released data)."""

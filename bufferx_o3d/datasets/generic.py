@@ -19,9 +19,8 @@ from bufferx_o3d.datasets.base import (
     require_dir,
     require_file,
 )
-from bufferx_o3d.io import read_poses
 from bufferx_o3d.datasets.pairing import select_pairs_by_distance
-from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike
+from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike, read_poses
 
 DEFAULT_CRITERIA = {"rte": 2.0, "rre": 5.0}
 """The outdoor LiDAR criteria of Table A2; indoor data wants e.g. ``{'rte': 0.3, 'rre': 15.0}``."""
@@ -71,7 +70,5 @@ def load_generic(
         index_pairs = _read_pairs(require_file(root / pairs_file, f"{name} pairs file"), len(files))
     else:
         index_pairs = select_pairs_by_distance(P[:, :3, 3], range(len(files)), min_distance)
-    pairs = [
-        SequencePair(name, Scan(files[i], P[i], i), Scan(files[j], P[j], j), f"{i}_{j}") for i, j in index_pairs
-    ]
+    pairs = [SequencePair(name, Scan(files[i], P[i], i), Scan(files[j], P[j], j), f"{i}_{j}") for i, j in index_pairs]
     return SequencePairDataset(name, as_criteria(DEFAULT_CRITERIA if criteria is None else criteria), pairs)

@@ -21,8 +21,8 @@ from bufferx_o3d.datasets.base import (
     resolve_sequences,
     scan_frames,
 )
-from bufferx_o3d.io import read_poses
 from bufferx_o3d.datasets.pairing import nearest_frame, select_pairs_by_distance
+from bufferx_o3d.io import read_poses
 
 
 def cross_sensor_pairs(
@@ -61,4 +61,3 @@ def cross_sensor_pairs(
                 )
             )
     return pairs
-

@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import SequencePairDataset, posed_sequence_pairs
 from bufferx_o3d.datasets.hetero import cross_sensor_pairs
 from bufferx_o3d.io import PathLike
+from bufferx_o3d.metrics import SuccessCriteria
 
 SENSORS = ("Avia", "Aeva", "Ouster")
 CRITERIA = SuccessCriteria(rte=2.0, rre=5.0)

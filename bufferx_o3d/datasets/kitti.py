@@ -14,7 +14,6 @@ from typing import Optional, Sequence
 import numpy as np
 import open3d as o3d
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import (
     SequencePairDataset,
     require_dir,
@@ -22,8 +21,8 @@ from bufferx_o3d.datasets.base import (
     scan_frames,
     sequence_pairs,
 )
-from bufferx_o3d.io import read_kitti_calib, read_poses
-from bufferx_o3d.io import PathLike, to_open3d
+from bufferx_o3d.io import PathLike, read_kitti_calib, read_poses, to_open3d
+from bufferx_o3d.metrics import SuccessCriteria
 
 SEQUENCES = ("08", "09", "10")
 CRITERIA = SuccessCriteria(rte=2.0, rre=5.0)
@@ -62,9 +61,8 @@ def load_kitti(
         poses = read_poses(require_file(root / "poses" / f"{seq}.txt", "KITTI poses"))
         scans = scan_frames(require_dir(seq_dir / "velodyne", "KITTI velodyne folder"), ".bin")
         pairs += [
-            p for p in sequence_pairs(seq, scans, poses, min_distance, pose_of=lambda P, Tr=Tr: P @ Tr)
+            p
+            for p in sequence_pairs(seq, scans, poses, min_distance, pose_of=lambda P, Tr=Tr: P @ Tr)
             if p.key not in EXCLUDED_PAIRS
         ]
-    return SequencePairDataset(
-        "kitti", CRITERIA, pairs, refine=refine_with_icp if refine_ground_truth else None
-    )
+    return SequencePairDataset("kitti", CRITERIA, pairs, refine=refine_with_icp if refine_ground_truth else None)

@@ -9,9 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import SequencePairDataset, posed_sequence_pairs
 from bufferx_o3d.io import PathLike
+from bufferx_o3d.metrics import SuccessCriteria
 
 CRITERIA = SuccessCriteria(rte=2.0, rre=5.0)
 MIN_DISTANCE = 5.0
@@ -21,7 +21,5 @@ def load_mit(
     root: PathLike, sequences: Optional[Sequence[str]] = None, min_distance: float = MIN_DISTANCE
 ) -> SequencePairDataset:
     """MIT pairs under ``root`` (default: every sequence folder with ``poses_kitti.txt``)."""
-    pairs = posed_sequence_pairs(
-        "MIT", Path(root), sequences, None, "scans", ".pcd", "poses_kitti.txt", min_distance
-    )
+    pairs = posed_sequence_pairs("MIT", Path(root), sequences, None, "scans", ".pcd", "poses_kitti.txt", min_distance)
     return SequencePairDataset("mit", CRITERIA, pairs)

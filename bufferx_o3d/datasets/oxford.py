@@ -9,9 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import SequencePairDataset, posed_sequence_pairs
 from bufferx_o3d.io import PathLike
+from bufferx_o3d.metrics import SuccessCriteria
 
 SEQUENCES = ("01_short_experiments", "05_quad_with_dynamics", "07_parkland_mound")
 CRITERIA = SuccessCriteria(rte=2.0, rre=5.0)

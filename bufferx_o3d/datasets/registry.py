@@ -21,8 +21,17 @@ from bufferx_o3d.datasets.wod import load_wod
 from bufferx_o3d.io import PathLike
 
 PAPER_DATASETS = (
-    "3dmatch", "3dlomatch", "scannetpp-iphone", "scannetpp-faro", "tiers",
-    "kitti", "wod", "kaist", "mit", "eth", "oxford",
+    "3dmatch",
+    "3dlomatch",
+    "scannetpp-iphone",
+    "scannetpp-faro",
+    "tiers",
+    "kitti",
+    "wod",
+    "kaist",
+    "mit",
+    "eth",
+    "oxford",
 )
 """The eleven datasets of the paper's Table 1, in its column order."""
 HETERO_DATASETS = ("tiers-hetero", "kaist-hetero")
@@ -45,10 +54,21 @@ LOADERS: dict[str, Callable[..., PairDataset]] = {
 }
 
 DISPLAY_NAMES = {
-    "3dmatch": "3DMatch", "3dlomatch": "3DLoMatch", "scannetpp-iphone": "ScanNet++i",
-    "scannetpp-faro": "ScanNet++F", "tiers": "TIERS", "tiers-hetero": "TIERS-hetero", "kitti": "KITTI",
-    "wod": "WOD", "kaist": "KAIST", "kaist-hetero": "KAIST-hetero", "mit": "MIT", "eth": "ETH",
-    "oxford": "Oxford", "generic": "generic", "objects": "objects",
+    "3dmatch": "3DMatch",
+    "3dlomatch": "3DLoMatch",
+    "scannetpp-iphone": "ScanNet++i",
+    "scannetpp-faro": "ScanNet++F",
+    "tiers": "TIERS",
+    "tiers-hetero": "TIERS-hetero",
+    "kitti": "KITTI",
+    "wod": "WOD",
+    "kaist": "KAIST",
+    "kaist-hetero": "KAIST-hetero",
+    "mit": "MIT",
+    "eth": "ETH",
+    "oxford": "Oxford",
+    "generic": "generic",
+    "objects": "objects",
 }
 
 

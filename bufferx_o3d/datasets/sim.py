@@ -13,10 +13,10 @@ from typing import Any, Optional
 
 import numpy as np
 
-from bufferx_o3d.transforms import as_transform
-from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix
 from bufferx_o3d.datasets.base import PairDataset, RegistrationPair, as_criteria
 from bufferx_o3d.io import as_points, to_open3d
+from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix
+from bufferx_o3d.transforms import as_transform
 
 CALIBRATION_SEED_OFFSET = 1_000_003
 """Calibration pairs use ``seed + CALIBRATION_SEED_OFFSET``."""
@@ -91,8 +91,7 @@ class SimDataset(PairDataset):
 
                 made = generate_pairs(self.preset, self.n_pairs, self.seed)
                 if len(made) != self.n_pairs:
-                    raise ValueError(f"{self.preset}: the simulator made {len(made)} pairs, "
-                                     f"{self.n_pairs} were asked")
+                    raise ValueError(f"{self.preset}: the simulator made {len(made)} pairs, {self.n_pairs} were asked")
                 self._pairs = [self._convert(k, p) for k, p in enumerate(made)]
             return self._pairs
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import LogPairDataset, require_dir
 from bufferx_o3d.io import PathLike
+from bufferx_o3d.metrics import SuccessCriteria
 
 SCENES = (
     "7-scenes-redkitchen",

@@ -10,10 +10,9 @@ from functools import partial
 from pathlib import Path
 from typing import Optional, Sequence
 
-from bufferx_o3d.metrics import SuccessCriteria
 from bufferx_o3d.datasets.base import SequencePairDataset, posed_sequence_pairs, require_dir
-from bufferx_o3d.io import read_bin_scan
-from bufferx_o3d.io import PathLike
+from bufferx_o3d.io import PathLike, read_bin_scan
+from bufferx_o3d.metrics import SuccessCriteria
 
 CRITERIA = SuccessCriteria(rte=2.0, rre=5.0)
 MIN_DISTANCE = 10.0

@@ -14,11 +14,11 @@ from rich.table import Table
 
 from ..io import read_log, read_point_cloud
 from ..progress import progress_bar
+from ..transforms import transform_points
 from .export import export_3dmatch, export_kitti
 from .generate import generate_pairs, generate_sequence
 from .presets import PRESETS, get_preset
 from .render import render_clouds, render_pair
-from ..transforms import transform_points
 
 console = Console()
 
@@ -31,8 +31,9 @@ def preset_rows() -> list[tuple[str, ...]]:
     rows = []
     for p in PRESETS.values():
         crit = ", ".join(f"{k} {v:g}" for k, v in p.criteria.items())
-        rows.append((p.name, p.mirrors, ", ".join(p.sensors), p.platform, f"{p.scale_m:g}", p.describe()["pair_rule"],
-                     crit))
+        rows.append(
+            (p.name, p.mirrors, ", ".join(p.sensors), p.platform, f"{p.scale_m:g}", p.describe()["pair_rule"], crit)
+        )
     return rows
 
 
@@ -84,8 +85,13 @@ def simulate(
             made = generate_pairs(preset, pairs, seed, progress=lambda k: bar.update(task, completed=k))
         export_3dmatch(made, out / "pairs", seed)
         for k, p in enumerate(made[:renders]):
-            render_pair(out / "renders" / f"pair_{k:03d}.png", p.source, p.target, p.T_gt,
-                        title=f"{preset} pair {k}: overlap {p.overlap:.2f}")
+            render_pair(
+                out / "renders" / f"pair_{k:03d}.png",
+                p.source,
+                p.target,
+                p.T_gt,
+                title=f"{preset} pair {k}: overlap {p.overlap:.2f}",
+            )
         console.print(f"wrote {len(made)} pairs to {out / 'pairs'}")
     if sequence:
         with progress_bar(console=console) as bar:

@@ -49,16 +49,21 @@ def export_3dmatch(pairs: list[ScanPair], out_dir: str | Path, seed: int | None 
         for p in group:
             i, j = ids[_cloud_key(p, "target")], ids[_cloud_key(p, "source")]
             log[(i, j)] = p.T_gt
-            records.append({"scene": folder.name, "target": f"{folder.name}/cloud_bin_{i}.ply",
-                            "source": f"{folder.name}/cloud_bin_{j}.ply", "T_gt": np.asarray(p.T_gt).tolist(),
-                            "overlap": p.overlap, "criteria": p.criteria,
-                            **{k: v for k, v in p.meta.items() if k in ("source_sensor", "target_sensor",
-                                                                      "distance_m")}})
+            records.append(
+                {
+                    "scene": folder.name,
+                    "target": f"{folder.name}/cloud_bin_{i}.ply",
+                    "source": f"{folder.name}/cloud_bin_{j}.ply",
+                    "T_gt": np.asarray(p.T_gt).tolist(),
+                    "overlap": p.overlap,
+                    "criteria": p.criteria,
+                    **{k: v for k, v in p.meta.items() if k in ("source_sensor", "target_sensor", "distance_m")},
+                }
+            )
         write_log(folder / "gt.log", log, len(ids))
         (folder / "scene.json").write_text(json.dumps(group[0].meta.get("scene", {}), indent=1))
     preset = str(pairs[0].meta.get("preset", ""))
-    write_manifest(out, preset, seed if seed is not None else pairs[0].meta.get("seed"), "3dmatch",
-                   {"pairs": records})
+    write_manifest(out, preset, seed if seed is not None else pairs[0].meta.get("seed"), "3dmatch", {"pairs": records})
     return out
 
 
@@ -74,9 +79,18 @@ def export_kitti(sequence: ScanSequence, out_dir: str | Path, rate_hz: float = 1
     write_poses(out / "poses.txt", np.stack([relative_pose(T, sequence.poses[0]) for T in sequence.poses]))
     (out / "times.txt").write_text("".join(f"{k / rate_hz:.6e}\n" for k in range(len(sequence.scans))))
     (out / "calib.txt").write_text("Tr: " + " ".join(f"{v:.6e}" for v in np.eye(4)[:3].ravel()) + "\n")
-    write_manifest(out, str(sequence.meta.get("preset", "")), sequence.meta.get("seed"), "kitti",
-                   {"frames": len(sequence.scans), "rate_hz": rate_hz, "scene": sequence.meta.get("scene", {}),
-                    "sensor": sequence.meta.get("sensor", {})})
+    write_manifest(
+        out,
+        str(sequence.meta.get("preset", "")),
+        sequence.meta.get("seed"),
+        "kitti",
+        {
+            "frames": len(sequence.scans),
+            "rate_hz": rate_hz,
+            "scene": sequence.meta.get("scene", {}),
+            "sensor": sequence.meta.get("sensor", {}),
+        },
+    )
     return out
 
 

@@ -35,8 +35,9 @@ def _meta(preset: Preset, seed: int, index: int, scene: Scene) -> dict:
     return {"preset": preset.name, "seed": int(seed), "scene_index": index, "scene": scene.meta}
 
 
-def generate_pairs(preset_name: str, n_pairs: int, seed: int = 0,
-                   progress: Optional[Callable[[int], None]] = None) -> list[ScanPair]:
+def generate_pairs(
+    preset_name: str, n_pairs: int, seed: int = 0, progress: Optional[Callable[[int], None]] = None
+) -> list[ScanPair]:
     """``n_pairs`` pairs of the preset, drawn from as many scenes as needed (same seed, same output).
 
     ``progress`` is called with the number of pairs made so far after each scene.
@@ -54,14 +55,33 @@ def generate_pairs(preset_name: str, n_pairs: int, seed: int = 0,
         source_sensor, target_sensor = _sensors(preset, rng)
         try:
             if preset.acquisition == "fragments":
-                new = fragment_pairs(scene, source_sensor, rng, frames=preset.frames, stride=preset.stride,
-                                     max_fragments=preset.max_fragments, overlap=preset.overlap, max_pairs=want,
-                                     voxel_size=preset.fusion_voxel, criteria=preset.criteria, meta=meta)
+                new = fragment_pairs(
+                    scene,
+                    source_sensor,
+                    rng,
+                    frames=preset.frames,
+                    stride=preset.stride,
+                    max_fragments=preset.max_fragments,
+                    overlap=preset.overlap,
+                    max_pairs=want,
+                    voxel_size=preset.fusion_voxel,
+                    criteria=preset.criteria,
+                    meta=meta,
+                )
             else:
                 poses = preset.trajectory(scene, preset.poses_per_scene(), rng)
-                new = scan_pairs(scene, (source_sensor, target_sensor), poses, rng, tau_dist=preset.tau_dist,
-                                 overlap=preset.overlap, overlap_voxel=preset.overlap_voxel, max_pairs=want,
-                                 criteria=preset.criteria, meta=meta)
+                new = scan_pairs(
+                    scene,
+                    (source_sensor, target_sensor),
+                    poses,
+                    rng,
+                    tau_dist=preset.tau_dist,
+                    overlap=preset.overlap,
+                    overlap_voxel=preset.overlap_voxel,
+                    max_pairs=want,
+                    criteria=preset.criteria,
+                    meta=meta,
+                )
         except PlacementError:
             continue  # no room for the platform in this scene: draw the next one
         pairs += new
@@ -72,8 +92,9 @@ def generate_pairs(preset_name: str, n_pairs: int, seed: int = 0,
     raise ValueError(f"preset {preset.name!r}: only {len(pairs)} of {n_pairs} pairs found in {max_scenes} scenes")
 
 
-def generate_sequence(preset_name: str, n_frames: int, seed: int = 0,
-                      progress: Optional[Callable[[int], None]] = None) -> ScanSequence:
+def generate_sequence(
+    preset_name: str, n_frames: int, seed: int = 0, progress: Optional[Callable[[int], None]] = None
+) -> ScanSequence:
     """``n_frames`` consecutive scans (or fused fragments) of one scene with their ``T_world_sensor`` poses.
 
     Vehicle presets lap a loop of the road network, so long sequences revisit places (loop closures).
@@ -89,7 +110,7 @@ def generate_sequence(preset_name: str, n_frames: int, seed: int = 0,
         try:
             if preset.acquisition == "fragments":
                 path = handheld_trajectory(scene, preset.stride * (n_frames - 1) + preset.frames, rng)
-                chunks = [path[k * preset.stride: k * preset.stride + preset.frames] for k in range(n_frames)]
+                chunks = [path[k * preset.stride : k * preset.stride + preset.frames] for k in range(n_frames)]
                 poses = [c[0] for c in chunks]
             else:
                 kwargs = {"loop": True} if preset.revisit else {}

@@ -10,11 +10,12 @@ from .voxel import voxel_downsample
 
 
 def _share_near(query: np.ndarray, ref: np.ndarray, radius: float) -> float:
-    return float((nearest_neighbours(ref, query)[1][:, 0] <= radius).mean())
+    return float((nearest_neighbours(ref, query, squared=True)[1][:, 0] <= radius**2).mean())
 
 
-def compute_overlap(source: np.ndarray, target: np.ndarray, T: np.ndarray, voxel_size: float = 0.025,
-                    radius: float | None = None) -> float:
+def compute_overlap(
+    source: np.ndarray, target: np.ndarray, T: np.ndarray, voxel_size: float = 0.025, radius: float | None = None
+) -> float:
     """Share of points with a counterpart within ``radius`` (default 1.5 voxels) after mapping ``source``
     by ``T``; both clouds are first voxelized at ``voxel_size``. The larger of the two directions is
     returned (source->target and target->source), as a pair is usable when either side is covered."""

@@ -44,7 +44,7 @@ def pairs_by_distance(positions: np.ndarray, tau: float) -> list[tuple[int, int]
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     out, i = [], 0
     while i < len(pos) - 1:
-        d = np.linalg.norm(pos[i + 1:] - pos[i], axis=1)
+        d = np.linalg.norm(pos[i + 1 :] - pos[i], axis=1)
         later = np.flatnonzero(d >= tau)
         if later.size == 0:
             break

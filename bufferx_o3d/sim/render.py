@@ -11,10 +11,17 @@ from ..sampling import random_subset
 from ..transforms import transform_points
 
 
-def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "",
-                  colors: Optional[Sequence[str]] = None, max_points: int = 60_000,
-                  elevation: float = 35.0, azimuth: float = -60.0, dpi: int = 90,
-                  crop_radius: Optional[float] = None) -> Path:
+def render_clouds(
+    path: str | Path,
+    clouds: Sequence[np.ndarray],
+    title: str = "",
+    colors: Optional[Sequence[str]] = None,
+    max_points: int = 60_000,
+    elevation: float = 35.0,
+    azimuth: float = -60.0,
+    dpi: int = 90,
+    crop_radius: Optional[float] = None,
+) -> Path:
     """Write a PNG with a top view (left) and a perspective view (right) of ``clouds`` (same frame).
 
     One cloud is coloured by height; several get one colour each (``colors``, default blue/orange/...).
@@ -48,7 +55,9 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
         else:
             kw = {"color": palette[k % len(palette)]}
         order = np.argsort(c[:, 2])
-        ax0.scatter(c[order, 0], c[order, 1], s=size, linewidths=0, **({**kw, "c": kw["c"][order]} if "c" in kw else kw))
+        ax0.scatter(
+            c[order, 0], c[order, 1], s=size, linewidths=0, **({**kw, "c": kw["c"][order]} if "c" in kw else kw)
+        )
         ax1.scatter(c[:, 0], c[:, 1], c[:, 2], s=size, linewidths=0, depthshade=False, **kw)
     ax0.set_aspect("equal")
     ax0.set_title("top view (x, y)")
@@ -72,8 +81,9 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
     return out
 
 
-def render_pair(path: str | Path, source: np.ndarray, target: np.ndarray, T: np.ndarray, title: str = "",
-                **kwargs) -> Path:
+def render_pair(
+    path: str | Path, source: np.ndarray, target: np.ndarray, T: np.ndarray, title: str = "", **kwargs
+) -> Path:
     """Render ``source`` mapped by ``T`` (blue) over ``target`` (orange), in the target frame."""
     T = np.asarray(T, dtype=np.float64)
     moved = transform_points(T, source)

@@ -33,8 +33,10 @@ def catmull_rom(points: np.ndarray, samples_per_segment: int = 20) -> np.ndarray
     out = []
     for i in range(1, len(p) - 2):
         p0, p1, p2, p3 = p[i - 1], p[i], p[i + 1], p[i + 2]
-        out.append(0.5 * ((2 * p1) + (-p0 + p2) * s + (2 * p0 - 5 * p1 + 4 * p2 - p3) * s**2
-                          + (-p0 + 3 * p1 - 3 * p2 + p3) * s**3))
+        out.append(
+            0.5
+            * ((2 * p1) + (-p0 + p2) * s + (2 * p0 - 5 * p1 + 4 * p2 - p3) * s**2 + (-p0 + 3 * p1 - 3 * p2 + p3) * s**3)
+        )
     out.append(p[-2:-1])
     return np.concatenate(out)
 
@@ -49,8 +51,9 @@ def resample_by_arc_length(curve: np.ndarray, step: float, n: int) -> np.ndarray
     return np.stack([np.interp(want, s, curve[:, k]) for k in range(curve.shape[1])], axis=1)
 
 
-def smooth_noise(rng: np.random.Generator, s: np.ndarray, wavelength: tuple[float, float], amplitude: float,
-                 terms: int = 4) -> np.ndarray:
+def smooth_noise(
+    rng: np.random.Generator, s: np.ndarray, wavelength: tuple[float, float], amplitude: float, terms: int = 4
+) -> np.ndarray:
     """A smooth random signal over ``s``: a sum of sinusoids with random wavelengths and phases."""
     lam = rng.uniform(*wavelength, terms)
     phase = rng.uniform(0, 2 * np.pi, terms)
@@ -90,8 +93,9 @@ def _in_sight(scene: Scene, p: np.ndarray, q: np.ndarray, short: float = 1.0) ->
     return n <= short or scene.free.segment_free(p, p + d * (1.0 - short / n))
 
 
-def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, step: float = 0.02,
-                        height: tuple[float, float] = (1.1, 1.7)) -> list[np.ndarray]:
+def handheld_trajectory(
+    scene: Scene, n_frames: int, rng: np.random.Generator, step: float = 0.02, height: tuple[float, float] = (1.1, 1.7)
+) -> list[np.ndarray]:
     """A person walking with a handheld camera that looks around the room (3DMatch / ScanNet style).
 
     The camera moves ``step`` metres per frame along a smooth path; it looks at a target point that
@@ -121,8 +125,7 @@ def handheld_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, s
         targets.append(q)
     targets = np.array(targets)
     tgt = np.stack([np.interp(s, knots, targets[:, k]) for k in range(3)], axis=1)
-    h = np.clip((height[0] + height[1]) / 2 + smooth_noise(rng, s, (1.5, 6.0), (height[1] - height[0]) / 3),
-                *height)
+    h = np.clip((height[0] + height[1]) / 2 + smooth_noise(rng, s, (1.5, 6.0), (height[1] - height[0]) / 3), *height)
     roll = smooth_noise(rng, s, (0.8, 4.0), 0.06)
     ground = scene.ground_height(path[:, :2])
     poses = []
@@ -150,8 +153,10 @@ def _smooth_polyline(points: np.ndarray, window: int) -> np.ndarray:
     pad = window // 2
     padded = np.concatenate([np.repeat(points[:1], pad, 0), points, np.repeat(points[-1:], pad, 0)])
     kernel = np.ones(window) / window
-    return np.stack([np.convolve(padded[:, k], kernel, mode="same")[pad:pad + len(points)]
-                     for k in range(points.shape[1])], axis=1)
+    return np.stack(
+        [np.convolve(padded[:, k], kernel, mode="same")[pad : pad + len(points)] for k in range(points.shape[1])],
+        axis=1,
+    )
 
 
 def _densify(points: np.ndarray, step: float) -> np.ndarray:
@@ -192,9 +197,15 @@ def graph_walk(rng: np.random.Generator, graph: RoadGraph, length: float, loop: 
             cur = seq[-1]
             if prev >= 0 and rng.random() < 0.5:  # prefer going straight on
                 heading = graph.nodes[cur] - graph.nodes[prev]
-                options = [max(options, key=lambda n: float(np.dot(graph.nodes[n] - graph.nodes[cur], heading)
-                                                            / (np.linalg.norm(graph.nodes[n] - graph.nodes[cur])
-                                                               + 1e-9)))]
+                options = [
+                    max(
+                        options,
+                        key=lambda n: float(
+                            np.dot(graph.nodes[n] - graph.nodes[cur], heading)
+                            / (np.linalg.norm(graph.nodes[n] - graph.nodes[cur]) + 1e-9)
+                        ),
+                    )
+                ]
             nxt = options[int(rng.integers(0, len(options)))]
             total += float(np.linalg.norm(graph.nodes[nxt] - graph.nodes[cur]))
             prev = cur
@@ -224,8 +235,14 @@ def _shortest_cycle(graph: RoadGraph, start: int, rng: np.random.Generator) -> l
     raise PlacementError("the road network has no cycle to drive around")
 
 
-def vehicle_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, spacing: float = 1.0,
-                       height: float = 1.73, loop: bool = False) -> list[np.ndarray]:
+def vehicle_trajectory(
+    scene: Scene,
+    n_frames: int,
+    rng: np.random.Generator,
+    spacing: float = 1.0,
+    height: float = 1.73,
+    loop: bool = False,
+) -> list[np.ndarray]:
     """A car driving on ``scene.roads`` in the right lane, one pose every ``spacing`` metres (KITTI: ~1 m
     at 10 Hz), sensor ``height`` m above the road, pitched and rolled by the terrain."""
     if scene.roads is None:
@@ -244,9 +261,17 @@ def vehicle_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, sp
     return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n_frames)]
 
 
-def ground_robot_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, spacing: float, height: float,
-                            jitter_deg: float = 0.0, bob: float = 0.0, bob_wavelength: float = 0.7,
-                            yaw_wobble_deg: float = 0.0) -> list[np.ndarray]:
+def ground_robot_trajectory(
+    scene: Scene,
+    n_frames: int,
+    rng: np.random.Generator,
+    spacing: float,
+    height: float,
+    jitter_deg: float = 0.0,
+    bob: float = 0.0,
+    bob_wavelength: float = 0.7,
+    yaw_wobble_deg: float = 0.0,
+) -> list[np.ndarray]:
     """A platform walking/rolling through ``scene.free``: wheeled robots (roll/pitch ``jitter_deg``), legged
     robots (``bob`` m of vertical bobbing per ``bob_wavelength`` m of gait), carts, handheld LiDARs
     (``yaw_wobble_deg`` of look-around)."""
@@ -264,8 +289,13 @@ def ground_robot_trajectory(scene: Scene, n_frames: int, rng: np.random.Generato
     return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n_frames)]
 
 
-def tripod_stations(scene: Scene, n_stations: int, rng: np.random.Generator, spacing: tuple[float, float],
-                    height: tuple[float, float] = (1.0, 1.7)) -> list[np.ndarray]:
+def tripod_stations(
+    scene: Scene,
+    n_stations: int,
+    rng: np.random.Generator,
+    spacing: tuple[float, float],
+    height: tuple[float, float] = (1.0, 1.7),
+) -> list[np.ndarray]:
     """Static scanner stations ``spacing`` metres apart along a walk, level, at a random heading each."""
     if n_stations < 1:
         raise ValueError(f"n_stations must be >= 1, got {n_stations}")
@@ -275,9 +305,14 @@ def tripod_stations(scene: Scene, n_stations: int, rng: np.random.Generator, spa
     return [pose_from_ypr(np.array([p[0], p[1], zk]), rng.uniform(-np.pi, np.pi)) for p, zk in zip(way, z)]
 
 
-def orbit_views(scene: Scene, n_views: int, rng: np.random.Generator, distance: tuple[float, float],
-                step_deg: tuple[float, float] = (25.0, 60.0), elevation_deg: tuple[float, float] = (10.0, 60.0)
-                ) -> list[np.ndarray]:
+def orbit_views(
+    scene: Scene,
+    n_views: int,
+    rng: np.random.Generator,
+    distance: tuple[float, float],
+    step_deg: tuple[float, float] = (25.0, 60.0),
+    elevation_deg: tuple[float, float] = (10.0, 60.0),
+) -> list[np.ndarray]:
     """Camera poses around an object (turntable / hand-held scanner): azimuth advances ``step_deg`` per
     view, elevation and distance vary; every camera looks at the object's centre."""
     centre = scene.landmarks[0] if len(scene.landmarks) else np.zeros(3)

@@ -53,8 +53,10 @@ def _cache_worker(preset: str, seeds: list[int], folder: str) -> None:
 
 def _start_workers(preset: str, seeds: list[int], folder: Path, workers: int) -> list[mp.Process]:
     ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_cache_worker, args=(preset, seeds[i::workers], str(folder)), daemon=True)
-             for i in range(workers)]
+    procs = [
+        ctx.Process(target=_cache_worker, args=(preset, seeds[i::workers], str(folder)), daemon=True)
+        for i in range(workers)
+    ]
     for p in procs:
         p.start()
     return procs
@@ -98,11 +100,23 @@ def train(
     t0 = time.monotonic()
     build_sim_cache(preset, val_range, val_dir, config)
     seeds = list(train_range)
-    build_sim_cache(preset, seeds[:min_shards], train_dir, config,
-                    on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"))
+    build_sim_cache(
+        preset,
+        seeds[:min_shards],
+        train_dir,
+        config,
+        on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"),
+    )
     workers = _start_workers(preset, seeds[min_shards:], train_dir, cache_workers) if cache_workers > 0 else []
-    settings = TrainSettings(minutes=minutes, desc_share=desc_share, batch_size=batch_size, threads=threads,
-                             bf16=bf16, seed=seed, device=str(dev))
+    settings = TrainSettings(
+        minutes=minutes,
+        desc_share=desc_share,
+        batch_size=batch_size,
+        threads=threads,
+        bf16=bf16,
+        seed=seed,
+        device=str(dev),
+    )
     meta = {
         "preset": preset,
         "train_seeds": [train_range.start, train_range.stop - 1],
@@ -119,7 +133,8 @@ def train(
 
     try:
         final = Trainer(config, settings, train_dir, out, val_dir, resume=resume, meta=meta).run(
-            on_stage_done=stop_workers)
+            on_stage_done=stop_workers
+        )
     finally:
         stop_workers()
     typer.echo(f"trained networks: {final}")
@@ -127,7 +142,6 @@ def train(
         ship.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(final, ship)
         typer.echo(f"copied to {ship}")
-
 
 
 def validate(

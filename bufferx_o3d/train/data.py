@@ -69,11 +69,13 @@ class PatchPairs:
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """A rotation matrix drawn uniformly from SO(3) (unit quaternion from a 4-D Gaussian)."""
     w, x, y, z = (q := rng.normal(size=4)) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def gt_yaw_offset(
@@ -150,23 +152,29 @@ def extract_patch_pairs(
         pp = extract_patches(src, kp_p[group], radius, config.patch, rng, boot.gravity_aligned)
         pq = extract_patches(tgt, kp_q[group], radius, config.patch, rng, boot.gravity_aligned)
         d, agree = gt_yaw_offset(pp.rotations.numpy(), pq.rotations.numpy(), R, config.patch.sectors)
-        parts.append(PatchPairs(
-            source=pp.points.numpy().astype(np.float16),
-            target=pq.points.numpy().astype(np.float16),
-            yaw=d,
-            axis_agreement=agree,
-            keypoints=kp_p[group].astype(np.float32),
-            radius=np.full(len(group), radius, dtype=np.float32),
-            pair_id=np.full(len(group), pair_id, dtype=np.int64),
-        ))
+        parts.append(
+            PatchPairs(
+                source=pp.points.numpy().astype(np.float16),
+                target=pq.points.numpy().astype(np.float16),
+                yaw=d,
+                axis_agreement=agree,
+                keypoints=kp_p[group].astype(np.float32),
+                radius=np.full(len(group), radius, dtype=np.float32),
+                pair_id=np.full(len(group), pair_id, dtype=np.int64),
+            )
+        )
     return PatchPairs.concatenate(parts)
 
 
 def _empty(num_points: int) -> PatchPairs:
     return PatchPairs(
-        source=np.zeros((0, num_points, 3), np.float16), target=np.zeros((0, num_points, 3), np.float16),
-        yaw=np.zeros(0, np.float32), axis_agreement=np.zeros(0, np.float32), keypoints=np.zeros((0, 3), np.float32),
-        radius=np.zeros(0, np.float32), pair_id=np.zeros(0, np.int64),
+        source=np.zeros((0, num_points, 3), np.float16),
+        target=np.zeros((0, num_points, 3), np.float16),
+        yaw=np.zeros(0, np.float32),
+        axis_agreement=np.zeros(0, np.float32),
+        keypoints=np.zeros((0, 3), np.float32),
+        radius=np.zeros(0, np.float32),
+        pair_id=np.zeros(0, np.int64),
     )
 
 
@@ -278,8 +286,15 @@ def build_sim_cache(
                 warnings.warn(f"{preset} seed {seed} skipped: {str(exc).splitlines()[0][:200]}", stacklevel=2)
                 continue
             repeated = [p for p in pairs for _ in range(repeats)]
-            build_shards(repeated, folder, path.stem, config, seed=seed, num_keypoints=num_keypoints,
-                         pair_ids=[seed * 1000 + i // repeats for i in range(len(repeated))])
+            build_shards(
+                repeated,
+                folder,
+                path.stem,
+                config,
+                seed=seed,
+                num_keypoints=num_keypoints,
+                pair_ids=[seed * 1000 + i // repeats for i in range(len(repeated))],
+            )
             if on_shard is not None:
                 on_shard(path)
         written.append(path)

@@ -205,13 +205,24 @@ class Trainer:
         s = self.settings
         dp, dq, mp, mq = self._maps(batch)
         dev = self.device
-        l_desc, acc = contrastive_loss(dp, dq, batch["keypoints"].to(dev), batch["pair_id"].to(dev),
-                                       batch["radius"].to(dev), s.pos_margin, s.neg_margin)
+        l_desc, acc = contrastive_loss(
+            dp,
+            dq,
+            batch["keypoints"].to(dev),
+            batch["pair_id"].to(dev),
+            batch["radius"].to(dev),
+            s.pos_margin,
+            s.neg_margin,
+        )
         weight = self._weight(batch)
         l_eq, shift = equivariance_loss(mp, mq, batch["yaw"].to(dev), weight, s.temperature)
         yaw_acc = yaw_accuracy(shift, batch["yaw"].to(dev), weight, self.sectors)
-        return l_desc + l_eq, {"loss_desc": l_desc.item(), "loss_eq": l_eq.item(),
-                               "match_acc": acc.item(), "corr_yaw_acc": yaw_acc.item()}
+        return l_desc + l_eq, {
+            "loss_desc": l_desc.item(),
+            "loss_eq": l_eq.item(),
+            "match_acc": acc.item(),
+            "corr_yaw_acc": yaw_acc.item(),
+        }
 
     def _pose_losses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         s = self.settings
@@ -225,8 +236,11 @@ class Trainer:
         target = torch.remainder(torch.round(yaw), self.sectors).long()
         l_ce = (F.cross_entropy(scores, target, reduction="none") * weight).sum() / weight.sum().clamp_min(1.0)
         acc = yaw_accuracy(offset, yaw, weight, self.sectors)
-        return l_huber + s.pose_ce_weight * l_ce, {"loss_huber": l_huber.item(), "loss_ce": l_ce.item(),
-                                                   "pose_yaw_acc": acc.item()}
+        return l_huber + s.pose_ce_weight * l_ce, {
+            "loss_huber": l_huber.item(),
+            "loss_ce": l_ce.item(),
+            "pose_yaw_acc": acc.item(),
+        }
 
     def _set_modes(self) -> None:
         self.net.train()
@@ -276,8 +290,9 @@ class Trainer:
             task = progress.add_task(STAGES[self.stage], total=total, completed=sum(self.elapsed))
             while self.stage < 2:
                 if self.elapsed[self.stage] >= self._budget(self.stage):
-                    self._log({"event": "stage_done", "stage": STAGES[self.stage], "step": self.step,
-                               **self.validate()})
+                    self._log(
+                        {"event": "stage_done", "stage": STAGES[self.stage], "step": self.step, **self.validate()}
+                    )
                     if on_stage_done is not None:
                         on_stage_done(STAGES[self.stage])
                     self.stage += 1
@@ -294,11 +309,23 @@ class Trainer:
                     stats.update(self.validate())
                     last_val = time.monotonic()
                 self.elapsed[self.stage] += time.monotonic() - t0
-                self._log({"stage": STAGES[self.stage], "step": self.step, "elapsed_s": round(sum(self.elapsed), 2),
-                           "lr": self._lr(), "step_s": round(now - t0, 3), "num_pairs": len(self.data), **stats})
+                self._log(
+                    {
+                        "stage": STAGES[self.stage],
+                        "step": self.step,
+                        "elapsed_s": round(sum(self.elapsed), 2),
+                        "lr": self._lr(),
+                        "step_s": round(now - t0, 3),
+                        "num_pairs": len(self.data),
+                        **stats,
+                    }
+                )
                 info = " ".join(f"{k}={v:.3f}" for k, v in stats.items() if not k.startswith("val_"))
-                progress.update(task, completed=min(sum(self.elapsed), total),
-                                description=f"{STAGES[self.stage]}[/bold] step {self.step} {info}")
+                progress.update(
+                    task,
+                    completed=min(sum(self.elapsed), total),
+                    description=f"{STAGES[self.stage]}[/bold] step {self.step} {info}",
+                )
                 if time.monotonic() - last_ckpt >= 60 * s.checkpoint_minutes:
                     self.save_state()
                     last_ckpt = time.monotonic()
@@ -319,4 +346,3 @@ class Trainer:
         }
         self.net.eval()
         return save_checkpoint(self.net, self.config, self.out_dir / "bufferx.pt", meta)
-

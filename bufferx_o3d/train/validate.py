@@ -20,7 +20,6 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from ..transforms import rotation_error, transform_points, translation_error
 from ..bootstrapping import estimate
 from ..config import BufferXConfig
 from ..fpfh import compute_fpfh, registration_fpfh_ransac
@@ -29,6 +28,7 @@ from ..io import as_points
 from ..networks import BufferXNet
 from ..pipeline import BufferX, select_maps
 from ..sampling import nearest_neighbours, voxel_down
+from ..transforms import rotation_error, transform_points, translation_error
 from .data import GroundTruthPair, gt_yaw_offset
 from .losses import circular_difference
 
@@ -82,13 +82,21 @@ def matching_metrics(
     tol = tolerance_voxels * v
     hit = np.linalg.norm(transform_points(T_c, fp.keypoints[ip]) - fq.keypoints[iq], axis=1) < tol
     # Yaw accuracy on the correct matches whose reference axes agree.
-    d_star, agree = gt_yaw_offset(fp.rotations[ip[hit]].numpy(), fq.rotations[iq[hit]].numpy(), T_c[:3, :3],
-                                  cfg.patch.sectors)
+    d_star, agree = gt_yaw_offset(
+        fp.rotations[ip[hit]].numpy(), fq.rotations[iq[hit]].numpy(), T_c[:3, :3], cfg.patch.sectors
+    )
     yaw_acc = float("nan")
     if hit.any():
         with model._autocast():
-            d = estimate_yaw_offsets(net, select_maps(fp.maps, torch.from_numpy(ip[hit])),
-                                     select_maps(fq.maps, torch.from_numpy(iq[hit]))).float().cpu()
+            d = (
+                estimate_yaw_offsets(
+                    net,
+                    select_maps(fp.maps, torch.from_numpy(ip[hit])),
+                    select_maps(fq.maps, torch.from_numpy(iq[hit])),
+                )
+                .float()
+                .cpu()
+            )
         good = agree > 0.95
         if good.any():
             err = circular_difference(d[torch.from_numpy(good)], torch.from_numpy(d_star[good]), cfg.patch.sectors)
@@ -139,8 +147,12 @@ def success_rate(
         T = register(p.source, p.target)
         errors.append((translation_error(T, p.T_gt), rotation_error(T, p.T_gt)))
     ok = [e[0] < rte and e[1] < rre for e in errors]
-    return {"success_rate": float(np.mean(ok)), "n": len(pairs), "errors": [[round(a, 4), round(b, 3)] for a, b in errors],
-            "seconds_per_pair": (time.perf_counter() - t0) / len(pairs)}
+    return {
+        "success_rate": float(np.mean(ok)),
+        "n": len(pairs),
+        "errors": [[round(a, 4), round(b, 3)] for a, b in errors],
+        "seconds_per_pair": (time.perf_counter() - t0) / len(pairs),
+    }
 
 
 def compare_registration(

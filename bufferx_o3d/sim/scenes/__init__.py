@@ -8,8 +8,25 @@ from .objects import build_object
 from .rooms import build_room
 from .streets import build_streets
 
-SCENE_BUILDERS = {"room": build_room, "interior": build_interior, "streets": build_streets, "campus": build_campus,
-                  "forest": build_forest, "object": build_object}
+SCENE_BUILDERS = {
+    "room": build_room,
+    "interior": build_interior,
+    "streets": build_streets,
+    "campus": build_campus,
+    "forest": build_forest,
+    "object": build_object,
+}
 
-__all__ = ["FreeSpace", "PlacementError", "RoadGraph", "Scene", "SCENE_BUILDERS", "build_room", "build_interior",
-           "build_streets", "build_campus", "build_forest", "build_object"]
+__all__ = [
+    "FreeSpace",
+    "PlacementError",
+    "RoadGraph",
+    "Scene",
+    "SCENE_BUILDERS",
+    "build_room",
+    "build_interior",
+    "build_streets",
+    "build_campus",
+    "build_forest",
+    "build_object",
+]

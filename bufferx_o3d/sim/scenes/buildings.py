@@ -8,8 +8,9 @@ import numpy as np
 from ..mesh import MeshBuilder
 
 
-def building(rng: np.random.Generator, width: float, depth: float, height: float,
-             ground_floor_shops: bool = False) -> MeshBuilder:
+def building(
+    rng: np.random.Generator, width: float, depth: float, height: float, ground_floor_shops: bool = False
+) -> MeshBuilder:
     """A block building ``width`` x ``depth`` x ``height`` (local frame) whose four facades carry relief."""
     b = MeshBuilder()
     b.add_box((0, 0, height / 2 - 0.5), (width, depth, height + 1.0))  # 1 m below ground for sloped sites
@@ -33,8 +34,18 @@ def building(rng: np.random.Generator, width: float, depth: float, height: float
     return b
 
 
-def _box_on_side(b: MeshBuilder, side: int, width: float, depth: float, s0: float, s1: float,
-                 z0: float, z1: float, d0: float, d1: float) -> None:
+def _box_on_side(
+    b: MeshBuilder,
+    side: int,
+    width: float,
+    depth: float,
+    s0: float,
+    s1: float,
+    z0: float,
+    z1: float,
+    d0: float,
+    d1: float,
+) -> None:
     """A box on facade ``side`` (0: +y, 1: +x, 2: -y, 3: -x) spanning ``s0..s1`` along it, ``z0..z1`` high,
     from ``d0`` to ``d1`` metres outward of the wall plane (negative = inward)."""
     half = depth / 2 if side % 2 == 0 else width / 2
@@ -50,8 +61,18 @@ def _box_on_side(b: MeshBuilder, side: int, width: float, depth: float, s0: floa
     b.add_box_minmax(lo, hi)
 
 
-def _facade(b: MeshBuilder, rng, side: int, along: float, off: float, height: float, floor_h: float, bay: float,
-            style: int, shops: bool) -> None:
+def _facade(
+    b: MeshBuilder,
+    rng,
+    side: int,
+    along: float,
+    off: float,
+    height: float,
+    floor_h: float,
+    bay: float,
+    style: int,
+    shops: bool,
+) -> None:
     width, depth = (along, 2 * off) if side % 2 == 0 else (2 * off, along)
     n_floors = max(1, int(height / floor_h))
     n_bays = max(1, int(along / bay))
@@ -63,8 +84,18 @@ def _facade(b: MeshBuilder, rng, side: int, along: float, off: float, height: fl
             s = -along / 2 + k * bw
             _box_on_side(b, side, width, depth, s - 0.2, s + 0.2, 0.0, floor_h, 0.0, 0.25)
         if rng.random() < 0.6:
-            _box_on_side(b, side, width, depth, -along / 2 + 0.5, along / 2 - 0.5, floor_h - 0.6, floor_h - 0.5,
-                         0.3, rng.uniform(1.0, 2.0))
+            _box_on_side(
+                b,
+                side,
+                width,
+                depth,
+                -along / 2 + 0.5,
+                along / 2 - 0.5,
+                floor_h - 0.6,
+                floor_h - 0.5,
+                0.3,
+                rng.uniform(1.0, 2.0),
+            )
     if style == 0:  # ledges and pilasters: windows recessed between them
         for f in range(n_floors + 1):
             z = f * floor_h
@@ -83,8 +114,7 @@ def _facade(b: MeshBuilder, rng, side: int, along: float, off: float, height: fl
                 continue
             for k in range(n_bays):
                 s = -along / 2 + (k + 0.5) * bw
-                _box_on_side(b, side, width, depth, s - ww / 2 - 0.05, s + ww / 2 + 0.05, z + 0.85, z + 0.93,
-                             0.0, 0.12)
+                _box_on_side(b, side, width, depth, s - ww / 2 - 0.05, s + ww / 2 + 0.05, z + 0.85, z + 0.93, 0.0, 0.12)
                 _box_on_side(b, side, width, depth, s - ww / 2, s + ww / 2, z + 2.3, z + 2.45, 0.0, 0.06)
                 if balcony and f > 0 and k % 2 == 0 and rng.random() < 0.7:
                     _box_on_side(b, side, width, depth, s - bw * 0.45, s + bw * 0.45, z - 0.15, z, 0.0, 1.2)

@@ -23,7 +23,7 @@ def build_campus(rng: np.random.Generator, size: float = 100.0) -> Scene:
     free.mark(lo + 2.0, hi - 2.0, True)
     roads, road_boxes = _roads(rng, size)
     road_w = 7.0
-    for (a, c) in road_boxes:  # a low curb along each road edge
+    for a, c in road_boxes:  # a low curb along each road edge
         _curbs(b, ground, a, c, road_w)
     occupied: list[tuple[np.ndarray, np.ndarray]] = []
     for a, c in road_boxes:
@@ -93,10 +93,21 @@ def build_campus(rng: np.random.Generator, size: float = 100.0) -> Scene:
             free.mark(p - 0.6, p + 0.6, False)
     _road_side(b, rng, ground, road_boxes, road_w)
     mesh = b.build()
-    meta = {"scene": "campus", "size_m": [round(2 * half, 1), round(2 * half, 1)], "buildings": len(landmarks),
-            "triangles": mesh.num_triangles}
-    return Scene(kind="campus", mesh=mesh, free=free.eroded(1.0), roads=roads, meta=meta, ground=ground,
-                 landmarks=np.array(landmarks).reshape(-1, 3))
+    meta = {
+        "scene": "campus",
+        "size_m": [round(2 * half, 1), round(2 * half, 1)],
+        "buildings": len(landmarks),
+        "triangles": mesh.num_triangles,
+    }
+    return Scene(
+        kind="campus",
+        mesh=mesh,
+        free=free.eroded(1.0),
+        roads=roads,
+        meta=meta,
+        ground=ground,
+        landmarks=np.array(landmarks).reshape(-1, 3),
+    )
 
 
 def _footprint(centre: np.ndarray, w: float, d: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -142,8 +153,9 @@ def _curbs(b: MeshBuilder, ground: HeightField, a: np.ndarray, c: np.ndarray, wi
         for side in (-1, 1):
             p = a + u * (s + 2.0) + n * side * width / 2
             z = float(ground(p[None])[0])
-            b.add_box((p[0], p[1], z + 0.02), (4.0 * abs(u[0]) + 0.15 * abs(n[0]), 4.0 * abs(u[1]) + 0.15 * abs(n[1]),
-                                               0.3))
+            b.add_box(
+                (p[0], p[1], z + 0.02), (4.0 * abs(u[0]) + 0.15 * abs(n[0]), 4.0 * abs(u[1]) + 0.15 * abs(n[1]), 0.3)
+            )
 
 
 def _road_side(b: MeshBuilder, rng, ground: HeightField, segs, width: float) -> None:

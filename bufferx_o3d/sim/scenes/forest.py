@@ -49,10 +49,20 @@ def build_forest(rng: np.random.Generator, size: float = 85.0, gazebo: bool | No
                 maker(b, rng, g, rng.uniform(0.5, 1.5))
             free.mark(p - 0.8, p + 0.8, False)
     mesh = b.build()
-    meta = {"scene": "forest" + ("+gazebo" if gazebo else ""), "size_m": [size, size], "trees": len(landmarks),
-            "triangles": mesh.num_triangles}
-    return Scene(kind="forest", mesh=mesh, free=free.eroded(0.5), meta=meta, ground=ground,
-                 landmarks=np.array(landmarks).reshape(-1, 3))
+    meta = {
+        "scene": "forest" + ("+gazebo" if gazebo else ""),
+        "size_m": [size, size],
+        "trees": len(landmarks),
+        "triangles": mesh.num_triangles,
+    }
+    return Scene(
+        kind="forest",
+        mesh=mesh,
+        free=free.eroded(0.5),
+        meta=meta,
+        ground=ground,
+        landmarks=np.array(landmarks).reshape(-1, 3),
+    )
 
 
 def _gazebo(b: MeshBuilder, rng, c: np.ndarray, r: float, z: float) -> None:

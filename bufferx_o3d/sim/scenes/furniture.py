@@ -354,8 +354,9 @@ def clutter_item(b: MeshBuilder, rng: np.random.Generator, center: np.ndarray, s
     return h
 
 
-def scatter_clutter(b: MeshBuilder, rng, surface: tuple[float, float, float], rot: np.ndarray, offset: np.ndarray,
-                    density: float) -> None:
+def scatter_clutter(
+    b: MeshBuilder, rng, surface: tuple[float, float, float], rot: np.ndarray, offset: np.ndarray, density: float
+) -> None:
     """Put clutter on a surface (local frame ``surface``) of a piece placed with ``rot`` and ``offset``."""
     z, hx, hy = surface
     if hx <= 0.03 or hy <= 0.03:
@@ -369,9 +370,22 @@ def scatter_clutter(b: MeshBuilder, rng, surface: tuple[float, float, float], ro
 
 
 WALL_PIECES: dict[str, Callable[[np.random.Generator], Piece]] = {
-    "shelf": shelf, "sofa": sofa, "bed": bed, "cabinet": cabinet, "wardrobe": wardrobe, "desk": desk,
-    "kitchen_counter": kitchen_counter, "fridge": fridge, "tv_stand": tv_stand, "radiator": radiator,
+    "shelf": shelf,
+    "sofa": sofa,
+    "bed": bed,
+    "cabinet": cabinet,
+    "wardrobe": wardrobe,
+    "desk": desk,
+    "kitchen_counter": kitchen_counter,
+    "fridge": fridge,
+    "tv_stand": tv_stand,
+    "radiator": radiator,
 }
 FREE_PIECES: dict[str, Callable[[np.random.Generator], Piece]] = {
-    "table": table, "chair": chair, "lamp": lamp, "plant": plant, "boxes": box_stack, "cylinder": bin_or_barrel,
+    "table": table,
+    "chair": chair,
+    "lamp": lamp,
+    "plant": plant,
+    "boxes": box_stack,
+    "cylinder": bin_or_barrel,
 }

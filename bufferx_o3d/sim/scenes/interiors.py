@@ -8,8 +8,19 @@ import numpy as np
 from ..mesh import MeshBuilder
 from .base import Scene
 from .furniture import FREE_PIECES, table
-from .rooms import (ROOM_TYPES, Layout, Wall, add_outer_openings, build_wall, ceiling_details, door_opening,
-                    doorway_zones, furnish, place_piece, plan_free_space)
+from .rooms import (
+    ROOM_TYPES,
+    Layout,
+    Wall,
+    add_outer_openings,
+    build_wall,
+    ceiling_details,
+    door_opening,
+    doorway_zones,
+    furnish,
+    place_piece,
+    plan_free_space,
+)
 
 INTERIOR_TYPES = {
     "classroom": (["shelf", "cabinet", "radiator"], []),
@@ -27,8 +38,12 @@ def build_interior(rng: np.random.Generator) -> Scene:
     wc = rng.uniform(2.2, 3.5)
     yc = rng.uniform(0.35, 0.5) * B
     t_out, t_in = rng.uniform(0.2, 0.35), rng.uniform(0.12, 0.2)
-    walls = [Wall(0, 0.0, -t_out, L + t_out, t_out, -1), Wall(0, B, -t_out, L + t_out, t_out, +1),
-             Wall(1, 0.0, 0.0, B, t_out, -1), Wall(1, L, 0.0, B, t_out, +1)]
+    walls = [
+        Wall(0, 0.0, -t_out, L + t_out, t_out, -1),
+        Wall(0, B, -t_out, L + t_out, t_out, +1),
+        Wall(1, 0.0, 0.0, B, t_out, -1),
+        Wall(1, L, 0.0, B, t_out, +1),
+    ]
     south = Wall(0, yc, 0.0, L, t_in, 0)
     north = Wall(0, yc + wc, 0.0, L, t_in, 0)
     walls += [south, north]
@@ -36,8 +51,11 @@ def build_interior(rng: np.random.Generator) -> Scene:
     for corridor_wall, y0, y1 in ((south, 0.0, yc), (north, yc + wc, B)):
         x, specials = 0.0, ["hall", "stairs"] if corridor_wall is south else ["hall"]
         while x < L - 3.0:
-            kind = specials.pop(int(rng.integers(0, len(specials)))) if specials and rng.random() < 0.3 else \
-                str(rng.choice(["classroom", "office", "lab", "storage"], p=[0.4, 0.3, 0.2, 0.1]))
+            kind = (
+                specials.pop(int(rng.integers(0, len(specials))))
+                if specials and rng.random() < 0.3
+                else str(rng.choice(["classroom", "office", "lab", "storage"], p=[0.4, 0.3, 0.2, 0.1]))
+            )
             w = {"hall": rng.uniform(10.0, 16.0), "stairs": rng.uniform(3.0, 4.0)}.get(kind, rng.uniform(4.0, 10.0))
             x1 = min(L, x + w) if L - (x + w) > 3.0 else L
             if kind == "hall":
@@ -67,10 +85,15 @@ def build_interior(rng: np.random.Generator) -> Scene:
         furnish(rng, lay, walls, lo, hi, INTERIOR_TYPES[kind], 0.5 if kind == "corridor" else 1.0)
     free = plan_free_space(np.array([-t_out, -t_out]), np.array([L + t_out, B + t_out]), lay, walls, doorways)
     mesh = b.build()
-    meta = {"scene": "interior", "size_m": [round(L, 2), round(B, 2), round(H, 2)],
-            "rooms": [kind for _, _, kind in cells], "triangles": mesh.num_triangles}
-    return Scene(kind="interior", mesh=mesh, free=free.eroded(0.4), meta=meta,
-                 landmarks=np.array(lay.landmarks).reshape(-1, 3))
+    meta = {
+        "scene": "interior",
+        "size_m": [round(L, 2), round(B, 2), round(H, 2)],
+        "rooms": [kind for _, _, kind in cells],
+        "triangles": mesh.num_triangles,
+    }
+    return Scene(
+        kind="interior", mesh=mesh, free=free.eroded(0.4), meta=meta, landmarks=np.array(lay.landmarks).reshape(-1, 3)
+    )
 
 
 def _desk_rows(rng, lay: Layout, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -80,12 +103,19 @@ def _desk_rows(rng, lay: Layout, lo: np.ndarray, hi: np.ndarray) -> None:
     ny = max(1, int((size[1] - 1.2) / 1.8))
     for i in range(nx):
         for j in range(ny):
-            c = np.array([lo[0] + 1.5 + (i + 0.5) * (size[0] - 2.0) / nx, lo[1] + 0.6 + (j + 0.5) * (size[1] - 1.2) / ny,
-                          0.0])
+            c = np.array(
+                [lo[0] + 1.5 + (i + 0.5) * (size[0] - 2.0) / nx, lo[1] + 0.6 + (j + 0.5) * (size[1] - 1.2) / ny, 0.0]
+            )
             piece = table(rng, max_width=1.4, max_depth=0.6)
             if place_piece(rng, lay, piece, c, np.pi / 2, 0.5) and rng.random() < 0.85:
-                place_piece(rng, lay, FREE_PIECES["chair"](rng), c - np.array([0.65, 0.0, 0.0]),
-                            -np.pi / 2 + rng.normal(0, 0.2), 0.0)
+                place_piece(
+                    rng,
+                    lay,
+                    FREE_PIECES["chair"](rng),
+                    c - np.array([0.65, 0.0, 0.0]),
+                    -np.pi / 2 + rng.normal(0, 0.2),
+                    0.0,
+                )
 
 
 def _stairs(rng, lay: Layout, lo: np.ndarray, hi: np.ndarray, H: float) -> None:
@@ -102,6 +132,7 @@ def _stairs(rng, lay: Layout, lo: np.ndarray, hi: np.ndarray, H: float) -> None:
     b.add_box_minmax((lo[0] + 0.1, top, 0.0), (hi[0] - 0.1, min(hi[1] - 0.1, top + 1.5), n * rise))
     b.add_cylinder_between((x0 + width, y, 0.9), (x0 + width, top, n * rise + 0.9), 0.025)
     for k in range(0, n, 3):
-        b.add_cylinder_between((x0 + width, y + k * run, (k + 1) * rise),
-                               (x0 + width, y + k * run, (k + 1) * rise + 0.9), 0.015)
+        b.add_cylinder_between(
+            (x0 + width, y + k * run, (k + 1) * rise), (x0 + width, y + k * run, (k + 1) * rise + 0.9), 0.015
+        )
     lay.blocked.append((np.array([lo[0], y]), np.array([x0 + width + 0.1, top + 1.5])))

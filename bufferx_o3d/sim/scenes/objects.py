@@ -88,8 +88,11 @@ def _part(b: MeshBuilder, rng) -> None:
         b.add_cylinder((c[0], c[1], T + h + 0.01), r * 0.5, 0.02, resolution=16)
     for _ in range(int(rng.integers(1, 4))):  # ribs
         a = rng.uniform(0, np.pi)
-        b.add_box((rng.uniform(-W / 3, W / 3), rng.uniform(-D / 3, D / 3), T + 0.06), (rng.uniform(0.2, 0.5), 0.03, 0.12),
-                  yaw=a)
+        b.add_box(
+            (rng.uniform(-W / 3, W / 3), rng.uniform(-D / 3, D / 3), T + 0.06),
+            (rng.uniform(0.2, 0.5), 0.03, 0.12),
+            yaw=a,
+        )
     if rng.random() < 0.6:  # flange: bolts around a circle
         rr = min(W, D) * 0.35
         for k in range(int(rng.integers(4, 9))):

@@ -32,15 +32,18 @@ def car(b: MeshBuilder, rng: np.random.Generator, p, yaw: float) -> None:
     wheel_rot = R @ rotation_xyz(np.pi / 2, 0, 0)
     for sx in (-1, 1):
         for sy in (-1, 1):
-            b.add_cylinder(_at(p, yaw, (sx * (L / 2 - 0.8), sy * (W / 2 - 0.1), r)), r, 0.22, rotation=wheel_rot,
-                           resolution=12)
+            b.add_cylinder(
+                _at(p, yaw, (sx * (L / 2 - 0.8), sy * (W / 2 - 0.1), r)), r, 0.22, rotation=wheel_rot, resolution=12
+            )
     for sy in (-1, 1):  # mirrors
-        b.add_box(_at(p, yaw, (cab[1] + cab[0] / 2 - 0.1, sy * (W / 2 + 0.1), clear + hb + 0.1)), (0.1, 0.2, 0.12),
-                  rotation=R)
+        b.add_box(
+            _at(p, yaw, (cab[1] + cab[0] / 2 - 0.1, sy * (W / 2 + 0.1), clear + hb + 0.1)), (0.1, 0.2, 0.12), rotation=R
+        )
 
 
-def tree(b: MeshBuilder, rng: np.random.Generator, p, scale: float = 1.0, conifer: bool | None = None,
-         branches: bool = True) -> None:
+def tree(
+    b: MeshBuilder, rng: np.random.Generator, p, scale: float = 1.0, conifer: bool | None = None, branches: bool = True
+) -> None:
     """A tree: a slightly leaning trunk, a few branches and a crown of blobs (or stacked cones)."""
     if conifer is None:
         conifer = bool(rng.random() < 0.25)
@@ -87,8 +90,13 @@ def sign(b: MeshBuilder, rng: np.random.Generator, p, yaw: float) -> None:
     if rng.random() < 0.5:
         b.add_box(_at(p, yaw, (0, 0, h)), (0.05, rng.uniform(0.5, 0.9), rng.uniform(0.4, 0.9)), yaw=yaw)
     else:
-        b.add_cylinder(_at(p, yaw, (0, 0, h)), rng.uniform(0.3, 0.45), 0.04, rotation=rotation_z(yaw)
-                       @ rotation_xyz(0, np.pi / 2, 0), resolution=16)
+        b.add_cylinder(
+            _at(p, yaw, (0, 0, h)),
+            rng.uniform(0.3, 0.45),
+            0.04,
+            rotation=rotation_z(yaw) @ rotation_xyz(0, np.pi / 2, 0),
+            resolution=16,
+        )
 
 
 def pole(b: MeshBuilder, rng: np.random.Generator, p) -> None:
@@ -121,8 +129,13 @@ def bush(b: MeshBuilder, rng: np.random.Generator, p, scale: float = 1.0) -> Non
 
 def rock(b: MeshBuilder, rng: np.random.Generator, p, scale: float = 1.0) -> None:
     s = rng.uniform(0.2, 1.2, 3) * scale
-    b.add_primitive("sphere", np.asarray(p) + (0, 0, s[2] * 0.25), s, rotation_xyz(*rng.uniform(-0.4, 0.4, 2),
-                    rng.uniform(0, np.pi)), resolution=5)
+    b.add_primitive(
+        "sphere",
+        np.asarray(p) + (0, 0, s[2] * 0.25),
+        s,
+        rotation_xyz(*rng.uniform(-0.4, 0.4, 2), rng.uniform(0, np.pi)),
+        resolution=5,
+    )
 
 
 def log(b: MeshBuilder, rng: np.random.Generator, p) -> None:

@@ -17,7 +17,10 @@ from .furniture import FREE_PIECES, WALL_PIECES, Piece, clutter_item, scatter_cl
 
 ROOM_TYPES = {
     "bedroom": (["bed", "wardrobe", "cabinet", "desk", "shelf", "radiator"], ["chair", "lamp", "plant", "boxes"]),
-    "office": (["desk", "desk", "shelf", "cabinet", "shelf", "radiator"], ["chair", "chair", "table", "plant", "boxes", "cylinder"]),
+    "office": (
+        ["desk", "desk", "shelf", "cabinet", "shelf", "radiator"],
+        ["chair", "chair", "table", "plant", "boxes", "cylinder"],
+    ),
     "kitchen": (["kitchen_counter", "fridge", "cabinet", "shelf"], ["table", "chair", "chair", "cylinder", "plant"]),
     "living": (["sofa", "tv_stand", "shelf", "cabinet", "radiator"], ["table", "lamp", "plant", "chair", "cylinder"]),
     "storage": (["shelf", "shelf", "cabinet", "wardrobe"], ["boxes", "boxes", "cylinder", "table"]),
@@ -120,14 +123,20 @@ def build_room(rng: np.random.Generator, apartment: bool | None = None) -> Scene
         furnish(rng, lay, walls, lo, hi, ROOM_TYPES[rt])
     free = plan_free_space(np.array([-t_out, -t_out]), np.array([W + t_out, D + t_out]), lay, walls, doorways)
     mesh = b.build()
-    meta = {"scene": "apartment" if apartment else "room", "size_m": [round(W, 3), round(D, 3), round(H, 3)],
-            "rooms": room_types, "triangles": mesh.num_triangles}
-    return Scene(kind="room", mesh=mesh, free=free.eroded(0.3), meta=meta,
-                 landmarks=np.array(lay.landmarks).reshape(-1, 3))
+    meta = {
+        "scene": "apartment" if apartment else "room",
+        "size_m": [round(W, 3), round(D, 3), round(H, 3)],
+        "rooms": room_types,
+        "triangles": mesh.num_triangles,
+    }
+    return Scene(
+        kind="room", mesh=mesh, free=free.eroded(0.3), meta=meta, landmarks=np.array(lay.landmarks).reshape(-1, 3)
+    )
 
 
-def plan_free_space(lo: np.ndarray, hi: np.ndarray, lay: Layout, walls: list[Wall],
-                    doorways: list[tuple[np.ndarray, np.ndarray]]) -> FreeSpace:
+def plan_free_space(
+    lo: np.ndarray, hi: np.ndarray, lay: Layout, walls: list[Wall], doorways: list[tuple[np.ndarray, np.ndarray]]
+) -> FreeSpace:
     """Where people can stand: inside the plan, off walls and furniture, and through every doorway."""
     free = FreeSpace.empty(lo, hi)
     inner = [w for w in walls if w.side]
@@ -237,7 +246,7 @@ def _face_box(b: MeshBuilder, w: Wall, n: int, s0: float, s1: float, z0: float, 
 def _opening_trim(rng, lay: Layout, w: Wall, s0, s1, z0, z1, kind: str) -> None:
     b = lay.builder
     c = rng.uniform(0.04, 0.08)
-    for n in ([-w.side] if w.side else [1, -1]):
+    for n in [-w.side] if w.side else [1, -1]:
         if kind in ("door", "opening"):
             _face_box(b, w, n, s0 - c, s0, 0.0, z1 + c, 0.015)
             _face_box(b, w, n, s1, s1 + c, 0.0, z1 + c, 0.015)
@@ -363,14 +372,24 @@ def place_piece(rng, lay: Layout, piece: Piece, centre: np.ndarray, yaw: float, 
     return True
 
 
-def furnish(rng, lay: Layout, walls: list[Wall], lo: np.ndarray, hi: np.ndarray,
-            kinds: tuple[list[str], list[str]], density_scale: float = 1.0) -> None:
+def furnish(
+    rng,
+    lay: Layout,
+    walls: list[Wall],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    kinds: tuple[list[str], list[str]],
+    density_scale: float = 1.0,
+) -> None:
     """Furniture against the walls and free-standing in the cell ``lo``-``hi``, clutter on surfaces."""
     wall_kinds, free_kinds = kinds
     density = rng.uniform(0.5, 2.0) * density_scale
-    faces = [(w, n) for w in walls for n in w.faces()
-             if lo[1 - w.axis] - 0.01 <= w.face_coord(n) <= hi[1 - w.axis] + 0.01
-             and w.a < hi[w.axis] and w.b > lo[w.axis]]
+    faces = [
+        (w, n)
+        for w in walls
+        for n in w.faces()
+        if lo[1 - w.axis] - 0.01 <= w.face_coord(n) <= hi[1 - w.axis] + 0.01 and w.a < hi[w.axis] and w.b > lo[w.axis]
+    ]
     area = float(np.prod(hi - lo))
     n_wall = min(12, int(rng.integers(3, 5 + area // 2.5)))
     for k in range(n_wall):
@@ -420,4 +439,3 @@ def _chairs_around(rng, lay: Layout, table: Piece, c: np.ndarray, yaw: float, de
         if rng.random() < 0.7:
             p = c + rot @ np.array([x, y, 0.0])
             place_piece(rng, lay, FREE_PIECES["chair"](rng), p, yaw + face + rng.uniform(-0.3, 0.3), density)
-

@@ -41,10 +41,16 @@ def build_streets(rng: np.random.Generator, size: float = 160.0) -> Scene:
     edges = [(i * ny + j, (i + 1) * ny + j) for i in range(len(xs) - 1) for j in range(ny)]
     edges += [(i * ny + j, i * ny + j + 1) for i in range(len(xs)) for j in range(ny - 1)]
     roads = RoadGraph(nodes=nodes, edges=edges, lane_offset=road_w / 4)
-    meta = {"scene": "streets", "size_m": [round(float(hi[0] - lo[0]), 1), round(float(hi[1] - lo[1]), 1)],
-            "road_width_m": round(road_w, 2), "blocks": [len(xs) - 1, len(ys) - 1], "triangles": mesh.num_triangles}
-    return Scene(kind="streets", mesh=mesh, free=free, roads=roads, meta=meta,
-                 landmarks=np.array(landmarks).reshape(-1, 3))
+    meta = {
+        "scene": "streets",
+        "size_m": [round(float(hi[0] - lo[0]), 1), round(float(hi[1] - lo[1]), 1)],
+        "road_width_m": round(road_w, 2),
+        "blocks": [len(xs) - 1, len(ys) - 1],
+        "triangles": mesh.num_triangles,
+    }
+    return Scene(
+        kind="streets", mesh=mesh, free=free, roads=roads, meta=meta, landmarks=np.array(landmarks).reshape(-1, 3)
+    )
 
 
 def _lines(rng, size: float) -> np.ndarray:
@@ -104,6 +110,7 @@ def _sidewalk_props(b: MeshBuilder, rng, lo: np.ndarray, hi: np.ndarray, z: floa
         edge = lo[1 - axis] + 0.6 if side < 2 else hi[1 - axis] - 0.6
         yaw = 0.0 if axis == 0 else np.pi / 2
         arm_yaw = (-np.pi / 2, np.pi, np.pi / 2, 0.0)[side]  # towards the road
+
         def at(s: float) -> tuple[float, float, float]:
             return (s, edge, z) if axis == 0 else (edge, s, z)
 
@@ -145,4 +152,3 @@ def _parked_cars(b: MeshBuilder, rng, xs: np.ndarray, ys: np.ndarray, road_w: fl
                             p = (s + 2.5, c + sgn * off, 0.0) if axis == 0 else (c + sgn * off, s + 2.5, 0.0)
                             props.car(b, rng, p, yaw + rng.normal(0, 0.03))
                         s += rng.uniform(5.5, 7.5)
-

@@ -19,14 +19,19 @@ class HeightField:
     phases: np.ndarray
 
     @classmethod
-    def random(cls, rng: np.random.Generator, amplitude: float, wavelength: tuple[float, float],
-               terms: int = 6) -> "HeightField":
+    def random(
+        cls, rng: np.random.Generator, amplitude: float, wavelength: tuple[float, float], terms: int = 6
+    ) -> "HeightField":
         """A field whose standard deviation is about ``amplitude`` metres."""
         ang = rng.uniform(0, 2 * np.pi, terms)
         amp = rng.uniform(0.3, 1.0, terms)
         amp *= amplitude / np.sqrt(np.sum(amp**2) / 2)
-        return cls(amp, rng.uniform(*wavelength, terms), np.stack([np.cos(ang), np.sin(ang)], axis=1),
-                   rng.uniform(0, 2 * np.pi, terms))
+        return cls(
+            amp,
+            rng.uniform(*wavelength, terms),
+            np.stack([np.cos(ang), np.sin(ang)], axis=1),
+            rng.uniform(0, 2 * np.pi, terms),
+        )
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)

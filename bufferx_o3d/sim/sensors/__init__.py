@@ -11,10 +11,19 @@ from .solid_state import RasterLidar, RisleyLidar, aeva_aeries2, livox_avia
 from .spinning import SpinningLidar, hdl64e, laser_bear_honeycomb, os0_128, os1_64, os2_128, vlp16
 
 SENSORS: dict[str, Callable[[], RangeSensor]] = {
-    "kinect": kinect, "iphone_lidar": iphone_lidar, "structured_light_scanner": structured_light_scanner,
-    "faro_focus": faro_focus, "vlp16": vlp16, "hdl64e": hdl64e, "os1_64": os1_64, "os0_128": os0_128,
-    "os2_128": os2_128, "livox_avia": livox_avia, "aeva_aeries2": aeva_aeries2,
-    "laser_bear_honeycomb": laser_bear_honeycomb, "hokuyo_utm30lx_rotating": hokuyo_rotating,
+    "kinect": kinect,
+    "iphone_lidar": iphone_lidar,
+    "structured_light_scanner": structured_light_scanner,
+    "faro_focus": faro_focus,
+    "vlp16": vlp16,
+    "hdl64e": hdl64e,
+    "os1_64": os1_64,
+    "os0_128": os0_128,
+    "os2_128": os2_128,
+    "livox_avia": livox_avia,
+    "aeva_aeries2": aeva_aeries2,
+    "laser_bear_honeycomb": laser_bear_honeycomb,
+    "hokuyo_utm30lx_rotating": hokuyo_rotating,
 }
 
 
@@ -25,7 +34,28 @@ def get_sensor(name: str) -> RangeSensor:
     return SENSORS[name]()
 
 
-__all__ = ["RangeSensor", "DepthCamera", "SpinningLidar", "RisleyLidar", "RasterLidar", "TerrestrialScanner",
-           "RotatingScanner2D", "SENSORS", "get_sensor", "check_pose", "kinect", "iphone_lidar",
-           "structured_light_scanner", "faro_focus", "hokuyo_rotating", "vlp16", "hdl64e", "os1_64", "os0_128",
-           "os2_128", "livox_avia", "aeva_aeries2", "laser_bear_honeycomb"]
+__all__ = [
+    "RangeSensor",
+    "DepthCamera",
+    "SpinningLidar",
+    "RisleyLidar",
+    "RasterLidar",
+    "TerrestrialScanner",
+    "RotatingScanner2D",
+    "SENSORS",
+    "get_sensor",
+    "check_pose",
+    "kinect",
+    "iphone_lidar",
+    "structured_light_scanner",
+    "faro_focus",
+    "hokuyo_rotating",
+    "vlp16",
+    "hdl64e",
+    "os1_64",
+    "os0_128",
+    "os2_128",
+    "livox_avia",
+    "aeva_aeries2",
+    "laser_bear_honeycomb",
+]

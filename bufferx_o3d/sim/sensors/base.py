@@ -53,8 +53,9 @@ class RangeSensor:
     def extra_valid(self, caster: RayCaster, T: np.ndarray, hits_world: np.ndarray) -> np.ndarray:
         return np.ones(len(hits_world), dtype=bool)
 
-    def measure(self, caster: RayCaster, T_world_sensor: np.ndarray,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def measure(
+        self, caster: RayCaster, T_world_sensor: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
         """One scan from pose ``T_world_sensor``: the indices of the rays that returned (into
         :meth:`ray_directions`) and their ``(N, 3)`` float64 points in the sensor frame."""
         T = check_pose(T_world_sensor, "T_world_sensor")
@@ -84,5 +85,9 @@ class RangeSensor:
 
     def describe(self) -> dict:
         """A JSON-ready summary (for manifests)."""
-        return {"name": self.name, "type": type(self).__name__, "min_range_m": self.min_range,
-                "max_range_m": self.max_range}
+        return {
+            "name": self.name,
+            "type": type(self).__name__,
+            "min_range_m": self.min_range,
+            "max_range_m": self.max_range,
+        }

@@ -60,8 +60,11 @@ class DepthCamera(RangeSensor):
 
     def describe(self) -> dict:
         out = super().describe()
-        out.update(resolution=[self.width, self.height], fov_deg=[self.hfov_deg, self.vfov_deg],
-                   noise=f"{self.sigma} + {self.quad} (z - {self.z0})^2 + {self.lin} z m")
+        out.update(
+            resolution=[self.width, self.height],
+            fov_deg=[self.hfov_deg, self.vfov_deg],
+            noise=f"{self.sigma} + {self.quad} (z - {self.z0})^2 + {self.lin} z m",
+        )
         return out
 
 
@@ -78,20 +81,57 @@ def _pixel_rays(width: int, height: int, hfov_deg: float, vfov_deg: float) -> np
 
 def kinect(width: int = 320, height: int = 240) -> DepthCamera:
     """Kinect v1-like structured light: 57 x 43 deg, 0.4-3.5 m, noise 0.0012 + 0.0019 (z - 0.4)^2."""
-    return DepthCamera(name="kinect", min_range=0.4, max_range=3.5, sigma=0.0012, grazing_cos=0.2,
-                       dropout=0.02, width=width, height=height, hfov_deg=57.0, vfov_deg=43.0,
-                       quad=0.0019, z0=0.4, baseline=0.075)
+    return DepthCamera(
+        name="kinect",
+        min_range=0.4,
+        max_range=3.5,
+        sigma=0.0012,
+        grazing_cos=0.2,
+        dropout=0.02,
+        width=width,
+        height=height,
+        hfov_deg=57.0,
+        vfov_deg=43.0,
+        quad=0.0019,
+        z0=0.4,
+        baseline=0.075,
+    )
 
 
 def iphone_lidar() -> DepthCamera:
     """iPhone 13 Pro LiDAR depth (ScanNet++ iPhone): 256 x 192, ~ 65 x 50 deg, 0.2-5 m, ~1 cm + 1% noise."""
-    return DepthCamera(name="iphone_lidar", min_range=0.2, max_range=5.0, sigma=0.008, grazing_cos=0.1,
-                       dropout=0.01, width=256, height=192, hfov_deg=65.0, vfov_deg=50.0,
-                       quad=0.0, lin=0.01, z0=0.0, baseline=0.0)
+    return DepthCamera(
+        name="iphone_lidar",
+        min_range=0.2,
+        max_range=5.0,
+        sigma=0.008,
+        grazing_cos=0.1,
+        dropout=0.01,
+        width=256,
+        height=192,
+        hfov_deg=65.0,
+        vfov_deg=50.0,
+        quad=0.0,
+        lin=0.01,
+        z0=0.0,
+        baseline=0.0,
+    )
 
 
 def structured_light_scanner() -> DepthCamera:
     """A desktop structured-light scanner for objects: 640 x 480, 40 x 30 deg, 0.15-1.0 m, ~0.1-0.3 mm noise."""
-    return DepthCamera(name="structured_light_scanner", min_range=0.15, max_range=1.0, sigma=0.0001,
-                       grazing_cos=0.15, dropout=0.005, width=640, height=480, hfov_deg=40.0, vfov_deg=30.0,
-                       quad=0.0008, z0=0.15, baseline=0.1)
+    return DepthCamera(
+        name="structured_light_scanner",
+        min_range=0.15,
+        max_range=1.0,
+        sigma=0.0001,
+        grazing_cos=0.15,
+        dropout=0.005,
+        width=640,
+        height=480,
+        hfov_deg=40.0,
+        vfov_deg=30.0,
+        quad=0.0008,
+        z0=0.15,
+        baseline=0.1,
+    )

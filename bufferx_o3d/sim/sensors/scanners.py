@@ -53,8 +53,7 @@ class RotatingScanner2D(RangeSensor):
 
     def describe(self) -> dict:
         out = super().describe()
-        out.update(fov_deg=self.fov_deg, resolution_deg=self.resolution_deg, lines=self.lines,
-                   range_sigma_m=self.sigma)
+        out.update(fov_deg=self.fov_deg, resolution_deg=self.resolution_deg, lines=self.lines, range_sigma_m=self.sigma)
         return out
 
 
@@ -71,12 +70,14 @@ def _rotating_rays(fov_deg: float, resolution_deg: float, lines: int) -> np.ndar
 
 def faro_focus() -> TerrestrialScanner:
     """FARO Focus Premium-like TLS: 360 x 150 deg (-60..+90 elevation) at 0.2 deg, 0.6-70 m, 1 mm noise."""
-    return TerrestrialScanner(name="faro_focus", min_range=0.6, max_range=70.0, sigma=0.001, grazing_cos=0.05,
-                              dropout=0.005)
+    return TerrestrialScanner(
+        name="faro_focus", min_range=0.6, max_range=70.0, sigma=0.001, grazing_cos=0.05, dropout=0.005
+    )
 
 
 def hokuyo_rotating() -> RotatingScanner2D:
     """Hokuyo UTM-30LX on a turning mount (ETH): 270 deg at 0.25 deg per line, 100 lines over a half
     turn (1.8 deg apart), 0.1-30 m, +-3 cm (1 cm sigma)."""
-    return RotatingScanner2D(name="hokuyo_utm30lx_rotating", min_range=0.1, max_range=30.0, sigma=0.01,
-                             dropout=0.01, incidence_gain=0.2)
+    return RotatingScanner2D(
+        name="hokuyo_utm30lx_rotating", min_range=0.1, max_range=30.0, sigma=0.01, dropout=0.01, incidence_gain=0.2
+    )

@@ -45,8 +45,12 @@ class RisleyLidar(RangeSensor):
 
     def describe(self) -> dict:
         out = super().describe()
-        out.update(fov_deg=[self.hfov_deg, self.vfov_deg], points_per_frame=int(self.rate * self.period),
-                   pattern="rosette (non-repetitive)", range_sigma_m=self.sigma)
+        out.update(
+            fov_deg=[self.hfov_deg, self.vfov_deg],
+            points_per_frame=int(self.rate * self.period),
+            pattern="rosette (non-repetitive)",
+            range_sigma_m=self.sigma,
+        )
         return out
 
 
@@ -73,8 +77,13 @@ class RasterLidar(RangeSensor):
 
     def describe(self) -> dict:
         out = super().describe()
-        out.update(fov_deg=[self.hfov_deg, self.vfov_deg], lines=self.lines, samples_per_line=self.samples,
-                   pattern="zig-zag raster", range_sigma_m=self.sigma)
+        out.update(
+            fov_deg=[self.hfov_deg, self.vfov_deg],
+            lines=self.lines,
+            samples_per_line=self.samples,
+            pattern="zig-zag raster",
+            range_sigma_m=self.sigma,
+        )
         return out
 
 

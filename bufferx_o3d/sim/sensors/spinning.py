@@ -35,8 +35,13 @@ class SpinningLidar(RangeSensor):
     def describe(self) -> dict:
         out = super().describe()
         el = np.asarray(self.elevations_deg)
-        out.update(beams=self.rings, columns=self.columns, elevation_deg=[float(el.min()), float(el.max())],
-                   range_sigma_m=self.sigma, pattern="honeycomb" if self.stagger else "grid")
+        out.update(
+            beams=self.rings,
+            columns=self.columns,
+            elevation_deg=[float(el.min()), float(el.max())],
+            range_sigma_m=self.sigma,
+            pattern="honeycomb" if self.stagger else "grid",
+        )
         return out
 
 
@@ -58,37 +63,80 @@ def _uniform(top: float, bottom: float, n: int) -> tuple[float, ...]:
 
 def vlp16() -> SpinningLidar:
     """Velodyne VLP-16: 16 beams at -15..+15 deg every 2 deg, 0.2 deg azimuth (10 Hz), 100 m, +-3 cm."""
-    return SpinningLidar(name="vlp16", min_range=0.5, max_range=100.0, sigma=0.015, dropout=0.03,
-                         elevations_deg=_uniform(15.0, -15.0, 16), columns=1800)
+    return SpinningLidar(
+        name="vlp16",
+        min_range=0.5,
+        max_range=100.0,
+        sigma=0.015,
+        dropout=0.03,
+        elevations_deg=_uniform(15.0, -15.0, 16),
+        columns=1800,
+    )
 
 
 def hdl64e() -> SpinningLidar:
     """Velodyne HDL-64E (KITTI): upper block 32 lasers +2.0..-8.33 deg, lower block 32 lasers
     -8.83..-24.33 deg, ~0.18 deg azimuth at 10 Hz, 120 m, ~2 cm."""
-    return SpinningLidar(name="hdl64e", min_range=0.9, max_range=120.0, sigma=0.012, dropout=0.03,
-                         elevations_deg=_uniform(2.0, -8.33, 32) + _uniform(-8.83, -24.33, 32), columns=2000)
+    return SpinningLidar(
+        name="hdl64e",
+        min_range=0.9,
+        max_range=120.0,
+        sigma=0.012,
+        dropout=0.03,
+        elevations_deg=_uniform(2.0, -8.33, 32) + _uniform(-8.83, -24.33, 32),
+        columns=2000,
+    )
 
 
 def os1_64() -> SpinningLidar:
     """Ouster OS1-64 (Gen1, Newer College): 64 beams over 33.2 deg (+-16.6), 1024 columns, 120 m."""
-    return SpinningLidar(name="os1_64", min_range=0.8, max_range=120.0, sigma=0.015, dropout=0.03,
-                         elevations_deg=_uniform(16.6, -16.6, 64), columns=1024)
+    return SpinningLidar(
+        name="os1_64",
+        min_range=0.8,
+        max_range=120.0,
+        sigma=0.015,
+        dropout=0.03,
+        elevations_deg=_uniform(16.6, -16.6, 64),
+        columns=1024,
+    )
 
 
 def os0_128() -> SpinningLidar:
     """Ouster OS0-128: 128 beams over 90 deg (+-45), 1024 columns, 50 m."""
-    return SpinningLidar(name="os0_128", min_range=0.3, max_range=50.0, sigma=0.015, dropout=0.03,
-                         elevations_deg=_uniform(45.0, -45.0, 128), columns=1024)
+    return SpinningLidar(
+        name="os0_128",
+        min_range=0.3,
+        max_range=50.0,
+        sigma=0.015,
+        dropout=0.03,
+        elevations_deg=_uniform(45.0, -45.0, 128),
+        columns=1024,
+    )
 
 
 def os2_128() -> SpinningLidar:
     """Ouster OS2-128 (HeLiPR 'Ouster2-128'): 128 beams over 22.5 deg (+-11.25), 1024 columns, 240 m."""
-    return SpinningLidar(name="os2_128", min_range=1.0, max_range=240.0, sigma=0.02, dropout=0.03,
-                         elevations_deg=_uniform(11.25, -11.25, 128), columns=1024)
+    return SpinningLidar(
+        name="os2_128",
+        min_range=1.0,
+        max_range=240.0,
+        sigma=0.02,
+        dropout=0.03,
+        elevations_deg=_uniform(11.25, -11.25, 128),
+        columns=1024,
+    )
 
 
 def laser_bear_honeycomb() -> SpinningLidar:
     """Waymo's LiDAR as the paper names it (Laser Bear Honeycomb): 64 rows over -17.6..+2.4 deg (the
     WOD top LiDAR's field of view), 2650 columns, rows staggered into a honeycomb lattice, 75 m."""
-    return SpinningLidar(name="laser_bear_honeycomb", min_range=0.5, max_range=75.0, sigma=0.02, dropout=0.03,
-                         elevations_deg=_uniform(2.4, -17.6, 64), columns=2650, stagger=True)
+    return SpinningLidar(
+        name="laser_bear_honeycomb",
+        min_range=0.5,
+        max_range=75.0,
+        sigma=0.02,
+        dropout=0.03,
+        elevations_deg=_uniform(2.4, -17.6, 64),
+        columns=2650,
+        stagger=True,
+    )

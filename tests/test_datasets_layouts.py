@@ -9,6 +9,7 @@ import numpy as np
 from bufferx_o3d.datasets import get_dataset
 from bufferx_o3d.io import write_info, write_log, write_point_cloud, write_poses
 from bufferx_o3d.metrics import compute_information_matrix
+from bufferx_o3d.transforms import transform_points
 
 WORLD = np.random.default_rng(0).uniform(-8, 8, size=(60, 3))
 
@@ -23,7 +24,7 @@ def pose(x: float, y: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:
 
 def seen_from(T_world_sensor: np.ndarray) -> np.ndarray:
     Tinv = np.linalg.inv(T_world_sensor)
-    return WORLD @ Tinv[:3, :3].T + Tinv[:3, 3]
+    return transform_points(Tinv, WORLD)
 
 
 def write_bin(path: Path, pts: np.ndarray, columns: int) -> None:
@@ -34,7 +35,7 @@ def write_bin(path: Path, pts: np.ndarray, columns: int) -> None:
 
 
 def assert_gt_aligns(pair) -> None:
-    moved = pair.source @ pair.T_gt[:3, :3].T + pair.T_gt[:3, 3]
+    moved = transform_points(pair.T_gt, pair.source)
     np.testing.assert_allclose(moved, pair.target, atol=2e-3)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix, compute_rmse_3dmatch, score_registration
-from bufferx_o3d.transforms import quaternion_from_rotation, rotation_error, translation_error
+from bufferx_o3d.transforms import quaternion_from_rotation, rotation_error, transform_points, translation_error
 
 
 def rot_z(deg: float) -> np.ndarray:
@@ -74,14 +74,14 @@ def test_rmse_matches_the_pointwise_rmse_for_small_errors():
     rng = np.random.default_rng(1)
     src = rng.uniform(-1.5, 1.5, size=(300, 3))
     T_gt = transform(rot_z(30), (0.5, -0.2, 0.1))
-    target_pts = src @ T_gt[:3, :3].T + T_gt[:3, 3]
+    target_pts = transform_points(T_gt, src)
     info = compute_information_matrix(target_pts)
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     a = math.radians(1.5)
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     dR = np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
     T_est = transform(dR, (0.02, 0.01, -0.03)) @ T_gt
-    moved_est = src @ T_est[:3, :3].T + T_est[:3, 3]
+    moved_est = transform_points(T_est, src)
     direct = math.sqrt(np.mean(np.sum((moved_est - target_pts) ** 2, axis=1)))
     assert compute_rmse_3dmatch(T_est, T_gt, info) == pytest.approx(direct, rel=0.02)
 

@@ -12,6 +12,7 @@ from bufferx_o3d.sim.raycast import RayCaster
 from bufferx_o3d.sim.scenes import build_room
 from bufferx_o3d.sim.sensors import kinect
 from bufferx_o3d.sim.trajectories import handheld_trajectory
+from bufferx_o3d.transforms import transform_points
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,7 @@ def test_kinect_scan_lies_on_mesh_with_range_noise():
     assert len(pts) > 3000
     z = pts[:, 2]
     assert z.min() > 0.35 and z.max() < 3.7
-    world = pts @ T[:3, :3].T + T[:3, 3]
+    world = transform_points(T, pts)
     d = caster.distance(world)
     sigma = 0.0012 + 0.0019 * (z - 0.4) ** 2
     assert np.median(d / sigma) < 1.5  # |N(0,1)| median 0.67; along-ray noise projects shorter

@@ -8,7 +8,7 @@ import pytest
 from bufferx_o3d.sim import generate_pairs, generate_sequence, get_preset, list_presets
 from bufferx_o3d.sim.overlap import compute_overlap
 from bufferx_o3d.sim.pairs import overlap_ok, pairs_by_distance
-from bufferx_o3d.transforms import relative_pose
+from bufferx_o3d.transforms import relative_pose, transform_points
 
 ALL_PRESETS = [
     "3dmatch-like",
@@ -74,7 +74,7 @@ def test_overlap_presets(name):
     preset = get_preset(name)
     for p in generate_pairs(name, 1, seed=2):
         assert p.overlap >= preset.overlap[0]
-        moved = p.source @ p.T_gt[:3, :3].T + p.T_gt[:3, 3]
+        moved = transform_points(p.T_gt, p.source)
         assert compute_overlap(moved, p.target, np.eye(4), preset.overlap_voxel) == pytest.approx(p.overlap, abs=1e-4)
 
 

@@ -24,6 +24,7 @@ from bufferx_o3d.sim.trajectories import (
     tripod_stations,
     vehicle_trajectory,
 )
+from bufferx_o3d.transforms import transform_points
 
 CASES = {
     "room": (lambda r: build_room(r, apartment=False), lambda s, r: handheld_trajectory(s, 3, r), "kinect"),
@@ -59,7 +60,7 @@ def test_scene_builds_hosts_platform_and_scans_lie_on_mesh(kind):
     T = poses[-1]
     pts = sensor.scan(caster, T, rng)
     assert len(pts) > 2000
-    d = caster.distance(pts @ T[:3, :3].T + T[:3, 3])
+    d = caster.distance(transform_points(T, pts))
     r = pts[:, 2] if sensor_name in ("kinect", "iphone_lidar") else np.linalg.norm(pts, axis=1)
     sig = sensor.range_sigma(r) * (3.0 if sensor.incidence_gain else 1.0)
     assert np.mean(d <= 5 * sig + 1e-4) > 0.99
@@ -76,7 +77,7 @@ def test_objects_are_table_top_sized_and_scannable(kind):
     caster = RayCaster(scene.mesh)
     pts = structured_light_scanner().scan(caster, T, rng)
     assert len(pts) > 1000
-    d = caster.distance(pts @ T[:3, :3].T + T[:3, 3])
+    d = caster.distance(transform_points(T, pts))
     assert np.median(d) < 5e-4
 
 

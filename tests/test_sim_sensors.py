@@ -18,6 +18,7 @@ from bufferx_o3d.sim.sensors import (
     livox_avia,
 )
 from bufferx_o3d.sim.trajectories import look_at, pose_from_ypr
+from bufferx_o3d.transforms import transform_points
 
 
 def _box_room(half: float, height: float = 3.0) -> RayCaster:
@@ -106,7 +107,7 @@ def test_range_limits_noise_and_mesh_distance_for_every_sensor():
         r = pts[:, 2] if isinstance(sensor, DepthCamera) else np.linalg.norm(pts, axis=1)
         slack = 6 * float(sensor.range_sigma(np.array([sensor.max_range]))[0]) + 1e-3
         assert r.min() >= sensor.min_range - slack and r.max() <= sensor.max_range + slack, name
-        world = pts @ T[:3, :3].T + T[:3, 3]
+        world = transform_points(T, pts)
         d = caster.distance(world)
         sig = sensor.range_sigma(r) * (3.0 if sensor.incidence_gain else 1.0)
         assert np.mean(d <= 5 * sig + 1e-4) > 0.99, name  # re-projected returns lie on the surfaces

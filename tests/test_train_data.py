@@ -22,6 +22,7 @@ from bufferx_o3d.train.data import (
     sample_batch,
     save_shard,
 )
+from bufferx_o3d.transforms import transform_points
 
 W = BufferXConfig().patch.sectors
 
@@ -37,11 +38,11 @@ def _exact_copy_pairs(room_pair, seed: int = 0) -> PatchPairs:
     rng = np.random.default_rng(seed)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = random_rotation(rng), rng.normal(size=3)
-    target = source @ T[:3, :3].T + T[:3, 3]
+    target = transform_points(T, source)
     cfg = BufferXConfig().patch
     kp = farthest_point_sampling(source, 24, rng)
     pp = extract_patches(source, kp, 0.15, cfg, rng)
-    pq = extract_patches(target, kp @ T[:3, :3].T + T[:3, 3], 0.15, cfg, rng, viewpoint=T[:3, 3])
+    pq = extract_patches(target, transform_points(T, kp), 0.15, cfg, rng, viewpoint=T[:3, 3])
     assert (pp.counts < cfg.num_patch_points).all()  # every neighbour is in both patches
     d, agree = gt_yaw_offset(pp.rotations.numpy(), pq.rotations.numpy(), T[:3, :3], W)
     n = len(kp)

@@ -16,7 +16,7 @@ import numpy as np
 from bufferx_o3d.datasets.base import PairDataset, RegistrationPair, as_criteria
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix
-from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.transforms import as_transform, transform_points
 
 CALIBRATION_SEED_OFFSET = 1_000_003
 """Calibration pairs use ``seed + CALIBRATION_SEED_OFFSET``."""
@@ -24,7 +24,7 @@ CALIBRATION_SEED_OFFSET = 1_000_003
 
 def overlap_information_matrix(source: np.ndarray, target: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
     """Information matrix (target frame) of the source points lying on the target under ``T_gt``."""
-    moved = source @ T_gt[:3, :3].T + T_gt[:3, 3]
+    moved = transform_points(T_gt, source)
     tgt = to_open3d(target)
     spacing = float(np.median(np.asarray(tgt.compute_nearest_neighbor_distance())))
     dist = np.asarray(to_open3d(moved).compute_point_cloud_distance(tgt))

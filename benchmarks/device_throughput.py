@@ -1,4 +1,4 @@
-"""Pairs per second of each preset on one device (CUDA when present, else CPU): the prepared GPU check of issue 7.
+"""Pairs per second of each preset on one device (CUDA when present, else CPU): the prepared GPU check.
 
 Simulated pairs are generated first (on the CPU, not timed) and kept in memory; each preset then registers all of
 them after one warm-up pair, and the table gives pairs/s, median time per stage and success. Run it on a GPU

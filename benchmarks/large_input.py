@@ -1,4 +1,4 @@
-"""Peak memory and time of one registration on a very large pair (issue: bounded resources).
+"""Peak memory and time of one registration on a very large pair (bounded resources).
 
 Builds a pair of N-point clouds (default 5 million each) from a simulated FARO-like station pair,
 densified with jittered copies, registers it with the bundled weights and prints a table: points, peak

@@ -1,4 +1,4 @@
-"""Speed of the BUFFER-X presets next to the tuned baselines, same process, same pairs (issue 7).
+"""Speed of the BUFFER-X presets next to the tuned baselines, same process, same pairs.
 
 1. The benchmark harness in speed mode (one worker, one thread, a discarded warm-up per method) on the
    simulated mirrors: ``--pairs`` test pairs per dataset; the baselines get their oracle voxel from a sweep on

@@ -1,4 +1,4 @@
-"""Registering pairs in parallel threads or processes gives the same poses as one after another (issue 8).
+"""Registering pairs in parallel threads or processes gives the same poses as one after another.
 
 Uses the bundled weights on two different real-sized pairs, so the whole pipeline (FPS, ball queries, the
 networks under bf16 autocast, consensus, Open3D RANSAC with its process-wide generator) runs concurrently.

@@ -1,4 +1,4 @@
-"""Pairs per second of each preset on one device (CUDA when present, else CPU): the prepared GPU check of issue 7.
+"""Pairs per second of each preset on one device (CUDA when present, else CPU): the prepared GPU check.
 
 Simulated pairs are generated first (on the CPU, not timed) and kept in memory; each preset then registers all of
 them after one warm-up pair, and the table gives pairs/s, median time per stage and success. Run it on a GPU
@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from bufferx_o3d import BufferX, BufferXConfig
-from bufferx_o3d.benchmark.metrics import score_registration
 from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipeline import STAGES, resolve_device
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
@@ -33,14 +33,17 @@ def main() -> None:
     args = ap.parse_args()
     args.seed = seed_from_args(args)
     device = resolve_device(args.device)
-    pairs = [d.load(i) for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
-             for i in range(args.pairs)]
+    pairs = [
+        d.load(i)
+        for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
+        for i in range(args.pairs)
+    ]
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
     print(f"device: {name}; {len(pairs)} pairs from {args.datasets}")
     print("| preset | bf16 | pairs/s | median time [s] | success | " + " | ".join(STAGES) + " |")
     print("|---|---|---:|---:|---:|" + "---:|" * len(STAGES))
     for preset in args.presets.split(","):
-        for bf16 in ([True, False] if args.fp32 else [True]):
+        for bf16 in [True, False] if args.fp32 else [True]:
             cfg = BufferXConfig.preset(preset).model_copy(update={"bf16": bf16})
             reg = BufferX(cfg, device=device)
             reg.register(pairs[0].source, pairs[0].target)  # warm-up (kernels, allocator)
@@ -56,8 +59,10 @@ def main() -> None:
                     stages[k].append(r.timings.get(k, 0.0))
                 ok += bool(r.success and score_registration(r.transformation, p.T_gt, p.criteria, p.info).success)
             wall = time.perf_counter() - t_all
-            print(f"| {preset} | {'yes' if bf16 else 'no'} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
-                  f"{ok}/{len(pairs)} | " + " | ".join(f"{np.median(stages[k]):.3f}" for k in STAGES) + " |")
+            print(
+                f"| {preset} | {'yes' if bf16 else 'no'} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
+                f"{ok}/{len(pairs)} | " + " | ".join(f"{np.median(stages[k]):.3f}" for k in STAGES) + " |"
+            )
 
 
 if __name__ == "__main__":

@@ -22,8 +22,8 @@ import torch
 from .bootstrapping import estimate
 from .config import BufferXConfig
 from .io import as_points, to_open3d
-from .pipeline import BufferX, BufferXResult, keypoint_spacing, prepare_cloud
-from .sampling import voxel_down
+from .pipeline import BufferX, BufferXResult, prepare_cloud
+from .sampling import keypoint_spacing, voxel_down
 
 reg = o3d.pipelines.registration
 

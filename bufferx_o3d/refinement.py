@@ -96,12 +96,20 @@ def refine_pose(
         tgt = Surface(random_subset(target, cfg.target_points, rng), cfg.normal_neighbors, cfg.min_planarity)
         before = tgt.fit(src, T, fine)
         if before.fitness == 0.0:
-            return _keep(T, before, fine, f"refinement skipped: no source point within {fine:.3g} of the target "
-                         "under the solver's pose")
-        src_surface = Surface(random_subset(source, cfg.target_points, rng), cfg.normal_neighbors, cfg.min_planarity) \
-            if cfg.method == "generalized_icp" else None
-        T_icp, problem = _icp(src, src_surface, tgt, T, correspondence_distances(inlier_distance, fine, cfg.stages),
-                              cfg)
+            return _keep(
+                T,
+                before,
+                fine,
+                f"refinement skipped: no source point within {fine:.3g} of the target under the solver's pose",
+            )
+        src_surface = (
+            Surface(random_subset(source, cfg.target_points, rng), cfg.normal_neighbors, cfg.min_planarity)
+            if cfg.method == "generalized_icp"
+            else None
+        )
+        T_icp, problem = _icp(
+            src, src_surface, tgt, T, correspondence_distances(inlier_distance, fine, cfg.stages), cfg
+        )
         if not problem:
             problem = tgt.degeneracy(src, T_icp, fine)
     except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:  # Open3D's errors are RuntimeErrors
@@ -109,21 +117,36 @@ def refine_pose(
     if problem:
         return _keep(T, before, fine, f"refinement rejected: {problem}; the solver's pose is kept")
     if not _is_rigid(T_icp):
-        return _keep(T, before, fine, "refinement rejected: ICP returned a non-rigid or non-finite transform; the "
-                     "solver's pose is kept")
+        return _keep(
+            T,
+            before,
+            fine,
+            "refinement rejected: ICP returned a non-rigid or non-finite transform; the solver's pose is kept",
+        )
     after = tgt.fit(src, T_icp, fine)
     if not after.better_than(before):
-        return _keep(T, before, fine, f"refinement rejected: fitness {after.fitness:.3f} (RMSE "
-                     f"{after.inlier_rmse:.3g}) is not better than the solver's {before.fitness:.3f} "
-                     f"({before.inlier_rmse:.3g}); the solver's pose is kept")
+        return _keep(
+            T,
+            before,
+            fine,
+            f"refinement rejected: fitness {after.fitness:.3f} (RMSE "
+            f"{after.inlier_rmse:.3g}) is not better than the solver's {before.fitness:.3f} "
+            f"({before.inlier_rmse:.3g}); the solver's pose is kept",
+        )
     bound = cfg.max_motion_factor * inlier_distance
     if len(anchors):
-        moved = float(np.median(np.linalg.norm(anchors @ (T_icp[:3, :3] - T[:3, :3]).T + (T_icp[:3, 3] - T[:3, 3]),
-                                               axis=1)))
+        moved = float(
+            np.median(np.linalg.norm(anchors @ (T_icp[:3, :3] - T[:3, :3]).T + (T_icp[:3, 3] - T[:3, 3]), axis=1))
+        )
         if moved > bound:
-            return _keep(T, before, fine, f"refinement rejected: it moves the consensus inliers by {moved:.3g} (median), "
-                         f"more than the bound {bound:.3g} ({cfg.max_motion_factor:g} x the solver's inlier distance); "
-                         "the solver's pose is kept")
+            return _keep(
+                T,
+                before,
+                fine,
+                f"refinement rejected: it moves the consensus inliers by {moved:.3g} (median), "
+                f"more than the bound {bound:.3g} ({cfg.max_motion_factor:g} x the solver's inlier distance); "
+                "the solver's pose is kept",
+            )
     return Refinement(T_icp, True, after.fitness, after.inlier_rmse, fine)
 
 
@@ -206,13 +229,18 @@ def _plane_covariances(normals: np.ndarray, epsilon: float) -> o3d.utility.Matri
     return o3d.utility.Matrix3dVector(np.eye(3) - (1.0 - epsilon) * np.einsum("ni,nj->nij", normals, normals))
 
 
-def _icp(src: np.ndarray, src_surface: "Surface | None", tgt: Surface, T: np.ndarray, distances: list[float],
-         cfg: RefinementConfig) -> tuple[np.ndarray, str]:
+def _icp(
+    src: np.ndarray,
+    src_surface: "Surface | None",
+    tgt: Surface,
+    T: np.ndarray,
+    distances: list[float],
+    cfg: RefinementConfig,
+) -> tuple[np.ndarray, str]:
     """Coarse-to-fine ICP: nearest neighbours from the target's one index, each step Open3D's point-to-plane (or
     generalized ICP) estimation on the correspondences within the stage's distance. Returns (T, problem or '')."""
     gicp = cfg.method == "generalized_icp"
-    estimation = (reg.TransformationEstimationForGeneralizedICP() if gicp
-                  else reg.TransformationEstimationPointToPlane())
+    estimation = reg.TransformationEstimationForGeneralizedICP() if gicp else reg.TransformationEstimationPointToPlane()
     if gicp:
         src_normals, src_valid = src_surface.normals(src_surface.nearest(src)[0])
     for distance in distances:

@@ -116,12 +116,18 @@ def benchmark_seed(seed: Optional[int], split: str = "test") -> int:
 
 def add_benchmark_seed_arguments(parser) -> None:
     """``--seed`` and ``--tuning`` for the argparse scripts in ``benchmarks/`` (see :func:`seed_from_args`)."""
-    parser.add_argument("--seed", type=int, default=None,
-                        help=f"dataset seed (default: {TEST.default}, the first test seed; "
-                             f"with --tuning: {TUNING.default})")
-    parser.add_argument("--tuning", action="store_true",
-                        help=f"run on tuning seeds ({TUNING.describe()}) to take a decision; "
-                             f"the default is the test seeds ({TEST.describe()}) for reported figures")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help=f"dataset seed (default: {TEST.default}, the first test seed; with --tuning: {TUNING.default})",
+    )
+    parser.add_argument(
+        "--tuning",
+        action="store_true",
+        help=f"run on tuning seeds ({TUNING.describe()}) to take a decision; "
+        f"the default is the test seeds ({TEST.describe()}) for reported figures",
+    )
 
 
 def seed_from_args(args) -> int:

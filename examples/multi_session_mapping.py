@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from pipelines import (
+from bufferx_o3d.pipelines import (
     MultiSessionConfig,
     Session,
     absolute_trajectory_error,
@@ -28,10 +28,11 @@ from pipelines import (
     global_registration_for_example,
     registration_error,
 )
-from pipelines.mapping import write_map
-from pipelines.sequence import read_poses, read_scan_folder
-from pipelines.simulation import simulate_drives
-from pipelines.transforms import inverse
+from bufferx_o3d.pipelines.mapping import write_map
+from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder
+from bufferx_o3d.pipelines.simulation import simulate_drives
+from bufferx_o3d.transforms import inverse
+from bufferx_o3d.weights import WeightsError
 
 
 def load_sessions(args) -> tuple[list[list[np.ndarray]], Optional[list[list[np.ndarray]]]]:
@@ -72,7 +73,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     keyframes = args.keyframes or (2 if args.quick else 5)
 
     scans, gt = load_sessions(args)
-    register = global_registration_for_example(args.method, args.quick, args.weights)
+    try:
+        register = global_registration_for_example(args.method, args.quick, args.weights)
+    except WeightsError as exc:
+        raise SystemExit(str(exc)) from None
     start = time.perf_counter()
     a, b = (Session(s, compute_odometry(s)) for s in scans)
     result = align_sessions(a, b, register, MultiSessionConfig(keyframes_per_session=keyframes))
@@ -80,16 +84,20 @@ def main(argv: Optional[list[str]] = None) -> None:
     for c in result.closures:
         mark = "*" if any(c is k for k in result.consensus) else " "
         print(f" {mark} A{c.i:3d} <- B{c.j:3d}: {c.reason} (fitness {c.fitness:.2f})")
-    print(f"{sum(c.accepted for c in result.closures)} of {len(result.closures)} inter-session closures accepted, "
-          f"{len(result.consensus)} in the consensus (*), {seconds:.1f} s")
+    print(
+        f"{sum(c.accepted for c in result.closures)} of {len(result.closures)} inter-session closures accepted, "
+        f"{len(result.consensus)} in the consensus (*), {seconds:.1f} s"
+    )
     if gt is not None:
         gt_a, gt_b = gt
         T_gt = inverse(gt_a[0]) @ gt_b[0]
         err = registration_error(result.T_a_b, T_gt)
         in_a = [inverse(gt_a[0]) @ T for T in gt_a + gt_b]
         ate = absolute_trajectory_error(result.poses_a + result.poses_b, in_a, align=False)
-        print(f"inter-session alignment error: {err.rte:.3f} m / {err.rre:.2f} deg; "
-              f"merged-trajectory ATE (A's frame, no re-alignment) {ate:.3f} m")
+        print(
+            f"inter-session alignment error: {err.rte:.3f} m / {err.rre:.2f} deg; "
+            f"merged-trajectory ATE (A's frame, no re-alignment) {ate:.3f} m"
+        )
     out = Path(args.out)
     path = write_map(out / "map.ply", a.scans + b.scans, result.poses_a + result.poses_b, result.scale.voxel_size)
     print(f"wrote {path} and {result.graph.write(out / 'pose_graph.json')}")

@@ -21,15 +21,16 @@ from typing import Optional
 
 import numpy as np
 
-from pipelines import (
+from bufferx_o3d.pipelines import (
     LoopClosingSLAM,
     PoseGraphConfig,
     SLAMConfig,
     absolute_trajectory_error,
     global_registration_for_example,
 )
-from pipelines.sequence import read_poses, read_scan_folder, write_poses
-from pipelines.simulation import lap_length, simulate_drives
+from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
+from bufferx_o3d.pipelines.simulation import lap_length, simulate_drives
+from bufferx_o3d.weights import WeightsError
 
 
 def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
@@ -38,8 +39,10 @@ def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
         scans = read_scan_folder(args.folder, limit=args.frames)
         return scans, (read_poses(args.gt)[: len(scans)] if args.gt else None)
     drive = simulate_drives(args.preset, [(args.sensor, 0, 0, args.frames)], args.seed)[0]
-    print(f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
-          f"one lap is {lap_length(drive.poses)} scans")
+    print(
+        f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
+        f"one lap is {lap_length(drive.poses)} scans"
+    )
     return drive.scans, drive.poses
 
 
@@ -75,7 +78,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     query_every = args.query_every or (8 if args.quick else 4)
 
     scans, gt = load_sequence(args)
-    register = global_registration_for_example(args.method, args.quick, args.weights)
+    try:
+        register = global_registration_for_example(args.method, args.quick, args.weights)
+    except WeightsError as exc:
+        raise SystemExit(str(exc)) from None
     config = SLAMConfig(pose_graph=PoseGraphConfig(optimizer=args.optimizer), query_every=query_every)
     slam = LoopClosingSLAM(register, config)
     start = time.perf_counter()
@@ -84,11 +90,15 @@ def main(argv: Optional[list[str]] = None) -> None:
             print(f"scan {k:3d}: closure with scan {c.i:3d}: {c.reason} (fitness {c.fitness:.2f})")
     seconds = time.perf_counter() - start
     accepted = sum(c.accepted for c in slam.closures)
-    print(f"{len(scans)} scans, {accepted} of {len(slam.closures)} closures accepted, {seconds:.1f} s "
-          f"({seconds / len(scans):.2f} s per scan)")
+    print(
+        f"{len(scans)} scans, {accepted} of {len(slam.closures)} closures accepted, {seconds:.1f} s "
+        f"({seconds / len(scans):.2f} s per scan)"
+    )
     if gt is not None:
-        print(f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "
-              f"with loop closures {absolute_trajectory_error(slam.poses, gt):.3f} m")
+        print(
+            f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "
+            f"with loop closures {absolute_trajectory_error(slam.poses, gt):.3f} m"
+        )
     if args.inject_wrong_closure:
         i, j, T = wrong_closure(slam.poses)
         edge = slam.graph.add_edge(i, j, T, kind="loop")

@@ -5,9 +5,9 @@ ICP-from-identity, so consecutive scans need no initial alignment:
 
 1. odometry edges: each consecutive pair ``(k, k+1)`` registered globally and refined;
 2. loop-closure edges: non-adjacent pairs near each other under the chained odometry, verified by
-   global registration + refinement + the rejection tests of :mod:`pipelines.loop_closure`;
+   global registration + refinement + the rejection tests of :mod:`bufferx_o3d.pipelines.loop_closure`;
 3. a GTSAM pose graph, robust on the closures (Cauchy kernel, LM), optimized;
-4. the scans merged into a voxel-downsampled map (:mod:`pipelines.mapping`).
+4. the scans merged into a voxel-downsampled map (:mod:`bufferx_o3d.pipelines.mapping`).
 """
 
 from __future__ import annotations
@@ -82,9 +82,16 @@ def multiway_registration(
         edge = verify_loop_closure(k, k + 1, pts[k], pts[k + 1], scale, register, cfg.loop_closure)
         if not edge.accepted:
             fallback = refine_registration(pts[k + 1], pts[k], np.eye(4), cfg.loop_closure.refinement, scale)
-            edge = LoopClosure(k, k + 1, fallback.transformation, float(fallback.result.fitness),
-                               float(fallback.result.inlier_rmse), len(fallback.result.correspondence_set),
-                               False, f"global registration rejected ({edge.reason}); refined from identity")
+            edge = LoopClosure(
+                k,
+                k + 1,
+                fallback.transformation,
+                float(fallback.result.fitness),
+                float(fallback.result.inlier_rmse),
+                len(fallback.result.correspondence_set),
+                False,
+                f"global registration rejected ({edge.reason}); refined from identity",
+            )
         odometry.append(edge)
     chained = [np.eye(4)]
     for edge in odometry:

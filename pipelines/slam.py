@@ -2,7 +2,7 @@
 
 Each scan becomes a node linked to the previous one by a KISS-ICP odometry factor; every
 ``query_every``-th scan looks for loop closures against earlier scans near its current estimate,
-verifies them (:mod:`pipelines.loop_closure`), adds the accepted ones as robust factors and
+verifies them (:mod:`bufferx_o3d.pipelines.loop_closure`), adds the accepted ones as robust factors and
 re-optimizes: by default a batch LM solve (Cauchy kernel on closures) whenever a closure is accepted
 (between closures a new node's odometry-chained pose is already optimal), or iSAM2 after every
 scan with ``pose_graph.optimizer = "isam2"``.
@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
+from bufferx_o3d.transforms import relative_pose
 
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
@@ -29,7 +30,6 @@ from .loop_closure import (
 from .odometry import KissOdometry
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
-from .transforms import relative_pose
 
 
 class SLAMConfig(BaseModel):
@@ -76,7 +76,7 @@ class LoopClosingSLAM:
         if k == 0:
             self.graph.add_node(0, T_odo, fixed=True)
         else:
-            delta = relative_pose(self.odometry_poses[k - 1], T_odo)
+            delta = relative_pose(T_odo, self.odometry_poses[k - 1])
             self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
             self.graph.add_edge(k - 1, k, delta, kind="odometry")
         if k == 1:
@@ -90,11 +90,13 @@ class LoopClosingSLAM:
         cfg = self.config.loop_closure
         radius = cfg.search_radius or median_range(self.scans[j])
         found = []
-        for i in propose_candidates(self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates,
-                                    cfg.min_travel_factor * radius):
+        for i in propose_candidates(
+            self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius
+        ):
             T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
-            closure = verify_loop_closure(i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg,
-                                          T_odo, travelled)
+            closure = verify_loop_closure(
+                i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg, T_odo, travelled
+            )
             if closure.accepted:
                 self.graph.add_edge(i, j, closure.T_i_j, kind="loop")
             found.append(closure)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig
-from bufferx_o3d.benchmark.metrics import rotation_error, translation_error
+from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.config import RefinementConfig
 from bufferx_o3d.io import read_point_cloud
 from bufferx_o3d.refinement import correspondence_distances, refine_pose
@@ -64,8 +64,9 @@ def test_refinement_removes_a_keypoint_sized_error(modality_pairs, modality, met
     distance = 6 * voxel  # the solver's inlier distance: 3 voxels or half a keypoint spacing, whichever is larger
     init = perturb(T, 2.0, 2.5 * voxel)
     assert translation_error(init, T) > 2 * voxel
-    out = refine_pose(s, t, init, voxel, distance, anchors_of(s), RefinementConfig(method=method),
-                      np.random.default_rng(0))
+    out = refine_pose(
+        s, t, init, voxel, distance, anchors_of(s), RefinementConfig(method=method), np.random.default_rng(0)
+    )
     assert out.accepted, out.message
     assert translation_error(out.transformation, T) < 0.5 * translation_error(init, T)
     assert translation_error(out.transformation, T) < voxel
@@ -91,8 +92,16 @@ def test_the_motion_bound_rejects_a_far_move(modality_pairs):
     s, t, T = centred_pair(source, target, T_gt, voxel)
     init = perturb(T, 2.0, 4 * voxel, seed=5)
     cfg = RefinementConfig()
-    tight = refine_pose(s, t, init, voxel, 3 * voxel, anchors_of(s), cfg.model_copy(update={"max_motion_factor": 0.5}),
-                        np.random.default_rng(0))
+    tight = refine_pose(
+        s,
+        t,
+        init,
+        voxel,
+        3 * voxel,
+        anchors_of(s),
+        cfg.model_copy(update={"max_motion_factor": 0.5}),
+        np.random.default_rng(0),
+    )
     assert not tight.accepted and "moves the consensus inliers" in tight.message
     loose = refine_pose(s, t, init, voxel, 3 * voxel, anchors_of(s), cfg, np.random.default_rng(0))
     assert loose.accepted, loose.message
@@ -167,13 +176,19 @@ def test_a_plane_registers_without_nan(untrained_weights):
 def _real_pair(name: str):
     if name == "3dmatch":
         root = shared_data("3dmatch_pair")
-        return (read_point_cloud(root / "source.ply"), read_point_cloud(root / "target.ply"),
-                np.loadtxt(root / "gt.txt"))
+        return (
+            read_point_cloud(root / "source.ply"),
+            read_point_cloud(root / "target.ply"),
+            np.loadtxt(root / "gt.txt"),
+        )
     root = shared_data("kitti00_seq")
     poses = np.loadtxt(root / "poses_velo.txt").reshape(-1, 3, 4)
     P = [np.vstack([p, [0, 0, 0, 1]]) for p in poses]
-    return (read_point_cloud(root / "scan_000005.ply"), read_point_cloud(root / "scan_000000.ply"),
-            np.linalg.inv(P[0]) @ P[5])
+    return (
+        read_point_cloud(root / "scan_000005.ply"),
+        read_point_cloud(root / "scan_000000.ply"),
+        np.linalg.inv(P[0]) @ P[5],
+    )
 
 
 def icp_optimum(source, target, init, voxel, distances):
@@ -187,8 +202,9 @@ def icp_optimum(source, target, init, voxel, distances):
     t.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
     T = init
     for d in distances:
-        T = reg.registration_icp(s, t, d, T, reg.TransformationEstimationPointToPlane(),
-                                 reg.ICPConvergenceCriteria(max_iteration=100)).transformation
+        T = reg.registration_icp(
+            s, t, d, T, reg.TransformationEstimationPointToPlane(), reg.ICPConvergenceCriteria(max_iteration=100)
+        ).transformation
     return np.asarray(T)
 
 
@@ -200,7 +216,10 @@ def test_refinement_on_the_real_pairs(name):
     assert out.success and out.refined, out.message
     voxel, distances = {"3dmatch": (0.025, (0.2, 0.08, 0.04)), "kitti": (0.1, (2.0, 0.6, 0.2))}[name]
     best = icp_optimum(source, target, T_gt, voxel, distances)
-    raw_rte, raw_rre = translation_error(out.unrefined_transformation, best), rotation_error(out.unrefined_transformation, best)
+    raw_rte, raw_rre = (
+        translation_error(out.unrefined_transformation, best),
+        rotation_error(out.unrefined_transformation, best),
+    )
     rte, rre = translation_error(out.transformation, best), rotation_error(out.transformation, best)
     assert rte < 0.5 * raw_rte and rre < 0.5 * raw_rre, (raw_rte, raw_rre, rte, rre)
     # Two ICPs with other subsets and normals still differ by up to ~0.9 deg on the (fairly flat) 3DMatch pair.

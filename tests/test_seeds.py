@@ -79,13 +79,16 @@ def test_the_cache_builder_refuses_tuning_and_test_seeds(tmp_path):
     assert not list(tmp_path.iterdir())  # refused before simulating anything
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--train-seeds", "9000-9010"], "test seed"),
-    (["--train-seeds", "0-10"], "tuning seed"),
-    (["--train-seeds", "1000-1010", "--val-seeds", "1500"], "train seed"),
-    (["--train-seeds", "1000-1010", "--val-seeds", "9500"], "test seed"),
-    (["--train-seeds", "1000-1010", "--val-seeds", "100"], "validation seeds"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--train-seeds", "9000-9010"], "test seed"),
+        (["--train-seeds", "0-10"], "tuning seed"),
+        (["--train-seeds", "1000-1010", "--val-seeds", "1500"], "train seed"),
+        (["--train-seeds", "1000-1010", "--val-seeds", "9500"], "test seed"),
+        (["--train-seeds", "1000-1010", "--val-seeds", "100"], "validation seeds"),
+    ],
+)
 def test_bufferx_train_refuses_seeds_of_other_splits(tmp_path, args, message):
     result = CliRunner().invoke(app, ["train", "--out", str(tmp_path / "run"), "--cache", str(tmp_path / "c"), *args])
     assert result.exit_code == 2
@@ -104,8 +107,9 @@ def test_bufferx_validate_and_benchmark_refuse_seeds_of_other_splits(tmp_path):
 
 def test_benchmark_scripts_default_to_test_seeds_and_refuse_others():
     script = ROOT / "benchmarks" / "speed.py"
-    r = subprocess.run([sys.executable, str(script), "--seed", "1"], capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
+    r = subprocess.run(
+        [sys.executable, str(script), "--seed", "1"], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
     assert r.returncode != 0 and "tuning seed" in r.stderr
     for name in ("baseline_voxel_costs", "device_throughput", "generalization", "large_input", "speed"):
         text = (ROOT / "benchmarks" / f"{name}.py").read_text()

@@ -7,17 +7,21 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-
-def _subsample(points: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
-    if len(points) <= max_points:
-        return points
-    return points[rng.choice(len(points), max_points, replace=False)]
+from ..sampling import random_subset
+from ..transforms import transform_points
 
 
-def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "",
-                  colors: Optional[Sequence[str]] = None, max_points: int = 60_000,
-                  elevation: float = 35.0, azimuth: float = -60.0, dpi: int = 90,
-                  crop_radius: Optional[float] = None) -> Path:
+def render_clouds(
+    path: str | Path,
+    clouds: Sequence[np.ndarray],
+    title: str = "",
+    colors: Optional[Sequence[str]] = None,
+    max_points: int = 60_000,
+    elevation: float = 35.0,
+    azimuth: float = -60.0,
+    dpi: int = 90,
+    crop_radius: Optional[float] = None,
+) -> Path:
     """Write a PNG with a top view (left) and a perspective view (right) of ``clouds`` (same frame).
 
     One cloud is coloured by height; several get one colour each (``colors``, default blue/orange/...).
@@ -34,7 +38,7 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
     clouds = [np.asarray(c, dtype=np.float64).reshape(-1, 3) for c in clouds]
     if crop_radius is not None:
         clouds = [c[np.linalg.norm(c[:, :2], axis=1) <= crop_radius] for c in clouds]
-    clouds = [_subsample(c, max_points // len(clouds), rng) for c in clouds]
+    clouds = [random_subset(c, max_points // len(clouds), rng) for c in clouds]
     if any(len(c) == 0 for c in clouds):
         raise ValueError("cannot render an empty cloud")
     palette = colors or ["tab:blue", "tab:orange", "tab:green", "tab:red"]
@@ -51,7 +55,9 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
         else:
             kw = {"color": palette[k % len(palette)]}
         order = np.argsort(c[:, 2])
-        ax0.scatter(c[order, 0], c[order, 1], s=size, linewidths=0, **({**kw, "c": kw["c"][order]} if "c" in kw else kw))
+        ax0.scatter(
+            c[order, 0], c[order, 1], s=size, linewidths=0, **({**kw, "c": kw["c"][order]} if "c" in kw else kw)
+        )
         ax1.scatter(c[:, 0], c[:, 1], c[:, 2], s=size, linewidths=0, depthshade=False, **kw)
     ax0.set_aspect("equal")
     ax0.set_title("top view (x, y)")
@@ -75,9 +81,10 @@ def render_clouds(path: str | Path, clouds: Sequence[np.ndarray], title: str = "
     return out
 
 
-def render_pair(path: str | Path, source: np.ndarray, target: np.ndarray, T: np.ndarray, title: str = "",
-                **kwargs) -> Path:
+def render_pair(
+    path: str | Path, source: np.ndarray, target: np.ndarray, T: np.ndarray, title: str = "", **kwargs
+) -> Path:
     """Render ``source`` mapped by ``T`` (blue) over ``target`` (orange), in the target frame."""
     T = np.asarray(T, dtype=np.float64)
-    moved = np.asarray(source, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    moved = transform_points(T, source)
     return render_clouds(path, [moved, np.asarray(target, dtype=np.float64)], title=title, **kwargs)

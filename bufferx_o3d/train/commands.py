@@ -40,8 +40,10 @@ def _cache_worker(preset: str, seeds: list[int], folder: str) -> None:
 
 def _start_workers(preset: str, seeds: list[int], folder: Path, workers: int) -> list[mp.Process]:
     ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_cache_worker, args=(preset, seeds[i::workers], str(folder)), daemon=True)
-             for i in range(workers)]
+    procs = [
+        ctx.Process(target=_cache_worker, args=(preset, seeds[i::workers], str(folder)), daemon=True)
+        for i in range(workers)
+    ]
     for p in procs:
         p.start()
     return procs
@@ -77,8 +79,9 @@ def train(
         train_range = parse_seed_range(train_seeds, "train", "bufferx train --train-seeds")
         val_range = parse_seed_range(val_seeds, "tuning", "bufferx train --val-seeds")
         if val_range.start not in VALIDATION_SEEDS or val_range.stop - 1 not in VALIDATION_SEEDS:
-            raise SeedPlanError(f"--val-seeds must lie in the validation seeds "
-                                f"{VALIDATION_SEEDS.start}-{VALIDATION_SEEDS.stop - 1}")
+            raise SeedPlanError(
+                f"--val-seeds must lie in the validation seeds {VALIDATION_SEEDS.start}-{VALIDATION_SEEDS.stop - 1}"
+            )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     if min_shards < 1 or min_shards > len(train_range):
@@ -90,11 +93,23 @@ def train(
     t0 = time.monotonic()
     build_sim_cache(preset, val_range, val_dir, config, split="tuning")
     seeds = list(train_range)
-    build_sim_cache(preset, seeds[:min_shards], train_dir, config,
-                    on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"))
+    build_sim_cache(
+        preset,
+        seeds[:min_shards],
+        train_dir,
+        config,
+        on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"),
+    )
     workers = _start_workers(preset, seeds[min_shards:], train_dir, cache_workers) if cache_workers > 0 else []
-    settings = TrainSettings(minutes=minutes, desc_share=desc_share, batch_size=batch_size, threads=threads,
-                             bf16=bf16, seed=seed, device=str(dev))
+    settings = TrainSettings(
+        minutes=minutes,
+        desc_share=desc_share,
+        batch_size=batch_size,
+        threads=threads,
+        bf16=bf16,
+        seed=seed,
+        device=str(dev),
+    )
     meta = {
         "preset": preset,
         "train_seeds": [train_range.start, train_range.stop - 1],
@@ -112,7 +127,8 @@ def train(
 
     try:
         final = Trainer(config, settings, train_dir, out, val_dir, resume=resume, meta=meta).run(
-            on_stage_done=stop_workers)
+            on_stage_done=stop_workers
+        )
     finally:
         stop_workers()
     typer.echo(f"trained networks: {final}")
@@ -120,7 +136,6 @@ def train(
         ship.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(final, ship)
         typer.echo(f"copied to {ship}")
-
 
 
 def validate(

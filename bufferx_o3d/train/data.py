@@ -23,14 +23,14 @@ from pathlib import Path
 from typing import Callable, Iterable, Optional, Protocol, Sequence, Union
 
 import numpy as np
-import open3d as o3d
 import torch
 
 from ..bootstrapping import estimate
 from ..config import BufferXConfig
 from ..io import as_points
 from ..patch_embedder import extract_patches
-from ..sampling import farthest_point_sampling, voxel_down
+from ..sampling import farthest_point_sampling, nearest_neighbours, voxel_down
+from ..transforms import transform_points
 
 
 class GroundTruthPair(Protocol):
@@ -69,11 +69,13 @@ class PatchPairs:
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """A rotation matrix drawn uniformly from SO(3) (unit quaternion from a 4-D Gaussian)."""
     w, x, y, z = (q := rng.normal(size=4)) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def gt_yaw_offset(
@@ -97,13 +99,6 @@ def rotate_about_z(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     c, s = torch.cos(angle)[:, None], torch.sin(angle)[:, None]
     x, y, z = points.unbind(-1)
     return torch.stack((c * x - s * y, s * x + c * y, z), dim=-1)
-
-
-def _nearest(points: np.ndarray, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points.astype(np.float32)))
-    tree.knn_index()
-    idx, d2 = tree.knn_search(o3d.core.Tensor(queries.astype(np.float32)), 1)
-    return idx.numpy()[:, 0].astype(np.int64), np.sqrt(d2.numpy()[:, 0].astype(np.float64))
 
 
 def extract_patch_pairs(
@@ -142,9 +137,9 @@ def extract_patch_pairs(
     voxel = boot.voxel_size
     src = voxel_down(source + rng.normal(scale=noise_voxels * voxel, size=source.shape), voxel)
     tgt = voxel_down(target + rng.normal(scale=noise_voxels * voxel, size=target.shape), voxel)
-    R, t = T_gt[:3, :3], T_gt[:3, 3]
+    R = T_gt[:3, :3]
     candidates = farthest_point_sampling(src, 4 * num_keypoints, rng)
-    nn_idx, nn_dist = _nearest(tgt, candidates @ R.T + t)
+    nn_idx, nn_dist = (a[:, 0] for a in nearest_neighbours(tgt, transform_points(T_gt, candidates)))
     ok = np.flatnonzero(nn_dist < match_voxels * voxel)
     ok = rng.permutation(ok)[:num_keypoints]
     if len(ok) == 0:
@@ -157,23 +152,29 @@ def extract_patch_pairs(
         pp = extract_patches(src, kp_p[group], radius, config.patch, rng, boot.gravity_aligned)
         pq = extract_patches(tgt, kp_q[group], radius, config.patch, rng, boot.gravity_aligned)
         d, agree = gt_yaw_offset(pp.rotations.numpy(), pq.rotations.numpy(), R, config.patch.sectors)
-        parts.append(PatchPairs(
-            source=pp.points.numpy().astype(np.float16),
-            target=pq.points.numpy().astype(np.float16),
-            yaw=d,
-            axis_agreement=agree,
-            keypoints=kp_p[group].astype(np.float32),
-            radius=np.full(len(group), radius, dtype=np.float32),
-            pair_id=np.full(len(group), pair_id, dtype=np.int64),
-        ))
+        parts.append(
+            PatchPairs(
+                source=pp.points.numpy().astype(np.float16),
+                target=pq.points.numpy().astype(np.float16),
+                yaw=d,
+                axis_agreement=agree,
+                keypoints=kp_p[group].astype(np.float32),
+                radius=np.full(len(group), radius, dtype=np.float32),
+                pair_id=np.full(len(group), pair_id, dtype=np.int64),
+            )
+        )
     return PatchPairs.concatenate(parts)
 
 
 def _empty(num_points: int) -> PatchPairs:
     return PatchPairs(
-        source=np.zeros((0, num_points, 3), np.float16), target=np.zeros((0, num_points, 3), np.float16),
-        yaw=np.zeros(0, np.float32), axis_agreement=np.zeros(0, np.float32), keypoints=np.zeros((0, 3), np.float32),
-        radius=np.zeros(0, np.float32), pair_id=np.zeros(0, np.int64),
+        source=np.zeros((0, num_points, 3), np.float16),
+        target=np.zeros((0, num_points, 3), np.float16),
+        yaw=np.zeros(0, np.float32),
+        axis_agreement=np.zeros(0, np.float32),
+        keypoints=np.zeros((0, 3), np.float32),
+        radius=np.zeros(0, np.float32),
+        pair_id=np.zeros(0, np.int64),
     )
 
 
@@ -294,8 +295,15 @@ def build_sim_cache(
                 warnings.warn(f"{preset} seed {seed} skipped: {str(exc).splitlines()[0][:200]}", stacklevel=2)
                 continue
             repeated = [p for p in pairs for _ in range(repeats)]
-            build_shards(repeated, folder, path.stem, config, seed=seed, num_keypoints=num_keypoints,
-                         pair_ids=[seed * 1000 + i // repeats for i in range(len(repeated))])
+            build_shards(
+                repeated,
+                folder,
+                path.stem,
+                config,
+                seed=seed,
+                num_keypoints=num_keypoints,
+                pair_ids=[seed * 1000 + i // repeats for i in range(len(repeated))],
+            )
             if on_shard is not None:
                 on_shard(path)
         written.append(path)

@@ -22,12 +22,7 @@ FAST = BufferXConfig()  # paper defaults: an untrained network needs all 1500 ke
 
 def is_rigid(T):
     T = np.asarray(T)
-    return (
-        T.shape == (4, 4)
-        and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
-        and np.isclose(np.linalg.det(T[:3, :3]), 1)
-        and np.allclose(T[3], [0, 0, 0, 1])
-    )
+    return T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) and np.isclose(np.linalg.det(T[:3, :3]), 1) and np.allclose(T[3], [0, 0, 0, 1])
 
 
 @pytest.fixture(scope="module")
@@ -78,14 +73,7 @@ def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
     assert isinstance(f_s, reg.Feature) and f_s.dimension() == 32 and f_s.num() == len(kp_s.points) == 1500
     dist = 0.1
     result = reg.registration_ransac_based_on_feature_matching(
-        kp_s,
-        kp_t,
-        f_s,
-        f_t,
-        True,
-        dist,
-        reg.TransformationEstimationPointToPoint(False),
-        3,
+        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
         reg.RANSACConvergenceCriteria(20000, 0.999),
     )
@@ -93,15 +81,7 @@ def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
     assert translation_error(result.transformation, T) < 0.1 and rotation_error(result.transformation, T) < 2.0
     # the drop-in with the same argument order gives the same kind of answer
     same = bufferx_o3d.registration_bufferx_based_on_feature_matching(
-        kp_s,
-        kp_t,
-        f_s,
-        f_t,
-        True,
-        dist,
-        reg.TransformationEstimationPointToPoint(False),
-        3,
-        [],
+        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3, [],
         reg.RANSACConvergenceCriteria(20000, 0.999),
     )
     assert translation_error(same.transformation, T) < 0.1 and rotation_error(same.transformation, T) < 2.0
@@ -111,15 +91,8 @@ def test_drop_in_without_features_runs_the_full_pipeline(moved_copy, untrained_w
     src, tgt, T = moved_copy
     reg = o3d.pipelines.registration
     result = bufferx_o3d.registration_bufferx_based_on_feature_matching(
-        to_open3d(src),
-        to_open3d(tgt),
-        None,
-        None,
-        True,
-        0.05,
-        criteria=reg.RANSACConvergenceCriteria(5000, 0.999),
-        config=FAST,
-        weights=untrained_weights,
+        to_open3d(src), to_open3d(tgt), None, None, True, 0.05,
+        criteria=reg.RANSACConvergenceCriteria(5000, 0.999), config=FAST, weights=untrained_weights,
     )
     assert translation_error(result.transformation, T) < 0.05 and rotation_error(result.transformation, T) < 1.0
 

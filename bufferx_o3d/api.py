@@ -124,9 +124,7 @@ def compute_bufferx_feature(
     return keypoints, feature
 
 
-def matching_distance(
-    source_keypoints: Any, target_keypoints: Any, *, config: Optional[BufferXConfig] = None
-) -> float:
+def matching_distance(source_keypoints: Any, target_keypoints: Any, *, config: Optional[BufferXConfig] = None) -> float:
     """The ``max_correspondence_distance`` to give Open3D's RANSAC on BUFFER-X features.
 
     ``source_keypoints`` / ``target_keypoints``: the keypoint clouds :func:`compute_bufferx_feature` returned. FPS
@@ -137,8 +135,10 @@ def matching_distance(
     a wrong pose.
     """
     cfg = config if config is not None else BufferXConfig()
-    spacing = max(keypoint_spacing(as_points(source_keypoints, "source_keypoints", 2)),
-                  keypoint_spacing(as_points(target_keypoints, "target_keypoints", 2)))
+    spacing = max(
+        keypoint_spacing(as_points(source_keypoints, "source_keypoints", 2)),
+        keypoint_spacing(as_points(target_keypoints, "target_keypoints", 2)),
+    )
     if not spacing > 0:
         raise ValueError("the keypoints coincide: no matching distance can be derived from their spacing")
     return float(cfg.matching.spacing_factor * spacing)
@@ -179,12 +179,23 @@ def registration_bufferx_based_on_feature_matching(
         tgt = target if isinstance(target, o3d.geometry.PointCloud) else to_open3d(as_points(target, "target"))
         for name, cloud, feat in (("source", src, source_feature), ("target", tgt, target_feature)):
             if feat.num() != len(cloud.points):
-                raise ValueError(f"{name}_feature has {feat.num()} columns but the {name} cloud has {len(cloud.points)} points")
+                raise ValueError(
+                    f"{name}_feature has {feat.num()} columns but the {name} cloud has {len(cloud.points)} points"
+                )
         return reg.registration_ransac_based_on_feature_matching(
-            src, tgt, source_feature, target_feature, mutual_filter, float(max_correspondence_distance),
-            estimation_method or reg.TransformationEstimationPointToPoint(False), ransac_n,
-            checkers or [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-                         reg.CorrespondenceCheckerBasedOnDistance(float(max_correspondence_distance))],
+            src,
+            tgt,
+            source_feature,
+            target_feature,
+            mutual_filter,
+            float(max_correspondence_distance),
+            estimation_method or reg.TransformationEstimationPointToPoint(False),
+            ransac_n,
+            checkers
+            or [
+                reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                reg.CorrespondenceCheckerBasedOnDistance(float(max_correspondence_distance)),
+            ],
             criteria or reg.RANSACConvergenceCriteria(100000, 0.999),
         )
     cfg = (config if config is not None else BufferXConfig()).model_copy(deep=True)

@@ -42,12 +42,16 @@ class BootstrappingConfig(_Section):
     )
     num_radius_points: int = Field(2000, ge=10, description="N_r query points for the radius estimate")
     radius_fps_candidates: int = Field(
-        16, ge=0, description="the N_r queries are farthest point samples of a random subset of at most "
-        "radius_fps_candidates x N_r points (0: the whole cloud), as the keypoints are (see PatchConfig.fps_candidates)"
+        16,
+        ge=0,
+        description="the N_r queries are farthest point samples of a random subset of at most "
+        "radius_fps_candidates x N_r points (0: the whole cloud), as the keypoints are (see PatchConfig.fps_candidates)",
     )
     max_radius_support: int = Field(
-        5_000, ge=100, description="at most this many cloud points (a random subset) are counted; the share "
-        "stays unbiased, and N_r x support distances are ranked, so this bounds the estimate's cost"
+        5_000,
+        ge=100,
+        description="at most this many cloud points (a random subset) are counted; the share "
+        "stays unbiased, and N_r x support distances are ranked, so this bounds the estimate's cost",
     )
     r_max: float = Field(5.0, gt=0, description="radii are truncated at r_max (paper: min(r, r_max))")
     # Gravity alignment (official code, not in the paper): use global z as patch reference axis
@@ -62,8 +66,10 @@ class PatchConfig(_Section):
 
     num_keypoints: int = Field(1500, ge=4, description="N_FPS keypoints per scale and cloud")
     fps_candidates: int = Field(
-        16, ge=0, description="FPS runs on a random subset of at most fps_candidates x N_FPS points "
-        "(0: the whole cloud); same coverage, FPS cost O(N N_FPS) bounded on dense clouds"
+        16,
+        ge=0,
+        description="FPS runs on a random subset of at most fps_candidates x N_FPS points "
+        "(0: the whole cloud); same coverage, FPS cost O(N N_FPS) bounded on dense clouds",
     )
     num_patch_points: int = Field(512, ge=16, description="N_patch points per patch")
     height: int = Field(7, ge=3, description="H: elevation bins of the cylindrical map")
@@ -88,8 +94,10 @@ class MatchingConfig(_Section):
     ransac_confidence: float = Field(0.999, gt=0, lt=1)
     ransac_distance_factor: float = Field(3.0, gt=0, description="RANSAC distance >= factor * voxel size")
     spacing_factor: float = Field(
-        0.5, gt=0, description="RANSAC distance >= factor * keypoint spacing (FPS keypoints of two clouds are "
-        "sampled independently, so true matches sit up to about half a spacing apart)"
+        0.5,
+        gt=0,
+        description="RANSAC distance >= factor * keypoint spacing (FPS keypoints of two clouds are "
+        "sampled independently, so true matches sit up to about half a spacing apart)",
     )
     min_inliers: int = Field(6, ge=3, description="fewer consensus inliers than this: no pose found")
 
@@ -99,25 +107,52 @@ class RefinementConfig(_Section):
     or derived from the solver's inlier distance, never in metres."""
 
     method: Literal["point_to_plane", "generalized_icp", "none"] = Field(
-        "point_to_plane", description="Open3D ICP from the solver's pose: point-to-plane (target normals) or "
-        "generalized ICP (both clouds' covariances); 'none' returns the solver's pose, as in the paper"
+        "point_to_plane",
+        description="Open3D ICP from the solver's pose: point-to-plane (target normals) or "
+        "generalized ICP (both clouds' covariances); 'none' returns the solver's pose, as in the paper",
     )
-    stages: int = Field(3, ge=1, description="ICP runs, the correspondence distance shrinking geometrically from "
-                        "the solver's inlier distance to fine_factor voxels")
+    stages: int = Field(
+        3,
+        ge=1,
+        description="ICP runs, the correspondence distance shrinking geometrically from "
+        "the solver's inlier distance to fine_factor voxels",
+    )
     max_iterations: int = Field(20, ge=1, description="ICP iterations per stage")
-    fine_factor: float = Field(1.5, gt=0, description="last correspondence distance and the distance of the "
-                               "fitness / inlier RMSE, in voxels (Open3D's tutorial uses 1.5 voxels too)")
+    fine_factor: float = Field(
+        1.5,
+        gt=0,
+        description="last correspondence distance and the distance of the "
+        "fitness / inlier RMSE, in voxels (Open3D's tutorial uses 1.5 voxels too)",
+    )
     normal_neighbors: int = Field(20, ge=3, description="surface normals from this many nearest voxels")
-    min_planarity: float = Field(0.1, ge=0, lt=1, description="points whose neighbourhood has a planarity "
-                                 "(l2 - l3) / l1 below this (lines such as LiDAR rings, blobs) are not paired")
-    convergence: float = Field(0.05, gt=0, description="a stage ends when a step moves no point by more than this "
-                               "share of the stage's correspondence distance")
-    source_points: int = Field(1_500, ge=100, description="ICP moves a random subset of at most this many "
-                               "voxelized source points")
-    target_points: int = Field(20_000, ge=100, description="... onto a random subset of at most this many voxelized "
-                               "target points (the nearest-neighbour index and normals are built on it)")
-    max_motion_factor: float = Field(2.0, gt=0, description="the refined pose may move no consensus inlier by more "
-                                     "than this x the solver's inlier distance, or it is rejected")
+    min_planarity: float = Field(
+        0.1,
+        ge=0,
+        lt=1,
+        description="points whose neighbourhood has a planarity "
+        "(l2 - l3) / l1 below this (lines such as LiDAR rings, blobs) are not paired",
+    )
+    convergence: float = Field(
+        0.05,
+        gt=0,
+        description="a stage ends when a step moves no point by more than this "
+        "share of the stage's correspondence distance",
+    )
+    source_points: int = Field(
+        1_500, ge=100, description="ICP moves a random subset of at most this many voxelized source points"
+    )
+    target_points: int = Field(
+        20_000,
+        ge=100,
+        description="... onto a random subset of at most this many voxelized "
+        "target points (the nearest-neighbour index and normals are built on it)",
+    )
+    max_motion_factor: float = Field(
+        2.0,
+        gt=0,
+        description="the refined pose may move no consensus inlier by more "
+        "than this x the solver's inlier distance, or it is rejected",
+    )
 
 
 class BufferXConfig(_Section):
@@ -127,8 +162,9 @@ class BufferXConfig(_Section):
     patch: PatchConfig = Field(default_factory=PatchConfig)
     matching: MatchingConfig = Field(default_factory=MatchingConfig)
     refinement: RefinementConfig = Field(
-        default_factory=RefinementConfig, description="local refinement after the solver; a bare method name is "
-        "accepted too: BufferXConfig(refinement='none')"
+        default_factory=RefinementConfig,
+        description="local refinement after the solver; a bare method name is "
+        "accepted too: BufferXConfig(refinement='none')",
     )
     scales: tuple[Literal["global", "middle", "local"], ...] = ("global", "middle", "local")
     early_exit_inliers: Optional[int] = Field(
@@ -184,4 +220,3 @@ class BufferXConfig(_Section):
         if name == "fast":
             return cls(scales=("middle",), patch=PatchConfig(num_keypoints=1000))
         raise ValueError(f"unknown preset {name!r}; choose accurate, balanced or fast")
-

@@ -15,7 +15,13 @@ import torch
 
 from .bootstrapping import Bootstrap, estimate
 from .config import BufferXConfig
-from .inlier_search import ScaleMatches, consensus_maximization, estimate_yaw_offsets, mutual_matching, pairwise_transforms
+from .inlier_search import (
+    ScaleMatches,
+    consensus_maximization,
+    estimate_yaw_offsets,
+    mutual_matching,
+    pairwise_transforms,
+)
 from .io import as_points
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
@@ -146,10 +152,10 @@ class BufferX:
         maps = torch.empty(K, H, W, D, device=self.device, dtype=self.compute_dtype)
         with self._autocast():
             for start in range(0, K, self.config.patch.chunk_size):
-                idx = order[start:start + self.config.patch.chunk_size]
+                idx = order[start : start + self.config.patch.chunk_size]
                 d, m = self.net.descriptor(points[torch.from_numpy(idx), : int(distinct[idx].max())].to(self.device))
-                descs[start:start + len(idx)] = d
-                maps[start:start + len(idx)] = m.permute(0, 2, 3, 1)
+                descs[start : start + len(idx)] = d
+                maps[start : start + len(idx)] = m.permute(0, 2, 3, 1)
         back = torch.from_numpy(np.argsort(order)).to(self.device)  # back to patch order, one gather each
         return descs.index_select(0, back), select_maps(maps.permute(0, 3, 1, 2), back)
 
@@ -174,8 +180,15 @@ class BufferX:
             desc, cmap = self.describe(patches)
         return ScaleFeatures(scale, radius, patches.keypoints, desc, cmap, patches.rotations)
 
-    def sample_patches(self, points: np.ndarray, radius: float, rng: np.random.Generator, gravity_aligned: bool,
-                       viewpoint: Optional[np.ndarray] = None, index: Optional[RadiusIndex] = None) -> Patches:
+    def sample_patches(
+        self,
+        points: np.ndarray,
+        radius: float,
+        rng: np.random.Generator,
+        gravity_aligned: bool,
+        viewpoint: Optional[np.ndarray] = None,
+        index: Optional[RadiusIndex] = None,
+    ) -> Patches:
         """N_FPS keypoints by farthest point sampling and their patches of radius ``radius``, for one voxelized,
         centred cloud (the sampling stage of :meth:`compute_features`)."""
         kp = farthest_point_sampling(points, self.config.patch.num_keypoints, rng, self.config.patch.fps_candidates)
@@ -190,14 +203,23 @@ class BufferX:
             d = estimate_yaw_offsets(self.net, select_maps(fp.maps, ip), select_maps(fq.maps, iq)).float().cpu()
         ip_np, iq_np = ip.cpu().numpy(), iq.cpu().numpy()
         R, t = pairwise_transforms(
-            fp.rotations[ip_np], fq.rotations[iq_np], fp.keypoints[ip_np], fq.keypoints[iq_np], d,
+            fp.rotations[ip_np],
+            fq.rotations[iq_np],
+            fp.keypoints[ip_np],
+            fq.keypoints[iq_np],
+            d,
             self.config.patch.sectors,
         )
         return ScaleMatches(fp.scale, fp.keypoints[ip_np], fq.keypoints[iq_np], R, t, sim)
 
     # ------------------------------------------------------------------------------- registration
-    def register(self, source: Any, target: Any, source_viewpoint: Optional[np.ndarray] = None,
-                 target_viewpoint: Optional[np.ndarray] = None) -> BufferXResult:
+    def register(
+        self,
+        source: Any,
+        target: Any,
+        source_viewpoint: Optional[np.ndarray] = None,
+        target_viewpoint: Optional[np.ndarray] = None,
+    ) -> BufferXResult:
         """Register ``source`` onto ``target``; no voxel size or radius is asked of the caller (Algorithm 1).
 
         ``*_viewpoint``: where the sensor was, in the cloud's own coordinates. Not needed for scans in their sensor
@@ -217,14 +239,20 @@ class BufferX:
             return self._failure(boot, timings, problem)
         search = self.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, timings)
         if search.num_inliers < cfg.matching.min_inliers:
-            return self._failure(boot, timings, f"only {search.num_inliers} consensus inliers among "
-                                 f"{search.num_matches} matches", search.num_matches, search.scales_used)
+            return self._failure(
+                boot,
+                timings,
+                f"only {search.num_inliers} consensus inliers among {search.num_matches} matches",
+                search.num_matches,
+                search.scales_used,
+            )
         s_in, t_in = search.inliers
         with timed(timings, "solver"):
             T_c, inl = get_solver(cfg.matching, cfg.seed)(s_in, t_in, search.distance)
         if len(inl) < cfg.matching.min_inliers:
-            failed = self._failure(boot, timings, f"the solver kept only {len(inl)} inliers", search.num_matches,
-                                   search.scales_used)
+            failed = self._failure(
+                boot, timings, f"the solver kept only {len(inl)} inliers", search.num_matches, search.scales_used
+            )
             failed.num_inliers = int(len(inl))
             failed.source_inliers, failed.target_inliers = s_in[inl] + src.mean, t_in[inl] + tgt.mean
             return failed
@@ -250,9 +278,16 @@ class BufferX:
             inlier_distance=refined.fine_distance,
         )
 
-    def hierarchical_inlier_search(self, src_v: np.ndarray, tgt_v: np.ndarray, vp_s: np.ndarray, vp_t: np.ndarray,
-                                   boot: Bootstrap, rng: np.random.Generator,
-                                   timings: dict[str, float]) -> InlierSearch:
+    def hierarchical_inlier_search(
+        self,
+        src_v: np.ndarray,
+        tgt_v: np.ndarray,
+        vp_s: np.ndarray,
+        vp_t: np.ndarray,
+        boot: Bootstrap,
+        rng: np.random.Generator,
+        timings: dict[str, float],
+    ) -> InlierSearch:
         """Sec. 4.2-4.3 over the scales: features, mutual matches and pairwise poses per scale, then the
         cross-scale consensus; stops after a scale once ``early_exit_inliers`` consensus inliers are found."""
         cfg = self.config
@@ -272,7 +307,9 @@ class BufferX:
             distance = self.solver_distance(boot.voxel_size, spacing)
             with timed(timings, "consensus"):
                 src_all, tgt_all, mask = consensus_maximization(
-                    matches, cfg.matching.inlier_factor * distance, cfg.matching.range_factor * np.pi / cfg.patch.sectors
+                    matches,
+                    cfg.matching.inlier_factor * distance,
+                    cfg.matching.range_factor * np.pi / cfg.patch.sectors,
                 )
             search = InlierSearch(src_all, tgt_all, mask, distance, tuple(m.scale for m in matches))
             if cfg.early_exit_inliers is not None and search.num_inliers >= cfg.early_exit_inliers:
@@ -284,13 +321,22 @@ class BufferX:
         m = self.config.matching
         return max(m.ransac_distance_factor * voxel_size, m.spacing_factor * spacing)
 
-    def _failure(self, boot: Bootstrap, timings: dict[str, float], message: str, num_matches: int = 0,
-                 used: tuple[str, ...] = ()) -> BufferXResult:
+    def _failure(
+        self, boot: Bootstrap, timings: dict[str, float], message: str, num_matches: int = 0, used: tuple[str, ...] = ()
+    ) -> BufferXResult:
         return BufferXResult(
-            transformation=np.eye(4), success=False, num_inliers=0, num_matches=num_matches,
-            source_inliers=np.zeros((0, 3)), target_inliers=np.zeros((0, 3)), voxel_size=boot.voxel_size,
-            radii=dict(boot.radii), gravity_aligned=boot.gravity_aligned, scales_used=tuple(used),
-            timings=timings, message=message,
+            transformation=np.eye(4),
+            success=False,
+            num_inliers=0,
+            num_matches=num_matches,
+            source_inliers=np.zeros((0, 3)),
+            target_inliers=np.zeros((0, 3)),
+            voxel_size=boot.voxel_size,
+            radii=dict(boot.radii),
+            gravity_aligned=boot.gravity_aligned,
+            scales_used=tuple(used),
+            timings=timings,
+            message=message,
             inlier_distance=self.config.refinement.fine_factor * boot.voxel_size,
         )
 
@@ -329,8 +375,9 @@ class PreparedCloud:
     viewpoint: np.ndarray
 
 
-def prepare_cloud(cloud: Any, name: str, max_points: int, rng: np.random.Generator,
-                  viewpoint: Optional[Any] = None) -> PreparedCloud:
+def prepare_cloud(
+    cloud: Any, name: str, max_points: int, rng: np.random.Generator, viewpoint: Optional[Any] = None
+) -> PreparedCloud:
     """The preparation shared by :meth:`BufferX.register` and :func:`bufferx_o3d.api.compute_bufferx_feature`."""
     pts = as_points(cloud, name, MIN_POINTS)
     check_geometry(pts, name)
@@ -341,17 +388,20 @@ def prepare_cloud(cloud: Any, name: str, max_points: int, rng: np.random.Generat
     return PreparedCloud(centred, mean, vp)
 
 
-def unusable_bootstrap(boot: Bootstrap, src_v: np.ndarray, tgt_v: np.ndarray, src_c: np.ndarray,
-                       scales: tuple[str, ...]) -> str:
+def unusable_bootstrap(
+    boot: Bootstrap, src_v: np.ndarray, tgt_v: np.ndarray, src_c: np.ndarray, scales: tuple[str, ...]
+) -> str:
     """Why the bootstrapped voxel grid cannot be registered ('' when it can)."""
     if min(len(src_v), len(tgt_v)) < MIN_POINTS:
         return f"fewer than {MIN_POINTS} points left after voxelization"
     smallest = min(boot.radii[s] for s in scales)
     if smallest < boot.voxel_size:
         # The metric floors (min_voxel_size 1 mm) exceed the geometry: a cloud in kilometres, or a speck.
-        return (f"the clouds are too small for metric units: patch radius {smallest:.3g} < voxel "
-                f"{boot.voxel_size:.3g} (extent {float(np.ptp(src_c, axis=0).max()):.3g}); BUFFER-X expects "
-                "coordinates in metres")
+        return (
+            f"the clouds are too small for metric units: patch radius {smallest:.3g} < voxel "
+            f"{boot.voxel_size:.3g} (extent {float(np.ptp(src_c, axis=0).max()):.3g}); BUFFER-X expects "
+            "coordinates in metres"
+        )
     return ""
 
 

@@ -131,8 +131,6 @@ def add_benchmark_seed_arguments(parser) -> None:
 
 
 def seed_from_args(args) -> int:
-    """The checked seed of a script that called :func:`add_benchmark_seed_arguments` (exits with a message)."""
-    try:
-        return benchmark_seed(args.seed, "tuning" if args.tuning else "test")
-    except SeedPlanError as exc:
-        raise SystemExit(f"error: {exc}") from None
+    """The checked seed of a script that called :func:`add_benchmark_seed_arguments`; a seed outside the split
+    raises :class:`SeedPlanError` naming the allowed ranges (library code does not exit the process)."""
+    return benchmark_seed(args.seed, "tuning" if args.tuning else "test")

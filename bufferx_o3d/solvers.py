@@ -100,7 +100,9 @@ def inliers_under(T: np.ndarray, src: np.ndarray, tgt: np.ndarray, distance: flo
     return np.flatnonzero(np.linalg.norm(moved - tgt, axis=1) < distance)
 
 
-def solve_consensus(src: np.ndarray, tgt: np.ndarray, distance: float, rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def solve_consensus(
+    src: np.ndarray, tgt: np.ndarray, distance: float, rounds: int = 3
+) -> tuple[np.ndarray, np.ndarray]:
     """Kabsch on all consensus inliers, re-fitted on those within ``distance`` a few times."""
     keep = np.arange(len(src))
     T = kabsch(src, tgt)

@@ -23,9 +23,9 @@ import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points, to_open3d
+from bufferx_o3d.transforms import as_transform
 
 from .scale import RegistrationScale, compute_registration_scale
-from bufferx_o3d.transforms import as_transform
 
 RefineMethod = Literal["kiss_icp", "point_to_point", "point_to_plane", "gicp", "small_gicp"]
 reg = o3d.pipelines.registration
@@ -100,12 +100,18 @@ def refine_registration(
     T = as_transform(T, name=f"{cfg.method} result")
     result = reg.evaluate_registration(src_down, tgt_down, sc.fine_distance, T)
     information = reg.get_information_matrix_from_point_clouds(src_down, tgt_down, sc.fine_distance, T)
-    return Refinement(result=result, information=np.asarray(information), scale=sc, method=cfg.method,
-                      seconds=time.perf_counter() - start)
+    return Refinement(
+        result=result,
+        information=np.asarray(information),
+        scale=sc,
+        method=cfg.method,
+        seconds=time.perf_counter() - start,
+    )
 
 
-def _kiss_icp(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, distances: list[float],
-              cfg: RefinementConfig) -> np.ndarray:
+def _kiss_icp(
+    src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, distances: list[float], cfg: RefinementConfig
+) -> np.ndarray:
     """KISS-ICP: source at 1.5 voxels against a map of the target at 0.5 voxels (its own recipe)."""
     from kiss_icp.mapping import VoxelHashMap
     from kiss_icp.registration import Registration
@@ -114,19 +120,24 @@ def _kiss_icp(src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, dis
     local_map = VoxelHashMap(voxel_size=voxel, max_distance=np.inf, max_points_per_voxel=20)
     local_map.add_points(voxel_down_sample(tgt, 0.5 * voxel))
     points = voxel_down_sample(src, 1.5 * voxel)
-    icp = Registration(max_num_iterations=cfg.max_iterations, convergence_criterion=1e-4,
-                       max_num_threads=cfg.num_threads)
+    icp = Registration(
+        max_num_iterations=cfg.max_iterations, convergence_criterion=1e-4, max_num_threads=cfg.num_threads
+    )
     for d in distances:
         # KISS-ICP's odometry pairs a 3-sigma gate with a sigma-wide Geman-McClure kernel.
-        T = icp.align_points_to_map(points, local_map, as_transform(T), max_correspondance_distance=d,
-                                    kernel=d / 3.0)
+        T = icp.align_points_to_map(points, local_map, as_transform(T), max_correspondance_distance=d, kernel=d / 3.0)
     return T
 
 
-def _open3d_icp(src: o3d.geometry.PointCloud, tgt: o3d.geometry.PointCloud, T: np.ndarray, voxel: float,
-                distances: list[float], cfg: RefinementConfig) -> np.ndarray:
-    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
-                                          max_iteration=cfg.max_iterations)
+def _open3d_icp(
+    src: o3d.geometry.PointCloud,
+    tgt: o3d.geometry.PointCloud,
+    T: np.ndarray,
+    voxel: float,
+    distances: list[float],
+    cfg: RefinementConfig,
+) -> np.ndarray:
+    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations)
     if cfg.method == "point_to_point":
         estimation = reg.TransformationEstimationPointToPoint()
         run = reg.registration_icp
@@ -143,18 +154,31 @@ def _open3d_icp(src: o3d.geometry.PointCloud, tgt: o3d.geometry.PointCloud, T: n
     return np.asarray(T)
 
 
-def _small_gicp(src: o3d.geometry.PointCloud, tgt: o3d.geometry.PointCloud, T: np.ndarray, voxel: float,
-                distances: list[float], cfg: RefinementConfig) -> np.ndarray:
+def _small_gicp(
+    src: o3d.geometry.PointCloud,
+    tgt: o3d.geometry.PointCloud,
+    T: np.ndarray,
+    voxel: float,
+    distances: list[float],
+    cfg: RefinementConfig,
+) -> np.ndarray:
     import small_gicp
 
     threads = cfg.num_threads or os.cpu_count() or 1
-    source, _ = small_gicp.preprocess_points(np.asarray(src.points), downsampling_resolution=voxel,
-                                             num_threads=threads)
-    target, target_tree = small_gicp.preprocess_points(np.asarray(tgt.points), downsampling_resolution=voxel,
-                                                       num_threads=threads)
+    source, _ = small_gicp.preprocess_points(np.asarray(src.points), downsampling_resolution=voxel, num_threads=threads)
+    target, target_tree = small_gicp.preprocess_points(
+        np.asarray(tgt.points), downsampling_resolution=voxel, num_threads=threads
+    )
     for d in distances:
-        out = small_gicp.align(target, source, target_tree, init_T_target_source=T, registration_type="GICP",
-                               max_correspondence_distance=d, num_threads=threads,
-                               max_iterations=cfg.max_iterations)
+        out = small_gicp.align(
+            target,
+            source,
+            target_tree,
+            init_T_target_source=T,
+            registration_type="GICP",
+            max_correspondence_distance=d,
+            num_threads=threads,
+            max_iterations=cfg.max_iterations,
+        )
         T = np.asarray(out.T_target_source)
     return T

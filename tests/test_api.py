@@ -22,7 +22,12 @@ FAST = BufferXConfig()  # paper defaults: an untrained network needs all 1500 ke
 
 def is_rigid(T):
     T = np.asarray(T)
-    return T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) and np.isclose(np.linalg.det(T[:3, :3]), 1) and np.allclose(T[3], [0, 0, 0, 1])
+    return (
+        T.shape == (4, 4)
+        and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+        and np.isclose(np.linalg.det(T[:3, :3]), 1)
+        and np.allclose(T[3], [0, 0, 0, 1])
+    )
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +78,14 @@ def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
     assert isinstance(f_s, reg.Feature) and f_s.dimension() == 32 and f_s.num() == len(kp_s.points) == 1500
     dist = 0.1
     result = reg.registration_ransac_based_on_feature_matching(
-        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
+        kp_s,
+        kp_t,
+        f_s,
+        f_t,
+        True,
+        dist,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
         reg.RANSACConvergenceCriteria(20000, 0.999),
     )
@@ -81,7 +93,15 @@ def test_features_plug_into_stock_open3d_ransac(moved_copy, untrained_weights):
     assert translation_error(result.transformation, T) < 0.1 and rotation_error(result.transformation, T) < 2.0
     # the drop-in with the same argument order gives the same kind of answer
     same = bufferx_o3d.registration_bufferx_based_on_feature_matching(
-        kp_s, kp_t, f_s, f_t, True, dist, reg.TransformationEstimationPointToPoint(False), 3, [],
+        kp_s,
+        kp_t,
+        f_s,
+        f_t,
+        True,
+        dist,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [],
         reg.RANSACConvergenceCriteria(20000, 0.999),
     )
     assert translation_error(same.transformation, T) < 0.1 and rotation_error(same.transformation, T) < 2.0
@@ -91,8 +111,15 @@ def test_drop_in_without_features_runs_the_full_pipeline(moved_copy, untrained_w
     src, tgt, T = moved_copy
     reg = o3d.pipelines.registration
     result = bufferx_o3d.registration_bufferx_based_on_feature_matching(
-        to_open3d(src), to_open3d(tgt), None, None, True, 0.05,
-        criteria=reg.RANSACConvergenceCriteria(5000, 0.999), config=FAST, weights=untrained_weights,
+        to_open3d(src),
+        to_open3d(tgt),
+        None,
+        None,
+        True,
+        0.05,
+        criteria=reg.RANSACConvergenceCriteria(5000, 0.999),
+        config=FAST,
+        weights=untrained_weights,
     )
     assert translation_error(result.transformation, T) < 0.05 and rotation_error(result.transformation, T) < 1.0
 
@@ -124,8 +151,8 @@ def _open3d_tutorial_ransac(source_down, target_down, source_fpfh, target_fpfh, 
 def test_open3d_ransac_recipe_registers_street_lidar_with_the_matching_distance():
     """Open3D's RANSAC example with ``preprocess_point_cloud`` returning BUFFER-X features registers a simulated
     street LiDAR pair 10 m apart when given :func:`matching_distance` (the bundled weights, no parameter set)."""
-    from bufferx_o3d.transforms import rotation_error, translation_error
     from bufferx_o3d.sim import generate_pairs, get_preset
+    from bufferx_o3d.transforms import rotation_error, translation_error
 
     pair = generate_pairs("kitti-like", 3, 5300)[2]
     src_down, src_feat = compute_bufferx_feature(to_open3d(pair.source))

@@ -6,13 +6,14 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from conftest import shared_data
 from bufferx_o3d.io import read_point_cloud
-from bufferx_o3d.pipelines.baseline import registration_fpfh_ransac
 from bufferx_o3d.metrics import registration_error
+from bufferx_o3d.pipelines.baseline import registration_fpfh_ransac
 from bufferx_o3d.pipelines.refine import RefinementConfig, refine_registration, small_gicp_available
 from bufferx_o3d.pipelines.scale import RegistrationScale, compute_registration_scale, scale_from_bootstrap
 from bufferx_o3d.transforms import as_transform
+
+from conftest import shared_data
 
 
 def _perturb(T: np.ndarray, translation: float, degrees: float, seed: int = 0) -> np.ndarray:
@@ -34,9 +35,13 @@ def room_scale(room_pair) -> RegistrationScale:
     return compute_registration_scale(source, target)
 
 
-METHODS = ["gicp", "point_to_plane", "kiss_icp", "point_to_point",
-           pytest.param("small_gicp", marks=pytest.mark.skipif(not small_gicp_available(),
-                                                                reason="small_gicp not installed"))]
+METHODS = [
+    "gicp",
+    "point_to_plane",
+    "kiss_icp",
+    "point_to_point",
+    pytest.param("small_gicp", marks=pytest.mark.skipif(not small_gicp_available(), reason="small_gicp not installed")),
+]
 
 
 @pytest.mark.parametrize("method", METHODS)

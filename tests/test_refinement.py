@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig
-from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.config import RefinementConfig
 from bufferx_o3d.io import read_point_cloud
 from bufferx_o3d.refinement import correspondence_distances, refine_pose
 from bufferx_o3d.sampling import voxel_down
 from bufferx_o3d.sim import generate_pairs
+from bufferx_o3d.transforms import rotation_error, translation_error
 
 from conftest import shared_data
 

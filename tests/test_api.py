@@ -131,21 +131,16 @@ def test_same_seed_gives_bit_identical_results(moved_copy, untrained_weights):
     assert np.array_equal(a.transformation, b.transformation) and a.num_inliers == b.num_inliers
 
 
-def _open3d_tutorial_ransac(source_down, target_down, source_fpfh, target_fpfh, distance_threshold):
-    """``execute_global_registration`` of Open3D's examples/python/pipelines/registration_ransac.py, unchanged."""
-    reg = o3d.pipelines.registration
-    return reg.registration_ransac_based_on_feature_matching(
-        source_down,
-        target_down,
-        source_fpfh,
-        target_fpfh,
-        True,
-        distance_threshold,
-        reg.TransformationEstimationPointToPoint(False),
-        3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(distance_threshold)],
-        reg.RANSACConvergenceCriteria(100000, 0.999),
-    )
+def _tutorial_global_registration():
+    """``execute_global_registration`` of Open3D's tutorial as ``examples/replace_fpfh_ransac.py`` carries it."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "replace_fpfh_ransac.py"
+    spec = importlib.util.spec_from_file_location("replace_fpfh_ransac", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.execute_global_registration
 
 
 def test_open3d_ransac_recipe_registers_street_lidar_with_the_matching_distance():
@@ -160,7 +155,8 @@ def test_open3d_ransac_recipe_registers_street_lidar_with_the_matching_distance(
     distance = bufferx_o3d.matching_distance(src_down, tgt_down)
     assert 0.2 < distance < 1.0  # half the spacing of 1,500 keypoints on a street scan, metres
     o3d.utility.random.seed(0)
-    result = _open3d_tutorial_ransac(src_down, tgt_down, src_feat, tgt_feat, distance)
+    # The tutorial's function takes a voxel size and uses 1.5 voxels as its RANSAC distance.
+    result = _tutorial_global_registration()(src_down, tgt_down, src_feat, tgt_feat, distance / 1.5)
     criteria = get_preset("kitti-like").criteria
     T = np.asarray(result.transformation)
     assert translation_error(T, pair.T_gt) < criteria["rte"] and rotation_error(T, pair.T_gt) < criteria["rre"]

@@ -33,6 +33,7 @@ from .config import RefinementConfig
 from .io import to_open3d
 from .sampling import random_subset
 from .solvers import single_threaded_open3d
+from .transforms import transform_points
 
 reg = o3d.pipelines.registration
 
@@ -136,7 +137,7 @@ def refine_pose(
     bound = cfg.max_motion_factor * inlier_distance
     if len(anchors):
         moved = float(
-            np.median(np.linalg.norm(anchors @ (T_icp[:3, :3] - T[:3, :3]).T + (T_icp[:3, 3] - T[:3, 3]), axis=1))
+            np.median(np.linalg.norm(transform_points(T_icp, anchors) - transform_points(T, anchors), axis=1))
         )
         if moved > bound:
             return _keep(
@@ -188,7 +189,7 @@ class Surface:
 
     def fit(self, source: np.ndarray, T: np.ndarray, distance: float) -> Fit:
         """Open3D's fitness and inlier RMSE of ``source`` under ``T`` at ``distance``."""
-        _, d = self.nearest(source @ T[:3, :3].T + T[:3, 3])
+        _, d = self.nearest(transform_points(T, source))
         inl = d < distance
         return Fit(float(inl.mean()), float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else 0.0)
 
@@ -197,7 +198,7 @@ class Surface:
         ICP, else why not. Its Gauss-Newton matrix is the sum of J^T J with J = [p x n, n]; a plane (or any single
         flat patch) leaves three eigenvalues at zero. Points are taken relative to their centroid and in units of
         their spread, so the test does not depend on the cloud's scale."""
-        moved = source @ T[:3, :3].T + T[:3, 3]
+        moved = transform_points(T, source)
         idx, d = self.nearest(moved)
         inl = np.flatnonzero(d < distance)
         n, valid = self.normals(idx[inl])
@@ -245,7 +246,7 @@ def _icp(
         src_normals, src_valid = src_surface.normals(src_surface.nearest(src)[0])
     for distance in distances:
         for _ in range(cfg.max_iterations):
-            moved = src @ T[:3, :3].T + T[:3, 3]
+            moved = transform_points(T, src)
             idx, d = tgt.nearest(moved)
             near = np.flatnonzero(d < distance)
             n_t, valid = tgt.normals(idx[near])

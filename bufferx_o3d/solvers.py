@@ -12,6 +12,8 @@ import open3d as o3d
 
 from .config import MatchingConfig
 from .io import to_open3d
+from .optional import require
+from .transforms import transform_points
 
 Solver = Callable[[np.ndarray, np.ndarray, float], "tuple[np.ndarray, np.ndarray]"]
 """``solver(src, tgt, distance) -> (T, inlier indices)`` on row-aligned correspondences"""
@@ -80,10 +82,7 @@ def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, distance: float) -> tup
 
     ``distance`` is the inlier distance, as for :func:`solve_ransac`; KISS-Matcher's resolution is a third of it
     (its noise bound follows the resolution)."""
-    try:
-        import kiss_matcher
-    except ImportError:
-        raise ImportError("solver 'kiss_matcher' needs the kiss-matcher package: pip install kiss-matcher") from None
+    kiss_matcher = require("kiss_matcher", "solver 'kiss_matcher'")
     params = kiss_matcher.KISSMatcherConfig(float(distance) / 3.0)
     matcher = kiss_matcher.KISSMatcher(params)
     sol = matcher.solve(np.ascontiguousarray(src.T, dtype=np.float64), np.ascontiguousarray(tgt.T, dtype=np.float64))
@@ -96,7 +95,7 @@ def solve_kiss_matcher(src: np.ndarray, tgt: np.ndarray, distance: float) -> tup
 
 
 def inliers_under(T: np.ndarray, src: np.ndarray, tgt: np.ndarray, distance: float) -> np.ndarray:
-    moved = src @ T[:3, :3].T + T[:3, 3]
+    moved = transform_points(T, src)
     return np.flatnonzero(np.linalg.norm(moved - tgt, axis=1) < distance)
 
 

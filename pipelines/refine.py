@@ -23,6 +23,7 @@ import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points, to_open3d
+from bufferx_o3d.optional import require
 from bufferx_o3d.transforms import as_transform
 
 from .scale import RegistrationScale, compute_registration_scale
@@ -113,9 +114,9 @@ def _kiss_icp(
     src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, distances: list[float], cfg: RefinementConfig
 ) -> np.ndarray:
     """KISS-ICP: source at 1.5 voxels against a map of the target at 0.5 voxels (its own recipe)."""
-    from kiss_icp.mapping import VoxelHashMap
-    from kiss_icp.registration import Registration
-    from kiss_icp.voxelization import voxel_down_sample
+    VoxelHashMap = require("kiss_icp.mapping", "refinement method 'kiss_icp'").VoxelHashMap
+    Registration = require("kiss_icp.registration", "refinement method 'kiss_icp'").Registration
+    voxel_down_sample = require("kiss_icp.voxelization", "refinement method 'kiss_icp'").voxel_down_sample
 
     local_map = VoxelHashMap(voxel_size=voxel, max_distance=np.inf, max_points_per_voxel=20)
     local_map.add_points(voxel_down_sample(tgt, 0.5 * voxel))

@@ -78,7 +78,7 @@ def register(
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
     preset: str = typer.Option("accurate", help="accurate (paper defaults), balanced or fast."),
     keypoints: Optional[int] = typer.Option(None, help="FPS keypoints per scale (default: the preset's)."),
-    weights: Optional[Path] = typer.Option(None, help="Checkpoint file (default: the bundled weights)."),
+    weights: Optional[Path] = typer.Option(None, help="Checkpoint file or bundled name, e.g. sim3dmatch (default: the bundled weights)."),
     visualize: Optional[Path] = typer.Option(None, "--visualize", help="Write a before/after PNG here."),
     seed: int = typer.Option(0, help="Random seed (results are reproducible for a seed)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of text."),
@@ -146,10 +146,12 @@ def _register_subcommands() -> None:
 
     from .benchmark.commands import benchmark
     from .train.commands import train, validate as validate_weights
+    from .train.model_card import model_card
 
     app.command("simulate")(simulate)
     app.command("train")(train)
     app.command("validate")(validate_weights)
+    app.command("model-card")(model_card)
     app.command("render")(sim_render)
     app.command("benchmark")(benchmark)
 

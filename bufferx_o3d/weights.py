@@ -21,7 +21,14 @@ from .networks import BufferXNet
 
 FORMAT_VERSION = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-BUNDLED_WEIGHTS = WEIGHTS_DIR / "bufferx_sim3dmatch.pt"
+NAMED_WEIGHTS: dict[str, str] = {
+    "sim3dmatch": "bufferx_sim3dmatch.pt",  # paper protocol: trained on the 3DMatch-like preset only
+    "all-sensors": "bufferx_all_sensors.pt",  # every simulated sensor family (bufferx train's default mixture)
+}
+"""Checkpoints bundled with the package, by name (``weights="sim3dmatch"``)."""
+DEFAULT_WEIGHTS = "sim3dmatch"
+"""The name the pipeline loads when no weights are given."""
+BUNDLED_WEIGHTS = WEIGHTS_DIR / NAMED_WEIGHTS[DEFAULT_WEIGHTS]
 
 
 class WeightsError(ValueError):
@@ -81,10 +88,29 @@ def read_checkpoint(path: Union[str, os.PathLike]) -> dict[str, Any]:
     return blob
 
 
+def resolve_weights(weights: Union[str, os.PathLike, None] = None) -> Path:
+    """The checkpoint file meant by ``weights``: a bundled name (:data:`NAMED_WEIGHTS`), a path, or ``None``
+    for the default. An unknown name that is no file raises ``FileNotFoundError`` listing the names."""
+    if weights is None:
+        return BUNDLED_WEIGHTS
+    text = os.fspath(weights)
+    if text in NAMED_WEIGHTS:
+        path = WEIGHTS_DIR / NAMED_WEIGHTS[text]
+        if not path.is_file():
+            raise FileNotFoundError(f"bundled weights {text!r} ({path.name}) are not installed; "
+                                    f"available: {', '.join(n for n in NAMED_WEIGHTS if (WEIGHTS_DIR / NAMED_WEIGHTS[n]).is_file())}")
+        return path
+    path = Path(text)
+    if not path.exists() and path.suffix == "" and os.sep not in text:
+        raise FileNotFoundError(f"weights {text!r}: neither a bundled name ({', '.join(NAMED_WEIGHTS)}) nor a file")
+    return path
+
+
 def load_network(
     config: BufferXConfig, path: Union[str, os.PathLike, None] = None, device: Union[str, torch.device] = "cpu"
 ) -> BufferXNet:
-    """Build the networks for ``config`` and load ``path`` (default: the bundled weights).
+    """Build the networks for ``config`` and load ``path``: a file, a bundled name such as ``"sim3dmatch"``
+    (:data:`NAMED_WEIGHTS`), or ``None`` for the default bundled weights.
 
     Without a path and without bundled weights, raises :class:`WeightsError`, never returns an
     untrained network silently; use :func:`untrained_network` for that on purpose.
@@ -94,7 +120,7 @@ def load_network(
             raise WeightsError(
                 f"no bundled weights at {BUNDLED_WEIGHTS}; train them with 'bufferx train' or pass weights=PATH"
             )
-        path = BUNDLED_WEIGHTS
+    path = resolve_weights(path)
     blob = read_checkpoint(path)
     if blob["network_hash"] != config.network_hash():
         raise WeightsError(
@@ -124,4 +150,4 @@ def bundled_weights_available() -> bool:
 
 def checkpoint_meta(path: Union[str, os.PathLike, None] = None) -> dict[str, Any]:
     """The training metadata stored with a checkpoint (default: the bundled one)."""
-    return dict(read_checkpoint(path or BUNDLED_WEIGHTS)["meta"])
+    return dict(read_checkpoint(resolve_weights(path))["meta"])

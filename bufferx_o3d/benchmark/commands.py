@@ -22,6 +22,7 @@ from bufferx_o3d.benchmark.report import (
 from bufferx_o3d.benchmark.runner import ENGINES, BenchmarkSettings, run_benchmark
 from bufferx_o3d.datasets.registry import HETERO_DATASETS, PAPER_DATASETS, SUITES, get_suite
 from bufferx_o3d.seeds import benchmark_seed
+from bufferx_o3d.weights import resolve_weights
 
 
 def parse_datasets(text: str) -> list[str]:
@@ -60,7 +61,7 @@ def benchmark(
     ransac_iterations: int = typer.Option(50_000, min=1, help="RANSAC iterations (paper: 50k)"),
     baseline_max_points: int = typer.Option(20_000, min=0, help="baselines keep at most this many points per "
                                                                 "cloud after voxelization (0: all)"),
-    weights: Optional[Path] = typer.Option(None, help="BUFFER-X checkpoint (default: the bundled weights)"),
+    weights: Optional[Path] = typer.Option(None, help="BUFFER-X checkpoint file or bundled name (sim3dmatch; default: the bundled weights)"),
     resume: bool = typer.Option(True, help="skip pairs already scored in --out"),
 ) -> None:
     """Success rate, RTE and RRE of BUFFER-X and the baselines on the benchmark datasets (Table 1).
@@ -73,8 +74,10 @@ def benchmark(
     console = Console()
     try:
         seed = benchmark_seed(seed, split)
-        if weights is not None and not weights.is_file():
-            raise FileNotFoundError(f"weights file not found: {weights}")
+        if weights is not None:
+            weights = resolve_weights(weights)
+            if not weights.is_file():
+                raise FileNotFoundError(f"weights file not found: {weights}")
         settings = BenchmarkSettings(
             methods=tuple(parse_methods(methods)),
             options=MethodOptions(default_voxel=default_voxel, baseline_max_points=baseline_max_points,

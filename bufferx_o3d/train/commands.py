@@ -1,12 +1,16 @@
 """``bufferx train``: build the simulator patch-pair cache and run the two-stage training.
 
-CPU (2 cores, ~95 minutes)::
+The default weights, from nothing (every simulated sensor family; resumable: rerun to continue)::
 
-    bufferx train --preset 3dmatch-like --minutes 95 --out runs/train
+    bufferx train
 
-GPU (one command, larger batch, longer)::
+The single-domain paper-protocol weights (``weights="sim3dmatch"``)::
 
-    bufferx train --preset 3dmatch-like --minutes 240 --batch-size 512 --device cuda --cache-workers 8 --out runs/train_gpu
+    bufferx train --preset 3dmatch-like --minutes 100 --train-seeds 1000-1060 --out runs/sim3dmatch
+
+GPU (larger batch, the cache built by background workers)::
+
+    bufferx train --batch-size 512 --device cuda --cache-workers 8 --out runs/weights-v2-gpu
 
 Seeds follow the plan in :mod:`bufferx_o3d.seeds`: training scenes come from ``--train-seeds``
 (training split, 1000-4999), the validation patch pairs from ``--val-seeds`` (validation seeds
@@ -28,80 +32,148 @@ import typer
 from ..seeds import TEST, VALIDATION_SEEDS, SeedPlanError, parse_seed_range
 
 
-def _cache_worker(preset: str, seeds: list[int], folder: str) -> None:
+class InlineCache:
+    """Adds training shards between steps, on a schedule in steps (not seconds), so that the data a step
+    sees depends on the command alone: ``min_shards`` before the first step, then one more every
+    ``steps_per_shard`` steps of stage Desc, in :func:`~bufferx_o3d.train.mixture.shard_plan` order,
+    until the plan is built. Building runs in the training process, outside the timed budget.
+    """
+
+    def __init__(self, presets, seeds, folder: Path, config, min_shards: int, steps_per_shard: int,
+                 log=None) -> None:
+        from .mixture import shard_plan
+
+        self.plan = shard_plan(presets, seeds)
+        self.folder, self.config, self.log = folder, config, log
+        self.min_shards, self.steps_per_shard = min_shards, steps_per_shard
+        self.seconds = 0.0
+
+    def owed(self, step: int, stage: int) -> int:
+        """Shards of the plan that should exist at ``step`` (stage Pose adds none)."""
+        extra = step // self.steps_per_shard if self.steps_per_shard > 0 and stage == 0 else 0
+        return min(len(self.plan), self.min_shards + extra)
+
+    def build_until(self, count: int) -> None:
+        from .mixture import build_mixture_cache, shard_path
+
+        todo = [(p, s) for p, s in self.plan[:count] if not shard_path(self.folder, p, s).exists()]
+        for preset, seed in todo:
+            t0 = time.monotonic()
+            build_mixture_cache([preset], [seed], self.folder, self.config, on_shard=self._report)
+            self.seconds += time.monotonic() - t0
+
+    def _report(self, path: Path, seconds: float) -> None:
+        if self.log is not None:
+            self.log(f"cached {path.name} in {seconds:.0f}s")
+
+    def __call__(self, trainer) -> None:
+        if trainer.stage == 0:
+            self.build_until(self.owed(trainer.step, trainer.stage))
+
+
+def _command_line() -> str:
+    """How this run was started, as ``bufferx train ...`` (from the ``bufferx`` CLI or ``python -m``)."""
+    args = sys.argv[1:]
+    if args and args[0] == "train":
+        args = args[1:]
+    return " ".join(["bufferx", "train", *(shlex.quote(a) for a in args)])
+
+
+def _saved_progress(out: Path) -> tuple[int, int]:
+    """(step, stage) of the resume state in ``out`` (0, 0 when there is none)."""
     import torch
 
-    from ..config import BufferXConfig
-    from .data import build_sim_cache
-
-    torch.set_num_threads(1)
-    build_sim_cache(preset, seeds, folder, BufferXConfig())
-
-
-def _start_workers(preset: str, seeds: list[int], folder: Path, workers: int) -> list[mp.Process]:
-    ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_cache_worker, args=(preset, seeds[i::workers], str(folder)), daemon=True)
-             for i in range(workers)]
-    for p in procs:
-        p.start()
-    return procs
+    state = out / "last.pt"
+    if not state.exists():
+        return 0, 0
+    blob = torch.load(state, map_location="cpu", weights_only=False)
+    return int(blob["step"]), int(blob["stage"])
 
 
 def train(
-    preset: str = typer.Option("3dmatch-like", help="simulator preset to train on (zero-shot: one domain)"),
-    minutes: float = typer.Option(95.0, help="wall-clock budget for both stages"),
-    out: Path = typer.Option(Path("runs/train"), help="run folder: last.pt (resume state), log.jsonl, bufferx.pt"),
-    cache: Path = typer.Option(Path("cache"), help="patch-pair cache root (one .npz shard per scene seed)"),
+    preset: str = typer.Option("all-sensors", help="training mixture (all-sensors: every simulated sensor family) "
+                                                   "or one simulator preset (3dmatch-like: the paper's protocol)"),
+    minutes: float = typer.Option(300.0, help="wall-clock training budget for both stages (cache building "
+                                              "is not counted); a rerun with the same --out continues"),
+    out: Path = typer.Option(Path("runs/weights-v2"), help="run folder: last.pt (resume state), log.jsonl, "
+                                                           "bufferx.pt, model-card.md"),
+    cache: Path = typer.Option(Path("cache"), help="patch-pair cache root: <cache>/<preset>/{train,val}, one "
+                                                   ".npz shard per preset and scene seed"),
     device: str = typer.Option("auto", help="cpu, cuda or auto"),
     resume: bool = typer.Option(True, help="continue from out/last.pt when it exists"),
-    train_seeds: str = typer.Option("1000-1999", help="simulator seeds for training scenes"),
-    val_seeds: str = typer.Option("5000-5001", help="simulator seeds for validation patch pairs"),
-    min_shards: int = typer.Option(8, help="training shards to build before the first step"),
-    cache_workers: int = typer.Option(1, help="background processes adding shards while training"),
+    train_seeds: str = typer.Option("1000-1019", help="simulator seeds for training scenes (train split, "
+                                                      "1000-4999); each seed gives one shard per preset"),
+    val_seeds: str = typer.Option("5000", help="simulator seeds for validation patch pairs (5000-5999)"),
+    val_pairs_per_seed: int = typer.Option(2, min=1, help="scan pairs per preset and validation seed"),
+    min_shards: int = typer.Option(14, help="training shards to build before the first step"),
+    steps_per_shard: int = typer.Option(60, min=0, help="one more shard every this many steps of stage Desc "
+                                                        "(0: none beyond --min-shards unless --cache-workers)"),
+    cache_workers: int = typer.Option(0, help="background processes building the rest of the plan while "
+                                              "training (data then depends on timing; 0 on a shared CPU)"),
     batch_size: int = typer.Option(256, help="positive patch pairs per step"),
-    desc_share: float = typer.Option(0.75, help="share of the budget for stage Desc (the rest: Pose)"),
+    desc_share: float = typer.Option(0.85, help="share of the budget for stage Desc (the rest: Pose)"),
+    validation_pairs: int = typer.Option(1024, min=2, help="fixed validation patch pairs of the training curve"),
     threads: int = typer.Option(1, help="torch CPU threads (1 holds up best on a shared 2-core machine)"),
     bf16: bool = typer.Option(True, help="bf16 autocast (AMX on CPU)"),
     seed: int = typer.Option(0, help="initialisation and batch-sampling seed"),
     ship: Optional[Path] = typer.Option(None, help="copy the final checkpoint here (e.g. the bundled weights path)"),
 ) -> None:
-    """Train BUFFER-X (stage Desc, then stage Pose) on simulated pairs; resumable and time-budgeted."""
+    """Train BUFFER-X (stage Desc, then stage Pose) on simulated pairs; resumable and time-budgeted.
+
+    With no options this rebuilds the default weights from nothing: the all-sensors cache, both stages,
+    the checkpoint with its metadata and the generated model card. Rerunning the same command continues
+    an interrupted run (cache and training alike).
+    """
     import torch
 
     from ..config import BufferXConfig
     from ..pipeline import resolve_device
     from .data import build_sim_cache
+    from .mixture import build_mixture_cache, mixture_presets, shard_plan
+    from .model_card import write_model_card
     from .trainer import Trainer, TrainSettings
 
     try:
+        presets = mixture_presets(preset)
         train_range = parse_seed_range(train_seeds, "train", "bufferx train --train-seeds")
         val_range = parse_seed_range(val_seeds, "tuning", "bufferx train --val-seeds")
         if val_range.start not in VALIDATION_SEEDS or val_range.stop - 1 not in VALIDATION_SEEDS:
             raise SeedPlanError(f"--val-seeds must lie in the validation seeds "
                                 f"{VALIDATION_SEEDS.start}-{VALIDATION_SEEDS.stop - 1}")
+        plan = shard_plan(presets, train_range)
+        if min_shards < 1 or min_shards > len(plan):
+            raise ValueError(f"--min-shards must lie in [1, {len(plan)}] (presets x train seeds)")
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    if min_shards < 1 or min_shards > len(train_range):
-        raise typer.BadParameter(f"min_shards must lie in [1, {len(train_range)}]")
     dev = resolve_device(device)
     torch.set_num_threads(threads)
     config = BufferXConfig()
     train_dir, val_dir = cache / preset / "train", cache / preset / "val"
     t0 = time.monotonic()
-    build_sim_cache(preset, val_range, val_dir, config, split="tuning")
-    seeds = list(train_range)
-    build_sim_cache(preset, seeds[:min_shards], train_dir, config,
-                    on_shard=lambda p: typer.echo(f"[{time.monotonic() - t0:.0f}s] cached {p.name}"))
-    workers = _start_workers(preset, seeds[min_shards:], train_dir, cache_workers) if cache_workers > 0 else []
+
+    def say(text: str) -> None:
+        typer.echo(f"[{time.monotonic() - t0:.0f}s] {text}")
+
+    build_mixture_cache(presets, val_range, val_dir, config, split="tuning", pairs_per_seed=val_pairs_per_seed,
+                        repeats=1, on_shard=lambda p, sec: say(f"cached validation {p.name} in {sec:.0f}s"))
+    inline = InlineCache(presets, train_range, train_dir, config, min_shards,
+                         steps_per_shard if cache_workers == 0 else 0, log=say)
+    step, stage = _saved_progress(out) if resume else (0, 0)
+    inline.build_until(inline.owed(step, stage))  # a resumed run first rebuilds what its steps have seen
+    workers = _start_workers(plan[min_shards:], train_dir, cache_workers) if cache_workers > 0 else []
     settings = TrainSettings(minutes=minutes, desc_share=desc_share, batch_size=batch_size, threads=threads,
-                             bf16=bf16, seed=seed, device=str(dev))
+                             bf16=bf16, seed=seed, device=str(dev), validation_pairs=validation_pairs)
     meta = {
         "preset": preset,
+        "presets": list(presets),
         "train_seeds": [train_range.start, train_range.stop - 1],
         "val_seeds": [val_range.start, val_range.stop - 1],
         "test_seeds_from": TEST.intervals[0][0],
         "seed_plan": "bufferx_o3d.seeds: train 1000-4999, tuning 0-999 and 5000-8999, test 9000-9999",
-        "command": "bufferx train " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        "cache": {"pairs_per_seed": 4, "repeats": 2, "num_keypoints": 128, "min_shards": min_shards,
+                  "steps_per_shard": inline.steps_per_shard, "cache_workers": cache_workers,
+                  "planned_shards": len(plan), "val_pairs_per_seed": val_pairs_per_seed},
+        "command": _command_line(),
     }
 
     def stop_workers(stage: str = "") -> None:  # more data only helps stage Desc
@@ -111,16 +183,37 @@ def train(
             p.join()
 
     try:
-        final = Trainer(config, settings, train_dir, out, val_dir, resume=resume, meta=meta).run(
-            on_stage_done=stop_workers)
+        trainer = Trainer(config, settings, train_dir, out, val_dir, resume=resume, meta=meta)
+        final = trainer.run(on_stage_done=stop_workers, between_steps=inline if inline.steps_per_shard else None)
     finally:
         stop_workers()
     typer.echo(f"trained networks: {final}")
+    card = write_model_card(final, out / "log.jsonl", out / "model-card.md")
+    typer.echo(f"model card: {card}")
     if ship is not None:
         ship.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(final, ship)
         typer.echo(f"copied to {ship}")
 
+
+def _cache_worker(plan: list[tuple[str, int]], folder: str) -> None:
+    import torch
+
+    from ..config import BufferXConfig
+    from .mixture import build_mixture_cache
+
+    torch.set_num_threads(1)
+    for preset, seed in plan:
+        build_mixture_cache([preset], [seed], folder, BufferXConfig())
+
+
+def _start_workers(plan: list[tuple[str, int]], folder: Path, workers: int) -> list[mp.Process]:
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_cache_worker, args=(plan[i::workers], str(folder)), daemon=True)
+             for i in range(workers)]
+    for p in procs:
+        p.start()
+    return procs
 
 
 def validate(

@@ -15,6 +15,8 @@ Pairs are written to ``.npz`` shards (float16 points) so that training never wai
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 import warnings
@@ -177,14 +179,36 @@ def _empty(num_points: int) -> PatchPairs:
     )
 
 
-def save_shard(pairs: PatchPairs, path: Union[str, os.PathLike]) -> Path:
-    """Write ``pairs`` to ``path`` (.npz) atomically, so a reader never sees half a shard."""
+def data_version() -> str:
+    """A short hash of the code that decides a shard's content: the simulator package and this module.
+
+    Stored in every shard (:func:`shard_meta`) so that a checkpoint can say which simulator made its
+    training data, and a mixed cache is visible instead of silent.
+    """
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for f in sorted((root / "sim").rglob("*.py")) + [Path(__file__).resolve()]:
+        digest.update(f.relative_to(root).as_posix().encode())
+        digest.update(f.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+def save_shard(pairs: PatchPairs, path: Union[str, os.PathLike], meta: Optional[dict] = None) -> Path:
+    """Write ``pairs`` to ``path`` (.npz) atomically, so a reader never sees half a shard; ``meta``
+    (JSON-ready: preset, seed, data version) goes along and :func:`shard_meta` reads it back."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **{f.name: getattr(pairs, f.name) for f in fields(pairs)})
+    extra = {"meta_json": np.array(json.dumps(meta))} if meta is not None else {}
+    np.savez(tmp, **{f.name: getattr(pairs, f.name) for f in fields(pairs)}, **extra)
     os.replace(tmp, path)
     return path
+
+
+def shard_meta(path: Union[str, os.PathLike]) -> dict:
+    """The metadata :func:`save_shard` stored with a shard (``{}`` for shards written without it)."""
+    with np.load(path) as z:
+        return json.loads(str(z["meta_json"])) if "meta_json" in z.files else {}
 
 
 def load_shards(folder: Union[str, os.PathLike], pattern: str = "*.npz") -> PatchPairs:
@@ -215,10 +239,12 @@ def build_shards(
     seed: int,
     num_keypoints: int = 128,
     pair_ids: Optional[Sequence[int]] = None,
+    meta: Optional[dict] = None,
 ) -> Path:
     """Extract patch pairs from every pair in ``pairs`` into one shard ``folder/name.npz``.
 
     ``pair_ids`` (default 0, 1, ...) tags each pair's patches; equal ids mark the same clouds.
+    ``meta`` is stored with the shard (:func:`shard_meta`).
     """
     ids = list(range(len(pairs))) if pair_ids is None else list(pair_ids)
     if len(ids) != len(pairs):
@@ -231,7 +257,7 @@ def build_shards(
     parts = [p for p in parts if len(p)]
     if not parts:
         raise ValueError(f"shard {name}: no pair had overlapping keypoints")
-    return save_shard(PatchPairs.concatenate(parts), Path(folder) / f"{name}.npz")
+    return save_shard(PatchPairs.concatenate(parts), Path(folder) / f"{name}.npz", meta)
 
 
 def sample_batch(
@@ -258,6 +284,15 @@ def sample_batch(
         "radius": torch.from_numpy(sub.radius),
         "pair_id": torch.from_numpy(sub.pair_id),
     }
+
+
+def _pair_id(preset: str, seed: int, index: int) -> int:
+    """A pair id unique across presets and seeds (mixture caches put many presets in one folder)."""
+    from ..sim.presets import list_presets
+
+    names = list_presets()
+    code = names.index(preset) + 1 if preset in names else 0
+    return (code * 100_000 + int(seed)) * 1000 + index
 
 
 def build_sim_cache(
@@ -295,7 +330,9 @@ def build_sim_cache(
                 continue
             repeated = [p for p in pairs for _ in range(repeats)]
             build_shards(repeated, folder, path.stem, config, seed=seed, num_keypoints=num_keypoints,
-                         pair_ids=[seed * 1000 + i // repeats for i in range(len(repeated))])
+                         pair_ids=[_pair_id(preset, seed, i // repeats) for i in range(len(repeated))],
+                         meta={"preset": preset, "seed": int(seed), "split": split, "pairs": len(pairs),
+                               "repeats": repeats, "num_keypoints": num_keypoints, "data_version": data_version()})
             if on_shard is not None:
                 on_shard(path)
         written.append(path)

@@ -30,7 +30,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from ..config import BufferXConfig
 from ..networks import BufferXNet, soft_argmax_offset
 from ..weights import save_checkpoint, untrained_network
-from .data import PatchPairs, load_shards, read_shard, sample_batch
+from .data import PatchPairs, load_shards, read_shard, sample_batch, shard_meta
 from .losses import contrastive_loss, equivariance_loss, offset_loss, yaw_accuracy
 
 STAGES = ("desc", "pose")
@@ -152,13 +152,15 @@ class Trainer:
         return self.state_path
 
     def _load_state(self) -> None:
-        blob = torch.load(self.state_path, map_location=self.device, weights_only=False)
+        # Read on the CPU: torch.random.set_rng_state takes a CPU ByteTensor, and load_state_dict moves the
+        # network's and the optimizer's tensors to the parameters' device (CUDA runs resume like CPU runs).
+        blob = torch.load(self.state_path, map_location="cpu", weights_only=False)
         self.net.load_state_dict(blob["net"])
         self.stage, self.step, self.elapsed = blob["stage"], blob["step"], list(blob["elapsed"])
         self.optimizer = self._make_optimizer()
         self.optimizer.load_state_dict(blob["optimizer"])
         self.rng.bit_generator.state = blob["rng"]
-        torch.random.set_rng_state(blob["torch_rng"])
+        torch.random.set_rng_state(blob["torch_rng"].cpu())
         self.last_validation = dict(blob.get("last_validation", {}))
 
     def _load_new_shards(self, current: Optional[PatchPairs]) -> PatchPairs:
@@ -262,10 +264,13 @@ class Trainer:
         return out
 
     # ------------------------------------------------------------------- loop
-    def run(self, show_progress: bool = True, on_stage_done: Optional[Callable[[str], None]] = None) -> Path:
+    def run(self, show_progress: bool = True, on_stage_done: Optional[Callable[[str], None]] = None,
+            between_steps: Optional[Callable[["Trainer"], None]] = None) -> Path:
         """Train until both stages have used their budget; return the final checkpoint's path.
 
-        ``on_stage_done`` is called with the stage's name when a stage has used its budget.
+        ``on_stage_done`` is called with the stage's name when a stage has used its budget;
+        ``between_steps`` after every step, outside the timed budget (the inline cache builder
+        adds shards there).
         """
         s = self.settings
         torch.set_num_threads(s.threads)
@@ -278,6 +283,7 @@ class Trainer:
             while self.stage < 2:
                 if self.elapsed[self.stage] >= self._budget(self.stage):
                     self._log({"event": "stage_done", "stage": STAGES[self.stage], "step": self.step,
+                               "elapsed_s": round(sum(self.elapsed), 2),
                                **self.validate()})
                     if on_stage_done is not None:
                         on_stage_done(STAGES[self.stage])
@@ -303,6 +309,8 @@ class Trainer:
                 if time.monotonic() - last_ckpt >= 60 * s.checkpoint_minutes:
                     self.save_state()
                     last_ckpt = time.monotonic()
+                if between_steps is not None:
+                    between_steps(self)
         return self.finish()
 
     def finish(self) -> Path:
@@ -316,6 +324,7 @@ class Trainer:
             "torch": str(torch.__version__),
             "train_patch_pairs": len(self.data),
             "train_shards": [p.name for p in self._shards],
+            "data_versions": sorted({shard_meta(p).get("data_version", "unrecorded") for p in self._shards}),
             "validation": self.last_validation or self.validate(),
         }
         self.net.eval()

@@ -92,8 +92,9 @@ def matching_metrics(
     yaw_acc = float("nan")
     if hit.any():
         with model._autocast():
-            d = estimate_yaw_offsets(net, select_maps(fp.maps, torch.from_numpy(ip[hit])),
-                                     select_maps(fq.maps, torch.from_numpy(iq[hit]))).float().cpu()
+            # the maps live on the network's device; index them with an index on that device
+            d = estimate_yaw_offsets(net, select_maps(fp.maps, torch.from_numpy(ip[hit]).to(fp.maps.device)),
+                                     select_maps(fq.maps, torch.from_numpy(iq[hit]).to(fq.maps.device))).float().cpu()
         good = agree > 0.95
         if good.any():
             err = circular_difference(d[torch.from_numpy(good)], torch.from_numpy(d_star[good]), cfg.patch.sectors)

@@ -1,0 +1,89 @@
+"""Training mixtures, the inline cache schedule, shard metadata, the generated model card and named weights."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from bufferx_o3d.config import BufferXConfig
+from bufferx_o3d.sim.presets import list_presets
+from bufferx_o3d.train.commands import InlineCache
+from bufferx_o3d.train.data import build_shards, data_version, shard_meta
+from bufferx_o3d.train.mixture import MIXTURES, mixture_presets, shard_plan
+from bufferx_o3d.train.model_card import read_log, render_model_card, validation_curve
+from bufferx_o3d.train.trainer import Trainer, TrainSettings
+from bufferx_o3d.weights import (BUNDLED_WEIGHTS, NAMED_WEIGHTS, bundled_weights_available, checkpoint_meta,
+                                 load_network, resolve_weights)
+
+
+class _Pair:
+    def __init__(self, source, target, T_gt):
+        self.source, self.target, self.T_gt = source, target, T_gt
+
+
+def test_the_default_mixture_covers_every_sensor_family():
+    presets = mixture_presets("all-sensors")
+    assert set(presets) == set(list_presets())  # every simulated preset, so every sensor family and platform
+    assert mixture_presets("3dmatch-like") == ("3dmatch-like",)
+    with pytest.raises(ValueError, match="unknown training mixture"):
+        mixture_presets("kitti")
+    plan = shard_plan(["a", "b"], range(1000, 1003))
+    assert plan[:3] == [("a", 1000), ("b", 1000), ("a", 1001)]  # seed by seed: a cut-short cache covers all
+
+
+def test_the_inline_cache_schedule_is_in_steps_and_stops_with_stage_desc(tmp_path):
+    inline = InlineCache(MIXTURES["all-sensors"], range(1000, 1010), tmp_path, BufferXConfig(), 14, 60)
+    assert inline.owed(0, 0) == 14 and inline.owed(59, 0) == 14 and inline.owed(60, 0) == 15
+    assert inline.owed(10**9, 0) == len(inline.plan) == 140
+    assert inline.owed(6000, 1) == 14  # stage Pose adds nothing
+
+
+def test_shards_carry_their_data_version(room_pair, tmp_path):
+    pair = _Pair(*room_pair)
+    path = build_shards([pair], tmp_path, "x", BufferXConfig(), seed=0, num_keypoints=16,
+                        meta={"preset": "p", "data_version": data_version()})
+    assert shard_meta(path) == {"preset": "p", "data_version": data_version()}
+    assert len(data_version()) == 12
+    plain = build_shards([pair], tmp_path, "y", BufferXConfig(), seed=0, num_keypoints=16)
+    assert shard_meta(plain) == {}
+
+
+def test_the_model_card_is_generated_from_checkpoint_and_log(room_pair, tmp_path):
+    pair = _Pair(*room_pair)
+    cfg = BufferXConfig()
+    build_shards([pair, pair], tmp_path / "train", "3dmatch-like_seed01000", cfg, seed=0, num_keypoints=24,
+                 meta={"data_version": "abc"})
+    build_shards([pair], tmp_path / "val", "v", cfg, seed=1, num_keypoints=24)
+    settings = TrainSettings(minutes=0.03, batch_size=16, validation_pairs=16, checkpoint_minutes=100,
+                             validate_minutes=0.0)
+    calls = []
+    final = Trainer(cfg, settings, tmp_path / "train", tmp_path / "run", tmp_path / "val",
+                    meta={"preset": "3dmatch-like", "train_seeds": [1000, 1000]}).run(
+        show_progress=False, between_steps=lambda t: calls.append(t.step))
+    assert calls and calls[0] == 1  # the hook runs after each step
+    meta = checkpoint_meta(final)
+    assert meta["data_versions"] == ["abc"]
+    curve = validation_curve(read_log(tmp_path / "run" / "log.jsonl"))
+    assert curve
+    card = render_model_card(final, tmp_path / "run" / "log.jsonl")
+    assert "## Validation curve" in card and "3dmatch-like 1" in card and "`abc`" in card
+    last = curve[-1]
+    assert f"| {last['step']} | {last['stage']} |" in card  # the last validation is always in the table
+    params = sum(p.numel() for p in load_network(cfg, final).parameters())
+    assert f"{params:,} parameters" in card
+
+
+@pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights")
+def test_bundled_weights_are_selectable_by_name():
+    assert resolve_weights("sim3dmatch") == BUNDLED_WEIGHTS == resolve_weights(None)
+    assert set(NAMED_WEIGHTS) >= {"sim3dmatch", "all-sensors"}
+    a, b = load_network(BufferXConfig(), "sim3dmatch"), load_network(BufferXConfig())
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    with pytest.raises(FileNotFoundError, match="neither a bundled name"):
+        resolve_weights("nonsense")
+    from bufferx_o3d.pipeline import BufferX
+
+    assert BufferX(weights="sim3dmatch").net is not None

@@ -87,3 +87,18 @@ def test_bundled_weights_are_selectable_by_name():
     from bufferx_o3d.pipeline import BufferX
 
     assert BufferX(weights="sim3dmatch").net is not None
+
+
+def test_batches_weigh_every_preset_alike_however_many_pairs_it_has():
+    from bufferx_o3d.train.trainer import balanced_indices, preset_groups
+
+    rng = np.random.default_rng(0)
+    ids = np.concatenate([np.full(5000, 1), np.full(200, 2), np.full(20, 3)]) * 100_000_000 + 1000 * 1000
+    counts = np.zeros(3)
+    for _ in range(50):
+        idx = balanced_indices(ids, 240, rng)
+        assert len(idx) == 240 and len(np.unique(idx)) == 240
+        counts += np.bincount(preset_groups(ids[idx]) - 1, minlength=3)
+    assert counts[2] == 50 * 20  # the small preset gives all its pairs
+    assert abs(counts[0] - counts[1]) < 0.1 * counts[0]  # the rest split evenly, not 25:1
+    assert len(balanced_indices(ids[:10], 240, rng)) == 10

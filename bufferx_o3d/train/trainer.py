@@ -57,6 +57,7 @@ class TrainSettings:
     checkpoint_minutes: float = 3.0
     validate_minutes: float = 5.0
     validation_pairs: int = 512
+    balance_presets: bool = True
     seed: int = 0
     device: str = "cpu"
 
@@ -82,6 +83,37 @@ def hardware_description(device: str) -> str:
     if device.startswith("cuda") and torch.cuda.is_available():
         text += f", {torch.cuda.get_device_name(0)}"
     return text
+
+
+def preset_groups(pair_id: np.ndarray) -> np.ndarray:
+    """The preset code of each patch pair (pair ids of mixture shards carry it; older shards give 0)."""
+    return np.asarray(pair_id, dtype=np.int64) // 100_000_000
+
+
+def balanced_indices(pair_id: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
+    """``size`` distinct patch-pair indices with every preset equally likely, however many pairs it has.
+
+    Outdoor LiDAR shards hold far fewer matched patch pairs than indoor RGB-D shards (sparse scans leave
+    fewer keypoints with a partner within 1.5 voxels), so uniform sampling would train mostly indoors.
+    Each draw picks a preset uniformly, then pairs without replacement within it (a preset with fewer
+    pairs than its share gives all of them and the rest is spread over the others).
+    """
+    groups = preset_groups(pair_id)
+    codes, inverse = np.unique(groups, return_inverse=True)
+    members = [np.flatnonzero(inverse == g) for g in range(len(codes))]
+    size = min(size, len(pair_id))
+    take = np.zeros(len(codes), dtype=np.int64)
+    left = size
+    open_ = [g for g in range(len(codes))]
+    while left > 0 and open_:
+        share = rng.multinomial(left, np.full(len(open_), 1.0 / len(open_)))
+        for g, k in zip(list(open_), share):
+            extra = min(k, len(members[g]) - take[g])
+            take[g] += extra
+            left -= extra
+        open_ = [g for g in open_ if take[g] < len(members[g])]
+    picked = [rng.choice(members[g], size=take[g], replace=False) for g in range(len(codes)) if take[g]]
+    return np.sort(np.concatenate(picked))
 
 
 class Trainer:
@@ -181,7 +213,10 @@ class Trainer:
         if self.val_dir is None:
             return None
         val = load_shards(self.val_dir)
-        return sample_batch(val, self.settings.validation_pairs, self.sectors, np.random.default_rng(12345))
+        rng = np.random.default_rng(12345)
+        if self.settings.balance_presets:
+            val = val.subset(balanced_indices(val.pair_id, self.settings.validation_pairs, rng))
+        return sample_batch(val, self.settings.validation_pairs, self.sectors, rng)
 
     def _log(self, record: dict[str, Any]) -> None:
         with open(self.log_path, "a") as f:
@@ -240,7 +275,10 @@ class Trainer:
         self._set_modes()
         for group in self.optimizer.param_groups:
             group["lr"] = self._lr()
-        batch = sample_batch(self.data, self.settings.batch_size, self.sectors, self.rng)
+        data = self.data
+        if self.settings.balance_presets:
+            data = data.subset(balanced_indices(data.pair_id, self.settings.batch_size, self.rng))
+        batch = sample_batch(data, self.settings.batch_size, self.sectors, self.rng)
         loss, stats = (self._desc_losses if self.stage == 0 else self._pose_losses)(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -73,6 +73,10 @@ class PatchConfig(_Section):
     points_per_cell: int = Field(10, ge=1, description="points gathered around each spherical cell centre")
     cell_delta: float = Field(0.8, gt=0, description="cell gathering radius = delta / radial (normalized units)")
     descriptor_dim: int = Field(32, ge=4, description="D")
+    network_width: int = Field(
+        1, ge=1, le=8, description="width multiplier of the patch embedder's convolutions (1: 32-64-64-32 "
+        "channels, about 0.1 M parameters; 3: about 0.8 M, toward the paper's network)"
+    )
     chunk_size: int = Field(128, ge=1, description="patches per network forward (bounds memory)")
 
 
@@ -130,6 +134,8 @@ class BufferXConfig(_Section):
             "radial": p.radial,
             "points_per_cell": p.points_per_cell,
             "descriptor_dim": p.descriptor_dim,
+            # only when widened, so that checkpoints of the default width keep their hash
+            **({"network_width": p.network_width} if p.network_width != 1 else {}),
         }
 
     def network_hash(self) -> str:

@@ -305,7 +305,7 @@ class BufferXNet(nn.Module):
 
     def __init__(self, cfg: PatchConfig):
         super().__init__()
-        self.descriptor = MiniSpinNet(cfg)
+        self.descriptor = MiniSpinNet(cfg, widths=tuple(w * cfg.network_width for w in (32, 64, 64, 32)))
         self.pose = CostVolumeNet(cfg)
 
     def num_parameters(self) -> dict[str, int]:

@@ -122,6 +122,9 @@ def load_network(
             )
     path = resolve_weights(path)
     blob = read_checkpoint(path)
+    width = int(blob["network_signature"].get("network_width", 1))
+    if width != config.patch.network_width:  # the width is the checkpoint's to say; the sampling settings are not
+        config = config.model_copy(update={"patch": config.patch.model_copy(update={"network_width": width})})
     if blob["network_hash"] != config.network_hash():
         raise WeightsError(
             f"{path}: trained for network settings {blob['network_signature']}, but the config asks for "

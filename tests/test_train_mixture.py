@@ -13,7 +13,7 @@ from bufferx_o3d.sim.presets import list_presets
 from bufferx_o3d.train.commands import InlineCache
 from bufferx_o3d.train.data import build_shards, data_version, shard_meta
 from bufferx_o3d.train.mixture import MIXTURES, mixture_presets, shard_plan
-from bufferx_o3d.train.model_card import read_log, render_model_card, validation_curve
+from bufferx_o3d.train.model_card import read_log, render_model_card, render_run_progress, validation_curve
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.weights import (BUNDLED_WEIGHTS, NAMED_WEIGHTS, bundled_weights_available, checkpoint_meta,
                                  load_network, resolve_weights)
@@ -74,6 +74,20 @@ def test_the_model_card_is_generated_from_checkpoint_and_log(room_pair, tmp_path
     assert f"| {last['step']} | {last['stage']} |" in card  # the last validation is always in the table
     params = sum(p.numel() for p in load_network(cfg, final).parameters())
     assert f"{params:,} parameters" in card
+    progress = render_run_progress(tmp_path / "run")
+    assert "| Stage | done (step" in progress and "## Validation curve" in progress
+    with pytest.raises(FileNotFoundError, match="no resume state"):
+        render_run_progress(tmp_path)
+
+
+@pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights")
+def test_the_committed_model_card_is_the_generated_one():
+    from pathlib import Path
+
+    card = Path(__file__).resolve().parents[1] / "docs" / "model-card.md"
+    assert card.read_text() == render_model_card(BUNDLED_WEIGHTS), (
+        "docs/model-card.md differs from the card generated from the bundled weights; regenerate it with "
+        "'bufferx model-card --out docs/model-card.md'")
 
 
 @pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights")
@@ -102,3 +116,23 @@ def test_batches_weigh_every_preset_alike_however_many_pairs_it_has():
     assert counts[2] == 50 * 20  # the small preset gives all its pairs
     assert abs(counts[0] - counts[1]) < 0.1 * counts[0]  # the rest split evenly, not 25:1
     assert len(balanced_indices(ids[:10], 240, rng)) == 10
+
+
+def test_a_wider_network_trains_saves_and_loads_with_the_default_config(tmp_path, room_pair):
+    from bufferx_o3d.networks import BufferXNet
+    from bufferx_o3d.weights import save_checkpoint, untrained_network
+
+    narrow, wide = BufferXConfig(), BufferXConfig(patch={"network_width": 3})
+    assert narrow.network_signature() == {k: v for k, v in wide.network_signature().items() if k != "network_width"}
+    assert "network_width" not in narrow.network_signature()  # default-width checkpoints keep their hash
+    n1 = sum(BufferXNet(narrow.patch).num_parameters().values())
+    n3 = sum(BufferXNet(wide.patch).num_parameters().values())
+    assert n3 > 6 * n1 and 0.6e6 < n3 < 1.0e6
+    net = untrained_network(wide)
+    path = save_checkpoint(net, wide, tmp_path / "wide.pt", {"preset": "x"})
+    loaded = load_network(BufferXConfig(), path)  # the checkpoint says its width
+    assert sum(p.numel() for p in loaded.parameters()) == n3
+    from bufferx_o3d.pipeline import BufferX
+
+    source, target, _ = room_pair
+    assert BufferX(weights=path).register(source, target).transformation.shape == (4, 4)

@@ -113,6 +113,8 @@ def train(
     batch_size: int = typer.Option(256, help="positive patch pairs per step"),
     desc_share: float = typer.Option(0.85, help="share of the budget for stage Desc (the rest: Pose)"),
     validation_pairs: int = typer.Option(1024, min=2, help="fixed validation patch pairs of the training curve"),
+    width: int = typer.Option(1, min=1, max=8, help="width multiplier of the patch embedder (1: ~0.1 M "
+                                                     "parameters; 3: ~0.8 M); keep it when resuming"),
     threads: int = typer.Option(1, help="torch CPU threads (1 holds up best on a shared 2-core machine)"),
     bf16: bool = typer.Option(True, help="bf16 autocast (AMX on CPU)"),
     seed: int = typer.Option(0, help="initialisation and batch-sampling seed"),
@@ -147,7 +149,7 @@ def train(
         raise typer.BadParameter(str(exc)) from None
     dev = resolve_device(device)
     torch.set_num_threads(threads)
-    config = BufferXConfig()
+    config = BufferXConfig(patch={"network_width": width})
     train_dir, val_dir = cache / preset / "train", cache / preset / "val"
     t0 = time.monotonic()
 

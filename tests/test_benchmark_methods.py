@@ -123,3 +123,8 @@ def test_method_names():
         build_method(spec, MethodOptions())
     with pytest.raises(ValueError, match="positive"):
         FpfhRansac(-0.1)
+    two = parse_methods("bufferx@sim3dmatch,bufferx-fast@runs/x.pt")  # one run, two checkpoints
+    assert [(m.base, m.weights) for m in two] == [("bufferx", "sim3dmatch"), ("bufferx-fast", "runs/x.pt")]
+    assert two[0].label.endswith("[sim3dmatch]") and two[0].label.startswith("BUFFER-X")
+    with pytest.raises(ValueError, match="only BUFFER-X methods take a checkpoint"):
+        parse_method("fpfh-ransac@sim3dmatch")

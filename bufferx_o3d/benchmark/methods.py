@@ -268,15 +268,24 @@ class MethodSpec:
     key: str
     base: str
     oracle: bool
+    weights: Optional[str] = None
+    """a BUFFER-X variant's own checkpoint (``bufferx@sim3dmatch``), over the run's ``--weights``"""
 
     @property
     def label(self) -> str:
-        return LABELS[self.base] + (" + oracle" if self.oracle else "")
+        return LABELS[self.base] + (" + oracle" if self.oracle else "") + (f" [{self.weights}]" if self.weights else "")
 
 
 def parse_method(key: str) -> MethodSpec:
-    """``'bufferx'``, ``'fpfh-ransac'``, ``'fpfh-ransac+oracle'``, ... (see :data:`KNOWN_METHODS`)."""
+    """``'bufferx'``, ``'fpfh-ransac'``, ``'fpfh-ransac+oracle'``, ... (see :data:`KNOWN_METHODS`); a BUFFER-X
+    variant may name its checkpoint after an ``@`` (a bundled name or a path: ``bufferx@sim3dmatch``), so that
+    one run compares checkpoints."""
     key = key.strip()
+    if "@" in key:
+        base, _, weights = key.partition("@")
+        if base not in BUFFERX_METHODS or not weights:
+            raise ValueError(f"{key!r}: only BUFFER-X methods take a checkpoint (bufferx@NAME_OR_PATH)")
+        return MethodSpec(key, base, False, weights)
     if key not in KNOWN_METHODS:
         raise ValueError(f"unknown method {key!r}; choose from {', '.join(KNOWN_METHODS)}")
     oracle = key.endswith(ORACLE_SUFFIX)
@@ -335,10 +344,17 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
     return BufferXConfig.model_validate(cfg)
 
 
+def resolve_weights(name_or_path: str):
+    from bufferx_o3d.weights import resolve_weights as resolve
+
+    return resolve(name_or_path)
+
+
 def build_method(spec: MethodSpec, options: MethodOptions, voxel_size: Optional[float] = None) -> Method:
     """Instantiate ``spec``; baselines use ``voxel_size`` (required for oracle specs) or the default voxel."""
     if spec.base in BUFFERX_METHODS:
-        return BufferXMethod(bufferx_config(spec.base, options), spec.key, options.weights,
+        weights = options.weights if spec.weights is None else str(resolve_weights(spec.weights))
+        return BufferXMethod(bufferx_config(spec.base, options), spec.key, weights,
                              options.allow_untrained, options.device)
     if spec.oracle and voxel_size is None:
         raise ValueError(f"{spec.key}: the oracle voxel size has not been chosen")

@@ -39,6 +39,21 @@ def room_pair():
     return voxel_down(pair.source, 0.035), voxel_down(pair.target, 0.035), pair.T_gt
 
 
+@pytest.fixture(scope="session")
+def tiny_cache(room_pair, tmp_path_factory) -> Path:
+    """A patch-pair cache of the room pair: ``train/a.npz`` (the pair twice) and ``val/v.npz``."""
+    from types import SimpleNamespace
+
+    from bufferx_o3d.config import BufferXConfig
+    from bufferx_o3d.train.data import build_shards
+
+    root = tmp_path_factory.mktemp("cache")
+    pair = SimpleNamespace(source=room_pair[0], target=room_pair[1], T_gt=room_pair[2])
+    build_shards([pair, pair], root / "train", "a", BufferXConfig(), seed=0, num_keypoints=40)
+    build_shards([pair], root / "val", "v", BufferXConfig(), seed=1, num_keypoints=40)
+    return root
+
+
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)

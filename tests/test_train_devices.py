@@ -6,12 +6,10 @@ The CUDA cases run where torch sees a GPU and are skipped otherwise; the CPU cas
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
 from bufferx_o3d.config import BufferXConfig
-from bufferx_o3d.train.data import build_shards
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.train.validate import matching_metrics
 from bufferx_o3d.weights import bundled_weights_available, load_network
@@ -19,28 +17,14 @@ from bufferx_o3d.weights import bundled_weights_available, load_network
 DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))]
 
 
-class _Pair:
-    def __init__(self, source, target, T_gt):
-        self.source, self.target, self.T_gt = source, target, T_gt
-
-
-@pytest.fixture(scope="module")
-def cache(room_pair, tmp_path_factory):
-    root = tmp_path_factory.mktemp("devcache")
-    pair = _Pair(*room_pair)
-    build_shards([pair, pair], root / "train", "a", BufferXConfig(), seed=0, num_keypoints=32)
-    build_shards([pair], root / "val", "v", BufferXConfig(), seed=1, num_keypoints=32)
-    return root
-
-
 @pytest.mark.parametrize("device", DEVICES)
-def test_a_run_resumes_on_its_device_with_the_same_random_streams(cache, tmp_path, device):
+def test_a_run_resumes_on_its_device_with_the_same_random_streams(tiny_cache, tmp_path, device):
     settings = TrainSettings(minutes=0.05, batch_size=16, validation_pairs=16, checkpoint_minutes=100,
                              validate_minutes=100, device=device, bf16=False)
-    t = Trainer(BufferXConfig(), settings, cache / "train", tmp_path, cache / "val", resume=False)
+    t = Trainer(BufferXConfig(), settings, tiny_cache / "train", tmp_path, tiny_cache / "val", resume=False)
     t.train_step()
     t.save_state()
-    again = Trainer(BufferXConfig(), settings, cache / "train", tmp_path, cache / "val", resume=True)
+    again = Trainer(BufferXConfig(), settings, tiny_cache / "train", tmp_path, tiny_cache / "val", resume=True)
     assert again.step == 1 and next(again.net.parameters()).device.type == device
     state = again.optimizer.state_dict()["state"]
     assert all(v.device.type == device for s in state.values() for k, v in s.items() if k != "step")

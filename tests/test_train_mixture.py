@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,11 +17,6 @@ from bufferx_o3d.train.model_card import read_log, render_model_card, render_run
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.weights import (BUNDLED_WEIGHTS, NAMED_WEIGHTS, bundled_weights_available, checkpoint_meta,
                                  load_network, resolve_weights)
-
-
-class _Pair:
-    def __init__(self, source, target, T_gt):
-        self.source, self.target, self.T_gt = source, target, T_gt
 
 
 def test_the_default_mixture_covers_every_sensor_family():
@@ -42,7 +37,7 @@ def test_the_inline_cache_schedule_is_in_steps_and_stops_with_stage_desc(tmp_pat
 
 
 def test_shards_carry_their_data_version(room_pair, tmp_path):
-    pair = _Pair(*room_pair)
+    pair = SimpleNamespace(source=room_pair[0], target=room_pair[1], T_gt=room_pair[2])
     path = build_shards([pair], tmp_path, "x", BufferXConfig(), seed=0, num_keypoints=16,
                         meta={"preset": "p", "data_version": data_version()})
     assert shard_meta(path) == {"preset": "p", "data_version": data_version()}
@@ -52,7 +47,7 @@ def test_shards_carry_their_data_version(room_pair, tmp_path):
 
 
 def test_the_model_card_is_generated_from_checkpoint_and_log(room_pair, tmp_path):
-    pair = _Pair(*room_pair)
+    pair = SimpleNamespace(source=room_pair[0], target=room_pair[1], T_gt=room_pair[2])
     cfg = BufferXConfig()
     build_shards([pair, pair], tmp_path / "train", "3dmatch-like_seed01000", cfg, seed=0, num_keypoints=24,
                  meta={"data_version": "abc"})

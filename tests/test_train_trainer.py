@@ -8,23 +8,8 @@ import torch
 
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.seeds import parse_seed_range
-from bufferx_o3d.train.data import build_shards
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.weights import checkpoint_meta, load_network
-
-
-class _Pair:
-    def __init__(self, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray):
-        self.source, self.target, self.T_gt = source, target, T_gt
-
-
-@pytest.fixture(scope="module")
-def tiny_cache(room_pair, tmp_path_factory):
-    root = tmp_path_factory.mktemp("cache")
-    pair = _Pair(*room_pair)
-    build_shards([pair, pair], root / "train", "a", BufferXConfig(), seed=0, num_keypoints=40)
-    build_shards([pair], root / "val", "v", BufferXConfig(), seed=1, num_keypoints=40)
-    return root
 
 
 def _settings(**kw) -> TrainSettings:

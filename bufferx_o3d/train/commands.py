@@ -130,7 +130,6 @@ def train(
 
     from ..config import BufferXConfig
     from ..pipeline import resolve_device
-    from .data import build_sim_cache
     from .mixture import build_mixture_cache, mixture_presets, shard_plan
     from .model_card import write_model_card
     from .trainer import Trainer, TrainSettings

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -33,7 +35,11 @@ def test_steps_lower_the_loss_on_a_batch_and_resume_exactly(tiny_cache, tmp_path
     assert np.isfinite(stats["loss"]) and t.step == 3
     assert _fixed_loss(t, batch) < before
     t.save_state()
+    with open(tmp_path / "run" / "log.jsonl", "a") as f:  # steps logged after the save, and a torn line
+        f.write('{"stage": "desc", "step": 3}\n{"stage": "desc", "step": 4}\n{"stage": "de')
     again = Trainer(cfg, _settings(), tiny_cache / "train", tmp_path / "run", tiny_cache / "val", resume=True)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert steps == [3]  # the resumed run logs step 4 again, once
     assert again.step == 3 and again.stage == 0
     for a, b in zip(t.net.state_dict().values(), again.net.state_dict().values()):
         assert torch.equal(a, b)

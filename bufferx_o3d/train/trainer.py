@@ -194,6 +194,24 @@ class Trainer:
         self.rng.bit_generator.state = blob["rng"]
         torch.random.set_rng_state(blob["torch_rng"].cpu())
         self.last_validation = dict(blob.get("last_validation", {}))
+        self._truncate_log()
+
+    def _truncate_log(self) -> None:
+        """Drop the log records written after the resume state was saved: the steps from there are run again,
+        and the log should hold each step once."""
+        if not self.log_path.exists():
+            return
+        keep = []
+        for line in self.log_path.read_text().splitlines():
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:  # a line torn by a hard stop
+                continue
+            if record.get("step", 0) <= self.step:
+                keep.append(line)
+        tmp = self.log_path.with_suffix(".jsonl.tmp")
+        tmp.write_text("".join(line + "\n" for line in keep))
+        os.replace(tmp, self.log_path)
 
     def _load_new_shards(self, current: Optional[PatchPairs]) -> PatchPairs:
         """``current`` plus the shards written to the training folder since the last look."""

@@ -131,3 +131,24 @@ def test_a_wider_network_trains_saves_and_loads_with_the_default_config(tmp_path
 
     source, target, _ = room_pair
     assert BufferX(weights=path).register(source, target).transformation.shape == (4, 4)
+
+
+
+def test_validation_reports_the_match_accuracy_of_every_preset(room_pair, tiny_cache, tmp_path):
+    from bufferx_o3d.train.data import _pair_id
+
+    pair = SimpleNamespace(source=room_pair[0], target=room_pair[1], T_gt=room_pair[2])
+    cfg = BufferXConfig()
+    build_shards([pair, pair], tmp_path / "val", "v", cfg, seed=3, num_keypoints=24,
+                 pair_ids=[_pair_id("3dmatch-like", 5000, 0), _pair_id("kitti-like", 5000, 0)])
+    settings = TrainSettings(minutes=0.02, batch_size=16, validation_pairs=40, checkpoint_minutes=100,
+                             validate_minutes=0.0)
+    t = Trainer(cfg, settings, tiny_cache / "train", tmp_path / "run", tmp_path / "val")
+    stats = t.validate()
+    assert {"val_match_acc/3dmatch-like", "val_match_acc/kitti-like"} <= set(stats)
+    assert all(0.0 <= stats[k] <= 1.0 for k in stats if k.startswith("val_match_acc/"))
+    final = t.run(show_progress=False)
+    card = render_model_card(final, tmp_path / "run" / "log.jsonl")
+    assert "Match accuracy among each preset's validation pairs" in card and "| kitti-like |" in card
+    assert Trainer(cfg, settings, tiny_cache / "train", tmp_path / "r2", tiny_cache / "val").validate().keys() \
+        .isdisjoint({"val_match_acc/3dmatch-like"})  # shards without preset codes: no per-preset figures

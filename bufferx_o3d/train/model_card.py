@@ -195,6 +195,16 @@ def _curve_table(records: list[dict[str, Any]], log: Path, curve_rows: int) -> l
         lines.append(f"| {r.get('step', '')} | {r.get('stage', '')} | "
                      f"{'' if minutes is None else f'{minutes / 60:.1f}'} | " + " | ".join(cells) + " |")
     lines.append("")
+    family = [r for r in curve if any(k.startswith("val_match_acc/") for k in r)]
+    if family:
+        last = family[-1]
+        first = family[0]
+        lines += [f"Match accuracy among each preset's validation pairs (steps {first.get('step')} and "
+                  f"{last.get('step')}):", "", f"| preset | step {first.get('step')} | step {last.get('step')} |",
+                  "|---|---:|---:|"]
+        for k in sorted(k for k in last if k.startswith("val_match_acc/")):
+            lines.append(f"| {k.split('/', 1)[1]} | {_fmt(first.get(k, ''))} | {_fmt(last[k])} |")
+        lines.append("")
     return lines
 
 

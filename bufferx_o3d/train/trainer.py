@@ -313,10 +313,36 @@ class Trainer:
         out: dict[str, float] = {}
         _, stats = self._desc_losses(self.val)
         out.update({f"val_{k}": v for k, v in stats.items()})
+        out.update(self._family_accuracy(self.val))
         if self.stage >= 1:
             _, stats = self._pose_losses(self.val)
             out.update({f"val_{k}": v for k, v in stats.items()})
         self.last_validation = out
+        return out
+
+    def _family_accuracy(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Top-1 descriptor match accuracy among the validation pairs of each preset (``val_match_acc/<preset>``),
+        so a mixture's curve shows every sensor family; empty when the pairs carry no preset codes."""
+        from ..sim.presets import list_presets
+
+        codes = preset_groups(batch["pair_id"].numpy())
+        names = list_presets()
+        if not ((codes >= 1) & (codes <= len(names))).all() or len(np.unique(codes)) < 2:
+            return {}
+        dp, dq, _, _ = self._maps(batch)
+        dist = torch.cdist(dp.float(), dq.float())
+        kp, pid, rad = batch["keypoints"].to(self.device), batch["pair_id"].to(self.device), batch["radius"].to(self.device)
+        near = (pid[:, None] == pid[None, :]) & (torch.cdist(kp, kp) < rad[:, None])
+        near.fill_diagonal_(False)
+        dist = dist.masked_fill(near, float("inf"))  # the same surface is no wrong answer
+        out = {}
+        for code in np.unique(codes):
+            rows = torch.from_numpy(np.flatnonzero(codes == code)).to(self.device)
+            if len(rows) < 2:
+                continue
+            sub = dist.index_select(0, rows).index_select(1, rows)
+            hit = sub.argmin(dim=1) == torch.arange(len(rows), device=self.device)
+            out[f"val_match_acc/{names[code - 1]}"] = float(hit.float().mean())
         return out
 
     # ------------------------------------------------------------------- loop

@@ -152,3 +152,20 @@ def test_validation_reports_the_match_accuracy_of_every_preset(room_pair, tiny_c
     assert "Match accuracy among each preset's validation pairs" in card and "| kitti-like |" in card
     assert Trainer(cfg, settings, tiny_cache / "train", tmp_path / "r2", tiny_cache / "val").validate().keys() \
         .isdisjoint({"val_match_acc/3dmatch-like"})  # shards without preset codes: no per-preset figures
+
+
+def test_the_inline_cache_skips_a_scene_the_simulator_cannot_make_once(tmp_path, monkeypatch):
+    from bufferx_o3d.train import mixture
+
+    calls = []
+
+    def fake_build(presets, seeds, folder, config, **kw):
+        calls.append((tuple(presets), tuple(seeds)))
+        return []  # as build_sim_cache does for a seed the simulator fails on
+
+    monkeypatch.setattr(mixture, "build_mixture_cache", fake_build)
+    inline = InlineCache(["3dmatch-like"], range(1000, 1002), tmp_path, BufferXConfig(), 1, 1, log=calls.append)
+    inline.build_until(2)
+    inline.build_until(2)
+    assert [c for c in calls if isinstance(c, tuple)] == [(("3dmatch-like",), (1000,)), (("3dmatch-like",), (1001,))]
+    assert inline.failed == {("3dmatch-like", 1000), ("3dmatch-like", 1001)}

@@ -47,6 +47,7 @@ class InlineCache:
         self.folder, self.config, self.log = folder, config, log
         self.min_shards, self.steps_per_shard = min_shards, steps_per_shard
         self.seconds = 0.0
+        self.failed: set[tuple[str, int]] = set()  # scenes the simulator could not make (skipped, not retried)
 
     def owed(self, step: int, stage: int) -> int:
         """Shards of the plan that should exist at ``step`` (stage Pose adds none)."""
@@ -56,10 +57,14 @@ class InlineCache:
     def build_until(self, count: int) -> None:
         from .mixture import build_mixture_cache, shard_path
 
-        todo = [(p, s) for p, s in self.plan[:count] if not shard_path(self.folder, p, s).exists()]
+        todo = [(p, s) for p, s in self.plan[:count]
+                if (p, s) not in self.failed and not shard_path(self.folder, p, s).exists()]
         for preset, seed in todo:
             t0 = time.monotonic()
-            build_mixture_cache([preset], [seed], self.folder, self.config, on_shard=self._report)
+            if not build_mixture_cache([preset], [seed], self.folder, self.config, on_shard=self._report):
+                self.failed.add((preset, seed))
+                if self.log is not None:
+                    self.log(f"{preset} seed {seed}: the simulator could not make this scene; skipped")
             self.seconds += time.monotonic() - t0
 
     def _report(self, path: Path, seconds: float) -> None:

@@ -24,6 +24,7 @@ LAZY_COMMANDS = {
     "simulate": ("bufferx_o3d.sim.commands", "simulate"),
     "train": ("bufferx_o3d.train.commands", "train"),
     "validate": ("bufferx_o3d.train.commands", "validate"),
+    "model-card": ("bufferx_o3d.train.model_card", "model_card"),
     "render": ("bufferx_o3d.sim.commands", "render"),
     "benchmark": ("bufferx_o3d.benchmark.commands", "benchmark"),
 }
@@ -136,7 +137,9 @@ def register(
         "point_to_plane",
         help="Local refinement after the solver: point_to_plane, generalized_icp or none (the paper's unrefined pose).",
     ),
-    weights: Optional[Path] = typer.Option(None, help="Checkpoint file (default: the bundled weights)."),
+    weights: Optional[Path] = typer.Option(
+        None, help="Checkpoint file or bundled name, e.g. sim3dmatch (default: the bundled weights)."
+    ),
     visualize: Optional[Path] = typer.Option(None, "--visualize", help="Write a before/after PNG here."),
     seed: int = typer.Option(0, help="Random seed (results are reproducible for a seed)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of text."),

@@ -76,6 +76,13 @@ class PatchConfig(_Section):
     sectors: int = Field(20, ge=4, description="W: azimuth sectors of the cylindrical map")
     radial: int = Field(3, ge=1, description="radial shells of the spherical voxelization")
     descriptor_dim: int = Field(32, ge=4, description="D")
+    network_width: int = Field(
+        1,
+        ge=1,
+        le=8,
+        description="width multiplier of the patch embedder's convolutions (1: 32-64-64-32 "
+        "channels, about 0.1 M parameters; 3: about 0.8 M, toward the paper's network)",
+    )
     chunk_size: int = Field(128, ge=1, description="patches per network forward (bounds memory)")
 
 
@@ -197,6 +204,8 @@ class BufferXConfig(_Section):
             "sectors": p.sectors,
             "radial": p.radial,
             "descriptor_dim": p.descriptor_dim,
+            # only when widened, so that checkpoints of the default width keep their hash
+            **({"network_width": p.network_width} if p.network_width != 1 else {}),
         }
 
     def network_hash(self) -> str:

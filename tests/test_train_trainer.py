@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.seeds import parse_seed_range
-from bufferx_o3d.train.data import build_shards
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.weights import checkpoint_meta, load_network
-
-
-class _Pair:
-    def __init__(self, source: np.ndarray, target: np.ndarray, T_gt: np.ndarray):
-        self.source, self.target, self.T_gt = source, target, T_gt
-
-
-@pytest.fixture(scope="module")
-def tiny_cache(room_pair, tmp_path_factory):
-    root = tmp_path_factory.mktemp("cache")
-    pair = _Pair(*room_pair)
-    build_shards([pair, pair], root / "train", "a", BufferXConfig(), seed=0, num_keypoints=40)
-    build_shards([pair], root / "val", "v", BufferXConfig(), seed=1, num_keypoints=40)
-    return root
 
 
 def _settings(**kw) -> TrainSettings:
@@ -48,7 +35,11 @@ def test_steps_lower_the_loss_on_a_batch_and_resume_exactly(tiny_cache, tmp_path
     assert np.isfinite(stats["loss"]) and t.step == 3
     assert _fixed_loss(t, batch) < before
     t.save_state()
+    with open(tmp_path / "run" / "log.jsonl", "a") as f:  # steps logged after the save, and a torn line
+        f.write('{"stage": "desc", "step": 3}\n{"stage": "desc", "step": 4}\n{"stage": "de')
     again = Trainer(cfg, _settings(), tiny_cache / "train", tmp_path / "run", tiny_cache / "val", resume=True)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert steps == [3]  # the resumed run logs step 4 again, once
     assert again.step == 3 and again.stage == 0
     for a, b in zip(t.net.state_dict().values(), again.net.state_dict().values()):
         assert torch.equal(a, b)

@@ -30,7 +30,7 @@ from ..config import BufferXConfig
 from ..networks import BufferXNet, soft_argmax_offset
 from ..progress import progress_bar
 from ..weights import save_checkpoint, untrained_network
-from .data import PatchPairs, load_shards, read_shard, sample_batch
+from .data import PatchPairs, load_shards, read_shard, sample_batch, shard_meta
 from .losses import contrastive_loss, equivariance_loss, offset_loss, yaw_accuracy
 
 STAGES = ("desc", "pose")
@@ -57,6 +57,7 @@ class TrainSettings:
     checkpoint_minutes: float = 3.0
     validate_minutes: float = 5.0
     validation_pairs: int = 512
+    balance_presets: bool = True
     seed: int = 0
     device: str = "cpu"
 
@@ -82,6 +83,37 @@ def hardware_description(device: str) -> str:
     if device.startswith("cuda") and torch.cuda.is_available():
         text += f", {torch.cuda.get_device_name(0)}"
     return text
+
+
+def preset_groups(pair_id: np.ndarray) -> np.ndarray:
+    """The preset code of each patch pair (pair ids of mixture shards carry it; older shards give 0)."""
+    return np.asarray(pair_id, dtype=np.int64) // 100_000_000
+
+
+def balanced_indices(pair_id: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
+    """``size`` distinct patch-pair indices with every preset equally likely, however many pairs it has.
+
+    Outdoor LiDAR shards hold far fewer matched patch pairs than indoor RGB-D shards (sparse scans leave
+    fewer keypoints with a partner within 1.5 voxels), so uniform sampling would train mostly indoors.
+    Each draw picks a preset uniformly, then pairs without replacement within it (a preset with fewer
+    pairs than its share gives all of them and the rest is spread over the others).
+    """
+    groups = preset_groups(pair_id)
+    codes, inverse = np.unique(groups, return_inverse=True)
+    members = [np.flatnonzero(inverse == g) for g in range(len(codes))]
+    size = min(size, len(pair_id))
+    take = np.zeros(len(codes), dtype=np.int64)
+    left = size
+    open_ = [g for g in range(len(codes))]
+    while left > 0 and open_:
+        share = rng.multinomial(left, np.full(len(open_), 1.0 / len(open_)))
+        for g, k in zip(list(open_), share):
+            extra = min(k, len(members[g]) - take[g])
+            take[g] += extra
+            left -= extra
+        open_ = [g for g in open_ if take[g] < len(members[g])]
+    picked = [rng.choice(members[g], size=take[g], replace=False) for g in range(len(codes)) if take[g]]
+    return np.sort(np.concatenate(picked))
 
 
 class Trainer:
@@ -152,14 +184,34 @@ class Trainer:
         return self.state_path
 
     def _load_state(self) -> None:
-        blob = torch.load(self.state_path, map_location=self.device, weights_only=False)
+        # Read on the CPU: torch.random.set_rng_state takes a CPU ByteTensor, and load_state_dict moves the
+        # network's and the optimizer's tensors to the parameters' device (CUDA runs resume like CPU runs).
+        blob = torch.load(self.state_path, map_location="cpu", weights_only=False)
         self.net.load_state_dict(blob["net"])
         self.stage, self.step, self.elapsed = blob["stage"], blob["step"], list(blob["elapsed"])
         self.optimizer = self._make_optimizer()
         self.optimizer.load_state_dict(blob["optimizer"])
         self.rng.bit_generator.state = blob["rng"]
-        torch.random.set_rng_state(blob["torch_rng"])
+        torch.random.set_rng_state(blob["torch_rng"].cpu())
         self.last_validation = dict(blob.get("last_validation", {}))
+        self._truncate_log()
+
+    def _truncate_log(self) -> None:
+        """Drop the log records written after the resume state was saved: the steps from there are run again,
+        and the log should hold each step once."""
+        if not self.log_path.exists():
+            return
+        keep = []
+        for line in self.log_path.read_text().splitlines():
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:  # a line torn by a hard stop
+                continue
+            if record.get("step", 0) <= self.step:
+                keep.append(line)
+        tmp = self.log_path.with_suffix(".jsonl.tmp")
+        tmp.write_text("".join(line + "\n" for line in keep))
+        os.replace(tmp, self.log_path)
 
     def _load_new_shards(self, current: Optional[PatchPairs]) -> PatchPairs:
         """``current`` plus the shards written to the training folder since the last look."""
@@ -179,7 +231,10 @@ class Trainer:
         if self.val_dir is None:
             return None
         val = load_shards(self.val_dir)
-        return sample_batch(val, self.settings.validation_pairs, self.sectors, np.random.default_rng(12345))
+        rng = np.random.default_rng(12345)
+        if self.settings.balance_presets:
+            val = val.subset(balanced_indices(val.pair_id, self.settings.validation_pairs, rng))
+        return sample_batch(val, self.settings.validation_pairs, self.sectors, rng)
 
     def _log(self, record: dict[str, Any]) -> None:
         with open(self.log_path, "a") as f:
@@ -252,7 +307,10 @@ class Trainer:
         self._set_modes()
         for group in self.optimizer.param_groups:
             group["lr"] = self._lr()
-        batch = sample_batch(self.data, self.settings.batch_size, self.sectors, self.rng)
+        data = self.data
+        if self.settings.balance_presets:
+            data = data.subset(balanced_indices(data.pair_id, self.settings.batch_size, self.rng))
+        batch = sample_batch(data, self.settings.batch_size, self.sectors, self.rng)
         loss, stats = (self._desc_losses if self.stage == 0 else self._pose_losses)(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -269,17 +327,54 @@ class Trainer:
         out: dict[str, float] = {}
         _, stats = self._desc_losses(self.val)
         out.update({f"val_{k}": v for k, v in stats.items()})
+        out.update(self._family_accuracy(self.val))
         if self.stage >= 1:
             _, stats = self._pose_losses(self.val)
             out.update({f"val_{k}": v for k, v in stats.items()})
         self.last_validation = out
         return out
 
+    def _family_accuracy(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Top-1 descriptor match accuracy among the validation pairs of each preset (``val_match_acc/<preset>``),
+        so a mixture's curve shows every sensor family; empty when the pairs carry no preset codes."""
+        from ..sim.presets import list_presets
+
+        codes = preset_groups(batch["pair_id"].numpy())
+        names = list_presets()
+        if not ((codes >= 1) & (codes <= len(names))).all() or len(np.unique(codes)) < 2:
+            return {}
+        dp, dq, _, _ = self._maps(batch)
+        dist = torch.cdist(dp.float(), dq.float())
+        kp, pid, rad = (
+            batch["keypoints"].to(self.device),
+            batch["pair_id"].to(self.device),
+            batch["radius"].to(self.device),
+        )
+        near = (pid[:, None] == pid[None, :]) & (torch.cdist(kp, kp) < rad[:, None])
+        near.fill_diagonal_(False)
+        dist = dist.masked_fill(near, float("inf"))  # the same surface is no wrong answer
+        out = {}
+        for code in np.unique(codes):
+            rows = torch.from_numpy(np.flatnonzero(codes == code)).to(self.device)
+            if len(rows) < 2:
+                continue
+            sub = dist.index_select(0, rows).index_select(1, rows)
+            hit = sub.argmin(dim=1) == torch.arange(len(rows), device=self.device)
+            out[f"val_match_acc/{names[code - 1]}"] = float(hit.float().mean())
+        return out
+
     # ------------------------------------------------------------------- loop
-    def run(self, show_progress: bool = True, on_stage_done: Optional[Callable[[str], None]] = None) -> Path:
+    def run(
+        self,
+        show_progress: bool = True,
+        on_stage_done: Optional[Callable[[str], None]] = None,
+        between_steps: Optional[Callable[["Trainer"], None]] = None,
+    ) -> Path:
         """Train until both stages have used their budget; return the final checkpoint's path.
 
-        ``on_stage_done`` is called with the stage's name when a stage has used its budget.
+        ``on_stage_done`` is called with the stage's name when a stage has used its budget;
+        ``between_steps`` after every step, outside the timed budget (the inline cache builder
+        adds shards there).
         """
         s = self.settings
         torch.set_num_threads(s.threads)
@@ -291,7 +386,13 @@ class Trainer:
             while self.stage < 2:
                 if self.elapsed[self.stage] >= self._budget(self.stage):
                     self._log(
-                        {"event": "stage_done", "stage": STAGES[self.stage], "step": self.step, **self.validate()}
+                        {
+                            "event": "stage_done",
+                            "stage": STAGES[self.stage],
+                            "step": self.step,
+                            "elapsed_s": round(sum(self.elapsed), 2),
+                            **self.validate(),
+                        }
                     )
                     if on_stage_done is not None:
                         on_stage_done(STAGES[self.stage])
@@ -329,6 +430,8 @@ class Trainer:
                 if time.monotonic() - last_ckpt >= 60 * s.checkpoint_minutes:
                     self.save_state()
                     last_ckpt = time.monotonic()
+                if between_steps is not None:
+                    between_steps(self)
         return self.finish()
 
     def finish(self) -> Path:
@@ -342,6 +445,7 @@ class Trainer:
             "torch": str(torch.__version__),
             "train_patch_pairs": len(self.data),
             "train_shards": [p.name for p in self._shards],
+            "data_versions": sorted({shard_meta(p).get("data_version", "unrecorded") for p in self._shards}),
             "validation": self.last_validation or self.validate(),
         }
         self.net.eval()

@@ -88,11 +88,12 @@ def matching_metrics(
     yaw_acc = float("nan")
     if hit.any():
         with model._autocast():
+            # the maps live on the network's device; index them with an index on that device
             d = (
                 estimate_yaw_offsets(
                     net,
-                    select_maps(fp.maps, torch.from_numpy(ip[hit])),
-                    select_maps(fq.maps, torch.from_numpy(iq[hit])),
+                    select_maps(fp.maps, torch.from_numpy(ip[hit]).to(fp.maps.device)),
+                    select_maps(fq.maps, torch.from_numpy(iq[hit]).to(fq.maps.device)),
                 )
                 .float()
                 .cpu()

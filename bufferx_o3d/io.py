@@ -74,9 +74,11 @@ def as_points(cloud: Any, name: str = "cloud", min_points: int = 1) -> np.ndarra
 
 
 def to_open3d(points: np.ndarray) -> o3d.geometry.PointCloud:
-    """An ``o3d.geometry.PointCloud`` holding ``points`` (``(N, 3)``)."""
+    """An ``o3d.geometry.PointCloud`` holding ``points`` (``(N, 3)``; read-only arrays too, e.g. memory maps or
+    Ray object-store arrays, which Open3D's ``Vector3dVector`` refuses: they are copied)."""
     pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    arr = np.require(np.asarray(points, dtype=np.float64).reshape(-1, 3), requirements=["C", "W"])
+    pcd.points = o3d.utility.Vector3dVector(arr)
     return pcd
 
 

@@ -23,13 +23,31 @@ _EXPORTS = {
         "verify_loop_closure",
     ],
     "mapping": ["merge_scans", "write_map"],
-    "multi_session": ["MultiSessionConfig", "MultiSessionResult", "Session", "SessionAlignmentError", "align_sessions"],
+    "multi_session": [
+        "MultiSessionConfig",
+        "MultiSessionResult",
+        "Session",
+        "SessionAlignmentError",
+        "SessionMap",
+        "align_sessions",
+        "map_sessions",
+    ],
     "multiway": ["MultiwayConfig", "MultiwayResult", "multiway_registration"],
     "odometry": ["KissOdometry", "compute_odometry"],
+    "place_recognition": [
+        "BufferXPlaceConfig",
+        "BufferXPlaceDescriptor",
+        "ScanContext",
+        "ScanContextConfig",
+        "describe_scans",
+        "make_place_describer",
+        "retrieve",
+    ],
     "pose_graph": ["EdgeNoise", "PoseGraph", "PoseGraphConfig"],
     "refine": ["Refinement", "RefinementConfig", "refine_registration"],
     "scale": ["RegistrationScale", "compute_registration_scale", "scale_from_bootstrap"],
     "slam": ["LoopClosingSLAM", "SLAMConfig"],
+    "verification": ["InProcessEngine", "RayEngine", "RegistrationFactory", "VerificationJob", "make_engine"],
 }
 _REEXPORTS = {"bufferx_o3d.metrics": ["absolute_trajectory_error", "registration_error"]}
 _WHERE = {name: f"{__name__}.{module}" for module, names in _EXPORTS.items() for name in names}

@@ -12,12 +12,13 @@ optimization places B in A's frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Literal, Optional, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
+from bufferx_o3d.timing import timed
 from bufferx_o3d.transforms import as_transform, inverse, relative_pose, rotation_error, translation_error
 
 from .global_registration import GlobalRegistration, default_global_registration
@@ -26,8 +27,10 @@ from .loop_closure import (
     LoopClosureConfig,
     verify_loop_closure,
 )
+from .place_recognition import describe_scans, make_place_describer, retrieve
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
+from .verification import InProcessEngine, VerificationJob
 
 
 class SessionAlignmentError(RuntimeError):
@@ -51,10 +54,19 @@ class Session:
 
 
 class MultiSessionConfig(BaseModel):
-    """Keyframe budget, rejection tests and consensus tolerances."""
+    """Candidate selection, rejection tests and consensus tolerances."""
 
     model_config = ConfigDict(extra="forbid")
 
+    candidates: Literal["retrieval", "evenly_spaced"] = Field(
+        "retrieval",
+        description="map_sessions: place recognition over every keyframe, or evenly spaced keyframes tried pairwise",
+    )
+    place_descriptor: Literal["bufferx", "scan_context"] = Field("bufferx", description="for 'retrieval'")
+    candidates_per_keyframe: int = Field(1, ge=1, description="retrieval: nearest map keyframes kept per query scan")
+    max_verifications: int = Field(
+        16, ge=1, description="retrieval: registrations per session and map, the most similar candidates first"
+    )
     keyframes_per_session: int = Field(5, ge=1, description="evenly spaced scans per session tried pairwise")
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
@@ -76,7 +88,7 @@ class MultiSessionResult:
     scale: RegistrationScale
 
 
-def keyframes(n: int, k: int) -> list[int]:
+def keyframes_of(n: int, k: int) -> list[int]:
     """``k`` evenly spaced indices of ``n`` scans (all of them when ``k >= n``)."""
     return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(k, n))})
 
@@ -113,8 +125,8 @@ def align_sessions(
     """Find inter-session closures, agree on an alignment, and optimize the merged pose graph."""
     cfg = config or MultiSessionConfig()
     register = global_registration or default_global_registration()
-    keys_a = keyframes(len(a.scans), cfg.keyframes_per_session)
-    keys_b = keyframes(len(b.scans), cfg.keyframes_per_session)
+    keys_a = keyframes_of(len(a.scans), cfg.keyframes_per_session)
+    keys_b = keyframes_of(len(b.scans), cfg.keyframes_per_session)
     scale = compute_registration_scale(b.scans[keys_b[0]], a.scans[keys_a[0]])
     closures = [
         verify_loop_closure(i, j, a.scans[i], b.scans[j], scale, register, cfg.loop_closure)
@@ -147,3 +159,175 @@ def align_sessions(
     poses_a = [est[k] for k in range(offset)]
     poses_b = [est[offset + k] for k in range(len(b.scans))]
     return MultiSessionResult(poses_b[0] @ inverse(b.poses[0]), poses_a, poses_b, closures, consensus, graph, scale)
+
+
+# ------------------------------------------------------------------------------------ many sessions, one map
+@dataclass
+class SessionMap:
+    """Sessions merged into the frame of the first (the map frame).
+
+    ``keyframes[m] = (session, scan)`` names map keyframe ``m``; a closure's ``i`` is such a map keyframe and
+    its ``j`` a scan of the session it aligned. ``poses[s]`` and ``T_map_session[s]`` are ``None`` for a session
+    left out of the map, with the reason in ``unaligned[s]``.
+    """
+
+    poses: list[Optional[list[np.ndarray]]]
+    T_map_session: list[Optional[np.ndarray]]
+    closures: list[list[LoopClosure]]
+    consensus: list[list[LoopClosure]]
+    unaligned: dict[int, str]
+    keyframes: list[tuple[int, int]]
+    graph: PoseGraph
+    scales: dict[int, RegistrationScale]
+    timings: dict[str, float]
+
+    @property
+    def num_verifications(self) -> int:
+        return sum(len(c) for c in self.closures)
+
+    def aligned(self) -> list[int]:
+        return [s for s, T in enumerate(self.T_map_session) if T is not None]
+
+
+def retrieval_jobs(
+    describer: Any,
+    query: np.ndarray,
+    database: np.ndarray,
+    per_keyframe: int,
+    budget: int,
+    skip: frozenset = frozenset(),
+) -> list[VerificationJob]:
+    """Every query keyframe's ``per_keyframe`` nearest map keyframes, the ``budget`` most similar pairs of all
+    (pairs in ``skip``, already verified, left out)."""
+    idx, dist = retrieve(describer, query, database, per_keyframe)
+    pairs = sorted(
+        (float(dist[j, r]), j, int(idx[j, r]))
+        for j in range(len(query))
+        for r in range(idx.shape[1])
+        if np.isfinite(dist[j, r]) and (int(idx[j, r]), j) not in skip
+    )
+    return [VerificationJob(i, j) for _, j, i in pairs[:budget]]
+
+
+def map_sessions(
+    sessions: Sequence[Session],
+    global_registration: Optional[GlobalRegistration] = None,
+    config: Optional[MultiSessionConfig] = None,
+    engine: Optional[Any] = None,
+    describer: Optional[Any] = None,
+    cache: Optional[Any] = None,
+) -> SessionMap:
+    """Merge any number of sessions into one map, each new session aligned against the merged map of those
+    before it.
+
+    Candidates (``config.candidates``): ``'retrieval'`` describes every keyframe of every session (``describer``,
+    default from ``config.place_descriptor``, at the scale of the first session's first scan; descriptors
+    cached in the folder ``cache``), takes each query
+    keyframe's nearest map keyframes and verifies the ``max_verifications`` most similar pairs;
+    ``'evenly_spaced'`` tries ``keyframes_per_session`` evenly spaced scans of the session against as many of
+    each session in the map. Verification runs on ``engine`` (default: in this process, with
+    ``global_registration``; :class:`bufferx_o3d.pipelines.verification.RayEngine` distributes it). A session is
+    added when ``min_consensus`` accepted closures agree on its alignment; one that agrees with nothing is left
+    out and named in ``unaligned`` (it is tried again whenever the map grows). Finally one GTSAM pose graph
+    holds every session's odometry and the consensus closures (robust factors) and places all aligned
+    sessions in the first one's frame.
+    """
+    cfg = config or MultiSessionConfig()
+    if len(sessions) == 0:
+        raise ValueError("no sessions given")
+    engine = engine or InProcessEngine(global_registration)
+    timings = {"descriptors": 0.0, "retrieval": 0.0, "verification": 0.0, "pose_graph": 0.0}
+    n = len(sessions)
+    descriptors: Optional[list[np.ndarray]] = None
+    if cfg.candidates == "retrieval":
+        describer = (describer or make_place_describer(cfg.place_descriptor)).for_reference(sessions[0].scans[0])
+        with timed(timings, "descriptors"):
+            descriptors = [describer.session_normalize(describe_scans(describer, s.scans, cache)) for s in sessions]
+
+    T_map: list[Optional[np.ndarray]] = [np.eye(4)] + [None] * (n - 1)
+    keyframes = [(0, k) for k in range(len(sessions[0].scans))]
+    map_poses = list(sessions[0].poses)
+    start = {0: 0}
+    closures: list[list[LoopClosure]] = [[] for _ in range(n)]
+    consensus: list[list[LoopClosure]] = [[] for _ in range(n)]
+    scales: dict[int, RegistrationScale] = {}
+    unaligned: dict[int, str] = {}
+    pending = list(range(1, n))
+    grew = True
+    while pending and grew:
+        grew = False
+        for s in list(pending):
+            session = sessions[s]
+            tried = frozenset((c.i, c.j) for c in closures[s])
+            with timed(timings, "retrieval"):
+                if descriptors is not None:
+                    database = np.stack([descriptors[m][k] for m, k in keyframes])
+                    jobs = retrieval_jobs(
+                        describer, descriptors[s], database, cfg.candidates_per_keyframe, cfg.max_verifications, tried
+                    )
+                else:
+                    queries = keyframes_of(len(session.scans), cfg.keyframes_per_session)
+                    jobs = [
+                        VerificationJob(start[m] + i, j)
+                        for m in start
+                        for i in keyframes_of(len(sessions[m].scans), cfg.keyframes_per_session)
+                        for j in queries
+                        if (start[m] + i, j) not in tried
+                    ]
+            if jobs:
+                targets = {job.i: sessions[keyframes[job.i][0]].scans[keyframes[job.i][1]] for job in jobs}
+                if s not in scales:
+                    scales[s] = compute_registration_scale(session.scans[jobs[0].j], targets[jobs[0].i])
+                with timed(timings, "verification"):
+                    closures[s] += engine.verify(jobs, targets, session.scans, scales[s], cfg.loop_closure)
+            accepted = [c for c in closures[s] if c.accepted]
+            implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
+            group = _agreeing(accepted, implied, cfg.consensus_translation, cfg.consensus_rotation_deg)
+            if len(group) < cfg.min_consensus:
+                unaligned[s] = (
+                    f"{len(group)} agreeing closures of {len(accepted)} accepted ({len(closures[s])} verified), "
+                    f"{cfg.min_consensus} needed"
+                )
+                continue
+            best = max(group, key=lambda k: accepted[k].fitness)
+            consensus[s] = [accepted[k] for k in group]
+            T_map[s] = implied[best]
+            start[s] = len(keyframes)
+            keyframes += [(s, k) for k in range(len(session.scans))]
+            map_poses += [T_map[s] @ T for T in session.poses]
+            unaligned.pop(s, None)
+            pending.remove(s)
+            grew = True
+
+    with timed(timings, "pose_graph"):
+        graph = PoseGraph(cfg.pose_graph)
+        for s, first in start.items():
+            poses = sessions[s].poses
+            for k in range(len(poses)):
+                graph.add_node(first + k, map_poses[first + k], fixed=first + k == 0)
+                if k:
+                    graph.add_edge(first + k - 1, first + k, relative_pose(poses[k], poses[k - 1]))
+        for s, first in start.items():
+            for c in consensus[s]:
+                graph.add_edge(c.i, first + c.j, c.T_i_j, kind="loop")
+        est = graph.optimize()
+    out_poses: list[Optional[list[np.ndarray]]] = [None] * n
+    for s, first in start.items():
+        out_poses[s] = [est[first + k] for k in range(len(sessions[s].poses))]
+        T_map[s] = out_poses[s][0] @ inverse(sessions[s].poses[0])
+    return SessionMap(out_poses, T_map, closures, consensus, unaligned, keyframes, graph, scales, timings)
+
+
+def _agreeing(closures: Sequence[LoopClosure], T: Sequence[np.ndarray], translation: float, rotation_deg: float):
+    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness)."""
+    if not closures:
+        return []
+    groups = [
+        [
+            k
+            for k, Tk in enumerate(T)
+            if translation_error(Th, Tk) <= translation and rotation_error(Th, Tk) <= rotation_deg
+        ]
+        for Th in T
+    ]
+    return max(groups, key=lambda g: (len(g), sum(closures[k].fitness for k in g)))

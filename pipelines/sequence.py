@@ -3,6 +3,7 @@ KITTI-style pose files (one row-major 3x4 ``T_world_sensor`` per line)."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Optional
 
@@ -30,10 +31,31 @@ def list_scan_files(folder: PathLike) -> list[Path]:
     return files
 
 
-def read_scan_folder(folder: PathLike, limit: Optional[int] = None) -> list[np.ndarray]:
-    """The first ``limit`` (default: all) scans of a folder, each ``(N, 3)`` in its sensor frame."""
-    files = list_scan_files(folder)
-    return [read_point_cloud(p) for p in files[:limit]]
+def read_scan_folder(folder: PathLike, limit: Optional[int] = None, skip_unreadable: bool = False) -> list[np.ndarray]:
+    """The first ``limit`` (default: all) scans of a folder, each ``(N, 3)`` in its sensor frame.
+
+    ``skip_unreadable``: a corrupt, truncated or empty file is left out with a warning naming it (a long
+    recording with one damaged file still maps) instead of raising; ``limit`` counts the scans kept.
+    """
+    if not skip_unreadable:
+        return [read_point_cloud(p) for p in list_scan_files(folder)[:limit]]
+    return [scan for _, scan in read_scan_folder_named(folder, limit)]
+
+
+def read_scan_folder_named(folder: PathLike, limit: Optional[int] = None) -> list[tuple[Path, np.ndarray]]:
+    """``(file, scan)`` of the first ``limit`` readable scans of a folder; unreadable files are skipped with a
+    :class:`UserWarning` that names each (and says why)."""
+    out = []
+    for path in list_scan_files(folder):
+        if limit is not None and len(out) >= limit:
+            break
+        try:
+            out.append((path, read_point_cloud(path)))
+        except (ValueError, OSError) as exc:
+            warnings.warn(f"skipping unreadable scan {path}: {exc}", UserWarning, stacklevel=2)
+    if not out:
+        raise ValueError(f"{folder}: no readable scan files")
+    return out
 
 
 def read_poses(path: PathLike) -> list[np.ndarray]:

@@ -1,0 +1,188 @@
+"""Many sessions into one map: retrieval candidates, BUFFER-X verification (in process and on Ray), consensus,
+one GTSAM graph; a session from another scene left out; a dead Ray worker's jobs retried; a corrupt scan
+file skipped."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bufferx_o3d.io import write_point_cloud
+from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
+from bufferx_o3d.pipelines.global_registration import make_global_registration
+from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig
+from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
+from bufferx_o3d.pipelines.odometry import compute_odometry
+from bufferx_o3d.pipelines.place_recognition import BufferXPlaceConfig, BufferXPlaceDescriptor
+from bufferx_o3d.pipelines.scale import compute_registration_scale
+from bufferx_o3d.pipelines.sequence import read_scan_folder, read_scan_folder_named
+from bufferx_o3d.pipelines.verification import (
+    InProcessEngine,
+    RayEngine,
+    RegistrationFactory,
+    VerificationJob,
+    make_engine,
+)
+from bufferx_o3d.sampling import voxel_down
+from bufferx_o3d.transforms import inverse
+from bufferx_o3d.weights import bundled_weights_available
+
+pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="needs the bundled BUFFER-X weights")
+
+FRAMES = 14
+
+
+@pytest.fixture(scope="module")
+def drives():
+    from bufferx_o3d.pipelines.simulation import simulate_drives
+
+    # Tuning seed 2: S0 (VLP-16) and S1 (OS0-128, a lap later and 6 scans on) share 8 places; S2 is another scene.
+    same = simulate_drives("kitti-like", [("vlp16", 0, 0, FRAMES), ("os0_128", 1, 6, FRAMES)], seed=2)
+    other = simulate_drives("kitti-like", [("os1_64", 0, 0, FRAMES)], seed=502)
+    return [
+        type(d)([voxel_down(s, 0.15) for s in d.scans], d.poses, d.sensor)  # thinned for a quick test
+        for d in same + other
+    ]
+
+
+@pytest.fixture(scope="module")
+def register():
+    return make_global_registration("bufferx", "fast", device="cpu")
+
+
+@pytest.fixture(scope="module")
+def sessions(drives):
+    return [Session(d.scans, compute_odometry(d.scans)) for d in drives]
+
+
+def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, drives, sessions, register) -> None:
+    cfg = MultiSessionConfig(max_verifications=5)
+    describer = BufferXPlaceDescriptor(BufferXPlaceConfig(num_keypoints=96))
+    result = map_sessions(sessions, register, cfg, describer=describer, cache=tmp_path)
+    assert result.aligned() == [0, 1]
+    assert 2 in result.unaligned and "agreeing closures" in result.unaligned[2]
+    assert result.poses[2] is None and result.T_map_session[2] is None
+    assert len(result.closures[1]) == 5 and len(result.consensus[1]) >= 2
+    gt0 = drives[0].poses[0]
+    err = registration_error(result.T_map_session[1], inverse(gt0) @ drives[1].poses[0])
+    assert err.rte < 0.5 and err.rre < 2.0, err
+    est = result.poses[0] + result.poses[1]
+    ref = [inverse(gt0) @ T for T in drives[0].poses + drives[1].poses]
+    assert absolute_trajectory_error(est, ref, align=False) < 0.5
+    # Map keyframes name (session, scan); every consensus closure joins a scan of S0 to one of S1.
+    assert all(result.keyframes[c.i][0] == 0 for c in result.consensus[1])
+    assert len(list(tmp_path.glob("*.npy"))) == 3 * FRAMES  # every keyframe described and cached
+    assert set(result.timings) == {"descriptors", "retrieval", "verification", "pose_graph"}
+
+
+def test_evenly_spaced_candidates_remain_an_option(sessions, register) -> None:
+    cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=2)
+    result = map_sessions(sessions[:2], register, cfg)
+    assert result.num_verifications == 4
+    assert result.timings["descriptors"] == 0.0
+
+
+def _jobs_and_scans(sessions):
+    a, b = sessions[0], sessions[1]
+    jobs = [VerificationJob(8, 2), VerificationJob(10, 4), VerificationJob(0, 13)]  # two true places, one not
+    targets = {j.i: a.scans[j.i] for j in jobs}
+    sources = {j.j: b.scans[j.j] for j in jobs}
+    return jobs, targets, sources, compute_registration_scale(sources[2], targets[8])
+
+
+def _same(x, y) -> None:
+    """The same closures: decisions, reasons and correspondence counts exactly, poses and fitness to float
+    rounding (numpy's SIMD sums depend on an array's memory alignment, which Ray's object store changes)."""
+    assert [(c.i, c.j, c.accepted, c.reason, c.num_correspondences) for c in x] == [
+        (c.i, c.j, c.accepted, c.reason, c.num_correspondences) for c in y
+    ]
+    for c, d in zip(x, y):
+        np.testing.assert_allclose(c.T_i_j, d.T_i_j, rtol=0, atol=1e-9)
+        assert abs(c.fitness - d.fitness) < 1e-12
+
+
+@pytest.fixture(scope="module")
+def in_process(sessions, register):
+    jobs, targets, sources, scale = _jobs_and_scans(sessions)
+    return InProcessEngine(register).verify(jobs, targets, sources, scale, LoopClosureConfig())
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    ray = pytest.importorskip("ray", reason="the 'ray' extra is not installed (make test installs it)")
+    ray.init(
+        num_cpus=1,
+        include_dashboard=False,
+        log_to_driver=False,
+        object_store_memory=128 * 2**20,
+        runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join(sys.path)}},
+    )
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_engine_gives_the_in_process_closures(ray_session, sessions, in_process) -> None:
+    assert [c.accepted for c in in_process] == [True, True, False]
+    jobs, targets, sources, scale = _jobs_and_scans(sessions)
+    engine = make_engine("ray", factory=RegistrationFactory("bufferx", "fast"))
+    _same(engine.verify(jobs, targets, sources, scale, LoopClosureConfig()), in_process)
+
+
+class DiesOnce:
+    """A registration factory whose first worker dies (hard, no exception) on its first job."""
+
+    def __init__(self, marker: str):
+        self.marker = marker
+
+    def __call__(self):
+        inner = RegistrationFactory("bufferx", "fast")()
+        marker = self.marker
+
+        def register(source, target):
+            if not os.path.exists(marker):
+                Path(marker).write_text(str(os.getpid()))
+                os._exit(1)  # the worker process dies mid-job
+            return inner(source, target)
+
+        return register
+
+
+def test_a_dead_ray_worker_has_its_jobs_retried(ray_session, tmp_path, sessions, in_process) -> None:
+    ray_session.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    marker = tmp_path / "died"
+    jobs, targets, sources, scale = _jobs_and_scans(sessions)
+    engine = RayEngine(DiesOnce(str(marker)), max_retries=2)
+    _same(engine.verify(jobs, targets, sources, scale, LoopClosureConfig()), in_process)
+    assert marker.is_file()  # a worker did die, and the run still finished with the same closures
+
+
+def test_engine_choice_is_checked() -> None:
+    with pytest.raises(ValueError, match="unknown engine"):
+        make_engine("spark")
+    with pytest.raises(ValueError, match="picklable factory"):
+        make_engine("ray")
+
+
+def test_a_corrupt_scan_file_is_skipped_with_a_warning_naming_it(tmp_path, drives) -> None:
+    for k in range(3):
+        write_point_cloud(tmp_path / f"{k:06d}.bin", drives[0].scans[k])
+    (tmp_path / "000001.bin").write_bytes(b"\x00" * 7)  # truncated: not a whole float32 x y z i row
+    with pytest.warns(UserWarning, match="000001.bin"):
+        named = read_scan_folder_named(tmp_path)
+    assert [p.name for p, _ in named] == ["000000.bin", "000002.bin"]
+    with pytest.warns(UserWarning, match="000001.bin"):
+        assert len(read_scan_folder(tmp_path, skip_unreadable=True)) == 2
+    with pytest.raises(ValueError, match="000001.bin"):
+        read_scan_folder(tmp_path)
+
+
+def test_read_only_scans_register(drives, register) -> None:
+    # Ray hands workers read-only arrays from its object store; Open3D's Vector3dVector refuses those.
+    a, b = (np.array(d.scans[0]) for d in drives[:2])
+    a.flags.writeable = b.flags.writeable = False
+    result = register(a, b)
+    assert np.asarray(result.transformation).shape == (4, 4)

@@ -59,8 +59,10 @@ def test_slam_loop_closure(tmp_path, capsys) -> None:
 def test_multi_session_mapping(tmp_path, capsys) -> None:
     _run("multi_session_mapping", f"--method={METHOD}", f"--out={tmp_path}")
     out = capsys.readouterr().out
-    rte, rre, ate = _numbers(
-        r"alignment error: ([\d.]+) m / ([\d.]+) deg; merged-trajectory ATE [^)]*\) ([\d.]+) m", out
-    )
-    assert rte < 0.3 and rre < 2.0 and ate < 0.5
-    assert (tmp_path / "map.ply").is_file()
+    for s in (1, 2):  # three sessions, three LiDARs, each a third of a session further on
+        # Against ground truth in the first session's frame, so the first session's own odometry drift counts too.
+        rte, rre = _numbers(rf"session {s}: alignment error ([\d.]+) m / ([\d.]+) deg", out)
+        assert rte < 1.0 and rre < 2.0
+    aligned, total, ate = _numbers(r"(\d+) of (\d+) sessions in the map; merged-map ATE [^)]*\) ([\d.]+) m", out)
+    assert aligned == total == 3 and ate < 0.5
+    assert (tmp_path / "map.ply").is_file() and len(list((tmp_path / "descriptors").glob("*.npy"))) == 36

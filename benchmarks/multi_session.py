@@ -1,0 +1,283 @@
+"""Multi-session mapping on simulated drives with revisits: evenly spaced keyframes vs place-recognition candidates.
+
+Sessions (one scene of a vehicle preset, each a lap later and further along the loop, each with another
+LiDAR), plus one session driven in a different scene that shares no place with the others:
+
+    S0  vlp16    lap 0, frames [0, F)
+    S1  os0_128  lap 1, frames [0.6 F, 1.6 F)     overlaps S0
+    S2  os1_64   lap 2, frames [1.3 F, 2.3 F)     overlaps S1 only: aligned through the merged map
+    S3  os2_128  another scene                    must be reported unaligned
+
+Every session gets KISS-ICP odometry; :func:`bufferx_o3d.pipelines.multi_session.map_sessions` merges them with
+candidates from (a) evenly spaced keyframes, (b) Scan Context retrieval, (c) BUFFER-X place descriptors,
+verification by BUFFER-X ('fast' preset) + refinement + the rejection tests. Printed per method: place
+recognition recall@1 / @5 (a query keyframe counts when a keyframe of an earlier overlapping session lies within
+``--threshold`` m of it; hit when a retrieved one does), sessions handled correctly (aligned within 1 m / 5 deg,
+or the foreign session left out), ATE of the merged map (aligned sessions, map frame, no re-alignment),
+registrations and time. Scans, odometry and descriptors are cached under ``--cache`` (resumable).
+
+    python benchmarks/multi_session.py --frames 100 --seed 0          # tuning seed
+    python benchmarks/multi_session.py --frames 300 --seed 6000 --engine ray --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+METHODS = ("evenly_spaced", "scan_context", "bufferx")
+CORRECT_T, CORRECT_R = 1.0, 5.0
+
+
+def sessions_spec(frames: int) -> list[tuple[str, int, int, int]]:
+    return [
+        ("vlp16", 0, 0, frames),
+        ("os0_128", 1, int(0.6 * frames), frames),
+        ("os1_64", 2, int(1.3 * frames), frames),
+    ]
+
+
+def load_or_simulate(preset: str, frames: int, seed: int, cache: Path):
+    """Scans, ground truth and KISS-ICP odometry of the four sessions (cached as .npz)."""
+    from bufferx_o3d.pipelines.odometry import compute_odometry
+    from bufferx_o3d.pipelines.simulation import simulate_drives
+
+    path = cache / f"sessions-{preset}-{frames}-{seed}.npz"
+    if path.is_file():
+        z = np.load(path)
+        n = int(z["count"])
+        return [
+            (
+                [z[f"s{s}_scan{k}"] for k in range(int(z[f"s{s}_n"]))],
+                list(z[f"s{s}_gt"]),
+                list(z[f"s{s}_odo"]),
+                str(z[f"s{s}_sensor"]),
+            )
+            for s in range(n)
+        ]
+    drives = simulate_drives(preset, sessions_spec(frames), seed)
+    drives += simulate_drives(preset, [("os2_128", 0, 0, frames)], seed + 500)  # another scene (another seed)
+    out, arrays = [], {"count": len(drives)}
+    for s, d in enumerate(drives):
+        odo = compute_odometry(d.scans)
+        out.append((d.scans, d.poses, odo, d.sensor))
+        arrays.update({f"s{s}_n": len(d.scans), f"s{s}_gt": np.stack(d.poses), f"s{s}_odo": np.stack(odo)})
+        arrays[f"s{s}_sensor"] = d.sensor
+        arrays.update({f"s{s}_scan{k}": x.astype(np.float32) for k, x in enumerate(d.scans)})
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(path.with_suffix(".tmp.npz"), **arrays)
+    path.with_suffix(".tmp.npz").replace(path)
+    return [(list(map(np.asarray, s)), g, o, n) for s, g, o, n in out]
+
+
+def recall(describer, data, sessions, cache: Path, threshold: float, foreign: int) -> tuple[float, float, int]:
+    """Recall@1 / @5 of the queries of sessions 1.. against all keyframes of the earlier (same-scene) sessions."""
+    from bufferx_o3d.pipelines.place_recognition import describe_scans, retrieve
+
+    describer = describer.for_reference(sessions[0].scans[0])
+    descs = [describer.session_normalize(describe_scans(describer, s.scans, cache)) for s in sessions]
+    hits1 = hits5 = total = 0
+    for s in range(1, len(sessions)):
+        if s == foreign:
+            continue
+        earlier = [m for m in range(s) if m != foreign]
+        db = np.concatenate([descs[m] for m in earlier])
+        pos_db = np.concatenate([[T[:3, 3] for T in data[m][1]] for m in earlier])
+        pos_q = np.array([T[:3, 3] for T in data[s][1]])
+        dist = np.linalg.norm(pos_q[:, None] - pos_db[None], axis=2)
+        has = dist.min(axis=1) < threshold
+        idx, _ = retrieve(describer, descs[s], db, 5)
+        hit = dist[np.arange(len(pos_q))[:, None], idx] < threshold
+        hits1 += int(hit[has, 0].sum())
+        hits5 += int(hit[has].any(axis=1).sum())
+        total += int(has.sum())
+    return hits1 / max(total, 1), hits5 / max(total, 1), total
+
+
+def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
+    from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
+    from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
+    from bufferx_o3d.pipelines.place_recognition import make_place_describer
+    from bufferx_o3d.transforms import inverse
+
+    sessions = [Session(scans, odo) for scans, _, odo, _ in data]
+    foreign = len(sessions) - 1
+    if method == "evenly_spaced":
+        cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=args.keyframes)
+        describer = None
+    else:
+        cfg = MultiSessionConfig(place_descriptor=method, max_verifications=args.budget)
+        describer = make_place_describer(method)
+    t0 = time.perf_counter()
+    result = map_sessions(sessions, register, cfg, engine=engine, describer=describer, cache=cache)
+    seconds = time.perf_counter() - t0
+    gt0 = data[0][1][0]
+    correct, errors = 0, {}
+    for s in range(1, len(sessions)):
+        T = result.T_map_session[s]
+        if s == foreign:
+            correct += T is None
+            errors[s] = "unaligned" if T is None else "wrongly aligned"
+            continue
+        if T is None:
+            errors[s] = "unaligned"
+            continue
+        err = registration_error(T, inverse(gt0) @ data[s][1][0])
+        ok = err.rte < CORRECT_T and err.rre < CORRECT_R
+        correct += ok
+        errors[s] = f"{err.rte:.2f} m / {err.rre:.2f} deg"
+    est, ref = [], []
+    for s in result.aligned():
+        if s == foreign:
+            continue
+        est += result.poses[s]
+        ref += [inverse(gt0) @ T for T in data[s][1]]
+    row = {
+        "method": method,
+        "correct": correct,
+        "sessions": len(sessions) - 1,
+        "ate": absolute_trajectory_error(est, ref, align=False),
+        "ate_sessions": len([s for s in result.aligned() if s != foreign]),
+        "registrations": result.num_verifications,
+        "accepted": sum(c.accepted for cs in result.closures for c in cs),
+        "seconds": seconds,
+        "timings": result.timings,
+        "errors": errors,
+        "unaligned": {str(k): v for k, v in result.unaligned.items()},
+        "closures": [[(c.i, c.j, c.accepted, round(c.fitness, 3), c.reason) for c in cs] for cs in result.closures],
+    }
+    if describer is not None:
+        row["recall1"], row["recall5"], row["queries"] = recall(
+            describer, data, sessions, cache, args.threshold, foreign
+        )
+    return row
+
+
+def engine_throughput(data, jobs_count: int, workers: int) -> list[dict]:
+    """The same verification jobs (S1's best BUFFER-X-descriptor candidates against S0) in process and on local
+    Ray with 1 and ``workers`` workers: jobs per second, identical decisions, and the peak RSS of a worker."""
+    import ray
+
+    from bufferx_o3d.pipelines.global_registration import make_global_registration
+    from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig
+    from bufferx_o3d.pipelines.multi_session import retrieval_jobs
+    from bufferx_o3d.pipelines.place_recognition import BufferXPlaceDescriptor, describe_scans
+    from bufferx_o3d.pipelines.scale import compute_registration_scale
+    from bufferx_o3d.pipelines.verification import InProcessEngine, RayEngine, RegistrationFactory
+
+    a, b = data[0][0], data[1][0]
+    describer = BufferXPlaceDescriptor().for_reference(a[0])
+    da, db = (describer.session_normalize(describe_scans(describer, s, CACHE[0])) for s in (a, b))
+    jobs = retrieval_jobs(describer, db, da, 1, jobs_count)
+    targets, sources = {j.i: a[j.i] for j in jobs}, {j.j: b[j.j] for j in jobs}
+    scale = compute_registration_scale(sources[jobs[0].j], targets[jobs[0].i])
+    cfg = LoopClosureConfig()
+    rows = []
+    t0 = time.perf_counter()
+    reference = InProcessEngine(make_global_registration("bufferx", "fast", device="cpu")).verify(
+        jobs, targets, sources, scale, cfg
+    )
+    rows.append({"engine": "in-process", "workers": 1, "seconds": time.perf_counter() - t0, "identical": True})
+    for n in sorted({1, workers}):
+        ray.init(num_cpus=n, include_dashboard=False, log_to_driver=False, object_store_memory=256 * 2**20)
+        try:
+            t0 = time.perf_counter()
+            got = RayEngine(RegistrationFactory("bufferx", "fast"), num_workers=n).verify(
+                jobs, targets, sources, scale, cfg
+            )
+            seconds = time.perf_counter() - t0
+            rss = ray.get(ray.remote(num_cpus=1)(_worker_rss).remote(sources[jobs[0].j], targets[jobs[0].i]))
+        finally:
+            ray.shutdown()
+        same = all(
+            (x.accepted, x.reason, x.num_correspondences) == (y.accepted, y.reason, y.num_correspondences)
+            and np.allclose(x.T_i_j, y.T_i_j, rtol=0, atol=1e-9)
+            for x, y in zip(got, reference)
+        )
+        rows.append({"engine": "ray", "workers": n, "seconds": seconds, "identical": same, "worker_rss_mb": rss})
+    for r in rows:
+        r["jobs"] = len(jobs)
+        r["jobs_per_s"] = len(jobs) / r["seconds"]
+    return rows
+
+
+def _worker_rss(source: np.ndarray, target: np.ndarray) -> float:
+    """Peak RSS (MB) of a Ray worker that built BUFFER-X 'fast' and registered one pair of scans."""
+    import resource
+
+    from bufferx_o3d.pipelines.verification import RegistrationFactory
+
+    RegistrationFactory("bufferx", "fast")()(source, target)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+CACHE: list[Path] = []
+
+
+def table(rows: list[dict], args) -> str:
+    lines = [
+        "| candidates | recall@1 | recall@5 | sessions correct | ATE merged map | registrations | time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        rec = (f"{r['recall1']:.2f}", f"{r['recall5']:.2f}") if "recall1" in r else ("-", "-")
+        lines.append(
+            f"| {r['method']} | {rec[0]} | {rec[1]} | {r['correct']} / {r['sessions']} | "
+            f"{r['ate']:.3f} m ({r['ate_sessions'] + 1} sessions) | {r['registrations']} ({r['accepted']} accepted) | "
+            f"{r['seconds']:.0f} s (descriptors {r['timings']['descriptors']:.0f} s) |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", default="kitti-like")
+    parser.add_argument("--frames", type=int, default=100, help="scans per session")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed (tuning: 0-999, 5000-8999)")
+    parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--keyframes", type=int, default=5, help="evenly_spaced: keyframes per session")
+    parser.add_argument("--budget", type=int, default=16, help="retrieval: registrations per session")
+    parser.add_argument("--threshold", type=float, default=5.0, help="recall: metres to a true match")
+    parser.add_argument("--engine", choices=["in-process", "ray"], default="in-process")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--cache", default="out/bench_multi_session")
+    parser.add_argument("--out", default=None, help="JSON lines file for the rows (default: in --cache)")
+    parser.add_argument("--engine-throughput", type=int, default=0, help="instead: time N verification jobs per engine")
+    args = parser.parse_args(argv)
+
+    import torch
+
+    from bufferx_o3d.pipelines.global_registration import make_global_registration
+    from bufferx_o3d.pipelines.verification import RegistrationFactory, make_engine
+
+    torch.set_num_threads(1)
+    cache = Path(args.cache)
+    t0 = time.perf_counter()
+    data = load_or_simulate(args.preset, args.frames, args.seed, cache)
+    print(
+        f"{len(data)} sessions ({', '.join(f'{d[3]}: {len(d[0])}' for d in data)}) in {time.perf_counter() - t0:.0f} s"
+    )
+    factory = RegistrationFactory("bufferx", "fast")
+    register = make_global_registration("bufferx", "fast", device="cpu") if args.engine == "in-process" else None
+    engine = make_engine(args.engine, register, factory, args.workers)
+    out = Path(args.out) if args.out else cache / f"rows-{args.preset}-{args.frames}-{args.seed}-{args.engine}.jsonl"
+    rows = []
+    for method in args.methods.split(","):
+        row = evaluate(method, data, args, engine, register, cache / "descriptors")
+        row.update(preset=args.preset, frames=args.frames, seed=args.seed, engine=args.engine, workers=args.workers)
+        rows.append(row)
+        with out.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(
+            f"{method}: {row['correct']}/{row['sessions']} correct, ATE {row['ate']:.3f} m, {row['errors']}", flush=True
+        )
+    print(f"\n{args.preset}, {args.frames} scans per session, seed {args.seed}, engine {args.engine}\n")
+    print(table(rows, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -266,7 +266,7 @@ def main(argv=None) -> None:
     engine = make_engine(args.engine, register, factory, args.workers)
     out = Path(args.out) if args.out else cache / f"rows-{args.preset}-{args.frames}-{args.seed}-{args.engine}.jsonl"
     rows = []
-    for method in args.methods.split(","):
+    for method in args.methods.split(",") if args.methods else []:
         row = evaluate(method, data, args, engine, register, cache / "descriptors")
         row.update(preset=args.preset, frames=args.frames, seed=args.seed, engine=args.engine, workers=args.workers)
         rows.append(row)
@@ -275,6 +275,7 @@ def main(argv=None) -> None:
         print(
             f"{method}: {row['correct']}/{row['sessions']} correct, ATE {row['ate']:.3f} m, {row['errors']}", flush=True
         )
+    engine.close()
     print(f"\n{args.preset}, {args.frames} scans per session, seed {args.seed}, engine {args.engine}\n")
     print(table(rows, args))
 

@@ -106,7 +106,10 @@ def main(argv: Optional[list[str]] = None) -> None:
     start = time.perf_counter()
     sessions = [Session(s, compute_odometry(s)) for s in scans]
     out = Path(args.out)
-    result = map_sessions(sessions, register, cfg, engine=engine, cache=out / "descriptors")
+    try:
+        result = map_sessions(sessions, register, cfg, engine=engine, cache=out / "descriptors")
+    finally:
+        engine.close()
     seconds = time.perf_counter() - start
     for s in range(1, len(sessions)):
         for c in result.closures[s]:

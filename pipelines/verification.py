@@ -68,6 +68,9 @@ class InProcessEngine:
             for job in jobs
         ]
 
+    def close(self) -> None:
+        """Nothing to release."""
+
 
 _WORKER_REGISTRATIONS: dict = {}
 
@@ -97,7 +100,7 @@ def _verify_on_worker(
 
 class RayEngine:
     """Distributes the jobs over Ray workers (one CPU each); joins a running Ray (``ray.init`` by the caller,
-    or ``address``) or starts a local one with ``num_workers`` CPUs and stops it afterwards."""
+    or ``address``) or starts a local one with ``num_workers`` CPUs on the first call, kept until :meth:`close`."""
 
     name = "ray"
 
@@ -116,6 +119,7 @@ class RayEngine:
         self.max_retries = max_retries
         self.address = address
         self.object_store_mb = object_store_mb
+        self._started = False
 
     def verify(
         self,
@@ -125,30 +129,39 @@ class RayEngine:
         scale: RegistrationScale,
         config: LoopClosureConfig,
     ) -> list[LoopClosure]:
+        ray = self._ray()
+        remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_verify_on_worker)
+        factory, scale_ref, config_ref = ray.put(self.factory), ray.put(scale), ray.put(config)
+        target_refs = {i: ray.put(np.asarray(targets[i])) for i in sorted({job.i for job in jobs})}
+        source_refs = {j: ray.put(np.asarray(sources[j])) for j in sorted({job.j for job in jobs})}
+        refs = [
+            remote.remote(factory, job, target_refs[job.i], source_refs[job.j], scale_ref, config_ref) for job in jobs
+        ]
+        return list(ray.get(refs))
+
+    def _ray(self):
+        """Ray, initialized: the caller's, the cluster at ``address``, or a local one started here (kept for the
+        next call; :meth:`close` stops it)."""
         from bufferx_o3d.optional import require
 
         ray = require("ray", "the 'ray' verification engine")
-        started = not ray.is_initialized()
-        if started:
+        if not ray.is_initialized():
             threads = {k: "1" for k in THREAD_VARS}
             kwargs = dict(include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": threads})
             if self.address:
                 ray.init(address=self.address, **kwargs)
             else:
                 ray.init(num_cpus=self.num_workers, object_store_memory=self.object_store_mb * 2**20, **kwargs)
-        try:
-            remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_verify_on_worker)
-            factory, scale_ref, config_ref = ray.put(self.factory), ray.put(scale), ray.put(config)
-            target_refs = {i: ray.put(np.asarray(targets[i])) for i in sorted({job.i for job in jobs})}
-            source_refs = {j: ray.put(np.asarray(sources[j])) for j in sorted({job.j for job in jobs})}
-            refs = [
-                remote.remote(factory, job, target_refs[job.i], source_refs[job.j], scale_ref, config_ref)
-                for job in jobs
-            ]
-            return list(ray.get(refs))
-        finally:
-            if started:
-                ray.shutdown()
+            self._started = True
+        return ray
+
+    def close(self) -> None:
+        """Stop the Ray this engine started (a Ray started by the caller is left running)."""
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
 
 
 def make_engine(

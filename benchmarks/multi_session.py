@@ -12,8 +12,9 @@ Every session gets KISS-ICP odometry; :func:`bufferx_o3d.pipelines.multi_session
 candidates from (a) evenly spaced keyframes, (b) Scan Context retrieval, (c) BUFFER-X place descriptors,
 verification by BUFFER-X ('fast' preset) + refinement + the rejection tests. Printed per method: place
 recognition recall@1 / @5 (a query keyframe counts when a keyframe of an earlier overlapping session lies within
-``--threshold`` m of it; hit when a retrieved one does), sessions handled correctly (aligned within 1 m / 5 deg,
-or the foreign session left out), ATE of the merged map (aligned sessions, map frame, no re-alignment),
+``--threshold`` m of it; hit when a retrieved one does), sessions handled correctly (merged where it meets the
+other sessions: median error < 1 m of its scans' positions relative to the nearest keyframe of another
+session, see :func:`overlap_error`; the foreign session: left out), ATE of the merged map (aligned sessions, map frame, no re-alignment),
 registrations and time. Scans, odometry and descriptors are cached under ``--cache`` (resumable).
 
     python benchmarks/multi_session.py --frames 100 --seed 0          # tuning seed
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 METHODS = ("evenly_spaced", "scan_context", "bufferx")
-CORRECT_T, CORRECT_R = 1.0, 5.0
+CORRECT_T = 1.0  # metres: median overlap error of a session merged correctly
 
 
 def sessions_spec(frames: int) -> list[tuple[str, int, int, int]]:
@@ -98,6 +99,26 @@ def recall(describer, data, sessions, cache: Path, threshold: float, foreign: in
     return hits1 / max(total, 1), hits5 / max(total, 1), total
 
 
+def overlap_error(result, data, s: int, foreign: int, threshold: float) -> float:
+    """Median error (m) of session ``s``'s scan positions relative to the nearest keyframe of another mapped
+    session, over its scans within ``threshold`` m of one (ground truth): is the map merged right where the
+    sessions meet? (Unlike the error at a session's first pose, it does not count the odometry drift of the
+    map's first session, which no inter-session closure can remove.)"""
+    others = [m for m in result.aligned() if m not in (s, foreign)]
+    gt_pos = np.concatenate([[T[:3, 3] for T in data[m][1]] for m in others])
+    est = [T for m in others for T in result.poses[m]]
+    gt = [T for m in others for T in data[m][1]]
+    errs = []
+    for j, (T_gt, T_est) in enumerate(zip(data[s][1], result.poses[s])):
+        d = np.linalg.norm(gt_pos - T_gt[:3, 3], axis=1)
+        k = int(d.argmin())
+        if d[k] < threshold:
+            rel_gt = np.linalg.solve(gt[k], T_gt)[:3, 3]
+            rel_est = np.linalg.solve(est[k], T_est)[:3, 3]
+            errs.append(np.linalg.norm(rel_gt - rel_est))
+    return float(np.median(errs)) if errs else float("inf")
+
+
 def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
     from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
     from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
@@ -118,18 +139,17 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
     gt0 = data[0][1][0]
     correct, errors = 0, {}
     for s in range(1, len(sessions)):
-        T = result.T_map_session[s]
         if s == foreign:
-            correct += T is None
-            errors[s] = "unaligned" if T is None else "wrongly aligned"
+            correct += result.T_map_session[s] is None
+            errors[s] = "unaligned" if result.T_map_session[s] is None else "wrongly aligned"
             continue
-        if T is None:
+        if result.T_map_session[s] is None:
             errors[s] = "unaligned"
             continue
-        err = registration_error(T, inverse(gt0) @ data[s][1][0])
-        ok = err.rte < CORRECT_T and err.rre < CORRECT_R
-        correct += ok
-        errors[s] = f"{err.rte:.2f} m / {err.rre:.2f} deg"
+        err = overlap_error(result, data, s, foreign, args.threshold)
+        correct += err < CORRECT_T
+        align = registration_error(result.T_map_session[s], inverse(gt0) @ data[s][1][0])
+        errors[s] = f"overlap {err:.2f} m, first pose {align.rte:.2f} m / {align.rre:.2f} deg"
     est, ref = [], []
     for s in result.aligned():
         if s == foreign:

@@ -19,12 +19,20 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.timing import timed
-from bufferx_o3d.transforms import as_transform, inverse, relative_pose, rotation_error, translation_error
+from bufferx_o3d.transforms import (
+    as_transform,
+    inverse,
+    relative_pose,
+    rotation_error,
+    transform_points,
+    translation_error,
+)
 
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
     LoopClosureConfig,
+    path_lengths,
     verify_loop_closure,
 )
 from .place_recognition import describe_scans, make_place_describer, retrieve
@@ -70,7 +78,9 @@ class MultiSessionConfig(BaseModel):
     keyframes_per_session: int = Field(5, ge=1, description="evenly spaced scans per session tried pairwise")
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
-    consensus_translation: float = Field(1.0, gt=0, description="metres two alignments may differ and agree")
+    consensus_translation: float = Field(
+        1.0, gt=0, description="metres two alignments may differ and agree (map_sessions: plus the odometry drift)"
+    )
     consensus_rotation_deg: float = Field(5.0, gt=0)
     min_consensus: int = Field(2, ge=1, description="closures that must agree on the alignment")
 
@@ -247,6 +257,8 @@ def map_sessions(
     T_map: list[Optional[np.ndarray]] = [np.eye(4)] + [None] * (n - 1)
     keyframes = [(0, k) for k in range(len(sessions[0].scans))]
     map_poses = list(sessions[0].poses)
+    lengths = [path_lengths(s.poses) for s in sessions]
+    map_lengths = list(lengths[0])
     start = {0: 0}
     closures: list[list[LoopClosure]] = [[] for _ in range(n)]
     consensus: list[list[LoopClosure]] = [[] for _ in range(n)]
@@ -282,7 +294,8 @@ def map_sessions(
                     closures[s] += engine.verify(jobs, targets, session.scans, scales[s], cfg.loop_closure)
             accepted = [c for c in closures[s] if c.accepted]
             implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
-            group = _agreeing(accepted, implied, cfg.consensus_translation, cfg.consensus_rotation_deg)
+            places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
+            group = _agreeing(accepted, implied, places, session.poses, cfg)
             if len(group) < cfg.min_consensus:
                 unaligned[s] = (
                     f"{len(group)} agreeing closures of {len(accepted)} accepted ({len(closures[s])} verified), "
@@ -295,6 +308,7 @@ def map_sessions(
             start[s] = len(keyframes)
             keyframes += [(s, k) for k in range(len(session.scans))]
             map_poses += [T_map[s] @ T for T in session.poses]
+            map_lengths += list(lengths[s])
             unaligned.pop(s, None)
             pending.remove(s)
             grew = True
@@ -318,16 +332,38 @@ def map_sessions(
     return SessionMap(out_poses, T_map, closures, consensus, unaligned, keyframes, graph, scales, timings)
 
 
-def _agreeing(closures: Sequence[LoopClosure], T: Sequence[np.ndarray], translation: float, rotation_deg: float):
-    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness)."""
+def _agreeing(
+    closures: Sequence[LoopClosure],
+    T: Sequence[np.ndarray],
+    places: Sequence[tuple[int, float, float]],
+    session_poses: Sequence[np.ndarray],
+    cfg: MultiSessionConfig,
+) -> list[int]:
+    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness).
+
+    Two alignments agree when, at both closures' places in the session, they put the scan within
+    ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus the
+    drift odometry may accumulate between the two places (``loop_closure.drift_per_metre`` and
+    ``drift_deg_per_metre`` times the path between them, on the session's side and on the map's). Without the
+    drift allowance two correct closures a few hundred metres apart on a drifting session never agree.
+    ``places[k] = (map session, map path length, session path length)`` of closure ``k``.
+    """
     if not closures:
         return []
-    groups = [
-        [
-            k
-            for k, Tk in enumerate(T)
-            if translation_error(Th, Tk) <= translation and rotation_error(Th, Tk) <= rotation_deg
-        ]
-        for Th in T
-    ]
+    lc = cfg.loop_closure
+    at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
+
+    def agree(a: int, b: int) -> bool:
+        (ma, la, sa), (mb, lb, sb) = places[a], places[b]
+        travelled = abs(sa - sb) + (abs(la - lb) if ma == mb else abs(sa - sb))
+        t_tol = cfg.consensus_translation + lc.drift_per_metre * travelled
+        r_tol = cfg.consensus_rotation_deg + lc.drift_deg_per_metre * travelled
+        if rotation_error(T[a], T[b]) > r_tol:
+            return False
+        return all(
+            np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
+            for p in (at[a], at[b])
+        )
+
+    groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
     return max(groups, key=lambda g: (len(g), sum(closures[k].fitness for k in g)))

@@ -1,12 +1,13 @@
 """Multi-session mapping on simulated drives with revisits: evenly spaced keyframes vs place-recognition candidates.
 
 Sessions (one scene of a vehicle preset, each a lap later and further along the loop, each with another
-LiDAR), plus one session driven in a different scene that shares no place with the others:
+LiDAR; a session longer than what is left of a lap wraps round the loop), plus one session driven in a
+different scene that shares no place with the others:
 
     S0  vlp16    lap 0, frames [0, F)
     S1  os0_128  lap 1, frames [0.6 F, 1.6 F)     overlaps S0
-    S2  os1_64   lap 2, frames [1.3 F, 2.3 F)     overlaps S1 only: aligned through the merged map
-    S3  os2_128  another scene                    must be reported unaligned
+    S2  os2_128  lap 2, frames [1.3 F, 2.3 F)     overlaps S1 (and S0 where the loop wraps)
+    S3  vlp16    another scene                    must be reported unaligned
 
 Every session gets KISS-ICP odometry; :func:`bufferx_o3d.pipelines.multi_session.map_sessions` merges them with
 candidates from (a) evenly spaced keyframes, (b) Scan Context retrieval, (c) BUFFER-X place descriptors,
@@ -38,7 +39,7 @@ def sessions_spec(frames: int) -> list[tuple[str, int, int, int]]:
     return [
         ("vlp16", 0, 0, frames),
         ("os0_128", 1, int(0.6 * frames), frames),
-        ("os1_64", 2, int(1.3 * frames), frames),
+        ("os2_128", 2, int(1.3 * frames), frames),
     ]
 
 
@@ -61,7 +62,7 @@ def load_or_simulate(preset: str, frames: int, seed: int, cache: Path):
             for s in range(n)
         ]
     drives = simulate_drives(preset, sessions_spec(frames), seed)
-    drives += simulate_drives(preset, [("os2_128", 0, 0, frames)], seed + 500)  # another scene (another seed)
+    drives += simulate_drives(preset, [("vlp16", 0, 0, frames)], seed + 500)  # another scene (another seed)
     out, arrays = [], {"count": len(drives)}
     for s, d in enumerate(drives):
         odo = compute_odometry(d.scans)

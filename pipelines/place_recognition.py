@@ -146,6 +146,12 @@ class BufferXPlaceConfig(BaseModel):
         None, gt=0, description="patch radius in metres; default: bootstrapped per scan at ``scale``"
     )
     second_order: bool = Field(True, description="append the second-order moment to the mean")
+    rings: int = Field(
+        8,
+        ge=0,
+        description="also pool per ring of distance from the sensor (yaw-invariant layout), this many rings",
+    )
+    ring_width: float = Field(4.0, gt=0, description="ring width in patch radii")
     centre: bool = Field(True, description="subtract each session's mean descriptor (see ``session_normalize``)")
     seed: int = 0
 
@@ -194,8 +200,10 @@ class BufferXPlaceDescriptor:
         radius = float(estimate(centred, centred, self.registrar.config.bootstrapping, rng).radii[self.config.scale])
         return BufferXPlaceDescriptor(self.config.model_copy(update={"radius": radius}), self.registrar)
 
-    def patch_descriptors(self, points: Any) -> np.ndarray:
-        """The ``(K, D)`` unit patch descriptors of one scan: bootstrapping, FPS keypoints, the patch embedder."""
+    def patch_descriptors(self, points: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(K, D)`` unit patch descriptors of one scan (bootstrapping, FPS keypoints, the patch embedder) and
+        each keypoint's distance from the sensor in patch radii (horizontal when gravity-aligned; from the
+        centroid otherwise)."""
         from bufferx_o3d.bootstrapping import estimate
         from bufferx_o3d.pipeline import MIN_POINTS, check_geometry, sensor_viewpoint
         from bufferx_o3d.sampling import RadiusIndex, voxel_down
@@ -214,10 +222,13 @@ class BufferXPlaceDescriptor:
             down, radius, rng, boot.gravity_aligned, sensor_viewpoint(centred, mu), RadiusIndex(down, radius)
         )
         desc = self.registrar.describe(patches)[0].float().cpu().numpy().astype(np.float64)
-        return desc / np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
+        where = (patches.keypoints + mu)[:, :2] if boot.gravity_aligned else patches.keypoints
+        ranges = np.linalg.norm(where, axis=1) / radius
+        return desc / np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12), ranges
 
-    def pool(self, desc: np.ndarray) -> np.ndarray:
-        """Order-free pooling of ``(K, D)`` patch descriptors into one unit vector."""
+    def pool(self, desc: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        """Order-free pooling of ``(K, D)`` patch descriptors (keypoints at ``ranges`` patch radii from the sensor)
+        into one unit vector: the normalized mean, the second-order moment and the mean per ring."""
         mean = desc.mean(axis=0)
         parts = [mean / max(np.linalg.norm(mean), 1e-12)]
         if self.config.second_order:
@@ -225,11 +236,18 @@ class BufferXPlaceDescriptor:
             upper = moment[np.triu_indices(desc.shape[1])]
             upper = np.sign(upper) * np.sqrt(np.abs(upper))
             parts.append(upper / max(np.linalg.norm(upper), 1e-12))
+        if self.config.rings:
+            ring = np.minimum((ranges / self.config.ring_width).astype(int), self.config.rings - 1)
+            per_ring = np.zeros((self.config.rings, desc.shape[1]))
+            for r in np.unique(ring):
+                per_ring[r] = desc[ring == r].mean(axis=0)
+            per_ring = per_ring.ravel()
+            parts.append(per_ring / max(np.linalg.norm(per_ring), 1e-12))
         out = np.concatenate(parts)
         return out / np.linalg.norm(out)
 
     def describe(self, points: Any) -> np.ndarray:
-        return self.pool(self.patch_descriptors(points))
+        return self.pool(*self.patch_descriptors(points))
 
     def session_normalize(self, descriptors: np.ndarray) -> np.ndarray:
         """One session's descriptors less their mean, renormalized (when ``centre``): what all keyframes of a

@@ -8,7 +8,7 @@ to the map; a session that agrees with nothing is reported and left out. One GTS
 session's odometry and the closures places all sessions in the first one's frame. Prints each session's
 alignment error against ground truth and the merged map's ATE, and writes the merged map.
 
-    python examples/multi_session_mapping.py            # three simulated drives: VLP-16, OS0-128, OS2-128
+    python examples/multi_session_mapping.py            # three simulated drives: VLP-16, OS0-128, OS1-64
     python examples/multi_session_mapping.py --folder day1/ --folder day2/ --folder day3/
     python examples/multi_session_mapping.py --candidates evenly_spaced      # the pairwise-keyframe path
     python examples/multi_session_mapping.py --engine ray --workers 2        # verification on Ray
@@ -40,7 +40,7 @@ from bufferx_o3d.pipelines.verification import RegistrationFactory, make_engine
 from bufferx_o3d.transforms import inverse
 from bufferx_o3d.weights import WeightsError
 
-SENSORS = ("vlp16", "os0_128", "os2_128")
+SENSORS = ("vlp16", "os0_128", "os1_64")
 
 
 def load_sessions(args) -> tuple[list[list[np.ndarray]], Optional[list[list[np.ndarray]]]]:

@@ -82,7 +82,9 @@ class MultiSessionConfig(BaseModel):
         1.0, gt=0, description="metres two alignments may differ and agree (map_sessions: plus the odometry drift)"
     )
     consensus_rotation_deg: float = Field(5.0, gt=0)
-    min_consensus: int = Field(2, ge=1, description="closures that must agree on the alignment")
+    min_consensus: int = Field(
+        2, ge=1, description="closures that must agree on the alignment (map_sessions: at distinct keyframes)"
+    )
 
 
 @dataclass
@@ -208,7 +210,10 @@ def retrieval_jobs(
     skip: frozenset = frozenset(),
 ) -> list[VerificationJob]:
     """Every query keyframe's ``per_keyframe`` nearest map keyframes, the ``budget`` most similar pairs of all
-    (pairs in ``skip``, already verified, left out)."""
+    (pairs in ``skip``, already verified, left out), spread over the session: a pair whose query scan lies
+    within ``len(query) / (2 budget)`` scans of one already chosen waits until no other is left, so that the
+    closures reach along the whole overlap (where the pose graph needs them against odometry drift) instead
+    of piling up at the most distinctive place."""
     idx, dist = retrieve(describer, query, database, per_keyframe)
     pairs = sorted(
         (float(dist[j, r]), j, int(idx[j, r]))
@@ -216,7 +221,15 @@ def retrieval_jobs(
         for r in range(idx.shape[1])
         if np.isfinite(dist[j, r]) and (int(idx[j, r]), j) not in skip
     )
-    return [VerificationJob(i, j) for _, j, i in pairs[:budget]]
+    gap = len(query) / (2 * budget)
+    chosen: list[tuple[float, int, int]] = []
+    for pair in pairs:
+        if len(chosen) < budget and all(abs(pair[1] - c[1]) >= gap for c in chosen):
+            chosen.append(pair)
+    for pair in pairs:  # fewer spread pairs than the budget: the nearest of the rest
+        if len(chosen) < budget and pair not in chosen:
+            chosen.append(pair)
+    return [VerificationJob(i, j) for _, j, i in chosen]
 
 
 def map_sessions(
@@ -296,10 +309,10 @@ def map_sessions(
             implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
             places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
             group = _agreeing(accepted, implied, places, session.poses, cfg)
-            if len(group) < cfg.min_consensus:
+            if support(accepted, group) < cfg.min_consensus:
                 unaligned[s] = (
-                    f"{len(group)} agreeing closures of {len(accepted)} accepted ({len(closures[s])} verified), "
-                    f"{cfg.min_consensus} needed"
+                    f"{len(group)} agreeing closures at {support(accepted, group)} distinct places of {len(accepted)} "
+                    f"accepted ({len(closures[s])} verified), {cfg.min_consensus} places needed"
                 )
                 continue
             best = max(group, key=lambda k: accepted[k].fitness)
@@ -366,4 +379,11 @@ def _agreeing(
         )
 
     groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
-    return max(groups, key=lambda g: (len(g), sum(closures[k].fitness for k in g)))
+    return max(groups, key=lambda g: (support(closures, g), len(g), sum(closures[k].fitness for k in g)))
+
+
+def support(closures: Sequence[LoopClosure], group: Sequence[int]) -> int:
+    """How many independent places back a group of closures: distinct map keyframes and distinct session scans,
+    whichever are fewer. One map keyframe that a wrong registration matches to several neighbouring scans
+    (a look-alike street of another scene) backs the alignment once, not once per scan."""
+    return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))

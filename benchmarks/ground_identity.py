@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.pipeline import BufferX
 from bufferx_o3d.seeds import check_seeds
 from bufferx_o3d.sim import generate_pairs
+from bufferx_o3d.transforms import rotation_error, translation_error
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "kitti00_seq"
 

@@ -12,22 +12,33 @@ optimization places B in A's frame.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Literal, Optional, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
-from bufferx_o3d.transforms import as_transform, inverse, relative_pose, rotation_error, translation_error
+from bufferx_o3d.timing import timed
+from bufferx_o3d.transforms import (
+    as_transform,
+    inverse,
+    relative_pose,
+    rotation_error,
+    transform_points,
+    translation_error,
+)
 
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
     LoopClosureConfig,
+    path_lengths,
     verify_loop_closure,
 )
+from .place_recognition import describe_scans, make_place_describer, retrieve
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
+from .verification import InProcessEngine, VerificationJob
 
 
 class SessionAlignmentError(RuntimeError):
@@ -51,16 +62,29 @@ class Session:
 
 
 class MultiSessionConfig(BaseModel):
-    """Keyframe budget, rejection tests and consensus tolerances."""
+    """Candidate selection, rejection tests and consensus tolerances."""
 
     model_config = ConfigDict(extra="forbid")
 
+    candidates: Literal["retrieval", "evenly_spaced"] = Field(
+        "retrieval",
+        description="map_sessions: place recognition over every keyframe, or evenly spaced keyframes tried pairwise",
+    )
+    place_descriptor: Literal["bufferx", "scan_context"] = Field("bufferx", description="for 'retrieval'")
+    candidates_per_keyframe: int = Field(1, ge=1, description="retrieval: nearest map keyframes kept per query scan")
+    max_verifications: int = Field(
+        16, ge=1, description="retrieval: registrations per session and map, the most similar candidates first"
+    )
     keyframes_per_session: int = Field(5, ge=1, description="evenly spaced scans per session tried pairwise")
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
-    consensus_translation: float = Field(1.0, gt=0, description="metres two alignments may differ and agree")
+    consensus_translation: float = Field(
+        1.0, gt=0, description="metres two alignments may differ and agree (map_sessions: plus the odometry drift)"
+    )
     consensus_rotation_deg: float = Field(5.0, gt=0)
-    min_consensus: int = Field(2, ge=1, description="closures that must agree on the alignment")
+    min_consensus: int = Field(
+        2, ge=1, description="closures that must agree on the alignment (map_sessions: at distinct keyframes)"
+    )
 
 
 @dataclass
@@ -76,7 +100,7 @@ class MultiSessionResult:
     scale: RegistrationScale
 
 
-def keyframes(n: int, k: int) -> list[int]:
+def keyframes_of(n: int, k: int) -> list[int]:
     """``k`` evenly spaced indices of ``n`` scans (all of them when ``k >= n``)."""
     return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(k, n))})
 
@@ -113,8 +137,8 @@ def align_sessions(
     """Find inter-session closures, agree on an alignment, and optimize the merged pose graph."""
     cfg = config or MultiSessionConfig()
     register = global_registration or default_global_registration()
-    keys_a = keyframes(len(a.scans), cfg.keyframes_per_session)
-    keys_b = keyframes(len(b.scans), cfg.keyframes_per_session)
+    keys_a = keyframes_of(len(a.scans), cfg.keyframes_per_session)
+    keys_b = keyframes_of(len(b.scans), cfg.keyframes_per_session)
     scale = compute_registration_scale(b.scans[keys_b[0]], a.scans[keys_a[0]])
     closures = [
         verify_loop_closure(i, j, a.scans[i], b.scans[j], scale, register, cfg.loop_closure)
@@ -147,3 +171,219 @@ def align_sessions(
     poses_a = [est[k] for k in range(offset)]
     poses_b = [est[offset + k] for k in range(len(b.scans))]
     return MultiSessionResult(poses_b[0] @ inverse(b.poses[0]), poses_a, poses_b, closures, consensus, graph, scale)
+
+
+# ------------------------------------------------------------------------------------ many sessions, one map
+@dataclass
+class SessionMap:
+    """Sessions merged into the frame of the first (the map frame).
+
+    ``keyframes[m] = (session, scan)`` names map keyframe ``m``; a closure's ``i`` is such a map keyframe and
+    its ``j`` a scan of the session it aligned. ``poses[s]`` and ``T_map_session[s]`` are ``None`` for a session
+    left out of the map, with the reason in ``unaligned[s]``.
+    """
+
+    poses: list[Optional[list[np.ndarray]]]
+    T_map_session: list[Optional[np.ndarray]]
+    closures: list[list[LoopClosure]]
+    consensus: list[list[LoopClosure]]
+    unaligned: dict[int, str]
+    keyframes: list[tuple[int, int]]
+    graph: PoseGraph
+    scales: dict[int, RegistrationScale]
+    timings: dict[str, float]
+
+    @property
+    def num_verifications(self) -> int:
+        return sum(len(c) for c in self.closures)
+
+    def aligned(self) -> list[int]:
+        return [s for s, T in enumerate(self.T_map_session) if T is not None]
+
+
+def retrieval_jobs(
+    describer: Any,
+    query: np.ndarray,
+    database: np.ndarray,
+    per_keyframe: int,
+    budget: int,
+    skip: frozenset = frozenset(),
+) -> list[VerificationJob]:
+    """Every query keyframe's ``per_keyframe`` nearest map keyframes, the ``budget`` most similar pairs of all
+    (pairs in ``skip``, already verified, left out), spread over the session: a pair whose query scan lies
+    within ``len(query) / (2 budget)`` scans of one already chosen waits until no other is left, so that the
+    closures reach along the whole overlap (where the pose graph needs them against odometry drift) instead
+    of piling up at the most distinctive place."""
+    idx, dist = retrieve(describer, query, database, per_keyframe)
+    pairs = sorted(
+        (float(dist[j, r]), j, int(idx[j, r]))
+        for j in range(len(query))
+        for r in range(idx.shape[1])
+        if np.isfinite(dist[j, r]) and (int(idx[j, r]), j) not in skip
+    )
+    gap = len(query) / (2 * budget)
+    chosen: list[tuple[float, int, int]] = []
+    for pair in pairs:
+        if len(chosen) < budget and all(abs(pair[1] - c[1]) >= gap for c in chosen):
+            chosen.append(pair)
+    for pair in pairs:  # fewer spread pairs than the budget: the nearest of the rest
+        if len(chosen) < budget and pair not in chosen:
+            chosen.append(pair)
+    return [VerificationJob(i, j) for _, j, i in chosen]
+
+
+def map_sessions(
+    sessions: Sequence[Session],
+    global_registration: Optional[GlobalRegistration] = None,
+    config: Optional[MultiSessionConfig] = None,
+    engine: Optional[Any] = None,
+    describer: Optional[Any] = None,
+    cache: Optional[Any] = None,
+) -> SessionMap:
+    """Merge any number of sessions into one map, each new session aligned against the merged map of those
+    before it.
+
+    Candidates (``config.candidates``): ``'retrieval'`` describes every keyframe of every session (``describer``,
+    default from ``config.place_descriptor``, at the scale of the first session's first scan; descriptors
+    cached in the folder ``cache``), takes each query
+    keyframe's nearest map keyframes and verifies the ``max_verifications`` most similar pairs;
+    ``'evenly_spaced'`` tries ``keyframes_per_session`` evenly spaced scans of the session against as many of
+    each session in the map. Verification runs on ``engine`` (default: in this process, with
+    ``global_registration``; :class:`bufferx_o3d.pipelines.verification.RayEngine` distributes it). A session is
+    added when ``min_consensus`` accepted closures agree on its alignment; one that agrees with nothing is left
+    out and named in ``unaligned`` (it is tried again whenever the map grows). Finally one GTSAM pose graph
+    holds every session's odometry and the consensus closures (robust factors) and places all aligned
+    sessions in the first one's frame.
+    """
+    cfg = config or MultiSessionConfig()
+    if len(sessions) == 0:
+        raise ValueError("no sessions given")
+    engine = engine or InProcessEngine(global_registration)
+    timings = {"descriptors": 0.0, "retrieval": 0.0, "verification": 0.0, "pose_graph": 0.0}
+    n = len(sessions)
+    descriptors: Optional[list[np.ndarray]] = None
+    if cfg.candidates == "retrieval":
+        describer = (describer or make_place_describer(cfg.place_descriptor)).for_reference(sessions[0].scans[0])
+        with timed(timings, "descriptors"):
+            descriptors = [describer.session_normalize(describe_scans(describer, s.scans, cache)) for s in sessions]
+
+    T_map: list[Optional[np.ndarray]] = [np.eye(4)] + [None] * (n - 1)
+    keyframes = [(0, k) for k in range(len(sessions[0].scans))]
+    map_poses = list(sessions[0].poses)
+    lengths = [path_lengths(s.poses) for s in sessions]
+    map_lengths = list(lengths[0])
+    start = {0: 0}
+    closures: list[list[LoopClosure]] = [[] for _ in range(n)]
+    consensus: list[list[LoopClosure]] = [[] for _ in range(n)]
+    scales: dict[int, RegistrationScale] = {}
+    unaligned: dict[int, str] = {}
+    pending = list(range(1, n))
+    grew = True
+    while pending and grew:
+        grew = False
+        for s in list(pending):
+            session = sessions[s]
+            tried = frozenset((c.i, c.j) for c in closures[s])
+            with timed(timings, "retrieval"):
+                if descriptors is not None:
+                    database = np.stack([descriptors[m][k] for m, k in keyframes])
+                    jobs = retrieval_jobs(
+                        describer, descriptors[s], database, cfg.candidates_per_keyframe, cfg.max_verifications, tried
+                    )
+                else:
+                    queries = keyframes_of(len(session.scans), cfg.keyframes_per_session)
+                    jobs = [
+                        VerificationJob(start[m] + i, j)
+                        for m in start
+                        for i in keyframes_of(len(sessions[m].scans), cfg.keyframes_per_session)
+                        for j in queries
+                        if (start[m] + i, j) not in tried
+                    ]
+            if jobs:
+                targets = {job.i: sessions[keyframes[job.i][0]].scans[keyframes[job.i][1]] for job in jobs}
+                if s not in scales:
+                    scales[s] = compute_registration_scale(session.scans[jobs[0].j], targets[jobs[0].i])
+                with timed(timings, "verification"):
+                    closures[s] += engine.verify(jobs, targets, session.scans, scales[s], cfg.loop_closure)
+            accepted = [c for c in closures[s] if c.accepted]
+            implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
+            places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
+            group = _agreeing(accepted, implied, places, session.poses, cfg)
+            if support(accepted, group) < cfg.min_consensus:
+                unaligned[s] = (
+                    f"{len(group)} agreeing closures at {support(accepted, group)} distinct places of {len(accepted)} "
+                    f"accepted ({len(closures[s])} verified), {cfg.min_consensus} places needed"
+                )
+                continue
+            best = max(group, key=lambda k: accepted[k].fitness)
+            consensus[s] = [accepted[k] for k in group]
+            T_map[s] = implied[best]
+            start[s] = len(keyframes)
+            keyframes += [(s, k) for k in range(len(session.scans))]
+            map_poses += [T_map[s] @ T for T in session.poses]
+            map_lengths += list(lengths[s])
+            unaligned.pop(s, None)
+            pending.remove(s)
+            grew = True
+
+    with timed(timings, "pose_graph"):
+        graph = PoseGraph(cfg.pose_graph)
+        for s, first in start.items():
+            poses = sessions[s].poses
+            for k in range(len(poses)):
+                graph.add_node(first + k, map_poses[first + k], fixed=first + k == 0)
+                if k:
+                    graph.add_edge(first + k - 1, first + k, relative_pose(poses[k], poses[k - 1]))
+        for s, first in start.items():
+            for c in consensus[s]:
+                graph.add_edge(c.i, first + c.j, c.T_i_j, kind="loop")
+        est = graph.optimize()
+    out_poses: list[Optional[list[np.ndarray]]] = [None] * n
+    for s, first in start.items():
+        out_poses[s] = [est[first + k] for k in range(len(sessions[s].poses))]
+        T_map[s] = out_poses[s][0] @ inverse(sessions[s].poses[0])
+    return SessionMap(out_poses, T_map, closures, consensus, unaligned, keyframes, graph, scales, timings)
+
+
+def _agreeing(
+    closures: Sequence[LoopClosure],
+    T: Sequence[np.ndarray],
+    places: Sequence[tuple[int, float, float]],
+    session_poses: Sequence[np.ndarray],
+    cfg: MultiSessionConfig,
+) -> list[int]:
+    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness).
+
+    Two alignments agree when, at both closures' places in the session, they put the scan within
+    ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus the
+    drift odometry may accumulate between the two places (``loop_closure.drift_per_metre`` and
+    ``drift_deg_per_metre`` times the path between them, on the session's side and on the map's). Without the
+    drift allowance two correct closures a few hundred metres apart on a drifting session never agree.
+    ``places[k] = (map session, map path length, session path length)`` of closure ``k``.
+    """
+    if not closures:
+        return []
+    lc = cfg.loop_closure
+    at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
+
+    def agree(a: int, b: int) -> bool:
+        (ma, la, sa), (mb, lb, sb) = places[a], places[b]
+        travelled = abs(sa - sb) + (abs(la - lb) if ma == mb else abs(sa - sb))
+        t_tol = cfg.consensus_translation + lc.drift_per_metre * travelled
+        r_tol = cfg.consensus_rotation_deg + lc.drift_deg_per_metre * travelled
+        if rotation_error(T[a], T[b]) > r_tol:
+            return False
+        return all(
+            np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
+            for p in (at[a], at[b])
+        )
+
+    groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
+    return max(groups, key=lambda g: (support(closures, g), len(g), sum(closures[k].fitness for k in g)))
+
+
+def support(closures: Sequence[LoopClosure], group: Sequence[int]) -> int:
+    """How many independent places back a group of closures: distinct map keyframes and distinct session scans,
+    whichever are fewer. One map keyframe that a wrong registration matches to several neighbouring scans
+    (a look-alike street of another scene) backs the alignment once, not once per scan."""
+    return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))

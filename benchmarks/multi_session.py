@@ -248,7 +248,7 @@ def table(rows: list[dict], args) -> str:
         rec = (f"{r['recall1']:.2f}", f"{r['recall5']:.2f}") if "recall1" in r else ("-", "-")
         lines.append(
             f"| {r['method']} | {rec[0]} | {rec[1]} | {r['correct']} / {r['sessions']} | "
-            f"{r['ate']:.3f} m ({r['ate_sessions'] + 1} sessions) | {r['registrations']} ({r['accepted']} accepted) | "
+            f"{r['ate']:.3f} m ({r['ate_sessions']} sessions) | {r['registrations']} ({r['accepted']} accepted) | "
             f"{r['seconds']:.0f} s (descriptors {r['timings']['descriptors']:.0f} s) |"
         )
     return "\n".join(lines)
@@ -279,6 +279,20 @@ def main(argv=None) -> None:
     cache = Path(args.cache)
     t0 = time.perf_counter()
     data = load_or_simulate(args.preset, args.frames, args.seed, cache)
+    CACHE.append(cache / "descriptors")
+    if args.engine_throughput:
+        rows = engine_throughput(data, args.engine_throughput, max(args.workers, 2))
+        with (cache / f"throughput-{args.preset}-{args.frames}-{args.seed}.jsonl").open("a") as f:
+            f.writelines(json.dumps(r) + "\n" for r in rows)
+        print("| engine | workers | jobs | time | jobs / s | closures identical | worker peak RSS |")
+        print("|---|---|---|---|---|---|---|")
+        for r in rows:
+            rss = f"{r['worker_rss_mb']:.0f} MB" if "worker_rss_mb" in r else "-"
+            print(
+                f"| {r['engine']} | {r['workers']} | {r['jobs']} | {r['seconds']:.1f} s | {r['jobs_per_s']:.2f} | "
+                f"{'yes' if r['identical'] else 'NO'} | {rss} |"
+            )
+        return
     print(
         f"{len(data)} sessions ({', '.join(f'{d[3]}: {len(d[0])}' for d in data)}) in {time.perf_counter() - t0:.0f} s"
     )

@@ -5,10 +5,10 @@ Two describers, one interface (``describe(points) -> array``, ``distances(querie
 * :class:`BufferXPlaceDescriptor`: what registration computes anyway. BUFFER-X's geometric bootstrapping picks
   the voxel size, the patch radius and the gravity test for the scan; the patch embedder (Mini-SpinNet)
   describes patches around farthest-point-sampled keypoints at one scale; the descriptors are pooled into one
-  vector by their normalized mean and their second-order moment (signed square root, the upper triangle of
-  ``D^T D / K``). Each patch descriptor is invariant to rotation about its patch axis (gravity for LiDAR,
-  the local normal for handheld scans) and pooling is order-free, so the place descriptor is invariant to
-  yaw (LiDAR) or to any rotation (handheld). Each session's mean descriptor is subtracted
+  vector by their normalized mean, their second-order moment (signed square root, the upper triangle of
+  ``D^T D / K``) and their mean per ring of distance from the sensor (the place's layout). Each patch descriptor is invariant to rotation about its patch axis (gravity for LiDAR,
+  the local normal for handheld scans), pooling is order-free and rings are circles about the sensor, so the
+  place descriptor is invariant to yaw (LiDAR) or to any rotation (handheld). Each session's mean descriptor is subtracted
   (:meth:`BufferXPlaceDescriptor.session_normalize`) before cosine distances.
 * :class:`ScanContext` (Kim & Kamal, IROS 2018): the maximum height per ring x sector bin of a bird's-eye
   polar grid; candidates by the ring key (yaw-invariant mean per ring), distance by the best column shift.

@@ -43,7 +43,9 @@ def test_scan_context_is_yaw_invariant_and_finds_the_shift(drive) -> None:
 
 
 def test_bufferx_place_descriptor_is_yaw_invariant(drive) -> None:
-    describer = BufferXPlaceDescriptor(BufferXPlaceConfig(num_keypoints=96))
+    # The default keypoint count: with 96 keypoints the draw of keypoints alone moved the descriptor of the street
+    # scans (crowned, uneven roads) about as far as 15 m of driving (0.060 vs 0.049); with 256 it is 0.0013 vs 0.025.
+    describer = BufferXPlaceDescriptor(BufferXPlaceConfig())
     here = describer.describe(drive.scans[0])
     turned = describer.describe(transform_points(yaw(137.0), drive.scans[0]))
     far = describer.describe(drive.scans[15])

@@ -25,8 +25,15 @@ class ScaleMatches:
 def mutual_matching(desc_p: torch.Tensor, desc_q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Indices (i, j) such that q_j is p_i's nearest descriptor and p_i is q_j's (cosine on unit vectors)."""
     sim = desc_p.float() @ desc_q.float().T
-    nn_pq = sim.argmax(dim=1)
-    nn_qp = sim.argmax(dim=0)
+    if sim.device.type == "cpu" and sim.numel():
+        # numpy's argmax along contiguous rows is ~10x faster than torch's on CPU, and the column argmax is a row
+        # argmax of the transposed copy; both return the first maximum, as torch does.
+        s = sim.numpy()
+        nn_pq = torch.from_numpy(s.argmax(axis=1))
+        nn_qp = torch.from_numpy(np.ascontiguousarray(s.T).argmax(axis=1))
+    else:
+        nn_pq = sim.argmax(dim=1)
+        nn_qp = sim.argmax(dim=0)
     i = torch.arange(len(desc_p), device=desc_p.device)
     keep = nn_qp[nn_pq] == i
     return i[keep], nn_pq[keep]

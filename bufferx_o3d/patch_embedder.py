@@ -96,8 +96,9 @@ def extract_patches(
     # the same way for a cloud and its shifted copy, so a UTM-offset pair stays the origin pair); the 3x3
     # covariances and the rotations in float64.
     kp = torch.from_numpy(keypoints)
-    neighbours = torch.from_numpy(points).index_select(0, torch.from_numpy(idx).view(-1)).view(*idx.shape, 3)
-    offsets = (neighbours - kp[:, None, :]).float()
+    # (B, N_patch, 3) neighbours: numpy's row gather is a few times faster than torch's index_select here.
+    neighbours = np.take(np.asarray(points, dtype=np.float64), idx, axis=0)
+    offsets = torch.from_numpy(np.subtract(neighbours, keypoints[:, None, :], out=neighbours).astype(np.float32))
     if gravity_aligned:
         rot = torch.eye(3, dtype=torch.float64).repeat(len(kp), 1, 1)
     else:

@@ -108,8 +108,14 @@ def refine_pose(
             if cfg.method == "generalized_icp"
             else None
         )
-        T_icp, problem = _icp(
-            src, src_surface, tgt, T, correspondence_distances(inlier_distance, fine, cfg.stages), cfg
+        T_icp, problem = coarse_to_fine_icp(
+            src,
+            tgt,
+            T,
+            correspondence_distances(inlier_distance, fine, cfg.stages),
+            source_surface=src_surface,
+            max_iterations=cfg.max_iterations,
+            convergence=cfg.convergence,
         )
         if not problem:
             problem = tgt.degeneracy(src, T_icp, fine)
@@ -230,22 +236,30 @@ def _plane_covariances(normals: np.ndarray, epsilon: float) -> o3d.utility.Matri
     return o3d.utility.Matrix3dVector(np.eye(3) - (1.0 - epsilon) * np.einsum("ni,nj->nij", normals, normals))
 
 
-def _icp(
+def coarse_to_fine_icp(
     src: np.ndarray,
-    src_surface: "Surface | None",
     tgt: Surface,
     T: np.ndarray,
     distances: list[float],
-    cfg: RefinementConfig,
+    source_surface: "Surface | None" = None,
+    max_iterations: int = 20,
+    convergence: float = 0.05,
 ) -> tuple[np.ndarray, str]:
-    """Coarse-to-fine ICP: nearest neighbours from the target's one index, each step Open3D's point-to-plane (or
-    generalized ICP) estimation on the correspondences within the stage's distance. Returns (T, problem or '')."""
-    gicp = cfg.method == "generalized_icp"
+    """Coarse-to-fine ICP of the points ``src`` onto ``tgt`` from ``T``, one stage per correspondence distance.
+
+    Nearest neighbours come from the target's one index; each step is Open3D's point-to-plane estimation on the
+    correspondences within the stage's distance, or generalized ICP's when ``source_surface`` (a :class:`Surface`
+    of the source cloud, for its normals) is given. A stage ends after ``max_iterations`` steps or once a step moves
+    no point by more than ``convergence`` x its distance. Returns ``(T, problem)``: ``problem`` is '' or why ICP
+    stopped early (too few correspondences on valid surfaces), with ``T`` the pose reached by then. The acceptance
+    tests of :func:`refine_pose` are not applied here.
+    """
+    gicp = source_surface is not None
     estimation = reg.TransformationEstimationForGeneralizedICP() if gicp else reg.TransformationEstimationPointToPlane()
     if gicp:
-        src_normals, src_valid = src_surface.normals(src_surface.nearest(src)[0])
+        src_normals, src_valid = source_surface.normals(source_surface.nearest(src)[0])
     for distance in distances:
-        for _ in range(cfg.max_iterations):
+        for _ in range(max_iterations):
             moved = transform_points(T, src)
             idx, d = tgt.nearest(moved)
             near = np.flatnonzero(d < distance)
@@ -264,7 +278,7 @@ def _icp(
             with single_threaded_open3d():  # Open3D's multi-threaded sums would make the pose vary in the last bits
                 step = np.asarray(estimation.compute_transformation(source, target, o3d.utility.Vector2iVector(pairs)))
             T = step @ T
-            if _converged(step, cfg.convergence * distance, moved[keep]):
+            if _converged(step, convergence * distance, moved[keep]):
                 break
     return T, ""
 

@@ -1,13 +1,14 @@
-"""Global-to-local refinement: polish a coarse pose (BUFFER-X, RANSAC) with ICP.
+"""Global-to-local refinement: polish a coarse pose (BUFFER-X, RANSAC) with ICP, for the pipelines.
 
-Methods: Open3D's generalized ICP (the default: the most accurate on simulated rooms, where
-point-to-point ICP slides along walls), point-to-plane and point-to-point ICP, KISS-ICP's
-point-to-point ICP on its voxel hash map (robust Geman-McClure kernel, as in KISS-ICP odometry; at
-home on LiDAR scans), and small_gicp's GICP when that package is installed. Each runs a few stages
-with the correspondence distance shrinking from the bootstrapped local radius to 1.5 voxels
+Methods: generalized ICP (the default: the most accurate on simulated rooms, where point-to-point ICP slides
+along walls) and point-to-plane ICP, both the registration's own coarse-to-fine ICP
+(:func:`bufferx_o3d.refinement.coarse_to_fine_icp`, here on all voxels and without the registration's acceptance
+tests); Open3D's point-to-point ICP; KISS-ICP's point-to-point ICP on its voxel hash map (robust Geman-McClure
+kernel, as in KISS-ICP odometry; at home on LiDAR scans); and small_gicp's GICP when that package is installed.
+Each runs a few stages with the correspondence distance shrinking from the bootstrapped local radius to 1.5 voxels
 (:mod:`pipelines.scale`). The result is scored the same way whatever the method: Open3D's
 ``evaluate_registration`` on the voxelized clouds at the fine distance, so fitness, inlier RMSE and
-correspondences are comparable across methods.
+correspondences are comparable across methods, and it comes with the 6x6 information matrix a pose graph needs.
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
+from bufferx_o3d.config import RefinementConfig as CoreRefinementConfig
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.optional import require
+from bufferx_o3d.refinement import Surface, coarse_to_fine_icp
 from bufferx_o3d.transforms import as_transform
 
 from .scale import RegistrationScale, compute_registration_scale
@@ -138,21 +141,33 @@ def _open3d_icp(
     distances: list[float],
     cfg: RefinementConfig,
 ) -> np.ndarray:
-    criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations)
+    """Open3D's point-to-point ICP, or the registration's own coarse-to-fine point-to-plane / generalized ICP
+    (:func:`bufferx_o3d.refinement.coarse_to_fine_icp`: normals from the nearest voxels, non-planar neighbourhoods
+    such as LiDAR rings left unpaired) on all voxels, without its acceptance tests: the pipelines judge the
+    refined pose themselves (loop-closure rejection tests, pose-graph information)."""
     if cfg.method == "point_to_point":
-        estimation = reg.TransformationEstimationPointToPoint()
-        run = reg.registration_icp
-    else:
-        normals = o3d.geometry.KDTreeSearchParamHybrid(radius=2.0 * voxel, max_nn=30)
-        tgt.estimate_normals(normals)
-        if cfg.method == "point_to_plane":
-            estimation, run = reg.TransformationEstimationPointToPlane(), reg.registration_icp
-        else:
-            src.estimate_normals(normals)
-            estimation, run = reg.TransformationEstimationForGeneralizedICP(), reg.registration_generalized_icp
-    for d in distances:
-        T = run(src, tgt, d, T, estimation, criteria).transformation
-    return np.asarray(T)
+        criteria = reg.ICPConvergenceCriteria(
+            relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations
+        )
+        for d in distances:
+            T = reg.registration_icp(
+                src, tgt, d, T, reg.TransformationEstimationPointToPoint(), criteria
+            ).transformation
+        return np.asarray(T)
+    core = CoreRefinementConfig()
+    src_pts, tgt_pts = np.asarray(src.points), np.asarray(tgt.points)
+    target = Surface(tgt_pts, core.normal_neighbors, core.min_planarity)
+    source = Surface(src_pts, core.normal_neighbors, core.min_planarity) if cfg.method == "gicp" else None
+    T, _ = coarse_to_fine_icp(
+        src_pts,
+        target,
+        np.asarray(T, dtype=np.float64),
+        distances,
+        source_surface=source,
+        max_iterations=cfg.max_iterations,
+        convergence=core.convergence,
+    )
+    return T
 
 
 def _small_gicp(

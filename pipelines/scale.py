@@ -22,6 +22,7 @@ import numpy as np
 from bufferx_o3d.bootstrapping import estimate
 from bufferx_o3d.config import BootstrappingConfig
 from bufferx_o3d.io import as_points
+from bufferx_o3d.refinement import correspondence_distances
 
 LOCAL_RADIUS_VOXELS = 5.0
 FINE_DISTANCE_VOXELS = 1.5
@@ -39,9 +40,7 @@ class RegistrationScale:
         """``stages`` correspondence distances, geometric from coarse to fine."""
         if stages < 1:
             raise ValueError(f"stages must be at least 1, got {stages}")
-        if stages == 1:
-            return [self.fine_distance]
-        return list(np.geomspace(self.coarse_distance, self.fine_distance, stages))
+        return correspondence_distances(self.coarse_distance, self.fine_distance, stages)
 
 
 def scale_from_bootstrap(voxel_size: float, radii: dict[str, float]) -> RegistrationScale:

@@ -83,6 +83,21 @@ def transform_points(T: Any, points: Any) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
 
 
+def perturb(T: Any, translation: float, degrees: float, rng: np.random.Generator) -> np.ndarray:
+    """``T`` followed by a rotation of ``degrees`` about a random axis through the origin and a shift of
+    ``translation`` in a random direction (the axis is drawn first, then the direction): a start pose with a known
+    error for refinement tests and benchmarks."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    a = np.radians(degrees)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    direction = rng.normal(size=3)
+    D = make_transform(
+        np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K, translation * direction / np.linalg.norm(direction)
+    )
+    return D @ np.asarray(T, dtype=np.float64)
+
+
 def rotation_angle(R: Any) -> float:
     """The angle of a rotation matrix in degrees, ``arccos((tr(R) - 1) / 2)`` with the cosine clipped to [-1, 1]."""
     cos = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0

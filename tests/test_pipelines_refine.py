@@ -11,22 +11,13 @@ from bufferx_o3d.metrics import registration_error
 from bufferx_o3d.pipelines.baseline import registration_fpfh_ransac
 from bufferx_o3d.pipelines.refine import RefinementConfig, refine_registration, small_gicp_available
 from bufferx_o3d.pipelines.scale import RegistrationScale, compute_registration_scale, scale_from_bootstrap
-from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.transforms import as_transform, perturb
 
 from conftest import shared_data
 
 
 def _perturb(T: np.ndarray, translation: float, degrees: float, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    a = np.radians(degrees)
-    P = np.eye(4)
-    P[:3, :3] = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
-    d = rng.normal(size=3)
-    P[:3, 3] = translation * d / np.linalg.norm(d)
-    return P @ T
+    return perturb(T, translation, degrees, np.random.default_rng(seed))
 
 
 @pytest.fixture(scope="module")

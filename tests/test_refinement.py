@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bufferx_o3d import BufferX, BufferXConfig
+from bufferx_o3d import BufferX, BufferXConfig, transforms
 from bufferx_o3d.config import RefinementConfig
 from bufferx_o3d.io import read_point_cloud
 from bufferx_o3d.refinement import correspondence_distances, refine_pose
@@ -17,17 +17,8 @@ from conftest import shared_data
 
 
 def perturb(T: np.ndarray, degrees: float, shift: float, seed: int = 0) -> np.ndarray:
-    """``T`` followed by a rotation of ``degrees`` about a random axis through the origin and a ``shift``."""
-    rng = np.random.default_rng(seed)
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    a = np.radians(degrees)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    D = np.eye(4)
-    D[:3, :3] = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
-    direction = rng.normal(size=3)
-    D[:3, 3] = shift * direction / np.linalg.norm(direction)
-    return D @ T
+    """``T`` followed by a rotation of ``degrees`` about a random axis and a ``shift``."""
+    return transforms.perturb(T, shift, degrees, np.random.default_rng(seed))
 
 
 def centred_pair(source, target, T_gt, voxel):

@@ -20,7 +20,8 @@ DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.i
 @pytest.mark.parametrize("device", DEVICES)
 def test_a_run_resumes_on_its_device_with_the_same_random_streams(tiny_cache, tmp_path, device):
     settings = TrainSettings(
-        minutes=0.05,
+        desc_steps=2,
+        pose_steps=2,
         batch_size=16,
         validation_pairs=16,
         checkpoint_minutes=100,

@@ -39,7 +39,8 @@ def test_the_inline_cache_schedule_is_in_steps_and_stops_with_stage_desc(tmp_pat
     inline = InlineCache(MIXTURES["all-sensors"], range(1000, 1010), tmp_path, BufferXConfig(), 14, 60)
     assert inline.owed(0, 0) == 14 and inline.owed(59, 0) == 14 and inline.owed(60, 0) == 15
     assert inline.owed(10**9, 0) == len(inline.plan) == 140
-    assert inline.owed(6000, 1) == 14  # stage Pose adds nothing
+    capped = InlineCache(MIXTURES["all-sensors"], range(1000, 1010), tmp_path, BufferXConfig(), 14, 60, desc_steps=600)
+    assert capped.owed(600, 0) == capped.owed(6000, 1) == 24  # stage Pose keeps what stage Desc ended with
 
 
 def test_shards_carry_their_data_version(room_pair, tmp_path):
@@ -73,7 +74,7 @@ def test_the_model_card_is_generated_from_checkpoint_and_log(room_pair, tmp_path
     )
     build_shards([pair], tmp_path / "val", "v", cfg, seed=1, num_keypoints=24)
     settings = TrainSettings(
-        minutes=0.03, batch_size=16, validation_pairs=16, checkpoint_minutes=100, validate_minutes=0.0
+        desc_steps=3, pose_steps=2, batch_size=16, validation_pairs=16, checkpoint_minutes=100, validate_minutes=0.0
     )
     calls = []
     final = Trainer(
@@ -175,7 +176,7 @@ def test_validation_reports_the_match_accuracy_of_every_preset(room_pair, tiny_c
         pair_ids=[_pair_id("3dmatch-like", 5000, 0), _pair_id("kitti-like", 5000, 0)],
     )
     settings = TrainSettings(
-        minutes=0.02, batch_size=16, validation_pairs=40, checkpoint_minutes=100, validate_minutes=0.0
+        desc_steps=2, pose_steps=2, batch_size=16, validation_pairs=40, checkpoint_minutes=100, validate_minutes=0.0
     )
     t = Trainer(cfg, settings, tiny_cache / "train", tmp_path / "run", tmp_path / "val")
     stats = t.validate()

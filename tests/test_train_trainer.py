@@ -10,12 +10,15 @@ import torch
 
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.seeds import parse_seed_range
+from bufferx_o3d.train.data import read_shard
 from bufferx_o3d.train.trainer import Trainer, TrainSettings
 from bufferx_o3d.weights import checkpoint_meta, load_network
 
 
 def _settings(**kw) -> TrainSettings:
-    base = dict(minutes=0.02, batch_size=24, validation_pairs=24, checkpoint_minutes=100, validate_minutes=100)
+    base = dict(
+        desc_steps=2, pose_steps=2, batch_size=24, validation_pairs=24, checkpoint_minutes=100, validate_minutes=100
+    )
     return TrainSettings(**{**base, **kw})
 
 
@@ -63,11 +66,57 @@ def test_a_short_run_finishes_both_stages_and_writes_loadable_weights(tiny_cache
     assert state["stage"] == 2
 
 
+def test_the_budget_is_in_steps_and_an_interrupted_run_resumes_to_the_same_weights(room_pair, tmp_path):
+    """Training is a function of the command, not of the machine's speed nor of where a run was stopped: a run
+    stopped at step 3 and resumed ends with the weights of the run that was never stopped, data pool included
+    (shards owed on a schedule in steps, polled every 2 steps here)."""
+    from types import SimpleNamespace
+
+    from bufferx_o3d.train.data import build_shards
+
+    pair = SimpleNamespace(source=room_pair[0], target=room_pair[1], T_gt=room_pair[2])
+    cfg = BufferXConfig()
+    shards = [build_shards([pair], tmp_path / "train", f"s{i}", cfg, seed=i, num_keypoints=24) for i in range(3)]
+    build_shards([pair], tmp_path / "val", "v", cfg, seed=9, num_keypoints=24)
+    asked = []
+
+    def source(step: int, stage: int):
+        asked.append(step)
+        return shards[: 1 + min(step, 6) // 2]
+
+    settings = _settings(desc_steps=6, pose_steps=2, shard_poll_steps=2, batch_size=16, validation_pairs=16)
+
+    def trainer(out, resume=True):
+        return Trainer(cfg, settings, tmp_path / "train", out, tmp_path / "val", resume=resume, shard_source=source)
+
+    whole = trainer(tmp_path / "whole")
+    whole.run(show_progress=False)
+    assert whole.step == 8 and whole.stage_steps == [6, 2] and len(whole.data) == 3 * len(read_shard(shards[0]))
+
+    class Stop(Exception):
+        pass
+
+    def stop_at_3(t: Trainer) -> None:
+        if t.step == 3:
+            t.save_state()
+            raise Stop
+
+    with pytest.raises(Stop):
+        trainer(tmp_path / "cut").run(show_progress=False, between_steps=stop_at_3)
+    asked.clear()
+    resumed = trainer(tmp_path / "cut")
+    assert asked == [2]  # the pool of the last poll before step 3
+    resumed.run(show_progress=False)
+    assert resumed.stage_steps == [6, 2]
+    for a, b in zip(whole.net.state_dict().values(), resumed.net.state_dict().values()):
+        assert torch.equal(a, b)
+
+
 def test_settings_and_seed_ranges_are_checked():
-    with pytest.raises(ValueError, match="minutes"):
-        TrainSettings(minutes=0)
-    with pytest.raises(ValueError, match="desc_share"):
-        TrainSettings(desc_share=1.0)
+    with pytest.raises(ValueError, match="desc_steps"):
+        TrainSettings(desc_steps=0)
+    with pytest.raises(ValueError, match="pose_steps"):
+        TrainSettings(pose_steps=0)
     assert parse_seed_range("1000-1002", "train") == range(1000, 1003)
     with pytest.raises(ValueError, match="test seed"):
         parse_seed_range("8990-9010", "tuning")

@@ -6,7 +6,7 @@ The default weights, from nothing (every simulated sensor family; resumable: rer
 
 The single-domain paper-protocol weights (``weights="sim3dmatch"``)::
 
-    bufferx train --preset 3dmatch-like --minutes 100 --train-seeds 1000-1060 --out runs/sim3dmatch
+    bufferx train --preset 3dmatch-like --desc-steps 6000 --pose-steps 900 --train-seeds 1000-1060 --out runs/sim3dmatch
 
 GPU (larger batch, the cache built by background workers)::
 
@@ -33,25 +33,48 @@ from ..seeds import TEST, VALIDATION_SEEDS, SeedPlanError, parse_seed_range
 
 
 class InlineCache:
-    """Adds training shards between steps, on a schedule in steps (not seconds), so that the data a step
+    """The trainer's shard source: training shards on a schedule in steps (not seconds), so that the data a step
     sees depends on the command alone: ``min_shards`` before the first step, then one more every
-    ``steps_per_shard`` steps of stage Desc, in :func:`~bufferx_o3d.train.mixture.shard_plan` order,
-    until the plan is built. Building runs in the training process, outside the timed budget.
+    ``steps_per_shard`` of the ``desc_steps`` steps of stage Desc, in :func:`~bufferx_o3d.train.mixture.shard_plan`
+    order, until the plan is built. A shard that is owed and missing is built when asked for, in the training
+    process (a resumed run rebuilds what its steps had seen); building is not counted as training.
     """
 
-    def __init__(self, presets, seeds, folder: Path, config, min_shards: int, steps_per_shard: int, log=None) -> None:
+    def __init__(
+        self,
+        presets,
+        seeds,
+        folder: Path,
+        config,
+        min_shards: int,
+        steps_per_shard: int,
+        desc_steps: int = 10**9,
+        log=None,
+    ) -> None:
         from .mixture import shard_plan
 
         self.plan = shard_plan(presets, seeds)
         self.folder, self.config, self.log = folder, config, log
-        self.min_shards, self.steps_per_shard = min_shards, steps_per_shard
+        self.min_shards, self.steps_per_shard, self.desc_steps = min_shards, steps_per_shard, desc_steps
         self.seconds = 0.0
         self.failed: set[tuple[str, int]] = set()  # scenes the simulator could not make (skipped, not retried)
 
-    def owed(self, step: int, stage: int) -> int:
-        """Shards of the plan that should exist at ``step`` (stage Pose adds none)."""
-        extra = step // self.steps_per_shard if self.steps_per_shard > 0 and stage == 0 else 0
+    def owed(self, step: int, stage: int = 0) -> int:
+        """Shards of the plan the pool should hold at ``step`` (stage Pose, which starts at step ``desc_steps``,
+        keeps what stage Desc ended with)."""
+        desc = min(step, self.desc_steps)
+        extra = desc // self.steps_per_shard if self.steps_per_shard > 0 else 0
         return min(len(self.plan), self.min_shards + extra)
+
+    def shards(self, step: int, stage: int) -> list[Path]:
+        """The shard files owed at ``step``, in plan order, built first where missing (scenes the simulator could
+        not make are left out)."""
+        from .mixture import shard_path
+
+        count = self.owed(step, stage)
+        self.build_until(count)
+        paths = [shard_path(self.folder, p, s) for p, s in self.plan[:count] if (p, s) not in self.failed]
+        return [p for p in paths if p.exists()]
 
     def build_until(self, count: int) -> None:
         from .mixture import build_mixture_cache, shard_path
@@ -73,10 +96,6 @@ class InlineCache:
         if self.log is not None:
             self.log(f"cached {path.name} in {seconds:.0f}s")
 
-    def __call__(self, trainer) -> None:
-        if trainer.stage == 0:
-            self.build_until(self.owed(trainer.step, trainer.stage))
-
 
 def _command_line() -> str:
     """How this run was started, as ``bufferx train ...`` (from the ``bufferx`` CLI or ``python -m``)."""
@@ -86,28 +105,16 @@ def _command_line() -> str:
     return " ".join(["bufferx", "train", *(shlex.quote(a) for a in args)])
 
 
-def _saved_progress(out: Path) -> tuple[int, int]:
-    """(step, stage) of the resume state in ``out`` (0, 0 when there is none)."""
-    import torch
-
-    state = out / "last.pt"
-    if not state.exists():
-        return 0, 0
-    blob = torch.load(state, map_location="cpu", weights_only=False)
-    return int(blob["step"]), int(blob["stage"])
-
-
 def train(
     preset: str = typer.Option(
         "all-sensors",
         help="training mixture (all-sensors: every simulated sensor family) "
         "or one simulator preset (3dmatch-like: the paper's protocol)",
     ),
-    minutes: float = typer.Option(
-        300.0,
-        help="wall-clock training budget for both stages (cache building "
-        "is not counted); a rerun with the same --out continues",
+    desc_steps: int = typer.Option(
+        16_000, min=1, help="optimizer steps of stage Desc (the patch embedder); a rerun with the same --out continues"
     ),
+    pose_steps: int = typer.Option(4_000, min=1, help="optimizer steps of stage Pose (the 3DCCN)"),
     out: Path = typer.Option(
         Path("runs/weights-v2"), help="run folder: last.pt (resume state), log.jsonl, bufferx.pt, model-card.md"
     ),
@@ -135,7 +142,6 @@ def train(
         "training (data then depends on timing; 0 on a shared CPU)",
     ),
     batch_size: int = typer.Option(256, help="positive patch pairs per step"),
-    desc_share: float = typer.Option(0.85, help="share of the budget for stage Desc (the rest: Pose)"),
     validation_pairs: int = typer.Option(1024, min=2, help="fixed validation patch pairs of the training curve"),
     width: int = typer.Option(
         1,
@@ -148,7 +154,7 @@ def train(
     seed: int = typer.Option(0, help="initialisation and batch-sampling seed"),
     ship: Optional[Path] = typer.Option(None, help="copy the final checkpoint here (e.g. the bundled weights path)"),
 ) -> None:
-    """Train BUFFER-X (stage Desc, then stage Pose) on simulated pairs; resumable and time-budgeted.
+    """Train BUFFER-X (stage Desc, then stage Pose) on simulated pairs; resumable, with a budget in steps.
 
     With no options this rebuilds the default weights from nothing: the all-sensors cache, both stages,
     the checkpoint with its metadata and the generated model card. Rerunning the same command continues
@@ -195,14 +201,21 @@ def train(
         on_shard=lambda p, sec: say(f"cached validation {p.name} in {sec:.0f}s"),
     )
     inline = InlineCache(
-        presets, train_range, train_dir, config, min_shards, steps_per_shard if cache_workers == 0 else 0, log=say
+        presets,
+        train_range,
+        train_dir,
+        config,
+        min_shards,
+        steps_per_shard if cache_workers == 0 else 0,
+        desc_steps=desc_steps,
+        log=say,
     )
-    step, stage = _saved_progress(out) if resume else (0, 0)
-    inline.build_until(inline.owed(step, stage))  # a resumed run first rebuilds what its steps have seen
+    if cache_workers > 0:  # the workers build the rest; the trainer takes their shards as they appear
+        inline.build_until(min_shards)
     workers = _start_workers(plan[min_shards:], train_dir, cache_workers) if cache_workers > 0 else []
     settings = TrainSettings(
-        minutes=minutes,
-        desc_share=desc_share,
+        desc_steps=desc_steps,
+        pose_steps=pose_steps,
         batch_size=batch_size,
         threads=threads,
         bf16=bf16,
@@ -237,8 +250,17 @@ def train(
             p.join()
 
     try:
-        trainer = Trainer(config, settings, train_dir, out, val_dir, resume=resume, meta=meta)
-        final = trainer.run(on_stage_done=stop_workers, between_steps=inline if inline.steps_per_shard else None)
+        trainer = Trainer(
+            config,
+            settings,
+            train_dir,
+            out,
+            val_dir,
+            resume=resume,
+            meta=meta,
+            shard_source=inline.shards if cache_workers == 0 else None,
+        )
+        final = trainer.run(on_stage_done=stop_workers)
     finally:
         stop_workers()
     typer.echo(f"trained networks: {final}")

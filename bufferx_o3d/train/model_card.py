@@ -122,10 +122,13 @@ def render_model_card(
         rows.append(("Validation seeds", "{}-{} (tuning split)".format(*meta["val_seeds"])))
     rows.append(("Seed plan", meta.get("seed_plan", f"test seeds from {meta.get('test_seeds_from', '?')}")))
     if "steps" in meta:
-        rows.append(("Budget", f"{meta['steps']:,} steps in {meta.get('minutes', '?')} min of training"))
+        split = meta.get("stage_steps")
+        per_stage = f" (Desc {split[0]:,}, Pose {split[1]:,})" if split else ""
+        rows.append(("Budget", f"{meta['steps']:,} steps{per_stage} in {meta.get('minutes', '?')} min of training"))
     settings = meta.get("settings", {})
     if settings:
-        keys = ("batch_size", "lr", "lr_halvings", "desc_share", "bf16", "threads", "seed", "device")
+        keys = ("desc_steps", "pose_steps", "batch_size", "lr", "lr_halvings", "desc_share", "bf16", "threads", "seed")
+        keys += ("device",)
         rows.append(("Settings", ", ".join(f"{k} {_fmt(settings[k])}" for k in keys if k in settings)))
     for key, label in (("hardware", "Hardware"), ("torch", "torch"), ("command", "Command")):
         if key in meta:
@@ -146,6 +149,7 @@ def render_model_card(
         "seed_plan",
         "command",
         "steps",
+        "stage_steps",
         "minutes",
         "settings",
         "hardware",
@@ -179,9 +183,16 @@ def render_run_progress(run: Union[str, os.PathLike], curve_rows: int = 12) -> s
         raise FileNotFoundError(f"no resume state {state}; start the run with 'bufferx train --out {run}'")
     blob = torch.load(state, map_location="cpu", weights_only=False)
     st = blob["settings"]
-    budget = st["minutes"]
-    desc, pose = budget * st["desc_share"], budget * (1 - st["desc_share"])
     used = [e / 60.0 for e in blob["elapsed"]]
+    if "desc_steps" in st:
+        done = blob.get("stage_steps", [blob["step"], 0])
+        budget = (
+            f"Desc {done[0]:,} of {st['desc_steps']:,} steps ({used[0]:.1f} min), "
+            f"Pose {done[1]:,} of {st['pose_steps']:,} steps ({used[1]:.1f} min)"
+        )
+    else:  # runs from before step budgets: wall-clock minutes
+        desc, pose = st["minutes"] * st["desc_share"], st["minutes"] * (1 - st["desc_share"])
+        budget = f"Desc {used[0]:.1f} of {desc:.1f} min, Pose {used[1]:.1f} of {pose:.1f} min"
     stage = ("desc", "pose", "done")[blob["stage"]]
     records = read_log(run / "log.jsonl")
     lines = [
@@ -192,7 +203,7 @@ def render_run_progress(run: Union[str, os.PathLike], curve_rows: int = 12) -> s
         "| | |",
         "|---|---|",
         f"| Stage | {stage} (step {blob['step']:,}) |",
-        f"| Budget used | Desc {used[0]:.1f} of {desc:.1f} min, Pose {used[1]:.1f} of {pose:.1f} min |",
+        f"| Budget used | {budget} |",
         "| Settings | "
         + ", ".join(
             f"{k} {_fmt(st[k])}"

@@ -1,8 +1,11 @@
-"""Time-budgeted, resumable two-stage training loop (stage "Desc", then stage "Pose").
+"""Step-budgeted, resumable two-stage training loop (stage "Desc", then stage "Pose").
 
-The budget is wall-clock minutes split between the stages; the learning rate halves at fixed
-fractions of each stage's budget. Every few minutes the full state (networks, optimizer, random
-generators, elapsed time per stage) goes to ``out/last.pt``; a restarted run picks up from there.
+The budget is a number of optimizer steps per stage, and the learning rate halves at fixed fractions of each
+stage's steps, so the training a command gives does not depend on the machine's speed or load, nor on where a
+run was interrupted. With a shard source (the inline cache of ``bufferx train``) the patch pairs a step samples
+from are a function of the step too: every ``shard_poll_steps`` steps the pool takes the shards the source owes
+at that step, in the source's order. Every few minutes the full state (networks, optimizer, random generators,
+steps and wall time per stage) goes to ``out/last.pt``; a restarted run picks up from there.
 Losses and accuracies go to ``out/log.jsonl``; the finished networks to ``out/bufferx.pt``
 (written with :func:`bufferx_o3d.weights.save_checkpoint`).
 
@@ -35,13 +38,18 @@ from .losses import contrastive_loss, equivariance_loss, offset_loss, yaw_accura
 
 STAGES = ("desc", "pose")
 
+ShardSource = Callable[[int, int], list[Path]]
+"""``(step, stage) -> shard files`` the pool should hold from that step on, in pool order (built on demand)"""
+
 
 @dataclass
 class TrainSettings:
     """Everything the loop needs besides the network config and the data folders."""
 
-    minutes: float = 60.0
-    desc_share: float = 0.75
+    desc_steps: int = 1000
+    pose_steps: int = 250
+    shard_poll_steps: int = 50
+    """the data pool takes the shards owed at every step that is a multiple of this"""
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 1e-6
@@ -62,10 +70,9 @@ class TrainSettings:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        if self.minutes <= 0:
-            raise ValueError(f"minutes must be positive, got {self.minutes}")
-        if not 0 < self.desc_share < 1:
-            raise ValueError(f"desc_share must lie in (0, 1), got {self.desc_share}")
+        for name in ("desc_steps", "pose_steps", "shard_poll_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.batch_size < 2:
             raise ValueError(f"batch_size must be at least 2, got {self.batch_size}")
         self.lr_halvings = tuple(self.lr_halvings)
@@ -128,6 +135,7 @@ class Trainer:
         val_dir: Union[str, os.PathLike, None] = None,
         resume: bool = True,
         meta: Optional[dict[str, Any]] = None,
+        shard_source: Optional[ShardSource] = None,
     ) -> None:
         self.config, self.settings = config, settings
         self.train_dir, self.out_dir = Path(train_dir), Path(out_dir)
@@ -138,6 +146,8 @@ class Trainer:
         self.net: BufferXNet = untrained_network(config, self.device, seed=settings.seed).train()
         self.rng = np.random.default_rng(settings.seed)
         self.stage, self.step, self.elapsed = 0, 0, [0.0, 0.0]
+        self.stage_steps = [0, 0]
+        self.shard_source = shard_source
         self.last_validation: dict[str, float] = {}
         self.optimizer = self._make_optimizer()
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -146,7 +156,8 @@ class Trainer:
         if resume and self.state_path.exists():
             self._load_state()
         self._shards: list[Path] = []
-        self.data = self._load_new_shards(None)
+        # The pool as an uninterrupted run had it at this step: the shards of its last poll.
+        self.data = self._load_new_shards(None, self.step - self.step % settings.shard_poll_steps)
         self.val = self._validation_set()
 
     # ----------------------------------------------------------------- state
@@ -158,12 +169,12 @@ class Trainer:
             params = self.net.pose.parameters()
         return torch.optim.Adam(params, lr=self.settings.lr, weight_decay=self.settings.weight_decay)
 
-    def _budget(self, stage: int) -> float:
-        share = self.settings.desc_share if stage == 0 else 1.0 - self.settings.desc_share
-        return self.settings.minutes * 60.0 * share
+    def _budget(self, stage: int) -> int:
+        """Optimizer steps of stage ``stage``."""
+        return int(self.settings.desc_steps if stage == 0 else self.settings.pose_steps)
 
     def _lr(self) -> float:
-        frac = self.elapsed[self.stage] / self._budget(self.stage)
+        frac = self.stage_steps[self.stage] / self._budget(self.stage)
         return self.settings.lr * 0.5 ** sum(frac >= h for h in self.settings.lr_halvings)
 
     def save_state(self) -> Path:
@@ -173,6 +184,7 @@ class Trainer:
             "stage": self.stage,
             "step": self.step,
             "elapsed": list(self.elapsed),
+            "stage_steps": list(self.stage_steps),
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.random.get_rng_state(),
             "settings": asdict(self.settings),
@@ -189,6 +201,9 @@ class Trainer:
         blob = torch.load(self.state_path, map_location="cpu", weights_only=False)
         self.net.load_state_dict(blob["net"])
         self.stage, self.step, self.elapsed = blob["stage"], blob["step"], list(blob["elapsed"])
+        # States saved before step budgets hold no per-stage steps; stage Desc ran from step 0.
+        default = [self.step, 0] if self.stage == 0 else [self._budget(0), max(self.step - self._budget(0), 0)]
+        self.stage_steps = [int(n) for n in blob.get("stage_steps", default)]
         self.optimizer = self._make_optimizer()
         self.optimizer.load_state_dict(blob["optimizer"])
         self.rng.bit_generator.state = blob["rng"]
@@ -213,12 +228,17 @@ class Trainer:
         tmp.write_text("".join(line + "\n" for line in keep))
         os.replace(tmp, self.log_path)
 
-    def _load_new_shards(self, current: Optional[PatchPairs]) -> PatchPairs:
-        """``current`` plus the shards written to the training folder since the last look."""
-        if not self.train_dir.is_dir():
-            raise FileNotFoundError(f"training cache folder not found: {self.train_dir}")
-        files = sorted(p for p in self.train_dir.glob("*.npz") if not p.name.endswith(".tmp.npz"))
-        new = [p for p in files if p not in set(self._shards)]
+    def _load_new_shards(self, current: Optional[PatchPairs], step: int) -> PatchPairs:
+        """``current`` plus the shards the shard source owes at ``step`` (without one: the shards written to the
+        training folder since the last look, in name order) that the pool does not hold yet."""
+        if self.shard_source is not None:
+            files = list(self.shard_source(step, self.stage))
+        else:
+            if not self.train_dir.is_dir():
+                raise FileNotFoundError(f"training cache folder not found: {self.train_dir}")
+            files = sorted(p for p in self.train_dir.glob("*.npz") if not p.name.endswith(".tmp.npz"))
+        known = set(self._shards)
+        new = [p for p in files if p not in known]
         if not new:
             if current is None:
                 raise FileNotFoundError(f"no patch-pair shards in {self.train_dir}")
@@ -316,6 +336,7 @@ class Trainer:
         loss.backward()
         self.optimizer.step()
         self.step += 1
+        self.stage_steps[self.stage] += 1
         return {"loss": loss.item(), **stats}
 
     @torch.no_grad()
@@ -373,18 +394,17 @@ class Trainer:
         """Train until both stages have used their budget; return the final checkpoint's path.
 
         ``on_stage_done`` is called with the stage's name when a stage has used its budget;
-        ``between_steps`` after every step, outside the timed budget (the inline cache builder
-        adds shards there).
+        ``between_steps`` after every step.
         """
         s = self.settings
         torch.set_num_threads(s.threads)
-        total = self._budget(0) + self._budget(1)
+        total = self._budget(0) + self._budget(1)  # progress in steps
         last_ckpt = last_val = time.monotonic()
         progress = progress_bar(show_progress, counts=False)
         with progress:
-            task = progress.add_task(STAGES[self.stage], total=total, completed=sum(self.elapsed))
+            task = progress.add_task(STAGES[self.stage], total=total, completed=sum(self.stage_steps))
             while self.stage < 2:
-                if self.elapsed[self.stage] >= self._budget(self.stage):
+                if self.stage_steps[self.stage] >= self._budget(self.stage):
                     self._log(
                         {
                             "event": "stage_done",
@@ -403,8 +423,8 @@ class Trainer:
                     continue
                 t0 = time.monotonic()
                 stats = self.train_step()
-                if self.step % 50 == 0:
-                    self.data = self._load_new_shards(self.data)
+                if self.step % s.shard_poll_steps == 0:
+                    self.data = self._load_new_shards(self.data, self.step)
                 now = time.monotonic()
                 if now - last_val >= 60 * s.validate_minutes:
                     stats.update(self.validate())
@@ -424,7 +444,7 @@ class Trainer:
                 info = " ".join(f"{k}={v:.3f}" for k, v in stats.items() if not k.startswith("val_"))
                 progress.update(
                     task,
-                    completed=min(sum(self.elapsed), total),
+                    completed=min(sum(self.stage_steps), total),
                     description=f"{STAGES[self.stage]}[/bold] step {self.step} {info}",
                 )
                 if time.monotonic() - last_ckpt >= 60 * s.checkpoint_minutes:
@@ -439,6 +459,7 @@ class Trainer:
         meta = {
             **self.meta,
             "steps": self.step,
+            "stage_steps": list(self.stage_steps),
             "minutes": round(sum(self.elapsed) / 60.0, 2),
             "settings": asdict(self.settings),
             "hardware": hardware_description(self.settings.device),

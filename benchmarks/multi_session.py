@@ -15,8 +15,10 @@ verification by BUFFER-X ('fast' preset) + refinement + the rejection tests. Pri
 recognition recall@1 / @5 (a query keyframe counts when a keyframe of an earlier overlapping session lies within
 ``--threshold`` m of it; hit when a retrieved one does), sessions handled correctly (merged where it meets the
 other sessions: median error < 1 m of its scans' positions relative to the nearest keyframe of another
-session, see :func:`overlap_error`; the foreign session: left out), ATE of the merged map (aligned sessions, map frame, no re-alignment),
-registrations and time. Scans, odometry and descriptors are cached under ``--cache`` (resumable).
+session, see :func:`overlap_error`; the foreign session: left out), ATE of the merged map (aligned sessions after
+one rigid alignment to ground truth, as ATE is usually defined; also without it, in S0's first-scan frame, with the
+rotation that alignment needed: a map frame that hangs on one scan's attitude tilts the whole map with that
+scan's odometry error), registrations and time. Scans, odometry and descriptors are cached under ``--cache`` (resumable).
 
     python benchmarks/multi_session.py --frames 100 --seed 0          # tuning seed
     python benchmarks/multi_session.py --frames 300 --seed 6000 --engine ray --workers 2
@@ -121,10 +123,10 @@ def overlap_error(result, data, s: int, foreign: int, threshold: float) -> float
 
 
 def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
-    from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
+    from bufferx_o3d.metrics import absolute_trajectory_error, align_trajectories, registration_error
     from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
     from bufferx_o3d.pipelines.place_recognition import make_place_describer
-    from bufferx_o3d.transforms import inverse
+    from bufferx_o3d.transforms import inverse, rotation_error
 
     sessions = [Session(scans, odo) for scans, _, odo, _ in data]
     foreign = len(sessions) - 1
@@ -132,7 +134,9 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
         cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=args.keyframes)
         describer = None
     else:
-        cfg = MultiSessionConfig(place_descriptor=method, max_verifications=args.budget)
+        cfg = MultiSessionConfig(
+            place_descriptor=method, max_verifications=args.budget, revisits_per_session=args.revisits
+        )
         describer = make_place_describer(method)
     t0 = time.perf_counter()
     result = map_sessions(sessions, register, cfg, engine=engine, describer=describer, cache=cache)
@@ -157,19 +161,29 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
             continue
         est += result.poses[s]
         ref += [inverse(gt0) @ T for T in data[s][1]]
+    tilt = align_trajectories(np.array([T[:3, 3] for T in est]), np.array([T[:3, 3] for T in ref]))
     row = {
         "method": method,
         "correct": correct,
         "sessions": len(sessions) - 1,
-        "ate": absolute_trajectory_error(est, ref, align=False),
+        "ate": absolute_trajectory_error(est, ref, align=True),
+        "ate_first_scan_frame": absolute_trajectory_error(est, ref, align=False),
+        "alignment_deg": rotation_error(tilt, np.eye(4)),
         "ate_sessions": len([s for s in result.aligned() if s != foreign]),
         "registrations": result.num_verifications,
         "accepted": sum(c.accepted for cs in result.closures for c in cs),
+        "consensus": sum(len(cs) for cs in result.consensus),
+        "revisits": sum(len(cs) for cs in result.revisits),
+        "revisits_accepted": sum(c.accepted for cs in result.revisits for c in cs),
         "seconds": seconds,
         "timings": result.timings,
         "errors": errors,
         "unaligned": {str(k): v for k, v in result.unaligned.items()},
         "closures": [[(c.i, c.j, c.accepted, round(c.fitness, 3), c.reason) for c in cs] for cs in result.closures],
+        "revisit_closures": [
+            [(c.i, c.j, c.accepted, round(c.fitness, 3), c.reason) for c in cs] for cs in result.revisits
+        ],
+        "closure_poses": [[np.round(c.T_i_j, 9).tolist() for c in cs] for cs in result.closures + result.revisits],
     }
     if describer is not None:
         row["recall1"], row["recall5"], row["queries"] = recall(
@@ -241,14 +255,17 @@ CACHE: list[Path] = []
 
 def table(rows: list[dict], args) -> str:
     lines = [
-        "| candidates | recall@1 | recall@5 | sessions correct | ATE merged map | registrations | time |",
-        "|---|---|---|---|---|---|---|",
+        "| candidates | recall@1 | recall@5 | sessions correct | ATE | ATE in S0's first-scan frame | "
+        "registrations (accepted) | time |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         rec = (f"{r['recall1']:.2f}", f"{r['recall5']:.2f}") if "recall1" in r else ("-", "-")
+        revisits = f", revisits {r['revisits']} ({r['revisits_accepted']})" if r.get("revisits") else ""
         lines.append(
-            f"| {r['method']} | {rec[0]} | {rec[1]} | {r['correct']} / {r['sessions']} | "
-            f"{r['ate']:.3f} m ({r['ate_sessions']} sessions) | {r['registrations']} ({r['accepted']} accepted) | "
+            f"| {r['method']} | {rec[0]} | {rec[1]} | {r['correct']} / {r['sessions']} | {r['ate']:.3f} m | "
+            f"{r['ate_first_scan_frame']:.3f} m ({r['alignment_deg']:.2f} deg) | "
+            f"{r['registrations']} (between sessions {r['accepted']}, consensus {r['consensus']}{revisits}) | "
             f"{r['seconds']:.0f} s (descriptors {r['timings']['descriptors']:.0f} s) |"
         )
     return "\n".join(lines)
@@ -262,6 +279,9 @@ def main(argv=None) -> None:
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--keyframes", type=int, default=5, help="evenly_spaced: keyframes per session")
     parser.add_argument("--budget", type=int, default=16, help="retrieval: registrations per session")
+    parser.add_argument(
+        "--revisits", type=int, default=16, help="retrieval: registrations per session for its revisits"
+    )
     parser.add_argument("--threshold", type=float, default=5.0, help="recall: metres to a true match")
     parser.add_argument("--engine", choices=["in-process", "ray"], default="in-process")
     parser.add_argument("--workers", type=int, default=1)
@@ -308,7 +328,9 @@ def main(argv=None) -> None:
         with out.open("a") as f:
             f.write(json.dumps(row) + "\n")
         print(
-            f"{method}: {row['correct']}/{row['sessions']} correct, ATE {row['ate']:.3f} m, {row['errors']}", flush=True
+            f"{method}: {row['correct']}/{row['sessions']} correct, ATE {row['ate']:.3f} m "
+            f"(first-scan frame {row['ate_first_scan_frame']:.3f} m), {row['errors']}",
+            flush=True,
         )
     engine.close()
     print(f"\n{args.preset}, {args.frames} scans per session, seed {args.seed}, engine {args.engine}\n")

@@ -118,6 +118,9 @@ def main(argv: Optional[list[str]] = None) -> None:
             print(f" {mark} S{m}:{k:<4d} <- S{s}:{c.j:<4d} {c.reason} (fitness {c.fitness:.2f})")
         status = "aligned" if result.T_map_session[s] is not None else f"NOT aligned: {result.unaligned[s]}"
         print(f"session {s}: {len(result.consensus[s])} closures in the consensus (*), {status}")
+    for s, found in enumerate(result.revisits):
+        if found:
+            print(f"session {s}: {sum(c.accepted for c in found)} of {len(found)} revisits (closures within it) kept")
     timing = ", ".join(f"{k} {v:.1f} s" for k, v in result.timings.items())
     print(f"{result.num_verifications} registrations, {seconds:.1f} s ({timing}, engine {args.engine})")
     aligned = result.aligned()
@@ -131,6 +134,8 @@ def main(argv: Optional[list[str]] = None) -> None:
         print(
             f"{len(aligned)} of {len(sessions)} sessions in the map; merged-map ATE (first session's frame) {ate:.3f} m"
         )
+        ate = absolute_trajectory_error(est, [T for s in aligned for T in in_map[s]], align=True)
+        print(f"merged-map ATE after one rigid alignment to ground truth {ate:.3f} m")
     map_scans = [x for s in aligned for x in sessions[s].scans]
     map_poses = [T for s in aligned for T in result.poses[s]]
     scale = next(iter(result.scales.values())) if result.scales else None

@@ -148,16 +148,24 @@ def verify_loop_closure(
     if n < cfg.min_correspondences:
         return closure(False, f"{n} correspondences < {cfg.min_correspondences}")
     if odometry_T_i_j is not None:
-        dt = translation_error(refined.transformation, odometry_T_i_j)
-        dr = rotation_error(refined.transformation, odometry_T_i_j)
-        t_tol = cfg.consistency_translation + cfg.drift_per_metre * distance_travelled
-        r_tol = cfg.consistency_rotation_deg + cfg.drift_deg_per_metre * distance_travelled
-        if dt > t_tol or dr > r_tol:
-            return closure(
-                False,
-                f"inconsistent with odometry: {dt:.2f} m / {dr:.1f} deg off (allowed {t_tol:.2f} m / {r_tol:.1f} deg)",
-            )
+        problem = odometry_inconsistency(refined.transformation, odometry_T_i_j, distance_travelled, cfg)
+        if problem:
+            return closure(False, problem)
     return closure(True, "accepted")
+
+
+def odometry_inconsistency(
+    T_i_j: np.ndarray, odometry_T_i_j: np.ndarray, distance_travelled: float, config: LoopClosureConfig
+) -> str:
+    """Why a closure's pose disagrees with odometry by more than the drift allowed over ``distance_travelled``
+    metres (``consistency_*`` plus ``drift_*_per_metre``); an empty string when it agrees."""
+    dt = translation_error(T_i_j, odometry_T_i_j)
+    dr = rotation_error(T_i_j, odometry_T_i_j)
+    t_tol = config.consistency_translation + config.drift_per_metre * distance_travelled
+    r_tol = config.consistency_rotation_deg + config.drift_deg_per_metre * distance_travelled
+    if dt > t_tol or dr > r_tol:
+        return f"inconsistent with odometry: {dt:.2f} m / {dr:.1f} deg off (allowed {t_tol:.2f} m / {r_tol:.1f} deg)"
+    return ""
 
 
 def odometry_consistency_inputs(poses: Sequence[np.ndarray], i: int, j: int) -> tuple[np.ndarray, float]:

@@ -11,7 +11,7 @@ optimization places B in A's frame.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Optional, Sequence
 
 import numpy as np
@@ -32,6 +32,7 @@ from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
     LoopClosureConfig,
+    odometry_inconsistency,
     path_lengths,
     verify_loop_closure,
 )
@@ -84,6 +85,14 @@ class MultiSessionConfig(BaseModel):
     consensus_rotation_deg: float = Field(5.0, gt=0)
     min_consensus: int = Field(
         2, ge=1, description="closures that must agree on the alignment (map_sessions: at distinct keyframes)"
+    )
+    revisits_per_session: int = Field(
+        16,
+        ge=0,
+        description="retrieval: registrations per session for its own revisits (closures within the session)",
+    )
+    revisit_min_travel: float = Field(
+        50.0, gt=0, description="retrieval: metres of path back to an earlier scan of the session it may revisit"
     )
 
 
@@ -180,7 +189,8 @@ class SessionMap:
 
     ``keyframes[m] = (session, scan)`` names map keyframe ``m``; a closure's ``i`` is such a map keyframe and
     its ``j`` a scan of the session it aligned. ``poses[s]`` and ``T_map_session[s]`` are ``None`` for a session
-    left out of the map, with the reason in ``unaligned[s]``.
+    left out of the map, with the reason in ``unaligned[s]``. ``revisits[s]``: the verified closures within
+    session ``s`` (``i`` and ``j`` both scans of it, ``i`` the earlier).
     """
 
     poses: list[Optional[list[np.ndarray]]]
@@ -192,10 +202,11 @@ class SessionMap:
     graph: PoseGraph
     scales: dict[int, RegistrationScale]
     timings: dict[str, float]
+    revisits: list[list[LoopClosure]] = field(default_factory=list)
 
     @property
     def num_verifications(self) -> int:
-        return sum(len(c) for c in self.closures)
+        return sum(len(c) for c in self.closures) + sum(len(c) for c in self.revisits)
 
     def aligned(self) -> list[int]:
         return [s for s, T in enumerate(self.T_map_session) if T is not None]
@@ -215,13 +226,35 @@ def retrieval_jobs(
     closures reach along the whole overlap (where the pose graph needs them against odometry drift) instead
     of piling up at the most distinctive place."""
     idx, dist = retrieve(describer, query, database, per_keyframe)
-    pairs = sorted(
+    pairs = [
         (float(dist[j, r]), j, int(idx[j, r]))
         for j in range(len(query))
         for r in range(idx.shape[1])
         if np.isfinite(dist[j, r]) and (int(idx[j, r]), j) not in skip
-    )
-    gap = len(query) / (2 * budget)
+    ]
+    return _spread(pairs, len(query), budget)
+
+
+def revisit_jobs(describer: Any, descriptors: np.ndarray, lengths: np.ndarray, min_travel: float, budget: int):
+    """Loop closures within one session by place recognition: each scan's nearest earlier scan of the same
+    session at least ``min_travel`` metres back along its path (odometry), the ``budget`` most similar pairs
+    spread over the session as in :func:`retrieval_jobs`. Job ``i`` is the earlier scan, ``j`` the later one."""
+    pairs = []
+    for j in range(len(descriptors)):
+        earlier = np.flatnonzero(lengths[j] - lengths[:j] >= min_travel)
+        if len(earlier) == 0:
+            continue
+        d = describer.distances(descriptors[j : j + 1], descriptors[earlier])[0]
+        k = int(np.argmin(d))
+        if np.isfinite(d[k]):
+            pairs.append((float(d[k]), j, int(earlier[k])))
+    return _spread(pairs, len(descriptors), budget)
+
+
+def _spread(pairs: list[tuple[float, int, int]], length: int, budget: int) -> list[VerificationJob]:
+    """The ``budget`` most similar ``(distance, j, i)`` pairs, one per ``length / (2 budget)`` query scans first."""
+    pairs = sorted(pairs)
+    gap = length / (2 * budget)
     chosen: list[tuple[float, int, int]] = []
     for pair in pairs:
         if len(chosen) < budget and all(abs(pair[1] - c[1]) >= gap for c in chosen):
@@ -251,9 +284,13 @@ def map_sessions(
     each session in the map. Verification runs on ``engine`` (default: in this process, with
     ``global_registration``; :class:`bufferx_o3d.pipelines.verification.RayEngine` distributes it). A session is
     added when ``min_consensus`` accepted closures agree on its alignment; one that agrees with nothing is left
-    out and named in ``unaligned`` (it is tried again whenever the map grows). Finally one GTSAM pose graph
-    holds every session's odometry and the consensus closures (robust factors) and places all aligned
-    sessions in the first one's frame.
+    out and named in ``unaligned`` (it is tried again whenever the map grows). With ``'retrieval'``, each aligned
+    session's keyframes also retrieve their nearest earlier keyframe of the same session at least
+    ``revisit_min_travel`` metres back along its path, and the ``revisits_per_session`` most similar pairs are
+    verified on ``engine`` and tested against the session's odometry (loop closures within the session: the
+    first session's own drift is otherwise corrected only where other sessions overlap it). Finally one GTSAM
+    pose graph holds every session's odometry, the consensus closures and the accepted revisits (robust
+    factors) and places all aligned sessions in the first one's frame.
     """
     cfg = config or MultiSessionConfig()
     if len(sessions) == 0:
@@ -326,23 +363,74 @@ def map_sessions(
             pending.remove(s)
             grew = True
 
+    revisits: list[list[LoopClosure]] = [[] for _ in range(n)]
+    if descriptors is not None and cfg.revisits_per_session:
+        for s in start:
+            session = sessions[s]
+            with timed(timings, "retrieval"):
+                jobs = revisit_jobs(
+                    describer, descriptors[s], lengths[s], cfg.revisit_min_travel, cfg.revisits_per_session
+                )
+            if not jobs:
+                continue
+            targets = {job.i: session.scans[job.i] for job in jobs}
+            if s not in scales:
+                scales[s] = compute_registration_scale(session.scans[jobs[0].j], targets[jobs[0].i])
+            with timed(timings, "verification"):
+                found = engine.verify(jobs, targets, session.scans, scales[s], cfg.loop_closure)
+            revisits[s] = [_odometry_checked(c, session.poses, lengths[s], cfg.loop_closure) for c in found]
+
     with timed(timings, "pose_graph"):
-        graph = PoseGraph(cfg.pose_graph)
-        for s, first in start.items():
-            poses = sessions[s].poses
-            for k in range(len(poses)):
-                graph.add_node(first + k, map_poses[first + k], fixed=first + k == 0)
-                if k:
-                    graph.add_edge(first + k - 1, first + k, relative_pose(poses[k], poses[k - 1]))
-        for s, first in start.items():
-            for c in consensus[s]:
-                graph.add_edge(c.i, first + c.j, c.T_i_j, kind="loop")
-        est = graph.optimize()
+        graph = _optimize_map(sessions, start, map_poses, consensus, revisits, cfg)
+        est = graph.poses
     out_poses: list[Optional[list[np.ndarray]]] = [None] * n
     for s, first in start.items():
         out_poses[s] = [est[first + k] for k in range(len(sessions[s].poses))]
         T_map[s] = out_poses[s][0] @ inverse(sessions[s].poses[0])
-    return SessionMap(out_poses, T_map, closures, consensus, unaligned, keyframes, graph, scales, timings)
+    return SessionMap(out_poses, T_map, closures, consensus, unaligned, keyframes, graph, scales, timings, revisits)
+
+
+def _odometry_checked(
+    closure: LoopClosure, poses: Sequence[np.ndarray], lengths: np.ndarray, config: LoopClosureConfig
+) -> LoopClosure:
+    """A closure within one session, rejected when it disagrees with the session's odometry by more than the
+    drift allowed on the path between its scans (the test :func:`verify_loop_closure` makes within a session)."""
+    if not closure.accepted:
+        return closure
+    problem = odometry_inconsistency(
+        closure.T_i_j,
+        relative_pose(poses[closure.j], poses[closure.i]),
+        abs(lengths[closure.j] - lengths[closure.i]),
+        config,
+    )
+    return replace(closure, accepted=False, reason=problem) if problem else closure
+
+
+def _optimize_map(
+    sessions: Sequence[Session],
+    start: dict[int, int],
+    initial: Sequence[np.ndarray],
+    consensus: Sequence[Sequence[LoopClosure]],
+    revisits: Sequence[Sequence[LoopClosure]],
+    cfg: MultiSessionConfig,
+) -> PoseGraph:
+    """One pose graph, optimized: every aligned session's odometry chain, its consensus closures against the
+    map and its accepted revisits (closures within the session), the first scan of the first session fixed."""
+    graph = PoseGraph(cfg.pose_graph)
+    for s, first in start.items():
+        poses = sessions[s].poses
+        for k in range(len(poses)):
+            graph.add_node(first + k, initial[first + k], fixed=first + k == 0)
+            if k:
+                graph.add_edge(first + k - 1, first + k, relative_pose(poses[k], poses[k - 1]))
+    for s, first in start.items():
+        for c in consensus[s]:
+            graph.add_edge(c.i, first + c.j, c.T_i_j, kind="loop")
+        for c in revisits[s]:
+            if c.accepted:
+                graph.add_edge(first + c.i, first + c.j, c.T_i_j, kind="loop")
+    graph.optimize()
+    return graph
 
 
 def _agreeing(

@@ -14,8 +14,8 @@ import pytest
 from bufferx_o3d.io import write_point_cloud
 from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
 from bufferx_o3d.pipelines.global_registration import make_global_registration
-from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig
-from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
+from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig, odometry_inconsistency
+from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions, revisit_jobs
 from bufferx_o3d.pipelines.odometry import compute_odometry
 from bufferx_o3d.pipelines.place_recognition import BufferXPlaceConfig, BufferXPlaceDescriptor
 from bufferx_o3d.pipelines.scale import compute_registration_scale
@@ -76,6 +76,7 @@ def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, d
     # Map keyframes name (session, scan); every consensus closure joins a scan of S0 to one of S1.
     assert all(result.keyframes[c.i][0] == 0 for c in result.consensus[1])
     assert len(list(tmp_path.glob("*.npy"))) == 3 * FRAMES  # every keyframe described and cached
+    assert result.revisits == [[], [], []]  # 14 m sessions: no scan lies 50 m of path back from another
     assert set(result.timings) == {"descriptors", "retrieval", "verification", "pose_graph"}
 
 
@@ -84,6 +85,30 @@ def test_evenly_spaced_candidates_remain_an_option(sessions, register) -> None:
     result = map_sessions(sessions[:2], register, cfg)
     assert result.num_verifications == 4
     assert result.timings["descriptors"] == 0.0
+
+
+def test_revisit_jobs_pair_a_scan_with_its_look_alike_far_enough_back() -> None:
+    rng = np.random.default_rng(0)
+    desc = rng.normal(size=(40, 16))
+    desc[35] = desc[2] + 0.01 * rng.normal(size=16)  # scan 35 sees the place of scan 2 again
+    desc[12] = desc[10] + 0.001 * rng.normal(size=16)  # a near twin only 2 m back: odometry links them already
+    lengths = np.arange(40.0)  # one metre per scan
+    describer = BufferXPlaceDescriptor()  # its cosine distances
+    jobs = revisit_jobs(describer, desc, lengths, min_travel=20.0, budget=1)
+    assert jobs == [VerificationJob(2, 35)]
+    for job in revisit_jobs(describer, desc, lengths, min_travel=20.0, budget=10):
+        assert lengths[job.j] - lengths[job.i] >= 20.0
+    assert revisit_jobs(describer, desc, lengths, min_travel=50.0, budget=4) == []
+
+
+def test_a_revisit_that_contradicts_odometry_is_rejected() -> None:
+    cfg = LoopClosureConfig()
+    T = np.eye(4)
+    T[0, 3] = 3.0
+    # 100 m of path allow 0.5 + 2 m: 3 m off is too much, 2 m is not
+    assert odometry_inconsistency(T, np.eye(4), 100.0, cfg).startswith("inconsistent with odometry: 3.00 m")
+    T[0, 3] = 2.0
+    assert odometry_inconsistency(T, np.eye(4), 100.0, cfg) == ""
 
 
 def _jobs_and_scans(sessions):

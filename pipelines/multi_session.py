@@ -94,6 +94,12 @@ class MultiSessionConfig(BaseModel):
     revisit_min_travel: float = Field(
         50.0, gt=0, description="retrieval: metres of path back to an earlier scan of the session it may revisit"
     )
+    revisit_drift_per_metre: float = Field(
+        0.05,
+        ge=0,
+        description="revisits: odometry drift (m) allowed per metre of path between the two scans (the loop-closure "
+        "test's 2 % rejected correct revisits of a VLP-16 session whose KISS-ICP drifted 2.6-3.5 %)",
+    )
 
 
 @dataclass
@@ -287,7 +293,8 @@ def map_sessions(
     out and named in ``unaligned`` (it is tried again whenever the map grows). With ``'retrieval'``, each aligned
     session's keyframes also retrieve their nearest earlier keyframe of the same session at least
     ``revisit_min_travel`` metres back along its path, and the ``revisits_per_session`` most similar pairs are
-    verified on ``engine`` and tested against the session's odometry (loop closures within the session: the
+    verified on ``engine`` and tested against the session's odometry (``revisit_drift_per_metre``; loop closures
+    within the session: the
     first session's own drift is otherwise corrected only where other sessions overlap it). Finally one GTSAM
     pose graph holds every session's odometry, the consensus closures and the accepted revisits (robust
     factors) and places all aligned sessions in the first one's frame.
@@ -378,7 +385,8 @@ def map_sessions(
                 scales[s] = compute_registration_scale(session.scans[jobs[0].j], targets[jobs[0].i])
             with timed(timings, "verification"):
                 found = engine.verify(jobs, targets, session.scans, scales[s], cfg.loop_closure)
-            revisits[s] = [_odometry_checked(c, session.poses, lengths[s], cfg.loop_closure) for c in found]
+            check = cfg.loop_closure.model_copy(update={"drift_per_metre": cfg.revisit_drift_per_metre})
+            revisits[s] = [_odometry_checked(c, session.poses, lengths[s], check) for c in found]
 
     with timed(timings, "pose_graph"):
         graph = _optimize_map(sessions, start, map_poses, consensus, revisits, cfg)

@@ -86,6 +86,11 @@ class MultiSessionConfig(BaseModel):
     min_consensus: int = Field(
         2, ge=1, description="closures that must agree on the alignment (map_sessions: at distinct keyframes)"
     )
+    anchor_closure: bool = Field(
+        True,
+        description="retrieval: also verify the map's first scan (its frame is the map frame) against the most "
+        "similar scan of each new session, so that the map's attitude does not rest on that scan's odometry alone",
+    )
     revisits_per_session: int = Field(
         16,
         ge=0,
@@ -334,6 +339,10 @@ def map_sessions(
                     jobs = retrieval_jobs(
                         describer, descriptors[s], database, cfg.candidates_per_keyframe, cfg.max_verifications, tried
                     )
+                    if cfg.anchor_closure:
+                        anchor = VerificationJob(0, int(np.argmin(describer.distances(descriptors[s], database[:1]))))
+                        if anchor not in jobs and (anchor.i, anchor.j) not in tried:
+                            jobs.append(anchor)
                 else:
                     queries = keyframes_of(len(session.scans), cfg.keyframes_per_session)
                     jobs = [

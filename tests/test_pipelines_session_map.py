@@ -66,7 +66,9 @@ def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, d
     assert result.aligned() == [0, 1]
     assert 2 in result.unaligned and "agreeing closures" in result.unaligned[2]
     assert result.poses[2] is None and result.T_map_session[2] is None
-    assert len(result.closures[1]) == 5 and len(result.consensus[1]) >= 2
+    # the 5 most similar pairs, and the map's first scan against its most similar scan of the session
+    assert len(result.closures[1]) in (5, 6) and any(c.i == 0 for c in result.closures[1])
+    assert len(result.consensus[1]) >= 2
     gt0 = drives[0].poses[0]
     err = registration_error(result.T_map_session[1], inverse(gt0) @ drives[1].poses[0])
     assert err.rte < 0.5 and err.rre < 2.0, err

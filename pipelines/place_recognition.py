@@ -145,13 +145,20 @@ class BufferXPlaceConfig(BaseModel):
     radius: Optional[float] = Field(
         None, gt=0, description="patch radius in metres; default: bootstrapped per scan at ``scale``"
     )
-    second_order: bool = Field(True, description="append the second-order moment to the mean")
-    rings: int = Field(
-        8,
+    sectors: int = Field(
+        16,
         ge=0,
-        description="also pool per ring of distance from the sensor (yaw-invariant layout), this many rings",
+        description="grid layout: mean patch descriptor per ring x sector of azimuth about the sensor, compared at the "
+        "best sector shift (yaw-invariant for gravity-aligned scans); 0: the order-free pooling (mean, second-order "
+        "moment, mean per ring; invariant to any rotation, for handheld scans)",
     )
-    ring_width: float = Field(4.0, gt=0, description="ring width in patch radii")
+    second_order: bool = Field(True, description="sectors=0: append the second-order moment to the mean")
+    rings: int = Field(
+        16,
+        ge=0,
+        description="rings of distance from the sensor (grid layout: at least 1; sectors=0: 0 leaves them out)",
+    )
+    ring_width: float = Field(2.0, gt=0, description="ring width in patch radii")
     centre: bool = Field(True, description="subtract each session's mean descriptor (see ``session_normalize``)")
     seed: int = 0
 
@@ -202,8 +209,8 @@ class BufferXPlaceDescriptor:
 
     def patch_descriptors(self, points: Any) -> tuple[np.ndarray, np.ndarray]:
         """The ``(K, D)`` unit patch descriptors of one scan (bootstrapping, FPS keypoints, the patch embedder) and
-        each keypoint's distance from the sensor in patch radii (horizontal when gravity-aligned; from the
-        centroid otherwise)."""
+        each keypoint's position relative to the sensor in patch radii: ``(K, 2)`` horizontal when the scan is
+        gravity-aligned, ``(K, 3)`` from the centroid otherwise."""
         from bufferx_o3d.bootstrapping import estimate
         from bufferx_o3d.pipeline import MIN_POINTS, check_geometry, sensor_viewpoint
         from bufferx_o3d.sampling import RadiusIndex, voxel_down
@@ -223,22 +230,37 @@ class BufferXPlaceDescriptor:
         )
         desc = self.registrar.describe(patches)[0].float().cpu().numpy().astype(np.float64)
         where = (patches.keypoints + mu)[:, :2] if boot.gravity_aligned else patches.keypoints
-        ranges = np.linalg.norm(where, axis=1) / radius
-        return desc / np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12), ranges
+        return desc / np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12), where / radius
 
-    def pool(self, desc: np.ndarray, ranges: np.ndarray) -> np.ndarray:
-        """Order-free pooling of ``(K, D)`` patch descriptors (keypoints at ``ranges`` patch radii from the sensor)
-        into one unit vector: the normalized mean, the second-order moment and the mean per ring."""
+    def pool(self, desc: np.ndarray, where: np.ndarray) -> np.ndarray:
+        """Patch descriptors ``(K, D)`` of keypoints at ``where`` (patch radii from the sensor) into one vector.
+
+        Grid layout (``sectors > 0``): the mean descriptor of the patches in each ring x sector bin, flattened
+        ``(rings * sectors * D,)``, zero where a bin is empty; :meth:`distances` compares grids at the best
+        rotation by whole sectors. Otherwise one unit vector: the normalized mean, the second-order moment and
+        the mean per ring."""
+        cfg = self.config
+        ranges = np.linalg.norm(where, axis=1)
+        ring = np.minimum((ranges / cfg.ring_width).astype(int), max(cfg.rings, 1) - 1)
+        if cfg.sectors:
+            azimuth = np.mod(np.arctan2(where[:, 1], where[:, 0]), 2 * np.pi)
+            sector = np.minimum((azimuth / (2 * np.pi) * cfg.sectors).astype(int), cfg.sectors - 1)
+            rings = max(cfg.rings, 1)
+            cell = ring * cfg.sectors + sector
+            grid = np.zeros((rings * cfg.sectors, desc.shape[1]))
+            count = np.bincount(cell, minlength=len(grid)).astype(float)
+            np.add.at(grid, cell, desc)
+            grid /= np.maximum(count, 1)[:, None]
+            return grid.ravel()
         mean = desc.mean(axis=0)
         parts = [mean / max(np.linalg.norm(mean), 1e-12)]
-        if self.config.second_order:
+        if cfg.second_order:
             moment = desc.T @ desc / len(desc)
             upper = moment[np.triu_indices(desc.shape[1])]
             upper = np.sign(upper) * np.sqrt(np.abs(upper))
             parts.append(upper / max(np.linalg.norm(upper), 1e-12))
-        if self.config.rings:
-            ring = np.minimum((ranges / self.config.ring_width).astype(int), self.config.rings - 1)
-            per_ring = np.zeros((self.config.rings, desc.shape[1]))
+        if cfg.rings:
+            per_ring = np.zeros((cfg.rings, desc.shape[1]))
             for r in np.unique(ring):
                 per_ring[r] = desc[ring == r].mean(axis=0)
             per_ring = per_ring.ravel()
@@ -249,24 +271,42 @@ class BufferXPlaceDescriptor:
     def describe(self, points: Any) -> np.ndarray:
         return self.pool(*self.patch_descriptors(points))
 
+    def _grid(self, descriptors: np.ndarray) -> np.ndarray:
+        """Flattened grid descriptors as ``(N, rings, sectors, D)``."""
+        d = np.atleast_2d(np.asarray(descriptors, float))
+        return d.reshape(len(d), max(self.config.rings, 1), self.config.sectors, -1)
+
     def session_normalize(self, descriptors: np.ndarray) -> np.ndarray:
-        """One session's descriptors less their mean, renormalized (when ``centre``): what all keyframes of a
-        session share (ground, facades, the sensor's sampling pattern) is taken out, so that neither a sensor's
-        bias nor a few 'hub' keyframes dominate the cosine distances between sessions of different sensors."""
+        """What all keyframes of one session share (ground, facades, the sensor's sampling pattern) taken out (when
+        ``centre``), so that neither a sensor's bias nor a few 'hub' keyframes dominate the distances between
+        sessions of different sensors. Grid layout: the session's mean descriptor per ring (over its keyframes and
+        all sectors, so still yaw-invariant) is subtracted from every bin of that ring; otherwise the session's
+        mean descriptor is subtracted and each renormalized."""
         d = np.atleast_2d(np.asarray(descriptors, float))
         if not self.config.centre or len(d) < 2:
             return d
+        if self.config.sectors:
+            g = self._grid(d)
+            return (g - g.mean(axis=(0, 2), keepdims=True)).reshape(len(d), -1)
         d = d - d.mean(axis=0)
         return d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
 
     def distances(self, queries: np.ndarray, database: np.ndarray) -> np.ndarray:
-        """``(Q, M)`` cosine distances."""
+        """``(Q, M)`` cosine distances; grid layout: the smallest over all rotations of the query by whole sectors."""
         q, db = np.atleast_2d(np.asarray(queries, float)), np.atleast_2d(np.asarray(database, float))
         if len(db) == 0:
             return np.zeros((len(q), 0))
-        q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
         db = db / np.maximum(np.linalg.norm(db, axis=1, keepdims=True), 1e-12)
-        return 1.0 - q @ db.T
+        if not self.config.sectors:
+            q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12)
+            return 1.0 - q @ db.T
+        grid = self._grid(q)
+        best = np.full((len(q), len(db)), np.inf)
+        for shift in range(self.config.sectors):
+            turned = np.roll(grid, shift, axis=2).reshape(len(q), -1)
+            turned = turned / np.maximum(np.linalg.norm(turned, axis=1, keepdims=True), 1e-12)
+            best = np.minimum(best, 1.0 - turned @ db.T)
+        return best
 
 
 # ------------------------------------------------------------------------------------------------- shared

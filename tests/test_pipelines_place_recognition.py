@@ -47,10 +47,18 @@ def test_bufferx_place_descriptor_is_yaw_invariant(drive) -> None:
     # scans (crowned, uneven roads) about as far as 15 m of driving (0.060 vs 0.049); with 256 it is 0.0013 vs 0.025.
     describer = BufferXPlaceDescriptor(BufferXPlaceConfig())
     here = describer.describe(drive.scans[0])
-    turned = describer.describe(transform_points(yaw(137.0), drive.scans[0]))
+    turned = describer.describe(transform_points(yaw(137.0), drive.scans[0]))  # 6.1 sectors of 22.5 deg
     far = describer.describe(drive.scans[15])
-    assert here.shape == turned.shape and abs(np.linalg.norm(here) - 1) < 1e-9
+    assert here.shape == turned.shape == (16 * 16 * 32,)  # rings x sectors x patch descriptor
     d = describer.distances(turned[None], np.stack([here, far]))[0]
+    assert d[0] < 0.5 * d[1], d
+    # The order-free pooling (no sectors) is a unit vector and yaw-invariant too.
+    flat = BufferXPlaceDescriptor(BufferXPlaceConfig(sectors=0, rings=8, ring_width=4.0))
+    here, turned, far = (
+        flat.describe(x) for x in (drive.scans[0], transform_points(yaw(137.0), drive.scans[0]), drive.scans[15])
+    )
+    assert abs(np.linalg.norm(here) - 1) < 1e-9
+    d = flat.distances(turned[None], np.stack([here, far]))[0]
     assert d[0] < 0.5 * d[1], d
     # A shared radius: the reference scan's bootstrapped middle-scale radius, then kept.
     fixed = describer.for_reference(drive.scans[0])
@@ -59,14 +67,26 @@ def test_bufferx_place_descriptor_is_yaw_invariant(drive) -> None:
 
 
 def test_session_normalize_removes_the_common_part() -> None:
-    describer = BufferXPlaceDescriptor.__new__(BufferXPlaceDescriptor)
-    describer.config = BufferXPlaceConfig()
+    describer = BufferXPlaceDescriptor(BufferXPlaceConfig(sectors=0))
     rng = np.random.default_rng(0)
     common = rng.normal(size=16) * 10
     d = common + rng.normal(size=(30, 16))
     out = describer.session_normalize(d)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0)
     assert abs(out.mean(axis=0) @ common) < 0.1 * np.linalg.norm(common)
+
+
+def test_grid_descriptors_lose_the_sessions_ring_profile_and_match_at_the_best_sector_shift() -> None:
+    describer = BufferXPlaceDescriptor(BufferXPlaceConfig(rings=3, sectors=4))
+    rng = np.random.default_rng(1)
+    profile = rng.normal(size=(1, 3, 1, 5)) * 10  # one mean descriptor per ring, shared by the session's scans
+    grids = profile + rng.normal(size=(20, 3, 4, 5))
+    out = describer.session_normalize(grids.reshape(20, -1)).reshape(20, 3, 4, 5)
+    np.testing.assert_allclose(out.mean(axis=(0, 2)), 0.0, atol=1e-9)
+    # a scan seen turned by one sector is found at distance 0 among the others
+    turned = np.roll(out[7], 1, axis=1).reshape(1, -1)
+    d = describer.distances(turned, out.reshape(20, -1))[0]
+    assert int(np.argmin(d)) == 7 and d[7] < 1e-9 < d.min(initial=np.inf, where=np.arange(20) != 7)
 
 
 class CountingScanContext(ScanContext):

@@ -4,12 +4,13 @@ Two describers, one interface (``describe(points) -> array``, ``distances(querie
 
 * :class:`BufferXPlaceDescriptor`: what registration computes anyway. BUFFER-X's geometric bootstrapping picks
   the voxel size, the patch radius and the gravity test for the scan; the patch embedder (Mini-SpinNet)
-  describes patches around farthest-point-sampled keypoints at one scale; the descriptors are pooled into one
-  vector by their normalized mean, their second-order moment (signed square root, the upper triangle of
-  ``D^T D / K``) and their mean per ring of distance from the sensor (the place's layout). Each patch descriptor is invariant to rotation about its patch axis (gravity for LiDAR,
-  the local normal for handheld scans), pooling is order-free and rings are circles about the sensor, so the
-  place descriptor is invariant to yaw (LiDAR) or to any rotation (handheld). Each session's mean descriptor is subtracted
-  (:meth:`BufferXPlaceDescriptor.session_normalize`) before cosine distances.
+  describes patches around farthest-point-sampled keypoints at one scale; the patch descriptors are laid out on
+  a polar grid about the sensor (mean descriptor per ring x sector) and two grids are compared at the best
+  sector shift, as Scan Context compares its columns. Each patch descriptor is invariant to rotation about its
+  patch axis (gravity for LiDAR), so the place descriptor is invariant to yaw to within a sector. Each
+  session's mean descriptor per ring is subtracted (:meth:`BufferXPlaceDescriptor.session_normalize`) before the
+  distances. ``sectors=0`` pools order-free instead (normalized mean, second-order moment, mean per ring:
+  invariant to any rotation, for handheld scans).
 * :class:`ScanContext` (Kim & Kamal, IROS 2018): the maximum height per ring x sector bin of a bird's-eye
   polar grid; candidates by the ring key (yaw-invariant mean per ring), distance by the best column shift.
   No learning, no training data; the usual LiDAR baseline.
@@ -164,7 +165,8 @@ class BufferXPlaceConfig(BaseModel):
 
 
 class BufferXPlaceDescriptor:
-    """A yaw-invariant (LiDAR) or rotation-invariant (handheld) place descriptor from BUFFER-X patch descriptors.
+    """A yaw-invariant place descriptor (LiDAR; with ``sectors=0`` rotation-invariant, for handheld scans) from
+    BUFFER-X patch descriptors.
 
     ``registrar``: a :class:`bufferx_o3d.BufferX` (its network, device and bootstrapping settings are used);
     by default the bundled weights on the CPU.

@@ -95,7 +95,7 @@ def test_revisit_jobs_pair_a_scan_with_its_look_alike_far_enough_back() -> None:
     desc[35] = desc[2] + 0.01 * rng.normal(size=16)  # scan 35 sees the place of scan 2 again
     desc[12] = desc[10] + 0.001 * rng.normal(size=16)  # a near twin only 2 m back: odometry links them already
     lengths = np.arange(40.0)  # one metre per scan
-    describer = BufferXPlaceDescriptor()  # its cosine distances
+    describer = BufferXPlaceDescriptor(BufferXPlaceConfig(sectors=0))  # cosine distances of plain vectors
     jobs = revisit_jobs(describer, desc, lengths, min_travel=20.0, budget=1)
     assert jobs == [VerificationJob(2, 35)]
     for job in revisit_jobs(describer, desc, lengths, min_travel=20.0, budget=10):

@@ -22,6 +22,7 @@ scan's odometry error), registrations and time. Scans, odometry and descriptors 
 
     python benchmarks/multi_session.py --frames 100 --seed 0          # tuning seed
     python benchmarks/multi_session.py --frames 300 --seed 6000 --engine ray --workers 2
+    python benchmarks/multi_session.py --frames 300 --seed 9000 --preset wod-like --sensors os1_64,hdl64e,vlp16
 """
 
 from __future__ import annotations
@@ -37,20 +38,24 @@ METHODS = ("evenly_spaced", "scan_context", "bufferx")
 CORRECT_T = 1.0  # metres: median overlap error of a session merged correctly
 
 
-def sessions_spec(frames: int) -> list[tuple[str, int, int, int]]:
+SENSORS = ("vlp16", "os0_128", "os2_128")
+
+
+def sessions_spec(frames: int, sensors: tuple[str, ...] = SENSORS) -> list[tuple[str, int, int, int]]:
     return [
-        ("vlp16", 0, 0, frames),
-        ("os0_128", 1, int(0.6 * frames), frames),
-        ("os2_128", 2, int(1.3 * frames), frames),
+        (sensors[0], 0, 0, frames),
+        (sensors[1], 1, int(0.6 * frames), frames),
+        (sensors[2], 2, int(1.3 * frames), frames),
     ]
 
 
-def load_or_simulate(preset: str, frames: int, seed: int, cache: Path):
+def load_or_simulate(preset: str, frames: int, seed: int, cache: Path, sensors: tuple[str, ...] = SENSORS):
     """Scans, ground truth and KISS-ICP odometry of the four sessions (cached as .npz)."""
     from bufferx_o3d.pipelines.odometry import compute_odometry
     from bufferx_o3d.pipelines.simulation import simulate_drives
 
-    path = cache / f"sessions-{preset}-{frames}-{seed}.npz"
+    tag = "" if tuple(sensors) == SENSORS else "-" + "-".join(sensors)
+    path = cache / f"sessions-{preset}-{frames}-{seed}{tag}.npz"
     if path.is_file():
         z = np.load(path)
         n = int(z["count"])
@@ -63,8 +68,8 @@ def load_or_simulate(preset: str, frames: int, seed: int, cache: Path):
             )
             for s in range(n)
         ]
-    drives = simulate_drives(preset, sessions_spec(frames), seed)
-    drives += simulate_drives(preset, [("vlp16", 0, 0, frames)], seed + 500)  # another scene (another seed)
+    drives = simulate_drives(preset, sessions_spec(frames, sensors), seed)
+    drives += simulate_drives(preset, [(sensors[0], 0, 0, frames)], seed + 500)  # another scene (another seed)
     out, arrays = [], {"count": len(drives)}
     for s, d in enumerate(drives):
         odo = compute_odometry(d.scans)
@@ -275,6 +280,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="kitti-like")
     parser.add_argument("--frames", type=int, default=100, help="scans per session")
+    parser.add_argument("--sensors", default=",".join(SENSORS), help="the three sessions' LiDARs (S3: the first)")
     parser.add_argument("--seed", type=int, default=0, help="scene seed (tuning: 0-999, 5000-8999)")
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--keyframes", type=int, default=5, help="evenly_spaced: keyframes per session")
@@ -298,7 +304,10 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     cache = Path(args.cache)
     t0 = time.perf_counter()
-    data = load_or_simulate(args.preset, args.frames, args.seed, cache)
+    sensors = tuple(args.sensors.split(","))
+    if len(sensors) != 3:
+        parser.error("--sensors takes three sensor names")
+    data = load_or_simulate(args.preset, args.frames, args.seed, cache, sensors)
     CACHE.append(cache / "descriptors")
     if args.engine_throughput:
         rows = engine_throughput(data, args.engine_throughput, max(args.workers, 2))
@@ -324,6 +333,7 @@ def main(argv=None) -> None:
     for method in args.methods.split(",") if args.methods else []:
         row = evaluate(method, data, args, engine, register, cache / "descriptors")
         row.update(preset=args.preset, frames=args.frames, seed=args.seed, engine=args.engine, workers=args.workers)
+        row["sensors"] = [d[3] for d in data]
         rows.append(row)
         with out.open("a") as f:
             f.write(json.dumps(row) + "\n")

@@ -299,10 +299,11 @@ def map_sessions(
     session's keyframes also retrieve their nearest earlier keyframe of the same session at least
     ``revisit_min_travel`` metres back along its path, and the ``revisits_per_session`` most similar pairs are
     verified on ``engine`` and tested against the session's odometry (``revisit_drift_per_metre``; loop closures
-    within the session: the
-    first session's own drift is otherwise corrected only where other sessions overlap it). Finally one GTSAM
-    pose graph holds every session's odometry, the consensus closures and the accepted revisits (robust
-    factors) and places all aligned sessions in the first one's frame.
+    within the session: the first session's own drift is otherwise corrected only where other sessions overlap
+    it); and the map's first scan, whose frame is the map frame, is verified against its most similar scan of
+    each new session (``anchor_closure``). Finally one GTSAM pose graph holds every session's odometry, the
+    consensus closures and the accepted revisits (robust factors) and places all aligned sessions in the first
+    one's frame.
     """
     cfg = config or MultiSessionConfig()
     if len(sessions) == 0:

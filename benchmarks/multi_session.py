@@ -15,11 +15,14 @@ verification by BUFFER-X ('fast' preset) + refinement + the rejection tests. Pri
 recognition recall@1 / @5 (a query keyframe counts when a keyframe of an earlier overlapping session lies within
 ``--threshold`` m of it; hit when a retrieved one does), sessions handled correctly (merged where it meets the
 other sessions: median error < 1 m of its scans' positions relative to the nearest keyframe of another
-session, see :func:`overlap_error`; the foreign session: left out), ATE of the merged map (aligned sessions, map frame, no re-alignment),
-registrations and time. Scans, odometry and descriptors are cached under ``--cache`` (resumable).
+session, see :func:`overlap_error`; the foreign session: left out), ATE of the merged map (aligned sessions after
+one rigid alignment to ground truth, as ATE is usually defined; also without it, in S0's first-scan frame, with the
+rotation that alignment needed: a map frame that hangs on one scan's attitude tilts the whole map with that
+scan's odometry error), registrations and time. Scans, odometry and descriptors are cached under ``--cache`` (resumable).
 
     python benchmarks/multi_session.py --frames 100 --seed 0          # tuning seed
     python benchmarks/multi_session.py --frames 300 --seed 6000 --engine ray --workers 2
+    python benchmarks/multi_session.py --frames 300 --seed 9000 --preset wod-like --sensors os1_64,hdl64e,vlp16
 """
 
 from __future__ import annotations
@@ -35,20 +38,24 @@ METHODS = ("evenly_spaced", "scan_context", "bufferx")
 CORRECT_T = 1.0  # metres: median overlap error of a session merged correctly
 
 
-def sessions_spec(frames: int) -> list[tuple[str, int, int, int]]:
+SENSORS = ("vlp16", "os0_128", "os2_128")
+
+
+def sessions_spec(frames: int, sensors: tuple[str, ...] = SENSORS) -> list[tuple[str, int, int, int]]:
     return [
-        ("vlp16", 0, 0, frames),
-        ("os0_128", 1, int(0.6 * frames), frames),
-        ("os2_128", 2, int(1.3 * frames), frames),
+        (sensors[0], 0, 0, frames),
+        (sensors[1], 1, int(0.6 * frames), frames),
+        (sensors[2], 2, int(1.3 * frames), frames),
     ]
 
 
-def load_or_simulate(preset: str, frames: int, seed: int, cache: Path):
+def load_or_simulate(preset: str, frames: int, seed: int, cache: Path, sensors: tuple[str, ...] = SENSORS):
     """Scans, ground truth and KISS-ICP odometry of the four sessions (cached as .npz)."""
     from bufferx_o3d.pipelines.odometry import compute_odometry
     from bufferx_o3d.pipelines.simulation import simulate_drives
 
-    path = cache / f"sessions-{preset}-{frames}-{seed}.npz"
+    tag = "" if tuple(sensors) == SENSORS else "-" + "-".join(sensors)
+    path = cache / f"sessions-{preset}-{frames}-{seed}{tag}.npz"
     if path.is_file():
         z = np.load(path)
         n = int(z["count"])
@@ -61,8 +68,8 @@ def load_or_simulate(preset: str, frames: int, seed: int, cache: Path):
             )
             for s in range(n)
         ]
-    drives = simulate_drives(preset, sessions_spec(frames), seed)
-    drives += simulate_drives(preset, [("vlp16", 0, 0, frames)], seed + 500)  # another scene (another seed)
+    drives = simulate_drives(preset, sessions_spec(frames, sensors), seed)
+    drives += simulate_drives(preset, [(sensors[0], 0, 0, frames)], seed + 500)  # another scene (another seed)
     out, arrays = [], {"count": len(drives)}
     for s, d in enumerate(drives):
         odo = compute_odometry(d.scans)
@@ -121,10 +128,10 @@ def overlap_error(result, data, s: int, foreign: int, threshold: float) -> float
 
 
 def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
-    from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
+    from bufferx_o3d.metrics import absolute_trajectory_error, align_trajectories, registration_error
     from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
     from bufferx_o3d.pipelines.place_recognition import make_place_describer
-    from bufferx_o3d.transforms import inverse
+    from bufferx_o3d.transforms import inverse, rotation_error
 
     sessions = [Session(scans, odo) for scans, _, odo, _ in data]
     foreign = len(sessions) - 1
@@ -132,7 +139,9 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
         cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=args.keyframes)
         describer = None
     else:
-        cfg = MultiSessionConfig(place_descriptor=method, max_verifications=args.budget)
+        cfg = MultiSessionConfig(
+            place_descriptor=method, max_verifications=args.budget, revisits_per_session=args.revisits
+        )
         describer = make_place_describer(method)
     t0 = time.perf_counter()
     result = map_sessions(sessions, register, cfg, engine=engine, describer=describer, cache=cache)
@@ -157,19 +166,29 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
             continue
         est += result.poses[s]
         ref += [inverse(gt0) @ T for T in data[s][1]]
+    tilt = align_trajectories(np.array([T[:3, 3] for T in est]), np.array([T[:3, 3] for T in ref]))
     row = {
         "method": method,
         "correct": correct,
         "sessions": len(sessions) - 1,
-        "ate": absolute_trajectory_error(est, ref, align=False),
+        "ate": absolute_trajectory_error(est, ref, align=True),
+        "ate_first_scan_frame": absolute_trajectory_error(est, ref, align=False),
+        "alignment_deg": rotation_error(tilt, np.eye(4)),
         "ate_sessions": len([s for s in result.aligned() if s != foreign]),
         "registrations": result.num_verifications,
         "accepted": sum(c.accepted for cs in result.closures for c in cs),
+        "consensus": sum(len(cs) for cs in result.consensus),
+        "revisits": sum(len(cs) for cs in result.revisits),
+        "revisits_accepted": sum(c.accepted for cs in result.revisits for c in cs),
         "seconds": seconds,
         "timings": result.timings,
         "errors": errors,
         "unaligned": {str(k): v for k, v in result.unaligned.items()},
         "closures": [[(c.i, c.j, c.accepted, round(c.fitness, 3), c.reason) for c in cs] for cs in result.closures],
+        "revisit_closures": [
+            [(c.i, c.j, c.accepted, round(c.fitness, 3), c.reason) for c in cs] for cs in result.revisits
+        ],
+        "closure_poses": [[np.round(c.T_i_j, 9).tolist() for c in cs] for cs in result.closures + result.revisits],
     }
     if describer is not None:
         row["recall1"], row["recall5"], row["queries"] = recall(
@@ -241,14 +260,17 @@ CACHE: list[Path] = []
 
 def table(rows: list[dict], args) -> str:
     lines = [
-        "| candidates | recall@1 | recall@5 | sessions correct | ATE merged map | registrations | time |",
-        "|---|---|---|---|---|---|---|",
+        "| candidates | recall@1 | recall@5 | sessions correct | ATE | ATE in S0's first-scan frame | "
+        "registrations (accepted) | time |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         rec = (f"{r['recall1']:.2f}", f"{r['recall5']:.2f}") if "recall1" in r else ("-", "-")
+        revisits = f", revisits {r['revisits']} ({r['revisits_accepted']})" if r.get("revisits") else ""
         lines.append(
-            f"| {r['method']} | {rec[0]} | {rec[1]} | {r['correct']} / {r['sessions']} | "
-            f"{r['ate']:.3f} m ({r['ate_sessions']} sessions) | {r['registrations']} ({r['accepted']} accepted) | "
+            f"| {r['method']} | {rec[0]} | {rec[1]} | {r['correct']} / {r['sessions']} | {r['ate']:.3f} m | "
+            f"{r['ate_first_scan_frame']:.3f} m ({r['alignment_deg']:.2f} deg) | "
+            f"{r['registrations']} (between sessions {r['accepted']}, consensus {r['consensus']}{revisits}) | "
             f"{r['seconds']:.0f} s (descriptors {r['timings']['descriptors']:.0f} s) |"
         )
     return "\n".join(lines)
@@ -258,10 +280,14 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="kitti-like")
     parser.add_argument("--frames", type=int, default=100, help="scans per session")
+    parser.add_argument("--sensors", default=",".join(SENSORS), help="the three sessions' LiDARs (S3: the first)")
     parser.add_argument("--seed", type=int, default=0, help="scene seed (tuning: 0-999, 5000-8999)")
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--keyframes", type=int, default=5, help="evenly_spaced: keyframes per session")
     parser.add_argument("--budget", type=int, default=16, help="retrieval: registrations per session")
+    parser.add_argument(
+        "--revisits", type=int, default=16, help="retrieval: registrations per session for its revisits"
+    )
     parser.add_argument("--threshold", type=float, default=5.0, help="recall: metres to a true match")
     parser.add_argument("--engine", choices=["in-process", "ray"], default="in-process")
     parser.add_argument("--workers", type=int, default=1)
@@ -278,7 +304,10 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     cache = Path(args.cache)
     t0 = time.perf_counter()
-    data = load_or_simulate(args.preset, args.frames, args.seed, cache)
+    sensors = tuple(args.sensors.split(","))
+    if len(sensors) != 3:
+        parser.error("--sensors takes three sensor names")
+    data = load_or_simulate(args.preset, args.frames, args.seed, cache, sensors)
     CACHE.append(cache / "descriptors")
     if args.engine_throughput:
         rows = engine_throughput(data, args.engine_throughput, max(args.workers, 2))
@@ -304,11 +333,14 @@ def main(argv=None) -> None:
     for method in args.methods.split(",") if args.methods else []:
         row = evaluate(method, data, args, engine, register, cache / "descriptors")
         row.update(preset=args.preset, frames=args.frames, seed=args.seed, engine=args.engine, workers=args.workers)
+        row["sensors"] = [d[3] for d in data]
         rows.append(row)
         with out.open("a") as f:
             f.write(json.dumps(row) + "\n")
         print(
-            f"{method}: {row['correct']}/{row['sessions']} correct, ATE {row['ate']:.3f} m, {row['errors']}", flush=True
+            f"{method}: {row['correct']}/{row['sessions']} correct, ATE {row['ate']:.3f} m "
+            f"(first-scan frame {row['ate_first_scan_frame']:.3f} m), {row['errors']}",
+            flush=True,
         )
     engine.close()
     print(f"\n{args.preset}, {args.frames} scans per session, seed {args.seed}, engine {args.engine}\n")

@@ -26,49 +26,13 @@ from bufferx_o3d.benchmark.report import speed_table, write_report
 from bufferx_o3d.benchmark.runner import BenchmarkSettings, MethodRun, run_benchmark, run_method, use_single_thread
 from bufferx_o3d.bootstrapping import estimate
 from bufferx_o3d.config import BufferXConfig
-from bufferx_o3d.datasets.base import RegistrationPair, as_criteria
+from bufferx_o3d.datasets.base import RegistrationPair
 from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
-from bufferx_o3d.io import read_point_cloud, read_poses
+from bufferx_o3d.datasets.samples import SAMPLE_MIRRORS, load_shared_samples
 from bufferx_o3d.pipeline import BufferX
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-SAMPLE_MIRRORS = {"3dmatch-sample": "3dmatch-like", "kitti-sample": "kitti-like"}
-
-
-def shared_samples(root: Path) -> list[RegistrationPair]:
-    """The real pairs of ``../shared/data``: 3DMatch (gt.txt maps source onto target) and KITTI 5 -> 0."""
-    pairs = []
-    m = root / "3dmatch_pair"
-    if m.is_dir():
-        pairs.append(
-            RegistrationPair(
-                "3dmatch-sample",
-                "3dmatch_pair",
-                read_point_cloud(m / "source.ply"),
-                read_point_cloud(m / "target.ply"),
-                np.loadtxt(m / "gt.txt"),
-                as_criteria({"rte": 0.3, "rre": 15.0}),
-                None,
-                {},
-            )
-        )
-    k = root / "kitti00_seq"
-    if k.is_dir():
-        poses = read_poses(k / "poses_velo.txt")  # p_scan0 = P_k p_scank
-        pairs.append(
-            RegistrationPair(
-                "kitti-sample",
-                "kitti00/5-0",
-                read_point_cloud(k / "scan_000005.ply"),
-                read_point_cloud(k / "scan_000000.ply"),
-                poses[5],
-                as_criteria({"rte": 2.0, "rre": 5.0}),
-                None,
-                {},
-            )
-        )
-    return pairs
 
 
 def descriptor_agreement(pairs: list[RegistrationPair], seed: int = 0) -> list[dict]:
@@ -133,7 +97,7 @@ def main() -> None:
     keys = [s.key for s in specs if s.key not in run.unavailable]
     sections = ["## Simulated mirrors", "", speed_table(run.records, keys), ""]
 
-    samples = shared_samples(args.shared) if args.shared.is_dir() else []
+    samples = load_shared_samples(args.shared) if args.shared.is_dir() else []
     sample_records: list[dict] = []
     if samples:
         use_single_thread()

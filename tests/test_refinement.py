@@ -7,7 +7,7 @@ import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig, transforms
 from bufferx_o3d.config import RefinementConfig
-from bufferx_o3d.io import read_point_cloud
+from bufferx_o3d.datasets.samples import load_shared_samples
 from bufferx_o3d.refinement import correspondence_distances, refine_pose
 from bufferx_o3d.sampling import voxel_down
 from bufferx_o3d.sim import generate_pairs
@@ -165,21 +165,10 @@ def test_a_plane_registers_without_nan(untrained_weights):
 
 
 def _real_pair(name: str):
-    if name == "3dmatch":
-        root = shared_data("3dmatch_pair")
-        return (
-            read_point_cloud(root / "source.ply"),
-            read_point_cloud(root / "target.ply"),
-            np.loadtxt(root / "gt.txt"),
-        )
-    root = shared_data("kitti00_seq")
-    poses = np.loadtxt(root / "poses_velo.txt").reshape(-1, 3, 4)
-    P = [np.vstack([p, [0, 0, 0, 1]]) for p in poses]
-    return (
-        read_point_cloud(root / "scan_000005.ply"),
-        read_point_cloud(root / "scan_000000.ply"),
-        np.linalg.inv(P[0]) @ P[5],
-    )
+    folder = {"3dmatch": "3dmatch_pair", "kitti": "kitti00_seq"}[name]
+    shared_data(folder)  # skips when the sample is absent
+    pair = next(p for p in load_shared_samples(shared_data()) if p.dataset == f"{name}-sample")
+    return pair.source, pair.target, pair.T_gt
 
 
 def icp_optimum(source, target, init, voxel, distances):

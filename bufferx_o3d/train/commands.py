@@ -301,18 +301,26 @@ def validate(
     fpfh_voxels: str = typer.Option("0.025,0.05,0.075", help="voxel sizes tried for FPFH + RANSAC"),
     pairs_cache: Optional[Path] = typer.Option(None, help="folder keeping the generated pairs (seedNNNNN.npz)"),
     real_pair: Optional[Path] = typer.Option(None, help="folder with source.ply, target.ply, gt.txt (3DMatch layout)"),
+    real_data: Optional[Path] = typer.Option(
+        None,
+        help="folder of the real samples (../shared/data): matching figures and registration of its 3DMatch pair "
+        "and KITTI scans 5 -> 0",
+    ),
     device: str = typer.Option("auto", help="cpu, cuda or auto"),
     out: Optional[Path] = typer.Option(None, help="write the full report here (JSON)"),
 ) -> None:
-    """Held-out check of trained weights: matching inlier ratio, yaw accuracy, registration success vs FPFH."""
+    """Held-out check of trained weights: matching inlier ratio, yaw accuracy, registration success vs FPFH.
+
+    ``--pairs-per-seed 0`` skips the simulated pairs (e.g. to check only ``--real-data``)."""
     import json
 
     import numpy as np
 
     from ..config import BufferXConfig
+    from ..datasets.samples import load_shared_samples
     from ..io import read_point_cloud
     from ..pipeline import BufferX
-    from .validate import compare_registration, held_out_pairs, matching_metrics
+    from .validate import compare_registration, held_out_pairs, matching_metrics, real_sample_report
 
     config = BufferXConfig()
     model = BufferX(config, device=device, weights=weights)
@@ -321,12 +329,25 @@ def validate(
         seed_range = parse_seed_range(seeds, "tuning", "bufferx validate --seeds")
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    pairs = held_out_pairs(preset, seed_range, pairs_per_seed, pairs_cache)
+    if pairs_per_seed < 0:
+        raise typer.BadParameter(f"--pairs-per-seed must be 0 or more, got {pairs_per_seed}")
+    pairs = held_out_pairs(preset, seed_range, pairs_per_seed, pairs_cache) if pairs_per_seed else []
     report: dict = {"weights": str(weights or "bundled"), "preset": preset, "seeds": seeds, "pairs": len(pairs)}
-    match = [matching_metrics(model.net, config, p.source, p.target, p.T_gt, seed=i) for i, p in enumerate(pairs)]
-    report["matching"] = {k: float(np.nanmean([m[k] for m in match])) for k in match[0]}
-    typer.echo(f"matching on {len(pairs)} held-out pairs: {report['matching']}")
-    report["registration"] = compare_registration(model, pairs, pairs[0].rte, pairs[0].rre, voxels, log=typer.echo)
+    if pairs:
+        match = [matching_metrics(model.net, config, p.source, p.target, p.T_gt, seed=i) for i, p in enumerate(pairs)]
+        report["matching"] = {k: float(np.nanmean([m[k] for m in match])) for k in match[0]}
+        typer.echo(f"matching on {len(pairs)} held-out pairs: {report['matching']}")
+        report["registration"] = compare_registration(model, pairs, pairs[0].rte, pairs[0].rre, voxels, log=typer.echo)
+    if real_data is not None:
+        try:
+            samples = load_shared_samples(real_data)
+        except FileNotFoundError as exc:
+            raise typer.BadParameter(str(exc)) from None
+        if not samples:
+            raise typer.BadParameter(f"{real_data} holds neither 3dmatch_pair/ nor kitti00_seq/")
+        report["real_data"] = {p.dataset: real_sample_report(model, p) for p in samples}
+        for name, r in report["real_data"].items():
+            typer.echo(f"{name}: {r}")
     if real_pair is not None:
         src, tgt = read_point_cloud(real_pair / "source.ply"), read_point_cloud(real_pair / "target.ply")
         T = np.loadtxt(real_pair / "gt.txt")

@@ -22,12 +22,14 @@ import torch
 
 from ..bootstrapping import estimate
 from ..config import BufferXConfig
+from ..datasets.base import RegistrationPair
 from ..fpfh import compute_fpfh, registration_fpfh_ransac
 from ..inlier_search import estimate_yaw_offsets, mutual_matching
 from ..io import as_points
+from ..metrics import score_registration
 from ..networks import BufferXNet
 from ..pipeline import BufferX, select_maps
-from ..sampling import nearest_neighbours, voxel_down
+from ..sampling import keypoint_spacing, nearest_neighbours, voxel_down
 from ..transforms import rotation_error, transform_points, translation_error
 from .data import GroundTruthPair, gt_yaw_offset
 from .losses import circular_difference
@@ -57,9 +59,13 @@ def matching_metrics(
     tolerance_voxels: float = 2.0,
     fpfh_voxel: Optional[float] = None,
     seed: int = 0,
+    spacing_tolerance: bool = False,
 ) -> dict[str, float]:
     """Inlier ratio of BUFFER-X descriptors and of FPFH on the same keypoints, and the 3DCCN yaw accuracy.
 
+    A match is an inlier within ``tolerance_voxels`` bootstrapped voxels; with ``spacing_tolerance``, within the
+    larger of that and half the keypoint spacing (the pipeline's matching distance: keypoints of two scans are
+    sampled independently), which is what sparse LiDAR scans with approximate poses need.
     FPFH is computed on the cloud voxelized at ``fpfh_voxel`` (default: the bootstrapped voxel)
     with Open3D's radii (2 and 5 voxels); each keypoint takes the feature of its nearest point.
     """
@@ -80,6 +86,8 @@ def matching_metrics(
     fq = model.compute_features(tv, r, "middle", rng, boot.gravity_aligned, -mu_t, {})
     ip, iq = (x.cpu().numpy() for x in mutual_matching(fp.descriptors, fq.descriptors))
     tol = tolerance_voxels * v
+    if spacing_tolerance:
+        tol = max(tol, 0.5 * keypoint_spacing(fp.keypoints))
     hit = np.linalg.norm(transform_points(T_c, fp.keypoints[ip]) - fq.keypoints[iq], axis=1) < tol
     # Yaw accuracy on the correct matches whose reference axes agree.
     d_star, agree = gt_yaw_offset(
@@ -113,6 +121,7 @@ def matching_metrics(
     gap = nearest_neighbours(fq.keypoints, transform_points(T_c, fp.keypoints))[1][:, 0]
     return {
         "voxel_size": v,
+        "tolerance": tol,
         "keypoint_repeatability": float((gap < tol).mean()),
         "radius": r,
         "num_matches": int(len(ip)),
@@ -178,6 +187,29 @@ def compare_registration(
     out["fpfh_best_voxel"] = float(best)
     out["fpfh_best_success_rate"] = fpfh[best]["success_rate"]
     return out
+
+
+def real_sample_report(model: BufferX, pair: RegistrationPair) -> dict[str, Any]:
+    """One real sample (:func:`~bufferx_o3d.datasets.samples.load_shared_samples`): the matching figures of
+    :func:`matching_metrics` at the bootstrapped voxel (inliers within half the keypoint spacing or 2 voxels), and the registration of ``model`` under the pair's
+    criteria (RTE, RRE, success, inliers, time)."""
+    t0 = time.perf_counter()
+    res = model.register(pair.source, pair.target)
+    seconds = time.perf_counter() - t0
+    score = score_registration(res.transformation, pair.T_gt, pair.criteria, pair.info)
+    return {
+        "matching": matching_metrics(
+            model.net, model.config, pair.source, pair.target, pair.T_gt, spacing_tolerance=True
+        ),
+        "registration": {
+            "success": score.success,
+            "rte": round(score.rte, 4),
+            "rre": round(score.rre, 3),
+            "criteria": pair.criteria.describe(),
+            "num_inliers": res.num_inliers,
+            "seconds": round(seconds, 2),
+        },
+    }
 
 
 @dataclass

@@ -1,0 +1,129 @@
+"""Success, precision and CPU time of config variants of one preset, same pairs, same process: the tool for
+taking a default on tuning seeds.
+
+Each variant is a name and dotted config overrides on the preset, e.g. ``fps8=patch.fps_candidates:8``; the
+preset itself runs first as ``base``. The variants take turns on each pair, so that a loaded machine slows them
+alike, and every registration starts from the same pipeline seed. Prints one row per variant (successes under
+each dataset's criteria, median RTE / RRE over successes, median time and its ratio to ``base``, median time by
+stage) and the pairs whose outcome differs from ``base``.
+
+    .venv/bin/python benchmarks/config_variants.py --tuning --seed 5002 --pairs 4 \\
+        --variant fps8=patch.fps_candidates:8,bootstrapping.radius_fps_candidates:8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+import numpy as np
+import torch
+
+from bufferx_o3d.config import BufferXConfig
+from bufferx_o3d.datasets.registry import PAPER_DATASETS, get_suite
+from bufferx_o3d.metrics import score_registration
+from bufferx_o3d.pipeline import BufferX
+from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
+
+
+def _value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text  # a bare string such as a method name
+
+
+def parse_variant(spec: str, preset: str) -> tuple[str, BufferXConfig]:
+    """``name=section.field:value,...`` -> (name, the preset's config with the overrides, validated)."""
+    name, _, body = spec.partition("=")
+    if not name or not body:
+        raise ValueError(f"a variant is name=section.field:value[,...], got {spec!r}")
+    cfg = BufferXConfig.preset(preset)
+    for item in body.split(","):
+        key, sep, text = item.partition(":")
+        if not sep:
+            raise ValueError(f"variant {name!r}: {item!r} is not section.field:value")
+        *path, field = key.strip().split(".")
+        owner = cfg
+        for part in path:
+            if not hasattr(owner, part):
+                raise ValueError(f"variant {name!r}: the config has no section {part!r}")
+            owner = getattr(owner, part)
+        if field not in type(owner).model_fields:
+            raise ValueError(f"variant {name!r}: {type(owner).__name__} has no field {field!r}")
+        setattr(owner, field, _value(text.strip()))  # validate_assignment checks the value
+    return name, BufferXConfig.model_validate(cfg.model_dump())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="accurate", help="the base preset; the variants override it")
+    ap.add_argument("--variant", action="append", default=[], help="name=section.field:value[,...] (repeatable)")
+    ap.add_argument("--pairs", type=int, default=2, help="simulated pairs per dataset")
+    ap.add_argument("--datasets", default=",".join(PAPER_DATASETS))
+    add_benchmark_seed_arguments(ap)
+    args = ap.parse_args()
+    seed = seed_from_args(args)
+    torch.set_num_threads(1)
+    try:
+        variants = [("base", BufferXConfig.preset(args.preset))] + [parse_variant(v, args.preset) for v in args.variant]
+    except ValueError as e:  # pydantic's ValidationError is a ValueError too
+        ap.error(str(e))
+    pipelines = {name: BufferX(cfg) for name, cfg in variants}
+    rows: dict[str, list[dict]] = {name: [] for name, _ in variants}
+    warm = True
+    for dataset in get_suite("sim", args.datasets.split(","), None, args.pairs, seed):
+        for i in range(len(dataset)):
+            pair = dataset.load(i)
+            if warm:  # the first registration of a process pays for allocations and kernel selection
+                for bx in pipelines.values():
+                    bx.register(pair.source, pair.target)
+                warm = False
+            for name, bx in pipelines.items():
+                r = bx.register(pair.source, pair.target)
+                s = score_registration(r.transformation, pair.T_gt, pair.criteria, pair.info)
+                rows[name].append(
+                    {
+                        "pair": pair.pair_id,
+                        "ok": s.success,
+                        "rte": s.rte,
+                        "rre": s.rre,
+                        "total": sum(r.timings.values()),
+                    }
+                    | r.timings
+                )
+            print(
+                f"{pair.pair_id}: "
+                + ", ".join(f"{n} {'ok' if rows[n][-1]['ok'] else 'FAIL'} {rows[n][-1]['total']:.2f} s" for n in rows),
+                flush=True,
+            )
+    base = float(np.median([r["total"] for r in rows["base"]]))
+    stages = [k for k in rows["base"][0] if k not in ("pair", "ok", "rte", "rre", "total")]
+    print()
+    print(f"Preset {args.preset}, seed {seed}, {len(rows['base'])} pairs, one thread, bundled weights.")
+    print()
+    print("| variant | overrides | success | median RTE / RRE | median time / pair | x base | by stage (median) |")
+    print("|---|---|---:|---:|---:|---:|---|")
+    for (name, _), spec in zip(variants, ["-"] + [v.partition("=")[2] for v in args.variant]):
+        rs = rows[name]
+        ok = [r for r in rs if r["ok"]]
+        med = float(np.median([r["total"] for r in rs]))
+        err = (
+            f"{100 * np.median([r['rte'] for r in ok]):.1f} cm / {np.median([r['rre'] for r in ok]):.2f} deg"
+            if ok
+            else "-"
+        )
+        by = ", ".join(f"{k} {np.median([r[k] for r in rs]):.2f}" for k in stages)
+        print(f"| {name} | `{spec}` | {len(ok)} / {len(rs)} | {err} | {med:.2f} s | {med / base:.2f} | {by} |")
+    for name in list(rows)[1:]:
+        changed = [(a["pair"], a["ok"], b["ok"]) for a, b in zip(rows["base"], rows[name]) if a["ok"] != b["ok"]]
+        if changed:
+            print(
+                f"\n{name} against base: "
+                + "; ".join(f"{p} {'ok' if a else 'fail'} -> {'ok' if b else 'fail'}" for p, a, b in changed)
+            )
+
+
+if __name__ == "__main__":
+    main()

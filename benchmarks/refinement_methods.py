@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from bufferx_o3d.metrics import registration_error
-from bufferx_o3d.pipelines.refine import RefinementConfig, refine_registration, small_gicp_available
+from bufferx_o3d.pipelines.refine import PipelineRefinementConfig, refine_registration, small_gicp_available
 from bufferx_o3d.pipelines.scale import compute_registration_scale
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
 from bufferx_o3d.sim import generate_pairs
@@ -53,7 +53,9 @@ def main() -> None:
             rte, rre, secs = [], [], []
             for pair, start, scale in zip(pairs, starts, scales):
                 t = time.perf_counter()
-                ref = refine_registration(pair.source, pair.target, start, RefinementConfig(method=method), scale)
+                ref = refine_registration(
+                    pair.source, pair.target, start, PipelineRefinementConfig(method=method), scale
+                )
                 secs.append(time.perf_counter() - t)
                 err = registration_error(ref.transformation, pair.T_gt)
                 rte.append(err.rte)

@@ -44,7 +44,7 @@ _EXPORTS = {
         "retrieve",
     ],
     "pose_graph": ["EdgeNoise", "PoseGraph", "PoseGraphConfig"],
-    "refine": ["Refinement", "RefinementConfig", "refine_registration"],
+    "refine": ["Refinement", "PipelineRefinementConfig", "refine_registration"],
     "scale": ["RegistrationScale", "compute_registration_scale", "scale_from_bootstrap"],
     "slam": ["LoopClosingSLAM", "SLAMConfig"],
     "verification": ["InProcessEngine", "RayEngine", "RegistrationFactory", "VerificationJob", "make_engine"],

@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
 from .global_registration import GlobalRegistration, default_global_registration
-from .refine import RefinementConfig, refine_registration
+from .refine import PipelineRefinementConfig, refine_registration
 from .scale import RegistrationScale
 
 
@@ -52,7 +52,7 @@ class LoopClosureConfig(BaseModel):
         0.02, ge=0, description="translation drift (m) allowed per metre travelled between the two scans"
     )
     drift_deg_per_metre: float = Field(0.1, ge=0, description="rotation drift (deg) allowed per metre travelled")
-    refinement: RefinementConfig = Field(default_factory=RefinementConfig)
+    refinement: PipelineRefinementConfig = Field(default_factory=PipelineRefinementConfig)
 
 
 @dataclass(frozen=True)

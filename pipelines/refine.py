@@ -23,7 +23,7 @@ import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
-from bufferx_o3d.config import RefinementConfig as CoreRefinementConfig
+from bufferx_o3d.config import RefinementConfig
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.optional import require
 from bufferx_o3d.refinement import Surface, coarse_to_fine_icp
@@ -35,7 +35,7 @@ RefineMethod = Literal["kiss_icp", "point_to_point", "point_to_plane", "gicp", "
 reg = o3d.pipelines.registration
 
 
-class RefinementConfig(BaseModel):
+class PipelineRefinementConfig(BaseModel):
     """How to refine; the metric scale comes from bootstrapping, not from here."""
 
     model_config = ConfigDict(extra="forbid")
@@ -72,7 +72,7 @@ def refine_registration(
     source: Any,
     target: Any,
     init: np.ndarray,
-    config: Optional[RefinementConfig] = None,
+    config: Optional[PipelineRefinementConfig] = None,
     scale: Optional[RegistrationScale] = None,
 ) -> Refinement:
     """Refine ``init`` (a ``T_target_source``) by ICP of ``source`` onto ``target``.
@@ -82,7 +82,7 @@ def refine_registration(
     ``get_information_matrix_from_point_clouds`` at the fine distance (rotation first, as GTSAM's
     Pose3 tangent space).
     """
-    cfg = config or RefinementConfig()
+    cfg = config or PipelineRefinementConfig()
     src = as_points(source, name="source", min_points=10)
     tgt = as_points(target, name="target", min_points=10)
     T = as_transform(init, name="init")
@@ -114,7 +114,7 @@ def refine_registration(
 
 
 def _kiss_icp(
-    src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, distances: list[float], cfg: RefinementConfig
+    src: np.ndarray, tgt: np.ndarray, T: np.ndarray, voxel: float, distances: list[float], cfg: PipelineRefinementConfig
 ) -> np.ndarray:
     """KISS-ICP: source at 1.5 voxels against a map of the target at 0.5 voxels (its own recipe)."""
     VoxelHashMap = require("kiss_icp.mapping", "refinement method 'kiss_icp'").VoxelHashMap
@@ -139,7 +139,7 @@ def _open3d_icp(
     T: np.ndarray,
     voxel: float,
     distances: list[float],
-    cfg: RefinementConfig,
+    cfg: PipelineRefinementConfig,
 ) -> np.ndarray:
     """Open3D's point-to-point ICP, or the registration's own coarse-to-fine point-to-plane / generalized ICP
     (:func:`bufferx_o3d.refinement.coarse_to_fine_icp`: normals from the nearest voxels, non-planar neighbourhoods
@@ -154,7 +154,7 @@ def _open3d_icp(
                 src, tgt, d, T, reg.TransformationEstimationPointToPoint(), criteria
             ).transformation
         return np.asarray(T)
-    core = CoreRefinementConfig()
+    core = RefinementConfig()
     src_pts, tgt_pts = np.asarray(src.points), np.asarray(tgt.points)
     target = Surface(tgt_pts, core.normal_neighbors, core.min_planarity)
     source = Surface(src_pts, core.normal_neighbors, core.min_planarity) if cfg.method == "gicp" else None
@@ -176,7 +176,7 @@ def _small_gicp(
     T: np.ndarray,
     voxel: float,
     distances: list[float],
-    cfg: RefinementConfig,
+    cfg: PipelineRefinementConfig,
 ) -> np.ndarray:
     import small_gicp
 

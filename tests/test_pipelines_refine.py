@@ -9,7 +9,7 @@ import pytest
 from bufferx_o3d.io import read_point_cloud
 from bufferx_o3d.metrics import registration_error
 from bufferx_o3d.pipelines.baseline import registration_fpfh_ransac
-from bufferx_o3d.pipelines.refine import RefinementConfig, refine_registration, small_gicp_available
+from bufferx_o3d.pipelines.refine import PipelineRefinementConfig, refine_registration, small_gicp_available
 from bufferx_o3d.pipelines.scale import RegistrationScale, compute_registration_scale, scale_from_bootstrap
 from bufferx_o3d.transforms import as_transform, perturb
 
@@ -40,7 +40,7 @@ def test_refinement_moves_a_perturbed_pose_towards_ground_truth(room_pair, room_
     source, target, T_gt = room_pair
     init = _perturb(T_gt, 0.06, 3.0)
     before = registration_error(init, T_gt)
-    ref = refine_registration(source, target, init, RefinementConfig(method=method), scale=room_scale)
+    ref = refine_registration(source, target, init, PipelineRefinementConfig(method=method), scale=room_scale)
     after = registration_error(ref.transformation, T_gt)
     assert after.rre < 0.5 * before.rre and after.rte < before.rte
     if method in ("gicp", "point_to_plane", "small_gicp"):  # the plane-aware ones reach ~cm on rooms
@@ -74,7 +74,7 @@ def test_fpfh_ransac_then_refinement_on_real_rgbd_fragments() -> None:
     # The demo's ground truth is itself ~0.1 m / 1.3 deg from the ICP optimum (which fits better).
     after = registration_error(ref.transformation, T_gt)
     assert after.rte < 0.15 and after.rre < 2.0
-    at_gt = refine_registration(source, target, T_gt, RefinementConfig(stages=1), scale=scale)
+    at_gt = refine_registration(source, target, T_gt, PipelineRefinementConfig(stages=1), scale=scale)
     assert ref.result.fitness >= at_gt.result.fitness - 0.01
 
 
@@ -99,7 +99,7 @@ def test_kiss_icp_refines_real_lidar_scans() -> None:
     target = read_point_cloud(folder / "scan_000000.ply")
     sc = compute_registration_scale(source, target)
     assert 0.2 < sc.voxel_size < 1.0  # LiDAR: the local radius, not the ~2 cm sphericity voxel, sets it
-    ref = refine_registration(source, target, np.eye(4), RefinementConfig(method="kiss_icp"), scale=sc)
+    ref = refine_registration(source, target, np.eye(4), PipelineRefinementConfig(method="kiss_icp"), scale=sc)
     # The car moved ~0.7 m forward (ICP's figure; the shipped poses say 0.86 m, trusted to tens of cm).
     assert 0.5 < ref.transformation[0, 3] < 0.95 and abs(ref.transformation[1, 3]) < 0.2
     assert ref.result.fitness > 0.8
@@ -116,7 +116,7 @@ def test_bad_input_is_rejected(room_pair, room_scale) -> None:
     with pytest.raises(ValueError, match="source"):
         refine_registration(np.zeros((0, 3)), target, np.eye(4), scale=room_scale)
     with pytest.raises(ValueError):
-        RefinementConfig(method="ndt")
+        PipelineRefinementConfig(method="ndt")
     # Rotations that drifted slightly from orthonormal (chained products) are projected, not rejected.
     T = np.eye(4)
     T[:3, :3] += 1e-7

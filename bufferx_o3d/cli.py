@@ -131,11 +131,14 @@ def register(
     target: Path = typer.Argument(..., help="Target cloud."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the 4x4 pose here (text)."),
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
-    preset: str = typer.Option("accurate", help="accurate (paper defaults), balanced or fast."),
+    preset: str = typer.Option(
+        "accurate", help="accurate (the default), paper (Table A1 exactly, no refinement), balanced or fast."
+    ),
     keypoints: Optional[int] = typer.Option(None, help="FPS keypoints per scale (default: the preset's)."),
-    refinement: str = typer.Option(
-        "point_to_plane",
-        help="Local refinement after the solver: point_to_plane, generalized_icp or none (the paper's unrefined pose).",
+    refinement: Optional[str] = typer.Option(
+        None,
+        help="Local refinement after the solver: point_to_plane, generalized_icp or none (the solver's pose); "
+        "default: the preset's (point_to_plane; none for paper).",
     ),
     weights: Optional[Path] = typer.Option(
         None, help="Checkpoint file or bundled name, e.g. sim3dmatch (default: the bundled weights)."
@@ -156,7 +159,8 @@ def register(
         tgt = read_point_cloud(target)
         cfg = BufferXConfig.preset(preset)
         cfg.seed = seed
-        cfg.refinement = refinement
+        if refinement is not None:
+            cfg.refinement = refinement
         if keypoints is not None:
             cfg.patch.num_keypoints = keypoints
         result = BufferX(cfg, device=device, weights=weights).register(src, tgt)

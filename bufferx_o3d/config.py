@@ -1,4 +1,5 @@
-"""One pydantic config for the whole pipeline; defaults are the paper's Table A1.
+"""One pydantic config for the whole pipeline; defaults are the paper's Table A1 except where a field says why
+(N_FPS; the local refinement, which the paper does not have). ``BufferXConfig.preset("paper")`` is Table A1.
 
 Where the official code and the paper disagree, the choice is written next to the field.
 Every module receives this object (or a sub-model of it); none reads globals or environment variables.
@@ -42,7 +43,7 @@ class BootstrappingConfig(_Section):
     )
     num_radius_points: int = Field(2000, ge=10, description="N_r query points for the radius estimate")
     radius_fps_candidates: int = Field(
-        16,
+        8,
         ge=0,
         description="the N_r queries are farthest point samples of a random subset of at most "
         "radius_fps_candidates x N_r points (0: the whole cloud), as the keypoints are (see PatchConfig.fps_candidates)",
@@ -64,9 +65,15 @@ class BootstrappingConfig(_Section):
 class PatchConfig(_Section):
     """Sec. 4.2 multi-scale patch embedder (Table A1, second block)."""
 
-    num_keypoints: int = Field(1500, ge=4, description="N_FPS keypoints per scale and cloud")
+    num_keypoints: int = Field(
+        1250,
+        ge=4,
+        description="N_FPS keypoints per scale and cloud. The paper's Table A1 has 1500 (preset 'paper'); 1250 "
+        "with 8 FPS candidates per keypoint took 0.81x the time at the same success on tuning seeds 5002-5003 "
+        "(76 against 77 of 88 pairs; docs/results.md)",
+    )
     fps_candidates: int = Field(
-        16,
+        8,
         ge=0,
         description="FPS runs on a random subset of at most fps_candidates x N_FPS points "
         "(0: the whole cloud); same coverage, FPS cost O(N N_FPS) bounded on dense clouds",
@@ -163,7 +170,8 @@ class RefinementConfig(_Section):
 
 
 class BufferXConfig(_Section):
-    """Everything BUFFER-X needs; `BufferXConfig()` is the paper's zero-shot setting."""
+    """Everything BUFFER-X needs; `BufferXConfig()` is the zero-shot default (preset 'accurate'), and
+    `BufferXConfig.preset("paper")` the paper's Table A1."""
 
     bootstrapping: BootstrappingConfig = Field(default_factory=BootstrappingConfig)
     patch: PatchConfig = Field(default_factory=PatchConfig)
@@ -216,7 +224,11 @@ class BufferXConfig(_Section):
     def preset(cls, name: str) -> "BufferXConfig":
         """Named presets (README "Presets" has their measured success and time):
 
-        - ``'accurate'``: the paper's setting, all three scales, N_FPS 1500.
+        - ``'accurate'``: the default, ``BufferXConfig()``: the paper's three scales with N_FPS 1250 and the local
+          refinement.
+        - ``'paper'``: exactly the paper's Table A1 (N_FPS 1500) and its output, without the local refinement
+          (FPS and the radius queries on 16 candidates per point, as this package did before; the paper samples
+          the whole cloud).
         - ``'balanced'``: BUFFER-X++'s incremental scales with the middle one first (the strongest single scale
           in our benchmark runs and the paper's ablation), stopping once the consensus holds 50 inliers; hard
           pairs go on to the global and local scales.
@@ -224,8 +236,14 @@ class BufferXConfig(_Section):
         """
         if name == "accurate":
             return cls()
+        if name == "paper":
+            return cls(
+                bootstrapping=BootstrappingConfig(radius_fps_candidates=16),
+                patch=PatchConfig(num_keypoints=1500, fps_candidates=16),
+                refinement=RefinementConfig(method="none"),
+            )
         if name == "balanced":
             return cls(scales=("middle", "global", "local"), early_exit_inliers=50)
         if name == "fast":
             return cls(scales=("middle",), patch=PatchConfig(num_keypoints=1000))
-        raise ValueError(f"unknown preset {name!r}; choose accurate, balanced or fast")
+        raise ValueError(f"unknown preset {name!r}; choose accurate, paper, balanced or fast")

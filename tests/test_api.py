@@ -12,12 +12,13 @@ import pytest
 
 import bufferx_o3d
 from bufferx_o3d import BufferXConfig, compute_bufferx_feature, registration_bufferx
+from bufferx_o3d.config import PatchConfig
 from bufferx_o3d.io import to_open3d
 from bufferx_o3d.transforms import rotation_error, translation_error
 
 from conftest import apply, rigid
 
-FAST = BufferXConfig()  # paper defaults: an untrained network needs all 1500 keypoints
+FAST = BufferXConfig(patch=PatchConfig(num_keypoints=1500))  # an untrained network needs the paper's 1500 keypoints
 
 
 def is_rigid(T):

@@ -20,6 +20,29 @@ def test_presets_are_valid_and_distinct():
         BufferXConfig.preset("quick")
 
 
+def test_the_paper_preset_is_table_a1_and_returns_the_solvers_pose(room_pair):
+    paper = BufferXConfig.preset("paper")
+    assert paper.patch.num_keypoints == 1500 and paper.refinement.method == "none"
+    assert paper.scales == ("global", "middle", "local") and paper.early_exit_inliers is None
+    assert paper.bootstrapping.tau_radius == (0.05, 0.02, 0.005) and paper.patch.num_patch_points == 512
+    # the default differs only where the config says why (N_FPS, FPS candidates, the refinement)
+    changed = {
+        (section, key)
+        for section in ("bootstrapping", "patch", "matching", "refinement")
+        for key, value in getattr(paper, section).model_dump().items()
+        if getattr(BufferXConfig(), section).model_dump()[key] != value
+    }
+    assert changed == {
+        ("bootstrapping", "radius_fps_candidates"),
+        ("patch", "num_keypoints"),
+        ("patch", "fps_candidates"),
+        ("refinement", "method"),
+    }
+    src, tgt, _ = room_pair
+    r = BufferX(paper).register(src, tgt)
+    assert r.success and np.array_equal(r.transformation, r.unrefined_transformation)
+
+
 @pytest.mark.parametrize("threshold, used", [(1, ("middle",)), (10**6, ("middle", "global", "local"))])
 def test_early_exit_stops_after_the_first_confident_scale(room_pair, threshold, used):
     src, tgt, T = room_pair

@@ -27,8 +27,8 @@ from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.timing import timed
 
 BUFFERX_VARIANTS = ("bufferx", "bufferx-raw", "bufferx-rm", "bufferx-km")
-BUFFERX_PRESETS = ("bufferx-balanced", "bufferx-fast", "bufferx-fp32")
-"""the speed presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate') and 'accurate' without bf16"""
+BUFFERX_PRESETS = ("bufferx-paper", "bufferx-balanced", "bufferx-fast", "bufferx-fp32")
+"""the presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate') and 'accurate' without bf16"""
 BUFFERX_METHODS = BUFFERX_VARIANTS + BUFFERX_PRESETS
 BASELINES = ("fpfh-ransac", "fpfh-fgr", "kiss-matcher")
 ORACLE_SUFFIX = "+oracle"
@@ -39,7 +39,8 @@ SPEED_METHODS = ("bufferx", "bufferx-raw") + BUFFERX_PRESETS + ("fpfh-ransac+ora
 """what ``--methods speed`` runs: every BUFFER-X preset next to the tuned baselines"""
 LABELS = {
     "bufferx": "BUFFER-X (ours)",
-    "bufferx-raw": "BUFFER-X, no refinement (paper)",
+    "bufferx-raw": "BUFFER-X, no refinement",
+    "bufferx-paper": "BUFFER-X, paper settings (Table A1)",
     "bufferx-rm": "BUFFER-X, only r_m",
     "bufferx-km": "BUFFER-X + KISS-Matcher solver",
     "bufferx-balanced": "BUFFER-X balanced",
@@ -343,7 +344,7 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
     """The :class:`~bufferx_o3d.config.BufferXConfig` of a BUFFER-X variant under ``options``."""
     from bufferx_o3d.config import BufferXConfig
 
-    preset = {"bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(base, "accurate")
+    preset = {"bufferx-paper": "paper", "bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(base, "accurate")
     cfg = BufferXConfig.preset(preset).model_dump()
     for section, key, value in options.bufferx_overrides:
         if section not in cfg or not isinstance(cfg[section], dict) or key not in cfg[section]:

@@ -31,6 +31,7 @@ METHOD_ORDER = (
     "bufferx-fast",
     "bufferx-balanced",
     "bufferx-fp32",
+    "bufferx-paper",
     "bufferx-raw",
     "bufferx",
 )

@@ -162,9 +162,8 @@ def train(
     """
     import torch
 
-    from ..config import BufferXConfig
     from ..pipeline import resolve_device
-    from .mixture import build_mixture_cache, mixture_presets, shard_plan
+    from .mixture import build_mixture_cache, mixture_presets, shard_plan, training_config
     from .model_card import write_model_card
     from .trainer import Trainer, TrainSettings
 
@@ -183,7 +182,7 @@ def train(
         raise typer.BadParameter(str(exc)) from None
     dev = resolve_device(device)
     torch.set_num_threads(threads)
-    config = BufferXConfig(patch={"network_width": width})
+    config = training_config(width)
     train_dir, val_dir = cache / preset / "train", cache / preset / "val"
     t0 = time.monotonic()
 
@@ -275,12 +274,11 @@ def train(
 def _cache_worker(plan: list[tuple[str, int]], folder: str) -> None:
     import torch
 
-    from ..config import BufferXConfig
-    from .mixture import build_mixture_cache
+    from .mixture import build_mixture_cache, training_config
 
     torch.set_num_threads(1)
     for preset, seed in plan:
-        build_mixture_cache([preset], [seed], folder, BufferXConfig())
+        build_mixture_cache([preset], [seed], folder, training_config())
 
 
 def _start_workers(plan: list[tuple[str, int]], folder: Path, workers: int) -> list[mp.Process]:

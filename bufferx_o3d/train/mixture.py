@@ -42,6 +42,15 @@ MIXTURES: dict[str, tuple[str, ...]] = {
 }
 
 
+def training_config(network_width: int = 1) -> BufferXConfig:
+    """The config the patch-pair shards and the networks of ``bufferx train`` are built with.
+
+    The inference defaults, except the radius estimate's FPS candidates, pinned at the 16 per query that the shards
+    of the bundled weights were built with (inference moved to 8 later, for speed): the shards, and so the weights,
+    of a rebuild do not move when an inference default does."""
+    return BufferXConfig(bootstrapping={"radius_fps_candidates": 16}, patch={"network_width": network_width})
+
+
 def mixture_presets(name: str) -> tuple[str, ...]:
     """The presets of mixture ``name``, or ``(name,)`` for a simulator preset; ``ValueError`` otherwise."""
     if name in MIXTURES:

@@ -107,7 +107,12 @@ def test_speed_presets_are_the_config_presets():
     assert balanced.early_exit_inliers == BufferXConfig.preset("balanced").early_exit_inliers and balanced.seed == 3
     fp32 = bufferx_config("bufferx-fp32", opts)
     assert not fp32.bf16 and fp32.scales == BufferXConfig().scales
-    assert [m.key for m in parse_methods("speed")][:4] == ["bufferx", "bufferx-raw", "bufferx-paper", "bufferx-balanced"]
+    assert [m.key for m in parse_methods("speed")][:4] == [
+        "bufferx",
+        "bufferx-raw",
+        "bufferx-paper",
+        "bufferx-balanced",
+    ]
     raw = bufferx_config("bufferx-raw", opts)
     assert raw.refinement.method == "none" and BufferXConfig().refinement.method == "point_to_plane"
     assert raw.model_dump(exclude={"refinement"}) == bufferx_config("bufferx", opts).model_dump(exclude={"refinement"})

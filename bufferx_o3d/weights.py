@@ -29,7 +29,7 @@ NAMED_WEIGHTS: dict[str, str] = {
     "all-sensors": "bufferx_all_sensors.pt",  # every simulated sensor family (bufferx train's default mixture)
 }
 """Checkpoints bundled with the package, by name (``weights="sim3dmatch"``)."""
-DEFAULT_WEIGHTS = "sim3dmatch"
+DEFAULT_WEIGHTS = "all-sensors"
 """The name the pipeline loads when no weights are given."""
 BUNDLED_WEIGHTS = WEIGHTS_DIR / NAMED_WEIGHTS[DEFAULT_WEIGHTS]
 

@@ -161,6 +161,12 @@ class BufferXPlaceConfig(BaseModel):
     )
     ring_width: float = Field(2.0, gt=0, description="ring width in patch radii")
     centre: bool = Field(True, description="subtract each session's mean descriptor (see ``session_normalize``)")
+    weights: str = Field(
+        "sim3dmatch",
+        description="the patch network of the default describer (a bundled name or a checkpoint file). The "
+        "descriptor was tuned with sim3dmatch; with the all-sensors registration default, a scan turned by 137 deg "
+        "lay at 0.38 where a scan 15 m on lay at 0.70 (tuning seed 3), half the margin sim3dmatch gives",
+    )
     seed: int = 0
 
 
@@ -169,7 +175,7 @@ class BufferXPlaceDescriptor:
     BUFFER-X patch descriptors.
 
     ``registrar``: a :class:`bufferx_o3d.BufferX` (its network, device and bootstrapping settings are used);
-    by default the bundled weights on the CPU.
+    by default the 'fast' preset with ``config.weights`` on the CPU.
     """
 
     name = "bufferx"
@@ -181,7 +187,7 @@ class BufferXPlaceDescriptor:
         if registrar is None:
             base = BufferXConfig.preset("fast")
             patch = base.patch.model_copy(update={"num_keypoints": self.config.num_keypoints})
-            registrar = BufferX(base.model_copy(update={"patch": patch}), device="cpu")
+            registrar = BufferX(base.model_copy(update={"patch": patch}), device="cpu", weights=self.config.weights)
         self.registrar = registrar
 
     def cache_key(self) -> str:

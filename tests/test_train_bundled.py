@@ -13,7 +13,7 @@ pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="no bund
 
 def test_bundled_weights_describe_their_training():
     meta = checkpoint_meta()
-    assert meta["preset"] == "3dmatch-like"
+    assert meta["preset"] == "all-sensors"  # bufferx train's default mixture of every simulated sensor family
     lo, hi = meta["train_seeds"]
     assert hi < meta["test_seeds_from"]
     assert meta["steps"] > 0 and meta["command"].startswith("bufferx train")

@@ -106,19 +106,23 @@ def test_the_model_card_is_generated_from_checkpoint_and_log(room_pair, tmp_path
 def test_the_committed_model_card_is_the_generated_one():
     from pathlib import Path
 
-    card = Path(__file__).resolve().parents[1] / "docs" / "model-card.md"
-    assert card.read_text() == render_model_card(BUNDLED_WEIGHTS), (
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    log = docs / "results" / "weights-v2" / "log.jsonl"  # the training log of the bundled weights' run
+    assert (docs / "model-card.md").read_text() == render_model_card(BUNDLED_WEIGHTS, log), (
         "docs/model-card.md differs from the card generated from the bundled weights; regenerate it with "
-        "'bufferx model-card --out docs/model-card.md'"
+        "'bufferx model-card --log docs/results/weights-v2/log.jsonl --out docs/model-card.md'"
     )
 
 
 @pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights")
 def test_bundled_weights_are_selectable_by_name():
-    assert resolve_weights("sim3dmatch") == BUNDLED_WEIGHTS == resolve_weights(None)
+    assert resolve_weights("all-sensors") == BUNDLED_WEIGHTS == resolve_weights(None)
+    assert resolve_weights("sim3dmatch") != BUNDLED_WEIGHTS and resolve_weights("sim3dmatch").is_file()
     assert set(NAMED_WEIGHTS) >= {"sim3dmatch", "all-sensors"}
-    a, b = load_network(BufferXConfig(), "sim3dmatch"), load_network(BufferXConfig())
+    a, b = load_network(BufferXConfig(), "all-sensors"), load_network(BufferXConfig())
     assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+    c = load_network(BufferXConfig(), "sim3dmatch")
+    assert not all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), c.state_dict().values()))
     with pytest.raises(FileNotFoundError, match="neither a bundled name"):
         resolve_weights("nonsense")
     from bufferx_o3d.pipeline import BufferX

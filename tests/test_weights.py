@@ -57,9 +57,9 @@ def test_not_a_checkpoint(tmp_path):
 
 
 def test_checkpoints_with_retired_signature_fields_still_load(tmp_path):
-    # The bundled weights store points_per_cell, a setting no network reads any more; it must not block loading,
+    # The sim3dmatch weights store points_per_cell, a setting no network reads any more; it must not block loading,
     # while a real difference (another number of sectors) still does.
-    from bufferx_o3d.weights import BUNDLED_WEIGHTS, RETIRED_SIGNATURE_KEYS, bundled_weights_available
+    from bufferx_o3d.weights import RETIRED_SIGNATURE_KEYS, bundled_weights_available, resolve_weights
 
     cfg = BufferXConfig()
     path = save_checkpoint(untrained_network(cfg), cfg, tmp_path / "old.pt")
@@ -70,5 +70,5 @@ def test_checkpoints_with_retired_signature_fields_still_load(tmp_path):
     with pytest.raises(WeightsError, match="sectors"):
         load_network(BufferXConfig(patch=PatchConfig(sectors=16)), path)
     if bundled_weights_available():
-        assert set(read_checkpoint(BUNDLED_WEIGHTS)["network_signature"]) & RETIRED_SIGNATURE_KEYS
-        load_network(cfg)
+        assert set(read_checkpoint(resolve_weights("sim3dmatch"))["network_signature"]) & RETIRED_SIGNATURE_KEYS
+        load_network(cfg, "sim3dmatch")

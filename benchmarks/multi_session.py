@@ -9,6 +9,11 @@ different scene that shares no place with the others:
     S2  os2_128  lap 2, frames [1.3 F, 2.3 F)     overlaps S1 (and S0 where the loop wraps)
     S3  vlp16    another scene                    must be reported unaligned
 
+With ``--routes shared`` the three same-scene sessions instead take their own routes through the street grid and
+share one stretch of street (0.4 ``--frames`` metres; see :func:`shared_route_spec`): S0 reaches it after 0.6 of
+its drive, S1 after 0.23, S2 after 0.12 and drives it the other way, so that each session overlaps the others
+along only part of its length (plus wherever their own routes cross by chance).
+
 Every session gets KISS-ICP odometry; :func:`bufferx_o3d.pipelines.multi_session.map_sessions` merges them with
 candidates from (a) evenly spaced keyframes, (b) Scan Context retrieval, (c) BUFFER-X place descriptors,
 verification by BUFFER-X ('fast' preset) + refinement + the rejection tests. Printed per method: place
@@ -23,6 +28,7 @@ scan's odometry error), registrations and time. Scans, odometry and descriptors 
     python benchmarks/multi_session.py --frames 100 --seed 0          # tuning seed
     python benchmarks/multi_session.py --frames 300 --seed 6000 --engine ray --workers 2
     python benchmarks/multi_session.py --frames 300 --seed 9000 --preset wod-like --sensors os1_64,hdl64e,vlp16
+    python benchmarks/multi_session.py --frames 300 --seed 0 --routes shared --verification-cache
 """
 
 from __future__ import annotations
@@ -49,12 +55,29 @@ def sessions_spec(frames: int, sensors: tuple[str, ...] = SENSORS) -> list[tuple
     ]
 
 
-def load_or_simulate(preset: str, frames: int, seed: int, cache: Path, sensors: tuple[str, ...] = SENSORS):
+def shared_route_spec(frames: int, sensors: tuple[str, ...] = SENSORS) -> list[tuple[str, float, int, bool]]:
+    """``--routes shared``: three drives of ``frames`` scans (about a metre each) through one street grid that
+    share one stretch of about ``0.4 frames`` metres and otherwise take their own random routes. S0 reaches it
+    after 0.6 of its drive, S1 after 0.23, S2 after 0.12 and drives it the other way. The offsets put the
+    evenly spaced keyframes (every quarter of a drive) of S1 about 30-38 m from S0's along the shared stretch
+    (measured from ground truth on tuning seeds 0-2), so that pairs of them rarely show the same place; where
+    the drives' own routes meet by chance, they overlap there too."""
+    return [
+        (sensors[0], 0.6 * frames, frames, False),
+        (sensors[1], 0.23 * frames, frames, False),
+        (sensors[2], 0.12 * frames, frames, True),
+    ]
+
+
+def load_or_simulate(
+    preset: str, frames: int, seed: int, cache: Path, sensors: tuple[str, ...] = SENSORS, routes: str = "laps"
+):
     """Scans, ground truth and KISS-ICP odometry of the four sessions (cached as .npz)."""
     from bufferx_o3d.pipelines.odometry import compute_odometry
-    from bufferx_o3d.pipelines.simulation import simulate_drives
+    from bufferx_o3d.pipelines.simulation import simulate_drives, simulate_shared_route_drives
 
     tag = "" if tuple(sensors) == SENSORS else "-" + "-".join(sensors)
+    tag += "" if routes == "laps" else f"-{routes}"
     path = cache / f"sessions-{preset}-{frames}-{seed}{tag}.npz"
     if path.is_file():
         z = np.load(path)
@@ -68,7 +91,10 @@ def load_or_simulate(preset: str, frames: int, seed: int, cache: Path, sensors: 
             )
             for s in range(n)
         ]
-    drives = simulate_drives(preset, sessions_spec(frames, sensors), seed)
+    if routes == "laps":
+        drives = simulate_drives(preset, sessions_spec(frames, sensors), seed)
+    else:
+        drives = simulate_shared_route_drives(preset, shared_route_spec(frames, sensors), seed, 0.4 * frames)
     drives += simulate_drives(preset, [(sensors[0], 0, 0, frames)], seed + 500)  # another scene (another seed)
     out, arrays = [], {"count": len(drives)}
     for s, d in enumerate(drives):
@@ -80,7 +106,8 @@ def load_or_simulate(preset: str, frames: int, seed: int, cache: Path, sensors: 
     cache.mkdir(parents=True, exist_ok=True)
     np.savez(path.with_suffix(".tmp.npz"), **arrays)
     path.with_suffix(".tmp.npz").replace(path)
-    return [(list(map(np.asarray, s)), g, o, n) for s, g, o, n in out]
+    # the scans as stored (float32), so that a first run and a cached rerun see the same bytes (and descriptors)
+    return [([x.astype(np.float32) for x in s], g, o, n) for s, g, o, n in out]
 
 
 def recall(describer, data, sessions, cache: Path, threshold: float, foreign: int) -> tuple[float, float, int]:
@@ -129,18 +156,19 @@ def overlap_error(result, data, s: int, foreign: int, threshold: float) -> float
 
 def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
     from bufferx_o3d.metrics import absolute_trajectory_error, align_trajectories, registration_error
-    from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
+    from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions, span
     from bufferx_o3d.pipelines.place_recognition import make_place_describer
     from bufferx_o3d.transforms import inverse, rotation_error
 
     sessions = [Session(scans, odo) for scans, _, odo, _ in data]
     foreign = len(sessions) - 1
+    common = {} if args.place_separation is None else {"consensus_place_separation": args.place_separation}
     if method == "evenly_spaced":
-        cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=args.keyframes)
+        cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=args.keyframes, **common)
         describer = None
     else:
         cfg = MultiSessionConfig(
-            place_descriptor=method, max_verifications=args.budget, revisits_per_session=args.revisits
+            place_descriptor=method, max_verifications=args.budget, revisits_per_session=args.revisits, **common
         )
         describer = make_place_describer(method)
     t0 = time.perf_counter()
@@ -160,6 +188,14 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
         correct += err < CORRECT_T
         align = registration_error(result.T_map_session[s], inverse(gt0) @ data[s][1][0])
         errors[s] = f"overlap {err:.2f} m, first pose {align.rte:.2f} m / {align.rre:.2f} deg"
+    spans = {}
+    for s in result.aligned()[1:]:
+        at = [
+            (result.poses[m][k][:3, 3], sessions[s].poses[c.j][:3, 3])
+            for c in result.consensus[s]
+            for m, k in [result.keyframes[c.i]]
+        ]
+        spans[s] = round(span(range(len(at)), at), 1)
     est, ref = [], []
     for s in result.aligned():
         if s == foreign:
@@ -183,6 +219,7 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
         "seconds": seconds,
         "timings": result.timings,
         "errors": errors,
+        "consensus_span_m": spans,
         "unaligned": {str(k): v for k, v in result.unaligned.items()},
         "closures": [[(c.i, c.j, c.accepted, round(c.fitness, 3), c.reason) for c in cs] for cs in result.closures],
         "revisit_closures": [
@@ -258,6 +295,55 @@ def _worker_rss(source: np.ndarray, target: np.ndarray) -> float:
 CACHE: list[Path] = []
 
 
+class CachedEngine:
+    """Verification results kept on disk (``--verification-cache``), keyed by both scans' bytes, the scale and
+    the loop-closure configuration: a rerun that changes only how closures are judged afterwards (consensus,
+    places) re-verifies nothing. A closure depends only on those inputs (see
+    :mod:`bufferx_o3d.pipelines.verification`), so the cached one is the one the engine would return."""
+
+    def __init__(self, engine, folder: Path):
+        self.engine, self.folder = engine, folder
+        folder.mkdir(parents=True, exist_ok=True)
+
+    def _key(self, target, source, scale, config) -> str:
+        import hashlib
+
+        h = hashlib.sha1()
+        for x in (target, source):
+            h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
+        h.update(repr(scale).encode() + config.model_dump_json().encode())
+        return h.hexdigest()
+
+    def verify(self, jobs, targets, sources, scale, config):
+        from dataclasses import replace
+
+        from bufferx_o3d.pipelines.loop_closure import LoopClosure
+
+        keys = [self._key(targets[job.i], sources[job.j], scale, config) for job in jobs]
+        found, missing = {}, []
+        for job, key in zip(jobs, keys):
+            path = self.folder / f"{key}.json"
+            if path.is_file():
+                d = json.loads(path.read_text())
+                found[key] = replace(LoopClosure(**d), T_i_j=np.array(d["T_i_j"]), i=job.i, j=job.j)
+            else:
+                missing.append((job, key))
+        if missing:
+            for (job, key), c in zip(
+                missing, self.engine.verify([m[0] for m in missing], targets, sources, scale, config)
+            ):
+                found[key] = c
+                d = {
+                    f: getattr(c, f)
+                    for f in ("i", "j", "fitness", "inlier_rmse", "num_correspondences", "accepted", "reason")
+                }
+                (self.folder / f"{key}.json").write_text(json.dumps({**d, "T_i_j": np.asarray(c.T_i_j).tolist()}))
+        return [replace(found[key], i=job.i, j=job.j) for job, key in zip(jobs, keys)]
+
+    def close(self) -> None:
+        self.engine.close()
+
+
 def table(rows: list[dict], args) -> str:
     lines = [
         "| candidates | recall@1 | recall@5 | sessions correct | ATE | ATE in S0's first-scan frame | "
@@ -281,6 +367,16 @@ def main(argv=None) -> None:
     parser.add_argument("--preset", default="kitti-like")
     parser.add_argument("--frames", type=int, default=100, help="scans per session")
     parser.add_argument("--sensors", default=",".join(SENSORS), help="the three sessions' LiDARs (S3: the first)")
+    parser.add_argument(
+        "--routes",
+        choices=["laps", "shared"],
+        default="laps",
+        help="laps: every session laps the same loop (they overlap along most of it); shared: the sessions share "
+        "one stretch of street of 0.4 x --frames metres and take their own routes elsewhere",
+    )
+    parser.add_argument(
+        "--place-separation", type=float, default=None, help="consensus_place_separation (m; default: the config's)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="scene seed (tuning: 0-999, 5000-8999)")
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--keyframes", type=int, default=5, help="evenly_spaced: keyframes per session")
@@ -292,6 +388,9 @@ def main(argv=None) -> None:
     parser.add_argument("--engine", choices=["in-process", "ray"], default="in-process")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--cache", default="out/bench_multi_session")
+    parser.add_argument(
+        "--verification-cache", action="store_true", help="keep verification results under --cache and reuse them"
+    )
     parser.add_argument("--out", default=None, help="JSON lines file for the rows (default: in --cache)")
     parser.add_argument("--engine-throughput", type=int, default=0, help="instead: time N verification jobs per engine")
     args = parser.parse_args(argv)
@@ -307,7 +406,7 @@ def main(argv=None) -> None:
     sensors = tuple(args.sensors.split(","))
     if len(sensors) != 3:
         parser.error("--sensors takes three sensor names")
-    data = load_or_simulate(args.preset, args.frames, args.seed, cache, sensors)
+    data = load_or_simulate(args.preset, args.frames, args.seed, cache, sensors, args.routes)
     CACHE.append(cache / "descriptors")
     if args.engine_throughput:
         rows = engine_throughput(data, args.engine_throughput, max(args.workers, 2))
@@ -328,11 +427,14 @@ def main(argv=None) -> None:
     factory = RegistrationFactory("bufferx", "fast")
     register = make_global_registration("bufferx", "fast", device="cpu") if args.engine == "in-process" else None
     engine = make_engine(args.engine, register, factory, args.workers)
+    if args.verification_cache:
+        engine = CachedEngine(engine, cache / "verifications")
     out = Path(args.out) if args.out else cache / f"rows-{args.preset}-{args.frames}-{args.seed}-{args.engine}.jsonl"
     rows = []
     for method in args.methods.split(",") if args.methods else []:
         row = evaluate(method, data, args, engine, register, cache / "descriptors")
         row.update(preset=args.preset, frames=args.frames, seed=args.seed, engine=args.engine, workers=args.workers)
+        row.update(routes=args.routes, place_separation=args.place_separation)
         row["sensors"] = [d[3] for d in data]
         rows.append(row)
         with out.open("a") as f:
@@ -343,7 +445,9 @@ def main(argv=None) -> None:
             flush=True,
         )
     engine.close()
-    print(f"\n{args.preset}, {args.frames} scans per session, seed {args.seed}, engine {args.engine}\n")
+    print(
+        f"\n{args.preset}, routes {args.routes}, {args.frames} scans per session, seed {args.seed}, engine {args.engine}\n"
+    )
     print(table(rows, args))
 
 

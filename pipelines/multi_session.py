@@ -86,6 +86,19 @@ class MultiSessionConfig(BaseModel):
     min_consensus: int = Field(
         2, ge=1, description="closures that must agree on the alignment (map_sessions: at distinct keyframes)"
     )
+    consensus_place_separation: float = Field(
+        30.0,
+        ge=0,
+        description="map_sessions: metres two closures' places must lie apart, at the map keyframes (map frame) and "
+        "at the session's scans (its odometry frame), to count as two of the min_consensus places: agreement "
+        "between closures a few metres apart tests nothing a look-alike street could not also pass",
+    )
+    consensus_place_fraction: float = Field(
+        0.25,
+        ge=0,
+        description="map_sessions: at most this share of the session's path length is asked as the place "
+        "separation (a 12 m session cannot show places 30 m apart; its closures must then lie 3 m apart)",
+    )
     anchor_closure: bool = Field(
         True,
         description="retrieval: also verify the map's first scan (its frame is the map frame) against the most "
@@ -362,10 +375,14 @@ def map_sessions(
             accepted = [c for c in closures[s] if c.accepted]
             implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
             places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
-            group = _agreeing(accepted, implied, places, session.poses, cfg)
-            if support(accepted, group) < cfg.min_consensus:
+            at = [(map_poses[c.i][:3, 3], session.poses[c.j][:3, 3]) for c in accepted]
+            sep = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * float(lengths[s][-1]))
+            group = _agreeing(accepted, implied, places, session.poses, cfg, at, sep)
+            found = support(accepted, group, at, sep)
+            if found < cfg.min_consensus:
                 unaligned[s] = (
-                    f"{len(group)} agreeing closures at {support(accepted, group)} distinct places of {len(accepted)} "
+                    f"{len(group)} agreeing closures at {found} distinct places (more than {sep:.1f} m apart; "
+                    f"spanning {span(group, at):.1f} m) of {len(accepted)} "
                     f"accepted ({len(closures[s])} verified), {cfg.min_consensus} places needed"
                 )
                 continue
@@ -457,6 +474,8 @@ def _agreeing(
     places: Sequence[tuple[int, float, float]],
     session_poses: Sequence[np.ndarray],
     cfg: MultiSessionConfig,
+    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
+    separation: float = 0.0,
 ) -> list[int]:
     """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness).
 
@@ -485,11 +504,46 @@ def _agreeing(
         )
 
     groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
-    return max(groups, key=lambda g: (support(closures, g), len(g), sum(closures[k].fitness for k in g)))
+    return max(
+        groups, key=lambda g: (support(closures, g, at, separation), len(g), sum(closures[k].fitness for k in g))
+    )
 
 
-def support(closures: Sequence[LoopClosure], group: Sequence[int]) -> int:
-    """How many independent places back a group of closures: distinct map keyframes and distinct session scans,
-    whichever are fewer. One map keyframe that a wrong registration matches to several neighbouring scans
-    (a look-alike street of another scene) backs the alignment once, not once per scan."""
-    return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))
+def support(
+    closures: Sequence[LoopClosure],
+    group: Sequence[int],
+    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
+    separation: float = 0.0,
+) -> int:
+    """How many independent places back a group of closures.
+
+    Without positions: distinct map keyframes and distinct session scans, whichever are fewer (one map keyframe
+    that a wrong registration matches to several neighbouring scans backs the alignment once). With
+    ``at[k] = (map keyframe position in the map frame, session scan position in the session's odometry frame)``
+    of closure ``k``: the closures of a greedy selection along the session's path in which every two lie more than
+    ``separation`` metres apart on both sides. Closures a few metres apart see mostly the same geometry, and
+    their agreement is no test of the alignment: a look-alike street of another scene passes it along its
+    whole length (measured: 25 m). Closures further apart agree only when both trajectories' odometry between
+    them says the same (the consensus test allows for its drift), which a wrong alignment passes only where the
+    two scenes look alike over that distance."""
+    if at is None:
+        return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))
+    chosen: list[int] = []
+    for k in sorted(group, key=lambda k: closures[k].j):  # along the session's path
+        if all(
+            closures[k].i != closures[c].i
+            and closures[k].j != closures[c].j
+            and np.linalg.norm(at[k][0] - at[c][0]) > separation
+            and np.linalg.norm(at[k][1] - at[c][1]) > separation
+            for c in chosen
+        ):
+            chosen.append(k)
+    return len(chosen)
+
+
+def span(group: Sequence[int], at: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
+    """The largest distance between two closures of a group, the smaller of the map side and the session side."""
+    return max(
+        (min(np.linalg.norm(at[a][0] - at[b][0]), np.linalg.norm(at[a][1] - at[b][1])) for a in group for b in group),
+        default=0.0,
+    )

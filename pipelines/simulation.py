@@ -71,3 +71,86 @@ def simulate_drives(
             out.append(SimulatedDrive([sensor.scan(caster, T, rng) for T in poses], poses, name))
         return out
     raise ValueError(f"preset {preset_name!r}: no scene could host the requested drives")
+
+
+def simulate_shared_route_drives(
+    preset_name: str, drives: Sequence[tuple[str, float, int, bool]], seed: int = 0, shared_length: float = 120.0
+) -> list[SimulatedDrive]:
+    """Drives through one scene of a vehicle preset whose routes share one stretch of street, each
+    ``(sensor, before, frames, backwards)``: the drive takes its own random route for ``before`` metres, then the
+    shared route (about ``shared_length`` m, the same for every drive; ``backwards``: in the other direction, in
+    the other lane), then leaves on
+    another random route of its own. Its own routes avoid the shared route's junctions and those of the drives
+    before it where the road network allows, but may meet them by chance (as real drives through a city do): ground truth,
+    not this layout, says where two drives overlap."""
+    from bufferx_o3d.sim import get_preset
+    from bufferx_o3d.sim.generate import scene_rng
+    from bufferx_o3d.sim.raycast import RayCaster
+    from bufferx_o3d.sim.scenes.base import PlacementError
+    from bufferx_o3d.sim.sensors import get_sensor
+
+    preset = get_preset(preset_name)
+    if not preset.revisit:
+        raise ValueError(f"preset {preset_name!r} has no road network; use a vehicle preset (kitti-like, ...)")
+    for index in range(20):
+        rng = scene_rng(seed, index)
+        scene = preset.scene(rng)
+        graph = scene.roads
+        try:
+            shared = _walk(rng, graph, int(rng.integers(0, len(graph.nodes))), shared_length, set())
+            length = _route_length(graph.nodes[shared])
+            routes, used = [], set(shared)
+            for _, before, frames, backwards in drives:
+                way = shared[::-1] if backwards else shared
+                total = 1.3 * frames + 40.0
+                walk_in = _walk(rng, graph, way[0], before, used, way[1])
+                walk_out = _walk(rng, graph, way[-1], total - before - length, used | set(walk_in), way[-2])
+                used |= set(walk_in) | set(walk_out)
+                into = _cut_from_end(graph.nodes[walk_in][::-1], before)
+                routes.append(np.concatenate([into[:-1], graph.nodes[way], graph.nodes[walk_out][1:]]))
+            poses = [preset.trajectory(scene, d[2], rng, nodes=r) for r, d in zip(routes, drives)]
+        except (PlacementError, ValueError):
+            continue
+        caster = RayCaster(scene.mesh)
+        return [
+            SimulatedDrive([get_sensor(name).scan(caster, T, rng) for T in P], P, name)
+            for P, (name, *_) in zip(poses, drives)
+        ]
+    raise ValueError(f"preset {preset_name!r}: no scene could host the requested drives")
+
+
+def _route_length(xy: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+
+
+def _cut_from_end(xy: np.ndarray, length: float) -> np.ndarray:
+    """The last ``length`` metres of a polyline (the whole of it when shorter); a point inserted at the cut."""
+    if length <= 0:
+        return xy[-1:]
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    back = np.concatenate([[0.0], np.cumsum(seg[::-1])])[::-1]  # metres from each node to the end
+    if back[0] <= length:
+        return xy
+    k = int(np.flatnonzero(back > length)[-1])  # the cut lies between nodes k and k + 1
+    t = (back[k] - length) / seg[k]
+    return np.concatenate([[xy[k] + t * (xy[k + 1] - xy[k])], xy[k + 1 :]])
+
+
+def _walk(rng: np.random.Generator, graph, start: int, length: float, avoid: set, prev: int = -1) -> list[int]:
+    """Node indices of a random drive of at least ``length`` m from ``start`` (no U-turns; nodes in ``avoid``
+    left out where another way exists; straight on preferred half of the time, as the simulator's walks do)."""
+    seq, total = [start], 0.0
+    while total < length:
+        cur = seq[-1]
+        nb = graph.neighbours(cur)
+        options = [n for n in nb if n != prev] or nb
+        options = [n for n in options if n not in avoid and n not in seq] or options
+        if prev >= 0 and rng.random() < 0.5:
+            heading = graph.nodes[cur] - graph.nodes[prev]
+            step = {n: graph.nodes[n] - graph.nodes[cur] for n in options}
+            options = [max(options, key=lambda n: float(np.dot(step[n], heading) / (np.linalg.norm(step[n]) + 1e-9)))]
+        nxt = options[int(rng.integers(0, len(options)))]
+        total += float(np.linalg.norm(graph.nodes[nxt] - graph.nodes[cur]))
+        prev = cur
+        seq.append(nxt)
+    return seq

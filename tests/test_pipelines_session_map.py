@@ -14,8 +14,8 @@ import pytest
 from bufferx_o3d.io import write_point_cloud
 from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
 from bufferx_o3d.pipelines.global_registration import make_global_registration
-from bufferx_o3d.pipelines.loop_closure import LoopClosureConfig, odometry_inconsistency
-from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions, revisit_jobs
+from bufferx_o3d.pipelines.loop_closure import LoopClosure, LoopClosureConfig, odometry_inconsistency
+from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions, revisit_jobs, support
 from bufferx_o3d.pipelines.odometry import compute_odometry
 from bufferx_o3d.pipelines.place_recognition import BufferXPlaceConfig, BufferXPlaceDescriptor
 from bufferx_o3d.pipelines.scale import compute_registration_scale
@@ -80,6 +80,36 @@ def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, d
     assert len(list(tmp_path.glob("*.npy"))) == 3 * FRAMES  # every keyframe described and cached
     assert result.revisits == [[], [], []]  # 14 m sessions: no scan lies 50 m of path back from another
     assert set(result.timings) == {"descriptors", "retrieval", "verification", "pose_graph"}
+
+
+def test_agreeing_closures_closer_than_the_place_separation_count_as_one_place(sessions, register) -> None:
+    # S1 shares 8 m of street with S0: its closures agree, but no two lie 20 m apart, so they back one place.
+    cfg = MultiSessionConfig(max_verifications=5, consensus_place_separation=20.0, consensus_place_fraction=10.0)
+    describer = BufferXPlaceDescriptor(BufferXPlaceConfig(num_keypoints=96))
+    result = map_sessions(sessions[:2], register, cfg, describer=describer)
+    assert result.aligned() == [0]
+    assert "agreeing closures at 1 distinct places (more than 20.0 m apart" in result.unaligned[1], result.unaligned
+    assert sum(c.accepted for c in result.closures[1]) >= 2  # they were accepted, and agreed, yet do not suffice
+
+
+def _closure(i: int, j: int) -> LoopClosure:
+    return LoopClosure(i, j, np.eye(4), 0.5, 0.1, 500, True, "accepted")
+
+
+def test_support_counts_places_further_apart_than_the_separation_on_both_sides() -> None:
+    line = [np.array([x, 0.0, 0.0]) for x in (0.0, 1.0, 2.0, 40.0)]
+    closures = [_closure(k, 10 + k) for k in range(4)]
+    at = [(p, p) for p in line]  # map keyframe and session scan at the same positions
+    assert support(closures, range(4)) == 4  # distinct keyframes and scans: four, however close
+    assert support(closures, range(4), at, 5.0) == 2  # 0, 1, 2 m are one place; 40 m is another
+    assert support(closures, range(3), at, 5.0) == 1
+    assert support(closures, range(4), at, 50.0) == 1
+    # far apart in the map but at one place of the session (a look-alike seen twice): one place
+    at_session_same = [(line[k], np.zeros(3)) for k in range(4)]
+    assert support(closures, range(4), at_session_same, 5.0) == 1
+    # the same map keyframe matched to scans 40 m apart: still one place
+    same_keyframe = [_closure(7, 10), _closure(7, 11)]
+    assert support(same_keyframe, range(2), [(line[0], line[0]), (line[0], line[3])], 5.0) == 1
 
 
 def test_evenly_spaced_candidates_remain_an_option(sessions, register) -> None:

@@ -245,9 +245,11 @@ def vehicle_trajectory(
     speed_jitter: float = 0.15,
     lane_wander: float = 0.15,
     suspension_deg: float = 0.25,
+    nodes: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """A car driving on ``scene.roads`` in the right lane, about one pose every ``spacing`` metres (KITTI:
-    ~1 m at 10 Hz), sensor ``height`` m above the road, pitched and rolled by the terrain.
+    ~1 m at 10 Hz), sensor ``height`` m above the road, pitched and rolled by the terrain. ``nodes`` (xy of
+    road-graph nodes, in driving order) gives the route; by default a random walk (or, with ``loop``, laps).
 
     As a real car does, it changes speed (the gap between poses varies by ``speed_jitter``, smoothly),
     wanders within its lane (``lane_wander`` m) and pitches and rolls on its suspension
@@ -256,7 +258,8 @@ def vehicle_trajectory(
     if scene.roads is None:
         raise PlacementError(f"scene {scene.kind!r} has no road network for a vehicle")
     length = spacing * (1 + speed_jitter) * (n_frames + 1) + 30.0
-    nodes = graph_walk(rng, scene.roads, length, loop)
+    if nodes is None:
+        nodes = graph_walk(rng, scene.roads, length, loop)
     path = _smooth_polyline(_densify(nodes, 0.5), 25)
     tangent = np.gradient(path, axis=0)
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)

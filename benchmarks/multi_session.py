@@ -202,6 +202,11 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
             continue
         est += result.poses[s]
         ref += [inverse(gt0) @ T for T in data[s][1]]
+    by_session = {
+        s: absolute_trajectory_error(result.poses[s], [inverse(gt0) @ T for T in data[s][1]], align=True)
+        for s in result.aligned()
+        if s != foreign
+    }
     tilt = align_trajectories(np.array([T[:3, 3] for T in est]), np.array([T[:3, 3] for T in ref]))
     row = {
         "method": method,
@@ -209,6 +214,7 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
         "sessions": len(sessions) - 1,
         "ate": absolute_trajectory_error(est, ref, align=True),
         "ate_first_scan_frame": absolute_trajectory_error(est, ref, align=False),
+        "ate_by_session": by_session,  # each session's poses alone after its own rigid alignment
         "alignment_deg": rotation_error(tilt, np.eye(4)),
         "ate_sessions": len([s for s in result.aligned() if s != foreign]),
         "registrations": result.num_verifications,
@@ -429,7 +435,10 @@ def main(argv=None) -> None:
     engine = make_engine(args.engine, register, factory, args.workers)
     if args.verification_cache:
         engine = CachedEngine(engine, cache / "verifications")
-    out = Path(args.out) if args.out else cache / f"rows-{args.preset}-{args.frames}-{args.seed}-{args.engine}.jsonl"
+    tag = "" if args.routes == "laps" else f"-{args.routes}"
+    out = (
+        Path(args.out) if args.out else cache / f"rows-{args.preset}{tag}-{args.frames}-{args.seed}-{args.engine}.jsonl"
+    )
     rows = []
     for method in args.methods.split(",") if args.methods else []:
         row = evaluate(method, data, args, engine, register, cache / "descriptors")

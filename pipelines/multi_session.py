@@ -520,25 +520,32 @@ def support(
     Without positions: distinct map keyframes and distinct session scans, whichever are fewer (one map keyframe
     that a wrong registration matches to several neighbouring scans backs the alignment once). With
     ``at[k] = (map keyframe position in the map frame, session scan position in the session's odometry frame)``
-    of closure ``k``: the closures of a greedy selection along the session's path in which every two lie more than
-    ``separation`` metres apart on both sides. Closures a few metres apart see mostly the same geometry, and
+    of closure ``k``: the most closures of greedy selections along the session's path (one from each closure on)
+    in which every two lie more than ``separation`` metres apart on both sides. Closures a few metres apart see mostly the same geometry, and
     their agreement is no test of the alignment: a look-alike street of another scene passes it along its
     whole length (measured: 25 m). Closures further apart agree only when both trajectories' odometry between
     them says the same (the consensus test allows for its drift), which a wrong alignment passes only where the
     two scenes look alike over that distance."""
     if at is None:
         return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))
-    chosen: list[int] = []
-    for k in sorted(group, key=lambda k: closures[k].j):  # along the session's path
-        if all(
-            closures[k].i != closures[c].i
-            and closures[k].j != closures[c].j
-            and np.linalg.norm(at[k][0] - at[c][0]) > separation
-            and np.linalg.norm(at[k][1] - at[c][1]) > separation
-            for c in chosen
-        ):
-            chosen.append(k)
-    return len(chosen)
+
+    def apart(a: int, b: int) -> bool:
+        return (
+            closures[a].i != closures[b].i
+            and closures[a].j != closures[b].j
+            and np.linalg.norm(at[a][0] - at[b][0]) > separation
+            and np.linalg.norm(at[a][1] - at[b][1]) > separation
+        )
+
+    order = sorted(group, key=lambda k: closures[k].j)  # along the session's path
+    best = 0
+    for first in order:  # a greedy selection from every start: two places are found whenever two exist
+        chosen = [first]
+        for k in order:
+            if all(apart(k, c) for c in chosen):
+                chosen.append(k)
+        best = max(best, len(chosen))
+    return best
 
 
 def span(group: Sequence[int], at: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:

@@ -112,6 +112,18 @@ def test_support_counts_places_further_apart_than_the_separation_on_both_sides()
     assert support(same_keyframe, range(2), [(line[0], line[0]), (line[0], line[3])], 5.0) == 1
 
 
+def test_shared_route_drives_meet_only_along_the_shared_street() -> None:
+    from bufferx_o3d.pipelines.simulation import simulate_shared_route_drives
+
+    # 40-scan drives sharing ~16 m: S0 reaches it after 24 m, S1 after 8 m; S1 starts where S0 never is.
+    drives = simulate_shared_route_drives("kitti-like", [("vlp16", 24.0, 40, False), ("vlp16", 8.0, 40, False)], 2, 16)
+    assert [len(d.scans) for d in drives] == [40, 40] and all(len(s) > 100 for d in drives for s in d.scans)
+    a, b = (np.array([T[:3, 3] for T in d.poses]) for d in drives)
+    near = np.linalg.norm(b[:, None, :2] - a[None, :, :2], axis=2).min(axis=1) < 5.0
+    assert 8 <= near.sum() <= 30 and not near[0] and near[12]  # S1's scan 12 lies on the shared street
+    assert np.linalg.norm(a[24, :2] - b[8, :2]) < 5.0  # both reach its start there
+
+
 def test_evenly_spaced_candidates_remain_an_option(sessions, register) -> None:
     cfg = MultiSessionConfig(candidates="evenly_spaced", keyframes_per_session=2)
     result = map_sessions(sessions[:2], register, cfg)

@@ -302,13 +302,13 @@ CACHE: list[Path] = []
 
 
 class CachedEngine:
-    """Verification results kept on disk (``--verification-cache``), keyed by both scans' bytes, the scale and
-    the loop-closure configuration: a rerun that changes only how closures are judged afterwards (consensus,
+    """Verification results kept on disk (``--verification-cache``), keyed by both scans' bytes, the scale, the
+    loop-closure configuration and the registration (method, preset, a digest of its weights): a rerun that changes only how closures are judged afterwards (consensus,
     places) re-verifies nothing. A closure depends only on those inputs (see
     :mod:`bufferx_o3d.pipelines.verification`), so the cached one is the one the engine would return."""
 
-    def __init__(self, engine, folder: Path):
-        self.engine, self.folder = engine, folder
+    def __init__(self, engine, folder: Path, registration: str):
+        self.engine, self.folder, self.registration = engine, folder, registration
         folder.mkdir(parents=True, exist_ok=True)
 
     def _key(self, target, source, scale, config) -> str:
@@ -317,7 +317,7 @@ class CachedEngine:
         h = hashlib.sha1()
         for x in (target, source):
             h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
-        h.update(repr(scale).encode() + config.model_dump_json().encode())
+        h.update(repr(scale).encode() + config.model_dump_json().encode() + self.registration.encode())
         return h.hexdigest()
 
     def verify(self, jobs, targets, sources, scale, config):
@@ -434,7 +434,12 @@ def main(argv=None) -> None:
     register = make_global_registration("bufferx", "fast", device="cpu") if args.engine == "in-process" else None
     engine = make_engine(args.engine, register, factory, args.workers)
     if args.verification_cache:
-        engine = CachedEngine(engine, cache / "verifications")
+        import hashlib
+
+        from bufferx_o3d.weights import resolve_weights
+
+        weights = hashlib.sha1(resolve_weights(None).read_bytes()).hexdigest()  # the registration's default weights
+        engine = CachedEngine(engine, cache / "verifications", f"bufferx-fast-{weights}")
     tag = "" if args.routes == "laps" else f"-{args.routes}"
     out = (
         Path(args.out) if args.out else cache / f"rows-{args.preset}{tag}-{args.frames}-{args.seed}-{args.engine}.jsonl"

@@ -35,25 +35,22 @@ def _value(text: str) -> Any:
 
 
 def parse_variant(spec: str, preset: str) -> tuple[str, BufferXConfig]:
-    """``name=section.field:value,...`` -> (name, the preset's config with the overrides, validated)."""
+    """``name=section.field:value,...`` (or ``field:value`` for a top-level field) -> (name, the preset's config with
+    the overrides, validated by :meth:`BufferXConfig.with_overrides`)."""
     name, _, body = spec.partition("=")
     if not name or not body:
         raise ValueError(f"a variant is name=section.field:value[,...], got {spec!r}")
-    cfg = BufferXConfig.preset(preset)
+    overrides = []
     for item in body.split(","):
         key, sep, text = item.partition(":")
         if not sep:
             raise ValueError(f"variant {name!r}: {item!r} is not section.field:value")
-        *path, field = key.strip().split(".")
-        owner = cfg
-        for part in path:
-            if not hasattr(owner, part):
-                raise ValueError(f"variant {name!r}: the config has no section {part!r}")
-            owner = getattr(owner, part)
-        if field not in type(owner).model_fields:
-            raise ValueError(f"variant {name!r}: {type(owner).__name__} has no field {field!r}")
-        setattr(owner, field, _value(text.strip()))  # validate_assignment checks the value
-    return name, BufferXConfig.model_validate(cfg.model_dump())
+        section, _, field = key.strip().rpartition(".")
+        overrides.append((section, field, _value(text.strip())))
+    try:
+        return name, BufferXConfig.preset(preset).with_overrides(overrides)
+    except ValueError as exc:
+        raise ValueError(f"variant {name!r}: {exc}") from None
 
 
 def main() -> None:

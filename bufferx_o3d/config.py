@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Literal, Optional
+from typing import Any, Iterable, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -203,6 +203,17 @@ class BufferXConfig(_Section):
         if len(self.bootstrapping.tau_radius) != 3:
             raise ValueError("tau_radius needs three values: global, middle, local")
         return self
+
+    def with_overrides(self, overrides: Iterable[tuple[str, str, Any]]) -> "BufferXConfig":
+        """A validated copy with ``(section, field, value)`` triples set, e.g. ``(("patch", "num_keypoints", 500),)``;
+        section ``""`` names a top-level field (``("", "early_exit_inliers", 50)``)."""
+        data = self.model_dump()
+        for section, key, value in overrides:
+            owner = data if section == "" else data.get(section)
+            if not isinstance(owner, dict) or key not in owner or (section == "" and isinstance(owner[key], dict)):
+                raise ValueError(f"unknown BUFFER-X setting {section + '.' if section else ''}{key}")
+            owner[key] = value
+        return type(self).model_validate(data)
 
     def network_signature(self) -> dict:
         """The settings a checkpoint depends on; stored with weights and checked at load."""

@@ -345,11 +345,7 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
     from bufferx_o3d.config import BufferXConfig
 
     preset = {"bufferx-paper": "paper", "bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(base, "accurate")
-    cfg = BufferXConfig.preset(preset).model_dump()
-    for section, key, value in options.bufferx_overrides:
-        if section not in cfg or not isinstance(cfg[section], dict) or key not in cfg[section]:
-            raise ValueError(f"unknown BUFFER-X setting {section}.{key}")
-        cfg[section][key] = value
+    cfg = BufferXConfig.preset(preset).with_overrides(options.bufferx_overrides).model_dump()
     cfg["matching"]["ransac_iterations"] = options.ransac_iterations
     cfg["seed"] = options.seed
     if base == "bufferx-raw":

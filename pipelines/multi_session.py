@@ -25,7 +25,6 @@ from bufferx_o3d.transforms import (
     relative_pose,
     rotation_error,
     transform_points,
-    translation_error,
 )
 
 from .global_registration import GlobalRegistration, default_global_registration
@@ -84,20 +83,22 @@ class MultiSessionConfig(BaseModel):
     )
     consensus_rotation_deg: float = Field(5.0, gt=0)
     min_consensus: int = Field(
-        2, ge=1, description="closures that must agree on the alignment (map_sessions: at distinct keyframes)"
+        2, ge=1, description="closures that must agree on the alignment, at as many distinct places"
     )
     consensus_place_separation: float = Field(
         30.0,
         ge=0,
-        description="map_sessions: metres two closures' places must lie apart, at the map keyframes (map frame) and "
-        "at the session's scans (its odometry frame), to count as two of the min_consensus places: agreement "
-        "between closures a few metres apart tests nothing a look-alike street could not also pass",
+        description="metres two closures' places must lie apart, at the map keyframes (map frame; session A's "
+        "scans in align_sessions) and at the session's scans (its odometry frame), to count as two of the "
+        "min_consensus places: agreement between closures a few metres apart tests nothing a look-alike street "
+        "could not also pass",
     )
     consensus_place_fraction: float = Field(
         0.25,
         ge=0,
-        description="map_sessions: at most this share of the session's path length is asked as the place "
-        "separation (a 12 m session cannot show places 30 m apart; its closures must then lie 3 m apart)",
+        description="at most this share of the session's path length (align_sessions: the shorter session's) is "
+        "asked as the place separation (a 12 m session cannot show places 30 m apart; its closures must then lie "
+        "3 m apart)",
     )
     anchor_closure: bool = Field(
         True,
@@ -143,31 +144,14 @@ def implied_alignment(a: Session, b: Session, closure: LoopClosure) -> np.ndarra
     return a.poses[closure.i] @ closure.T_i_j @ inverse(b.poses[closure.j])
 
 
-def largest_consensus(
-    a: Session, b: Session, closures: Sequence[LoopClosure], translation: float, rotation_deg: float
-) -> list[LoopClosure]:
-    """The closures agreeing with the best-supported alignment (ties: higher total fitness)."""
-    if not closures:
-        return []
-    T = [implied_alignment(a, b, c) for c in closures]
-    groups = [
-        [
-            c
-            for c, Tc in zip(closures, T)
-            if translation_error(Th, Tc) <= translation and rotation_error(Th, Tc) <= rotation_deg
-        ]
-        for Th in T
-    ]
-    return max(groups, key=lambda g: (len(g), sum(c.fitness for c in g)))
-
-
 def align_sessions(
     a: Session,
     b: Session,
     global_registration: Optional[GlobalRegistration] = None,
     config: Optional[MultiSessionConfig] = None,
 ) -> MultiSessionResult:
-    """Find inter-session closures, agree on an alignment, and optimize the merged pose graph."""
+    """Find inter-session closures between evenly spaced keyframes, agree on an alignment backed by
+    ``min_consensus`` places (the test :func:`map_sessions` makes), and optimize the merged pose graph."""
     cfg = config or MultiSessionConfig()
     register = global_registration or default_global_registration()
     keys_a = keyframes_of(len(a.scans), cfg.keyframes_per_session)
@@ -179,12 +163,22 @@ def align_sessions(
         for j in keys_b
     ]
     accepted = [c for c in closures if c.accepted]
-    consensus = largest_consensus(a, b, accepted, cfg.consensus_translation, cfg.consensus_rotation_deg)
-    if len(consensus) < cfg.min_consensus:
+    lengths_a, lengths_b = path_lengths(a.poses), path_lengths(b.poses)
+    implied = [implied_alignment(a, b, c) for c in accepted]
+    places = [(0, float(lengths_a[c.i]), float(lengths_b[c.j])) for c in accepted]
+    at = [(a.poses[c.i][:3, 3], b.poses[c.j][:3, 3]) for c in accepted]
+    # both sides must show the places apart, so the shorter session sets the fraction
+    shorter = min(float(lengths_a[-1]), float(lengths_b[-1]))
+    sep = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * shorter)
+    group = _agreeing(accepted, implied, places, b.poses, cfg, at, sep)
+    found = support(accepted, group, at, sep)
+    if found < cfg.min_consensus:
         reasons = "; ".join(f"A{c.i}-B{c.j}: {c.reason}" for c in closures)
         raise SessionAlignmentError(
-            f"{len(consensus)} agreeing inter-session closures, {cfg.min_consensus} needed ({reasons})"
+            f"{len(group)} agreeing inter-session closures at {found} distinct places (more than {sep:.1f} m "
+            f"apart), {cfg.min_consensus} needed ({reasons})"
         )
+    consensus = [accepted[k] for k in group]
     best = max(consensus, key=lambda c: c.fitness)
     T_init = implied_alignment(a, b, best)
 
@@ -198,7 +192,7 @@ def align_sessions(
         graph.add_node(offset + k, T_init @ T)
         if k:
             graph.add_edge(offset + k - 1, offset + k, relative_pose(T, b.poses[k - 1]))
-    for c in accepted:
+    for c in consensus:  # as in map_sessions: an accepted closure that disagrees stays out of the graph
         graph.add_edge(c.i, offset + c.j, c.T_i_j, kind="loop")
     est = graph.optimize()
     poses_a = [est[k] for k in range(offset)]
@@ -489,7 +483,7 @@ def _agreeing(
     if not closures:
         return []
     lc = cfg.loop_closure
-    at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
+    scan_at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
 
     def agree(a: int, b: int) -> bool:
         (ma, la, sa), (mb, lb, sb) = places[a], places[b]
@@ -500,7 +494,7 @@ def _agreeing(
             return False
         return all(
             np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
-            for p in (at[a], at[b])
+            for p in (scan_at[a], scan_at[b])
         )
 
     groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]

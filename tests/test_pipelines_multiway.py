@@ -67,11 +67,11 @@ def test_multiway_registration_builds_a_consistent_map(tmp_path, kitti) -> None:
 
 
 def test_session_alignment_needs_agreeing_closures(kitti) -> None:
-    # The success path (two simulated sessions, different LiDARs) runs in tests/test_examples.py.
+    # The success path (two simulated sessions, different LiDARs) runs in tests/test_pipelines_session_map.py.
     scans, _ = kitti
     a = Session(scans[:3], compute_odometry(scans[:3]))
     b = Session(scans[3:], compute_odometry(scans[3:]))
-    with pytest.raises(SessionAlignmentError, match="1 agreeing inter-session closures, 2 needed"):
+    with pytest.raises(SessionAlignmentError, match="1 agreeing inter-session closures at 1 distinct places"):
         align_sessions(a, b, fpfh, MultiSessionConfig(keyframes_per_session=1, min_consensus=2))
     with pytest.raises(ValueError, match="poses"):
         Session(scans[:3], compute_odometry(scans[:2]))

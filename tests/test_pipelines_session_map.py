@@ -15,7 +15,16 @@ from bufferx_o3d.io import write_point_cloud
 from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
 from bufferx_o3d.pipelines.global_registration import make_global_registration
 from bufferx_o3d.pipelines.loop_closure import LoopClosure, LoopClosureConfig, odometry_inconsistency
-from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions, revisit_jobs, support
+from bufferx_o3d.pipelines.multi_session import (
+    MultiSessionConfig,
+    Session,
+    SessionAlignmentError,
+    _agreeing,
+    align_sessions,
+    map_sessions,
+    revisit_jobs,
+    support,
+)
 from bufferx_o3d.pipelines.odometry import compute_odometry
 from bufferx_o3d.pipelines.place_recognition import BufferXPlaceConfig, BufferXPlaceDescriptor
 from bufferx_o3d.pipelines.scale import compute_registration_scale
@@ -82,6 +91,20 @@ def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, d
     assert set(result.timings) == {"descriptors", "retrieval", "verification", "pose_graph"}
 
 
+def test_two_sessions_align_on_places_and_a_foreign_session_is_refused(drives, sessions, register) -> None:
+    cfg = MultiSessionConfig(keyframes_per_session=5)
+    result = align_sessions(sessions[0], sessions[1], register, cfg)
+    places = [(sessions[0].poses[c.i][:3, 3], sessions[1].poses[c.j][:3, 3]) for c in result.consensus]
+    assert len(result.consensus) >= 2 and support(result.consensus, range(len(result.consensus)), places, 3.0) >= 2
+    gt0 = drives[0].poses[0]
+    err = registration_error(result.T_a_b, inverse(gt0) @ drives[1].poses[0])
+    assert err.rte < 0.5 and err.rre < 2.0, err
+    # The graph holds the odometry chains and the consensus closures only.
+    assert len(result.graph.edges) == 2 * (FRAMES - 1) + len(result.consensus)
+    with pytest.raises(SessionAlignmentError, match="distinct places"):
+        align_sessions(sessions[0], sessions[2], register, cfg)
+
+
 def test_agreeing_closures_closer_than_the_place_separation_count_as_one_place(sessions, register) -> None:
     # S1 shares 8 m of street with S0: its closures agree, but no two lie 20 m apart, so they back one place.
     cfg = MultiSessionConfig(max_verifications=5, consensus_place_separation=20.0, consensus_place_fraction=10.0)
@@ -110,6 +133,24 @@ def test_support_counts_places_further_apart_than_the_separation_on_both_sides()
     # the same map keyframe matched to scans 40 m apart: still one place
     same_keyframe = [_closure(7, 10), _closure(7, 11)]
     assert support(same_keyframe, range(2), [(line[0], line[0]), (line[0], line[3])], 5.0) == 1
+
+
+def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_group() -> None:
+    # Three closures a metre apart agree on one alignment; two closures 40 m apart (along x only) on another.
+    xs = (0.0, 1.0, 2.0, 10.0, 50.0)
+    poses = [np.eye(4) for _ in xs]
+    for T, x in zip(poses, xs):
+        T[0, 3] = x
+    closures = [_closure(k, k) for k in range(5)]
+    shifted = np.eye(4)
+    shifted[0, 3] = 100.0
+    implied = [shifted, shifted, shifted, np.eye(4), np.eye(4)]
+    places = [(0, x, x) for x in xs]
+    at = [(T[:3, 3], T[:3, 3]) for T in poses]
+    group = _agreeing(closures, implied, places, poses, MultiSessionConfig(), at, 30.0)
+    assert sorted(group) == [3, 4]
+    assert support(closures, group, at, 30.0) == 2
+    assert support(closures, [0, 1, 2], at, 30.0) == 1
 
 
 def test_shared_route_drives_meet_only_along_the_shared_street() -> None:

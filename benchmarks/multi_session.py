@@ -156,8 +156,9 @@ def overlap_error(result, data, s: int, foreign: int, threshold: float) -> float
 
 def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
     from bufferx_o3d.metrics import absolute_trajectory_error, align_trajectories, registration_error
-    from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions, span
+    from bufferx_o3d.pipelines.multi_session import MultiSessionConfig, Session, map_sessions
     from bufferx_o3d.pipelines.place_recognition import make_place_describer
+    from bufferx_o3d.pipelines.session_consensus import span
     from bufferx_o3d.transforms import inverse, rotation_error
 
     sessions = [Session(scans, odo) for scans, _, odo, _ in data]

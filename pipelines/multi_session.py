@@ -4,9 +4,10 @@ Each session brings its scans and its own odometry (frame: its first scan). Keyf
 are registered against keyframes of session A by global registration (BUFFER-X: no initial guess,
 different sensors allowed) and verified by refinement, fitness and correspondence count. Every
 accepted closure implies an alignment ``T_a_b`` (B's odometry frame in A's); the largest group of
-closures that agree on it is the consensus, which seeds the merged pose graph. All accepted
-closures then enter that graph as robust factors, with both sessions' odometry, and the
-optimization places B in A's frame.
+closures that agree on it and is backed by the most distinct places is the consensus
+(:mod:`.session_consensus`); it seeds the merged pose graph and its closures enter that graph as robust
+factors, with both sessions' odometry, and the optimization places B in A's frame. :func:`map_sessions`
+merges any number of sessions the same way, with candidates from place recognition.
 """
 
 from __future__ import annotations
@@ -23,8 +24,6 @@ from bufferx_o3d.transforms import (
     as_transform,
     inverse,
     relative_pose,
-    rotation_error,
-    transform_points,
 )
 
 from .global_registration import GlobalRegistration, default_global_registration
@@ -38,6 +37,7 @@ from .loop_closure import (
 from .place_recognition import describe_scans, make_place_describer, retrieve
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
+from .session_consensus import agreeing_group, span, support
 from .verification import InProcessEngine, VerificationJob
 
 
@@ -170,7 +170,7 @@ def align_sessions(
     # both sides must show the places apart, so the shorter session sets the fraction
     shorter = min(float(lengths_a[-1]), float(lengths_b[-1]))
     sep = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * shorter)
-    group = _agreeing(accepted, implied, places, b.poses, cfg, at, sep)
+    group = agreeing_group(accepted, implied, places, b.poses, cfg, at, sep)
     found = support(accepted, group, at, sep)
     if found < cfg.min_consensus:
         reasons = "; ".join(f"A{c.i}-B{c.j}: {c.reason}" for c in closures)
@@ -371,7 +371,7 @@ def map_sessions(
             places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
             at = [(map_poses[c.i][:3, 3], session.poses[c.j][:3, 3]) for c in accepted]
             sep = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * float(lengths[s][-1]))
-            group = _agreeing(accepted, implied, places, session.poses, cfg, at, sep)
+            group = agreeing_group(accepted, implied, places, session.poses, cfg, at, sep)
             found = support(accepted, group, at, sep)
             if found < cfg.min_consensus:
                 unaligned[s] = (
@@ -460,91 +460,3 @@ def _optimize_map(
                 graph.add_edge(first + c.i, first + c.j, c.T_i_j, kind="loop")
     graph.optimize()
     return graph
-
-
-def _agreeing(
-    closures: Sequence[LoopClosure],
-    T: Sequence[np.ndarray],
-    places: Sequence[tuple[int, float, float]],
-    session_poses: Sequence[np.ndarray],
-    cfg: MultiSessionConfig,
-    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
-    separation: float = 0.0,
-) -> list[int]:
-    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness).
-
-    Two alignments agree when, at both closures' places in the session, they put the scan within
-    ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus the
-    drift odometry may accumulate between the two places (``loop_closure.drift_per_metre`` and
-    ``drift_deg_per_metre`` times the path between them, on the session's side and on the map's). Without the
-    drift allowance two correct closures a few hundred metres apart on a drifting session never agree.
-    ``places[k] = (map session, map path length, session path length)`` of closure ``k``.
-    """
-    if not closures:
-        return []
-    lc = cfg.loop_closure
-    scan_at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
-
-    def agree(a: int, b: int) -> bool:
-        (ma, la, sa), (mb, lb, sb) = places[a], places[b]
-        travelled = abs(sa - sb) + (abs(la - lb) if ma == mb else abs(sa - sb))
-        t_tol = cfg.consensus_translation + lc.drift_per_metre * travelled
-        r_tol = cfg.consensus_rotation_deg + lc.drift_deg_per_metre * travelled
-        if rotation_error(T[a], T[b]) > r_tol:
-            return False
-        return all(
-            np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
-            for p in (scan_at[a], scan_at[b])
-        )
-
-    groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
-    return max(
-        groups, key=lambda g: (support(closures, g, at, separation), len(g), sum(closures[k].fitness for k in g))
-    )
-
-
-def support(
-    closures: Sequence[LoopClosure],
-    group: Sequence[int],
-    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
-    separation: float = 0.0,
-) -> int:
-    """How many independent places back a group of closures.
-
-    Without positions: distinct map keyframes and distinct session scans, whichever are fewer (one map keyframe
-    that a wrong registration matches to several neighbouring scans backs the alignment once). With
-    ``at[k] = (map keyframe position in the map frame, session scan position in the session's odometry frame)``
-    of closure ``k``: the most closures of greedy selections along the session's path (one from each closure on)
-    in which every two lie more than ``separation`` metres apart on both sides. Closures a few metres apart see mostly the same geometry, and
-    their agreement is no test of the alignment: a look-alike street of another scene passes it along its
-    whole length (measured: 25 m). Closures further apart agree only when both trajectories' odometry between
-    them says the same (the consensus test allows for its drift), which a wrong alignment passes only where the
-    two scenes look alike over that distance."""
-    if at is None:
-        return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))
-
-    def apart(a: int, b: int) -> bool:
-        return (
-            closures[a].i != closures[b].i
-            and closures[a].j != closures[b].j
-            and np.linalg.norm(at[a][0] - at[b][0]) > separation
-            and np.linalg.norm(at[a][1] - at[b][1]) > separation
-        )
-
-    order = sorted(group, key=lambda k: closures[k].j)  # along the session's path
-    best = 0
-    for first in order:  # a greedy selection from every start: two places are found whenever two exist
-        chosen = [first]
-        for k in order:
-            if all(apart(k, c) for c in chosen):
-                chosen.append(k)
-        best = max(best, len(chosen))
-    return best
-
-
-def span(group: Sequence[int], at: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
-    """The largest distance between two closures of a group, the smaller of the map side and the session side."""
-    return max(
-        (min(np.linalg.norm(at[a][0] - at[b][0]), np.linalg.norm(at[a][1] - at[b][1])) for a in group for b in group),
-        default=0.0,
-    )

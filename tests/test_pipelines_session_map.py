@@ -19,16 +19,15 @@ from bufferx_o3d.pipelines.multi_session import (
     MultiSessionConfig,
     Session,
     SessionAlignmentError,
-    _agreeing,
     align_sessions,
     map_sessions,
     revisit_jobs,
-    support,
 )
 from bufferx_o3d.pipelines.odometry import compute_odometry
 from bufferx_o3d.pipelines.place_recognition import BufferXPlaceConfig, BufferXPlaceDescriptor
 from bufferx_o3d.pipelines.scale import compute_registration_scale
 from bufferx_o3d.pipelines.sequence import read_scan_folder, read_scan_folder_named
+from bufferx_o3d.pipelines.session_consensus import agreeing_group, support
 from bufferx_o3d.pipelines.verification import (
     InProcessEngine,
     RayEngine,
@@ -147,7 +146,7 @@ def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_g
     implied = [shifted, shifted, shifted, np.eye(4), np.eye(4)]
     places = [(0, x, x) for x in xs]
     at = [(T[:3, 3], T[:3, 3]) for T in poses]
-    group = _agreeing(closures, implied, places, poses, MultiSessionConfig(), at, 30.0)
+    group = agreeing_group(closures, implied, places, poses, MultiSessionConfig(), at, 30.0)
     assert sorted(group) == [3, 4]
     assert support(closures, group, at, 30.0) == 2
     assert support(closures, [0, 1, 2], at, 30.0) == 1

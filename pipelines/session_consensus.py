@@ -1,0 +1,109 @@
+"""Consensus of inter-session closures: which closures agree on a session's alignment, and how many places back them.
+
+Each accepted closure between a map keyframe and a session scan implies the session's alignment. Closures agree
+when their alignments put the session's scans in the same place (within a tolerance that grows with the odometry
+drift between them); the group backed by the most distinct places wins, and a session is merged only when that
+group holds ``min_consensus`` places more than ``consensus_place_separation`` apart on both sides
+(:func:`bufferx_o3d.pipelines.multi_session.map_sessions` and ``align_sessions``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Optional, Sequence
+
+import numpy as np
+
+from bufferx_o3d.transforms import rotation_error, transform_points
+
+from .loop_closure import LoopClosure
+
+if TYPE_CHECKING:
+    from .multi_session import MultiSessionConfig
+
+
+def agreeing_group(
+    closures: Sequence[LoopClosure],
+    T: Sequence[np.ndarray],
+    places: Sequence[tuple[int, float, float]],
+    session_poses: Sequence[np.ndarray],
+    cfg: "MultiSessionConfig",
+    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
+    separation: float = 0.0,
+) -> list[int]:
+    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness).
+
+    Two alignments agree when, at both closures' places in the session, they put the scan within
+    ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus the
+    drift odometry may accumulate between the two places (``loop_closure.drift_per_metre`` and
+    ``drift_deg_per_metre`` times the path between them, on the session's side and on the map's). Without the
+    drift allowance two correct closures a few hundred metres apart on a drifting session never agree.
+    ``places[k] = (map session, map path length, session path length)`` of closure ``k``.
+    """
+    if not closures:
+        return []
+    lc = cfg.loop_closure
+    scan_at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
+
+    def agree(a: int, b: int) -> bool:
+        (ma, la, sa), (mb, lb, sb) = places[a], places[b]
+        travelled = abs(sa - sb) + (abs(la - lb) if ma == mb else abs(sa - sb))
+        t_tol = cfg.consensus_translation + lc.drift_per_metre * travelled
+        r_tol = cfg.consensus_rotation_deg + lc.drift_deg_per_metre * travelled
+        if rotation_error(T[a], T[b]) > r_tol:
+            return False
+        return all(
+            np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
+            for p in (scan_at[a], scan_at[b])
+        )
+
+    groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
+    return max(
+        groups, key=lambda g: (support(closures, g, at, separation), len(g), sum(closures[k].fitness for k in g))
+    )
+
+
+def support(
+    closures: Sequence[LoopClosure],
+    group: Sequence[int],
+    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
+    separation: float = 0.0,
+) -> int:
+    """How many independent places back a group of closures.
+
+    Without positions: distinct map keyframes and distinct session scans, whichever are fewer (one map keyframe
+    that a wrong registration matches to several neighbouring scans backs the alignment once). With
+    ``at[k] = (map keyframe position in the map frame, session scan position in the session's odometry frame)``
+    of closure ``k``: the most closures of greedy selections along the session's path (one from each closure on)
+    in which every two lie more than ``separation`` metres apart on both sides. Closures a few metres apart see mostly the same geometry, and
+    their agreement is no test of the alignment: a look-alike street of another scene passes it along its
+    whole length (measured: 25 m). Closures further apart agree only when both trajectories' odometry between
+    them says the same (the consensus test allows for its drift), which a wrong alignment passes only where the
+    two scenes look alike over that distance."""
+    if at is None:
+        return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))
+
+    def apart(a: int, b: int) -> bool:
+        return (
+            closures[a].i != closures[b].i
+            and closures[a].j != closures[b].j
+            and np.linalg.norm(at[a][0] - at[b][0]) > separation
+            and np.linalg.norm(at[a][1] - at[b][1]) > separation
+        )
+
+    order = sorted(group, key=lambda k: closures[k].j)  # along the session's path
+    best = 0
+    for first in order:  # a greedy selection from every start: two places are found whenever two exist
+        chosen = [first]
+        for k in order:
+            if all(apart(k, c) for c in chosen):
+                chosen.append(k)
+        best = max(best, len(chosen))
+    return best
+
+
+def span(group: Sequence[int], at: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
+    """The largest distance between two closures of a group, the smaller of the map side and the session side."""
+    return max(
+        (min(np.linalg.norm(at[a][0] - at[b][0]), np.linalg.norm(at[a][1] - at[b][1])) for a in group for b in group),
+        default=0.0,
+    )

@@ -24,14 +24,7 @@ from bufferx_o3d.datasets.registry import get_suite
 from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipeline import BufferX, prepare_cloud
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
-
-
-def centred(T: np.ndarray, mu_source: np.ndarray, mu_target: np.ndarray) -> np.ndarray:
-    """``T`` (caller's frames) in the pipeline's centred frames (source minus its mean, target minus its mean)."""
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3]
-    out[:3, 3] = T[:3, 3] + T[:3, :3] @ mu_source - mu_target
-    return out
+from bufferx_o3d.transforms import make_transform
 
 
 def fitness(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> float:
@@ -66,7 +59,10 @@ def main() -> None:
         boot = estimate(src.points, tgt.points, cfg.bootstrapping, rng)
         src_v, tgt_v = boot.voxelized(src.points, tgt.points)
         search = bx.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, {})
-        T_gt, T_est = (centred(T, src.mean, tgt.mean) for T in (pair.T_gt, result.transformation))
+        # both poses in the pipeline's centred frames (each cloud minus its mean)
+        T_gt, T_est = (
+            make_transform(t=-tgt.mean) @ T @ make_transform(t=src.mean) for T in (pair.T_gt, result.transformation)
+        )
         moved = search.source @ T_gt[:3, :3].T + T_gt[:3, 3]
         true = np.linalg.norm(moved - search.target, axis=1) < search.distance
         fit = {

@@ -197,17 +197,11 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
             for m, k in [result.keyframes[c.i]]
         ]
         spans[s] = round(span(range(len(at)), at), 1)
-    est, ref = [], []
-    for s in result.aligned():
-        if s == foreign:
-            continue
-        est += result.poses[s]
-        ref += [inverse(gt0) @ T for T in data[s][1]]
-    by_session = {
-        s: absolute_trajectory_error(result.poses[s], [inverse(gt0) @ T for T in data[s][1]], align=True)
-        for s in result.aligned()
-        if s != foreign
-    }
+    mapped = [s for s in result.aligned() if s != foreign]
+    truth = {s: [inverse(gt0) @ T for T in data[s][1]] for s in mapped}  # ground truth in S0's first-scan frame
+    est = [T for s in mapped for T in result.poses[s]]
+    ref = [T for s in mapped for T in truth[s]]
+    by_session = {s: absolute_trajectory_error(result.poses[s], truth[s], align=True) for s in mapped}
     tilt = align_trajectories(np.array([T[:3, 3] for T in est]), np.array([T[:3, 3] for T in ref]))
     row = {
         "method": method,
@@ -217,7 +211,7 @@ def evaluate(method: str, data, args, engine, register, cache: Path) -> dict:
         "ate_first_scan_frame": absolute_trajectory_error(est, ref, align=False),
         "ate_by_session": by_session,  # each session's poses alone after its own rigid alignment
         "alignment_deg": rotation_error(tilt, np.eye(4)),
-        "ate_sessions": len([s for s in result.aligned() if s != foreign]),
+        "ate_sessions": len(mapped),
         "registrations": result.num_verifications,
         "accepted": sum(c.accepted for cs in result.closures for c in cs),
         "consensus": sum(len(cs) for cs in result.consensus),
@@ -332,7 +326,7 @@ class CachedEngine:
             path = self.folder / f"{key}.json"
             if path.is_file():
                 d = json.loads(path.read_text())
-                found[key] = replace(LoopClosure(**d), T_i_j=np.array(d["T_i_j"]), i=job.i, j=job.j)
+                found[key] = replace(LoopClosure(**d), T_i_j=np.array(d["T_i_j"]))  # i, j: set on return
             else:
                 missing.append((job, key))
         if missing:

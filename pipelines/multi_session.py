@@ -37,7 +37,7 @@ from .loop_closure import (
 from .place_recognition import describe_scans, make_place_describer, retrieve
 from .pose_graph import PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
-from .session_consensus import agreeing_group, span, support
+from .session_consensus import place_consensus, span
 from .verification import InProcessEngine, VerificationJob
 
 
@@ -169,9 +169,7 @@ def align_sessions(
     at = [(a.poses[c.i][:3, 3], b.poses[c.j][:3, 3]) for c in accepted]
     # both sides must show the places apart, so the shorter session sets the fraction
     shorter = min(float(lengths_a[-1]), float(lengths_b[-1]))
-    sep = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * shorter)
-    group = agreeing_group(accepted, implied, places, b.poses, cfg, at, sep)
-    found = support(accepted, group, at, sep)
+    group, found, sep = place_consensus(accepted, implied, places, at, cfg, shorter)
     if found < cfg.min_consensus:
         reasons = "; ".join(f"A{c.i}-B{c.j}: {c.reason}" for c in closures)
         raise SessionAlignmentError(
@@ -370,9 +368,7 @@ def map_sessions(
             implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
             places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
             at = [(map_poses[c.i][:3, 3], session.poses[c.j][:3, 3]) for c in accepted]
-            sep = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * float(lengths[s][-1]))
-            group = agreeing_group(accepted, implied, places, session.poses, cfg, at, sep)
-            found = support(accepted, group, at, sep)
+            group, found, sep = place_consensus(accepted, implied, places, at, cfg, float(lengths[s][-1]))
             if found < cfg.min_consensus:
                 unaligned[s] = (
                     f"{len(group)} agreeing closures at {found} distinct places (more than {sep:.1f} m apart; "

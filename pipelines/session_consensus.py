@@ -21,28 +21,45 @@ if TYPE_CHECKING:
     from .multi_session import MultiSessionConfig
 
 
+def place_consensus(
+    closures: Sequence[LoopClosure],
+    T: Sequence[np.ndarray],
+    places: Sequence[tuple[int, float, float]],
+    at: Sequence[tuple[np.ndarray, np.ndarray]],
+    cfg: "MultiSessionConfig",
+    path_length: float,
+) -> tuple[list[int], int, float]:
+    """The consensus test of ``map_sessions`` and ``align_sessions``: ``(group, places, separation)``, the
+    :func:`agreeing_group` of the closures, how many places more than ``separation`` apart back it
+    (:func:`support`), and that separation: ``consensus_place_separation``, or ``consensus_place_fraction`` of
+    ``path_length`` (the path of the session being aligned) when that is less."""
+    separation = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * path_length)
+    group = agreeing_group(closures, T, places, at, cfg, separation)
+    return group, support(closures, group, at, separation), separation
+
+
 def agreeing_group(
     closures: Sequence[LoopClosure],
     T: Sequence[np.ndarray],
     places: Sequence[tuple[int, float, float]],
-    session_poses: Sequence[np.ndarray],
+    at: Sequence[tuple[np.ndarray, np.ndarray]],
     cfg: "MultiSessionConfig",
-    at: Optional[Sequence[tuple[np.ndarray, np.ndarray]]] = None,
     separation: float = 0.0,
 ) -> list[int]:
-    """Indices of the largest group of closures whose implied alignments agree (ties: higher total fitness).
+    """Indices of the group of closures whose implied alignments agree that is backed by the most places
+    (:func:`support` at ``separation``; ties: the larger group, then the higher total fitness).
 
     Two alignments agree when, at both closures' places in the session, they put the scan within
     ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus the
     drift odometry may accumulate between the two places (``loop_closure.drift_per_metre`` and
     ``drift_deg_per_metre`` times the path between them, on the session's side and on the map's). Without the
     drift allowance two correct closures a few hundred metres apart on a drifting session never agree.
-    ``places[k] = (map session, map path length, session path length)`` of closure ``k``.
+    ``places[k] = (map session, map path length, session path length)`` and ``at[k] = (map keyframe position,
+    session scan position in the session's odometry frame)`` of closure ``k``.
     """
     if not closures:
         return []
     lc = cfg.loop_closure
-    scan_at = [np.asarray(session_poses[c.j])[:3, 3] for c in closures]
 
     def agree(a: int, b: int) -> bool:
         (ma, la, sa), (mb, lb, sb) = places[a], places[b]
@@ -53,7 +70,7 @@ def agreeing_group(
             return False
         return all(
             np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
-            for p in (scan_at[a], scan_at[b])
+            for p in (np.asarray(at[a][1]), np.asarray(at[b][1]))
         )
 
     groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]

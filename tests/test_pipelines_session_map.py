@@ -146,7 +146,7 @@ def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_g
     implied = [shifted, shifted, shifted, np.eye(4), np.eye(4)]
     places = [(0, x, x) for x in xs]
     at = [(T[:3, 3], T[:3, 3]) for T in poses]
-    group = agreeing_group(closures, implied, places, poses, MultiSessionConfig(), at, 30.0)
+    group = agreeing_group(closures, implied, places, at, MultiSessionConfig(), 30.0)
     assert sorted(group) == [3, 4]
     assert support(closures, group, at, 30.0) == 2
     assert support(closures, [0, 1, 2], at, 30.0) == 1

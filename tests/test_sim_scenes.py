@@ -148,3 +148,56 @@ def test_streets_have_a_crowned_uneven_road_and_cars_move_like_cars():
     tilt = [np.degrees(np.arccos(np.clip(T[2, 2], -1, 1))) for T in rel]
     assert max(tilt) > 0.05  # pitch / roll change between scans
     assert len({round(float(np.linalg.norm(T[:3, 3])), 2) for T in rel}) > 3  # not one fixed gap
+
+
+def test_inside_tells_points_in_closed_objects_from_points_around_them():
+    from bufferx_o3d.sim.mesh import MeshBuilder
+    from bufferx_o3d.sim.scenes.terrain import HeightField
+
+    b = MeshBuilder()
+    HeightField.random(np.random.default_rng(0), 0.5, (20.0, 40.0)).add_mesh(
+        b, np.array([-10, -10]), np.array([10, 10]), 1.0
+    )
+    b.add_box((0.0, 0.0, 1.0), (4.0, 2.0, 1.0), yaw=0.3)  # a car body
+    for c in ((5.0, 0.0, 1.0), (5.6, 0.3, 1.2)):  # a bush of two overlapping spheres
+        b.add_sphere(c, 0.8)
+    b.add_box((-5.0, 5.0, 2.5), (3.0, 3.0, 0.2))  # a roof to stand under
+    caster = RayCaster(b.build())
+    points = np.array(
+        [[0.0, 0.0, 1.0], [1.5, 0.3, 0.8], [5.2, 0.1, 1.1], [0.0, 3.0, 1.5], [-5.0, 5.0, 1.5], [9.0, -9.0, 4.0]]
+    )
+    np.testing.assert_array_equal(caster.inside(points), [True, True, True, False, False, False])
+
+
+def _sensor_positions(preset_name, seed, index, guarded):
+    """Scene ``index`` of ``seed`` and the sensor positions of its trajectory, drawn as generate_pairs does
+    (``guarded``) or by the preset's trajectory alone."""
+    from bufferx_o3d.sim.generate import _sensors, platform_poses, scene_rng
+    from bufferx_o3d.sim.presets import get_preset
+
+    preset = get_preset(preset_name)
+    rng = scene_rng(seed, index)
+    scene = preset.scene(rng)
+    _sensors(preset, rng)
+    n = preset.poses_per_scene()
+    poses = platform_poses(preset, scene, n, rng) if guarded else preset.trajectory(scene, n, rng)
+    return scene, np.array([T[:3, 3] for T in poses])
+
+
+@pytest.mark.parametrize(("preset_name", "seed", "index"), [("mit-like", 6001, 1), ("eth-like", 6001, 2)])
+def test_no_simulated_sensor_stands_inside_an_object(preset_name, seed, index):
+    # A wheeled robot of mit-like tuning seed 6001 drove through a parked car (road-side cars are not in the
+    # campus free-space map) and an eth-like tripod stood in a bush (a bush reaches past its marked footprint);
+    # those scans saw the inside of the object only, 95% of their returns within 1.7 m. The preset's trajectory
+    # is drawn again when a sensor would stand inside an object.
+    scene, raw = _sensor_positions(preset_name, seed, index, guarded=False)
+    caster = RayCaster(scene.mesh)
+    assert caster.inside(raw).any()  # this scene's first trajectory does put a sensor inside something
+    _, guarded = _sensor_positions(preset_name, seed, index, guarded=True)
+    assert not caster.inside(guarded).any()
+
+
+def test_a_trajectory_clear_of_objects_is_kept_as_drawn():
+    scene, raw = _sensor_positions("mit-like", 6001, 0, guarded=False)
+    assert not RayCaster(scene.mesh).inside(raw).any()
+    np.testing.assert_array_equal(_sensor_positions("mit-like", 6001, 0, guarded=True)[1], raw)

@@ -12,7 +12,7 @@ from .raycast import RayCaster
 from .scenes.base import Scene
 from .sensors.base import RangeSensor
 from .sensors.depth_camera import DepthCamera
-from .trajectories import handheld_trajectory
+from .trajectories import clear_of_objects, handheld_trajectory
 
 
 def fragment_pairs(
@@ -32,7 +32,7 @@ def fragment_pairs(
     """Fuse fragments of ``frames`` frames (a new one every ``stride`` frames) along one handheld path and
     return up to ``max_pairs`` pairs whose overlap lies in ``overlap`` (earliest found first)."""
     caster = RayCaster(scene.mesh)
-    poses = handheld_trajectory(scene, stride * (max_fragments - 1) + frames, rng)
+    poses = clear_of_objects(scene, lambda: handheld_trajectory(scene, stride * (max_fragments - 1) + frames, rng))
     done: list[tuple[int, np.ndarray, np.ndarray]] = []  # (fragment index, cloud, T_world_fragment)
     pairs: list[ScanPair] = []
     for k in range(max_fragments):

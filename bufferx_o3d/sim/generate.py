@@ -13,7 +13,7 @@ from .presets import Preset, get_preset
 from .raycast import RayCaster
 from .scenes.base import PlacementError, Scene
 from .sensors import RangeSensor, get_sensor
-from .trajectories import handheld_trajectory
+from .trajectories import clear_of_objects, handheld_trajectory
 
 
 def scene_rng(seed: int, index: int) -> np.random.Generator:
@@ -29,6 +29,12 @@ def _sensors(preset: Preset, rng: np.random.Generator) -> tuple[RangeSensor, Ran
         return get_sensor(names[int(a)]), get_sensor(names[int(b)])
     s = get_sensor(names[int(rng.integers(0, len(names)))])
     return s, s
+
+
+def platform_poses(preset: Preset, scene: Scene, n_poses: int, rng: np.random.Generator, **kwargs) -> list[np.ndarray]:
+    """``n_poses`` poses of the preset's platform (its ``trajectory``) in ``scene``, none inside an object
+    (:func:`~.trajectories.clear_of_objects`)."""
+    return clear_of_objects(scene, lambda: preset.trajectory(scene, n_poses, rng, **kwargs))
 
 
 def _meta(preset: Preset, seed: int, index: int, scene: Scene) -> dict:
@@ -69,7 +75,7 @@ def generate_pairs(
                     meta=meta,
                 )
             else:
-                poses = preset.trajectory(scene, preset.poses_per_scene(), rng)
+                poses = platform_poses(preset, scene, preset.poses_per_scene(), rng)
                 new = scan_pairs(
                     scene,
                     (source_sensor, target_sensor),
@@ -109,12 +115,13 @@ def generate_sequence(
         sensor = _sensors(preset, rng)[0]
         try:
             if preset.acquisition == "fragments":
-                path = handheld_trajectory(scene, preset.stride * (n_frames - 1) + preset.frames, rng)
+                n_path = preset.stride * (n_frames - 1) + preset.frames
+                path = clear_of_objects(scene, lambda: handheld_trajectory(scene, n_path, rng))
                 chunks = [path[k * preset.stride : k * preset.stride + preset.frames] for k in range(n_frames)]
                 poses = [c[0] for c in chunks]
             else:
                 kwargs = {"loop": True} if preset.revisit else {}
-                poses = preset.trajectory(scene, n_frames, rng, **kwargs)
+                poses = platform_poses(preset, scene, n_frames, rng, **kwargs)
         except PlacementError:
             continue
         caster = RayCaster(scene.mesh)

@@ -39,6 +39,23 @@ class RayCaster:
         t, _ = self.cast(o, d)
         return t >= length - eps
 
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """True where a point lies inside a closed object of the mesh (its boxes, cylinders, cones and
+        spheres face outwards).
+
+        Ten rays leave each point (eight level ones, one up, one down); from inside an object most of them
+        first hit a face from behind. Several objects overlapping (a bush of spheres) turn a few of those hits
+        into front faces, so the point counts as inside when at least six of the ten are back faces.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        a = np.arange(8) * np.pi / 4
+        dirs = np.concatenate([np.stack([np.cos(a), np.sin(a), np.zeros(8)], 1), [[0, 0, 1.0], [0, 0, -1.0]]])
+        back = np.zeros(len(p), dtype=int)
+        for d in dirs:
+            t, n = self.cast(p, np.broadcast_to(d, p.shape))
+            back += np.isfinite(t) & (n @ d > 0)
+        return back >= 6
+
     def distance(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance of each point to the nearest surface."""
         q = o3d.core.Tensor(np.asarray(points, dtype=np.float32).reshape(-1, 3))

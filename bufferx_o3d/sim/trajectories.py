@@ -2,10 +2,29 @@
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from .mesh import rotation_xyz
+from .raycast import RayCaster
 from .scenes.base import PlacementError, RoadGraph, Scene
+
+
+def clear_of_objects(scene: Scene, draw: Callable[[], list[np.ndarray]], attempts: int = 10) -> list[np.ndarray]:
+    """The poses ``draw()`` returns, drawn again while a sensor position lies inside an object of ``scene``.
+
+    The free-space map holds the objects' footprints only as each scene marked them, so a walk can still pass
+    through a parked car, a cart through a cabinet, a tripod can stand in a bush: the scan taken there sees the
+    inside of the object and nothing else. A trajectory clear the first time is kept as drawn (same poses, same
+    random numbers used); after ``attempts`` blocked ones, :class:`PlacementError`.
+    """
+    caster = RayCaster(scene.mesh)
+    for _ in range(attempts):
+        poses = draw()
+        if not caster.inside(np.array([T[:3, 3] for T in poses])).any():
+            return poses
+    raise PlacementError(f"every one of {attempts} trajectories drawn put a sensor inside an object of the scene")
 
 
 def look_at(position: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:

@@ -18,13 +18,14 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from bufferx_o3d.bootstrapping import estimate
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.io import as_points
 from bufferx_o3d.metrics import score_registration
-from bufferx_o3d.pipeline import BufferX, prepare_cloud
+from bufferx_o3d.pipeline import BufferX
+from bufferx_o3d.sampling import voxel_down
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
-from bufferx_o3d.transforms import make_transform
+from bufferx_o3d.transforms import transform_points
 
 
 def fitness(source: np.ndarray, target: np.ndarray, T: np.ndarray, distance: float) -> float:
@@ -45,29 +46,22 @@ def main() -> None:
     torch.set_num_threads(1)
     kwargs = {} if args.weights is None else {"weights": args.weights}
     bx = BufferX(BufferXConfig.preset(args.preset), **kwargs)
-    cfg = bx.config
     (dataset,) = get_suite("sim", [args.dataset], None, args.pairs, seed)
     failures = []
     for i in range(len(dataset)):
         pair = dataset.load(i)
         result = bx.register(pair.source, pair.target)
         score = score_registration(result.transformation, pair.T_gt, pair.criteria, pair.info)
-        # The registration's own steps again, up to the inlier search, with the same seed: the same matches.
-        rng = np.random.default_rng(cfg.seed)
-        src = prepare_cloud(pair.source, "source", cfg.max_points, rng, None)
-        tgt = prepare_cloud(pair.target, "target", cfg.max_points, rng, None)
-        boot = estimate(src.points, tgt.points, cfg.bootstrapping, rng)
-        src_v, tgt_v = boot.voxelized(src.points, tgt.points)
-        search = bx.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, {})
-        # both poses in the pipeline's centred frames (each cloud minus its mean)
-        T_gt, T_est = (
-            make_transform(t=-tgt.mean) @ T @ make_transform(t=src.mean) for T in (pair.T_gt, result.transformation)
-        )
-        moved = search.source @ T_gt[:3, :3].T + T_gt[:3, 3]
-        true = np.linalg.norm(moved - search.target, axis=1) < search.distance
+        search = result.inlier_search
+        if search is None:
+            print(f"{pair.pair_id}: FAIL before the inlier search: {result.message}", flush=True)
+            failures.append((0, False))
+            continue
+        true = np.linalg.norm(transform_points(pair.T_gt, search.source) - search.target, axis=1) < search.distance
+        src_v, tgt_v = (voxel_down(as_points(c), result.voxel_size) for c in (pair.source, pair.target))
         fit = {
-            name: [fitness(src_v, tgt_v, T, k * boot.voxel_size) for k in (1.5, 3.0)]
-            for name, T in (("estimate", T_est), ("ground truth", T_gt))
+            name: [fitness(src_v, tgt_v, T, k * result.voxel_size) for k in (1.5, 3.0)]
+            for name, T in (("estimate", result.transformation), ("ground truth", pair.T_gt))
         }
         row = (
             f"{pair.pair_id}: {'ok' if score.success else 'FAIL'} RTE {score.rte:.2f} m RRE {score.rre:.1f} deg, "

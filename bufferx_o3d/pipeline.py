@@ -76,6 +76,9 @@ class BufferXResult:
     inlier_distance: float = 0.0
     """``refinement.fine_factor`` x the bootstrapped voxel: the distance of ``fitness``, ``inlier_rmse`` and of the
     Open3D ``RegistrationResult`` that :mod:`bufferx_o3d.api` returns"""
+    inlier_search: Optional["InlierSearch"] = None
+    """the hierarchical inlier search: every scale's mutual matches (source keypoints in the source's frame,
+    their partners in the target's) and the consensus mask over them; None when it did not run"""
 
 
 def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -238,14 +241,17 @@ class BufferX:
         if problem:
             return self._failure(boot, timings, problem)
         search = self.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, timings)
+        found = search.moved(src.mean, tgt.mean)
         if search.num_inliers < cfg.matching.min_inliers:
-            return self._failure(
+            failed = self._failure(
                 boot,
                 timings,
                 f"only {search.num_inliers} consensus inliers among {search.num_matches} matches",
                 search.num_matches,
                 search.scales_used,
             )
+            failed.inlier_search = found
+            return failed
         s_in, t_in = search.inliers
         with timed(timings, "solver"):
             T_c, inl = get_solver(cfg.matching, cfg.seed)(s_in, t_in, search.distance)
@@ -255,6 +261,7 @@ class BufferX:
             )
             failed.num_inliers = int(len(inl))
             failed.source_inliers, failed.target_inliers = s_in[inl] + src.mean, t_in[inl] + tgt.mean
+            failed.inlier_search = found
             return failed
         with timed(timings, "refinement"):
             refined = refine_pose(src_v, tgt_v, T_c, boot.voxel_size, search.distance, s_in[inl], cfg.refinement, rng)
@@ -276,6 +283,7 @@ class BufferX:
             fitness=refined.fitness,
             inlier_rmse=refined.inlier_rmse,
             inlier_distance=refined.fine_distance,
+            inlier_search=found,
         )
 
     def hierarchical_inlier_search(
@@ -363,6 +371,13 @@ class InlierSearch:
     @property
     def inliers(self) -> tuple[np.ndarray, np.ndarray]:
         return self.source[self.mask], self.target[self.mask]
+
+    def moved(self, source_offset: np.ndarray, target_offset: np.ndarray) -> "InlierSearch":
+        """The same search with the source keypoints shifted by ``source_offset`` and the target ones by
+        ``target_offset`` (from the centred frames back to the caller's)."""
+        return InlierSearch(
+            self.source + source_offset, self.target + target_offset, self.mask, self.distance, self.scales_used
+        )
 
 
 @dataclass

@@ -56,6 +56,22 @@ def test_pipeline_reports_stages_and_bootstrapped_parameters(moved_copy, untrain
     assert res.scales_used == ("global", "middle", "local")
 
 
+def test_the_result_carries_the_inlier_search_in_the_callers_frames(moved_copy, untrained_weights):
+    src, tgt, T = moved_copy
+    off = np.array([100.0, -50.0, 3.0])  # away from the origin, so that a centred frame would show
+    res = bufferx_o3d.BufferX(FAST, weights=untrained_weights).register(src + off, tgt)
+    search = res.inlier_search
+    assert search is not None and search.num_matches == res.num_matches
+    assert search.num_inliers >= res.num_inliers and search.scales_used == res.scales_used
+    s_in, t_in = search.inliers
+    T_off = T.copy()
+    T_off[:3, 3] -= T[:3, :3] @ off  # maps src + off onto tgt
+    assert np.median(np.linalg.norm(apply(T_off, s_in) - t_in, axis=1)) < search.distance
+    # the solver's inliers are consensus inliers
+    kept = {tuple(p) for p in np.round(s_in, 9)}
+    assert all(tuple(p) in kept for p in np.round(res.source_inliers, 9))
+
+
 def test_large_offsets_register_like_the_same_pair_at_the_origin(moved_copy, untrained_weights):
     src, tgt, T = moved_copy
     off = np.array([4.5e5, 5.2e6, 35.0])  # UTM-like

@@ -43,7 +43,7 @@ def simulate_drives(
     looping trajectories.
     """
     from bufferx_o3d.sim import get_preset
-    from bufferx_o3d.sim.generate import scene_rng
+    from bufferx_o3d.sim.generate import platform_poses, scene_rng
     from bufferx_o3d.sim.raycast import RayCaster
     from bufferx_o3d.sim.scenes.base import PlacementError
     from bufferx_o3d.sim.sensors import get_sensor
@@ -56,7 +56,7 @@ def simulate_drives(
         rng = scene_rng(seed, index)
         scene = preset.scene(rng)
         try:
-            path = preset.trajectory(scene, int(longest) + 400, rng, loop=True)
+            path = platform_poses(preset, scene, int(longest) + 400, rng, loop=True)
             lap = lap_length(path)
         except (PlacementError, ValueError):
             continue
@@ -84,7 +84,7 @@ def simulate_shared_route_drives(
     before it where the road network allows, but may meet them by chance (as real drives through a city do): ground truth,
     not this layout, says where two drives overlap."""
     from bufferx_o3d.sim import get_preset
-    from bufferx_o3d.sim.generate import scene_rng
+    from bufferx_o3d.sim.generate import platform_poses, scene_rng
     from bufferx_o3d.sim.raycast import RayCaster
     from bufferx_o3d.sim.scenes.base import PlacementError
     from bufferx_o3d.sim.sensors import get_sensor
@@ -108,7 +108,7 @@ def simulate_shared_route_drives(
                 used |= set(walk_in) | set(walk_out)
                 into = _cut_from_end(graph.nodes[walk_in][::-1], before)
                 routes.append(np.concatenate([into[:-1], graph.nodes[way], graph.nodes[walk_out][1:]]))
-            poses = [preset.trajectory(scene, d[2], rng, nodes=r) for r, d in zip(routes, drives)]
+            poses = [platform_poses(preset, scene, d[2], rng, nodes=r) for r, d in zip(routes, drives)]
         except (PlacementError, ValueError):
             continue
         caster = RayCaster(scene.mesh)

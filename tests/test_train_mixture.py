@@ -114,6 +114,22 @@ def test_the_committed_model_card_is_the_generated_one():
     )
 
 
+def test_the_committed_rebuild_matches_its_card_and_the_current_simulator():
+    """docs/results/weights-v2-simfix holds `bufferx train` run on the current simulator: its card is the one
+    generated from its checkpoint and log, and its data version is the one this code would build."""
+    from pathlib import Path
+
+    run = Path(__file__).resolve().parents[1] / "docs" / "results" / "weights-v2-simfix"
+    assert (run / "model-card.md").read_text() == render_model_card(run / "bufferx.pt", run / "log.jsonl")
+    meta = checkpoint_meta(run / "bufferx.pt")
+    assert meta["data_versions"] == [data_version()], (
+        "the simulator or train/data.py changed since the rebuild in docs/results/weights-v2-simfix; "
+        "rerun `bufferx train` or say in docs/training.md which commit rebuilds it"
+    )
+    net = load_network(BufferXConfig(), run / "bufferx.pt")
+    assert sum(p.numel() for p in net.parameters()) == 101_866
+
+
 @pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights")
 def test_bundled_weights_are_selectable_by_name():
     assert resolve_weights("all-sensors") == BUNDLED_WEIGHTS == resolve_weights(None)

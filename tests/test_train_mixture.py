@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -23,6 +24,8 @@ from bufferx_o3d.weights import (
     load_network,
     resolve_weights,
 )
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
 def test_the_default_mixture_covers_every_sensor_family():
@@ -104,11 +107,8 @@ def test_the_model_card_is_generated_from_checkpoint_and_log(room_pair, tmp_path
 
 @pytest.mark.skipif(not bundled_weights_available(), reason="no bundled weights")
 def test_the_committed_model_card_is_the_generated_one():
-    from pathlib import Path
-
-    docs = Path(__file__).resolve().parents[1] / "docs"
-    log = docs / "results" / "weights-v2" / "log.jsonl"  # the training log of the bundled weights' run
-    assert (docs / "model-card.md").read_text() == render_model_card(BUNDLED_WEIGHTS, log), (
+    log = DOCS / "results" / "weights-v2" / "log.jsonl"  # the training log of the bundled weights' run
+    assert (DOCS / "model-card.md").read_text() == render_model_card(BUNDLED_WEIGHTS, log), (
         "docs/model-card.md differs from the card generated from the bundled weights; regenerate it with "
         "'bufferx model-card --log docs/results/weights-v2/log.jsonl --out docs/model-card.md'"
     )
@@ -117,9 +117,7 @@ def test_the_committed_model_card_is_the_generated_one():
 def test_the_committed_rebuild_matches_its_card_and_the_current_simulator():
     """docs/results/weights-v2-simfix holds `bufferx train` run on the current simulator: its card is the one
     generated from its checkpoint and log, and its data version is the one this code would build."""
-    from pathlib import Path
-
-    run = Path(__file__).resolve().parents[1] / "docs" / "results" / "weights-v2-simfix"
+    run = DOCS / "results" / "weights-v2-simfix"
     assert (run / "model-card.md").read_text() == render_model_card(run / "bufferx.pt", run / "log.jsonl")
     meta = checkpoint_meta(run / "bufferx.pt")
     assert meta["data_versions"] == [data_version()], (

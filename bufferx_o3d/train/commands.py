@@ -156,7 +156,7 @@ def train(
 ) -> None:
     """Train BUFFER-X (stage Desc, then stage Pose) on simulated pairs; resumable, with a budget in steps.
 
-    With no options this rebuilds the default weights from nothing: the all-sensors cache, both stages,
+    With no options this runs the default weights' recipe from nothing: the all-sensors cache, both stages,
     the checkpoint with its metadata and the generated model card. Rerunning the same command continues
     an interrupted run (cache and training alike).
     """

@@ -5,10 +5,16 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-EXTRAS = {"kiss_icp": "pipelines", "gtsam": "pipelines", "kiss_matcher": "matcher", "ray": "ray"}
+EXTRAS = {"kiss_icp": "pipelines", "gtsam": "pipelines", "kiss_matcher": "matcher", "ray": "ray", "rosbags": "ros"}
 """the extra of ``pyproject.toml`` that brings each optional top-level package"""
 
-PACKAGES = {"kiss_icp": "kiss-icp", "gtsam": "gtsam", "kiss_matcher": "kiss-matcher", "ray": "ray"}
+PACKAGES = {
+    "kiss_icp": "kiss-icp",
+    "gtsam": "gtsam",
+    "kiss_matcher": "kiss-matcher",
+    "ray": "ray",
+    "rosbags": "rosbags",
+}
 
 
 def require(module: str, needed_by: str) -> ModuleType:

@@ -136,3 +136,20 @@ def quaternion_from_rotation(R: Any) -> np.ndarray:
         q[1 + m] = (R[m, i] + R[i, m]) / (4 * s)
     q /= np.linalg.norm(q)
     return -q if q[0] < 0 else q
+
+
+def rotation_from_quaternion(q: Any) -> np.ndarray:
+    """The rotation matrix of a quaternion ``(w, x, y, z)`` (normalized first; the inverse of
+    :func:`quaternion_from_rotation`)."""
+    q = np.asarray(q, dtype=np.float64).reshape(4)
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError(f"quaternion {q.tolist()} has no direction (norm {n})")
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )

@@ -1,17 +1,23 @@
-"""Scan sequences on disk: a folder of scan files (KITTI ``velodyne/*.bin`` or any supported format) and
-KITTI-style pose files (one row-major 3x4 ``T_world_sensor`` per line)."""
+"""Scan sequences on disk: a folder of scan files (KITTI ``velodyne/*.bin`` or any supported format), and the files
+of poses and pose graphs the pipelines write and read:
+
+* KITTI: one row-major 3x4 ``T_world_sensor`` per line;
+* TUM: ``timestamp tx ty tz qx qy qz qw`` per line (what ``evo`` and most SLAM tools read);
+* g2o: ``VERTEX_SE3:QUAT`` / ``EDGE_SE3:QUAT`` lines of a pose graph, as g2o, GTSAM's ``readG2o`` and most
+  pose-graph back ends read it.
+"""
 
 from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Optional
+from typing import Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 
 from bufferx_o3d import io
 from bufferx_o3d.io import SUPPORTED_SUFFIXES, PathLike, read_point_cloud
-from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.transforms import as_transform, make_transform, quaternion_from_rotation, rotation_from_quaternion
 
 
 def list_scan_files(folder: PathLike) -> list[Path]:
@@ -46,16 +52,26 @@ def read_scan_folder_named(folder: PathLike, limit: Optional[int] = None) -> lis
     """``(file, scan)`` of the first ``limit`` readable scans of a folder; unreadable files are skipped with a
     :class:`UserWarning` that names each (and says why)."""
     out = []
-    for path in list_scan_files(folder):
+    for path, scan in iter_scan_files(list_scan_files(folder)):
         if limit is not None and len(out) >= limit:
             break
-        try:
-            out.append((path, read_point_cloud(path)))
-        except (ValueError, OSError) as exc:
-            warnings.warn(f"skipping unreadable scan {path}: {exc}", UserWarning, stacklevel=2)
+        if scan is not None:
+            out.append((path, scan))
     if not out:
         raise ValueError(f"{folder}: no readable scan files")
     return out
+
+
+def iter_scan_files(files: Iterable[Path]) -> Iterator[tuple[Path, Optional[np.ndarray]]]:
+    """``(file, scan)`` of each file in turn, read only when asked for (a long folder streams); an unreadable file
+    gives ``None`` and a :class:`UserWarning` that names it and says why."""
+    for path in files:
+        try:
+            scan = read_point_cloud(path)
+        except (ValueError, OSError) as exc:
+            warnings.warn(f"skipping unreadable scan {path}: {exc}", UserWarning, stacklevel=2)
+            scan = None
+        yield path, scan
 
 
 def read_poses(path: PathLike) -> list[np.ndarray]:
@@ -68,3 +84,86 @@ def read_poses(path: PathLike) -> list[np.ndarray]:
 def write_poses(path: PathLike, poses: list[np.ndarray]) -> Path:
     """Write poses in the KITTI format read by :func:`read_poses`."""
     return io.write_poses(path, np.stack([np.asarray(T, dtype=np.float64) for T in poses]))
+
+
+def write_tum(path: PathLike, timestamps: Sequence[float], poses: Sequence[np.ndarray]) -> Path:
+    """Write poses in the TUM format: ``timestamp tx ty tz qx qy qz qw`` per line (seconds, metres, unit
+    quaternion with ``w >= 0``), the format ``evo`` reads with ``read_tum_trajectory_file``."""
+    if len(timestamps) != len(poses):
+        raise ValueError(f"{len(timestamps)} timestamps but {len(poses)} poses")
+    rows = []
+    for k, (t, T) in enumerate(zip(timestamps, poses)):
+        T = as_transform(T, name=f"pose {k}")
+        w, x, y, z = quaternion_from_rotation(T[:3, :3])
+        rows.append([float(t), *T[:3, 3], x, y, z, w])
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(p, np.asarray(rows, dtype=np.float64).reshape(-1, 8), fmt="%.9f")
+    return p
+
+
+def read_tum(path: PathLike) -> tuple[np.ndarray, list[np.ndarray]]:
+    """``(timestamps, poses)`` of a TUM file (``#`` comments and blank lines allowed)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"TUM trajectory not found: {p}")
+    stamps, poses = [], []
+    for lineno, line in enumerate(p.read_text().splitlines(), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        try:
+            vals = [float(v) for v in line.replace(",", " ").split()]
+        except ValueError:
+            raise ValueError(f"{p}:{lineno}: not a line of numbers: {line.strip()[:60]!r}") from None
+        if len(vals) != 8 or not np.isfinite(vals).all():
+            raise ValueError(f"{p}:{lineno}: a TUM pose is 8 finite numbers (t tx ty tz qx qy qz qw), got {len(vals)}")
+        t, tx, ty, tz, qx, qy, qz, qw = vals
+        stamps.append(t)
+        poses.append(make_transform(rotation_from_quaternion([qw, qx, qy, qz]), [tx, ty, tz]))
+    if not poses:
+        raise ValueError(f"{p}: no poses in the file")
+    return np.asarray(stamps), poses
+
+
+def read_trajectory(path: PathLike) -> tuple[Optional[np.ndarray], list[np.ndarray]]:
+    """``(timestamps or None, poses)`` of a KITTI (12 numbers a line) or TUM (8 numbers a line) pose file."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"trajectory file not found: {p}")
+    first = next((ln for ln in p.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")), "")
+    if len(first.replace(",", " ").split()) == 8:
+        return read_tum(p)
+    return None, read_poses(p)
+
+
+def write_g2o(
+    path: PathLike,
+    poses: dict[int, np.ndarray],
+    edges: Iterable[tuple[int, int, np.ndarray, np.ndarray]],
+    fixed: Sequence[int] = (0,),
+) -> Path:
+    """Write a pose graph in g2o's text format: a ``VERTEX_SE3:QUAT`` per node (``T_world_node``), an
+    ``EDGE_SE3:QUAT`` per edge ``(i, j, T_i_j, information)`` (the pose of ``j`` in ``i``'s frame; information
+    6x6 with rotation first, as in GTSAM and Open3D, reordered to g2o's translation first) and ``FIX`` lines."""
+    lines = []
+    for node, T in poses.items():
+        T = as_transform(T, name=f"node {node}")
+        w, x, y, z = quaternion_from_rotation(T[:3, :3])
+        lines.append(f"VERTEX_SE3:QUAT {int(node)} " + " ".join(f"{v:.9f}" for v in (*T[:3, 3], x, y, z, w)))
+    order = [3, 4, 5, 0, 1, 2]  # g2o: x y z then rotation
+    for i, j, T, info in edges:
+        T = as_transform(T, name=f"edge ({i}, {j})")
+        info = np.asarray(info, dtype=np.float64)[np.ix_(order, order)]
+        w, x, y, z = quaternion_from_rotation(T[:3, :3])
+        upper = info[np.triu_indices(6)]
+        lines.append(
+            f"EDGE_SE3:QUAT {int(i)} {int(j)} "
+            + " ".join(f"{v:.9f}" for v in (*T[:3, 3], x, y, z, w))
+            + " "
+            + " ".join(f"{v:.9g}" for v in upper)
+        )
+    lines += [f"FIX {int(node)}" for node in fixed]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(lines) + "\n")
+    return p

@@ -4,7 +4,7 @@ Simulated pairs are generated first (on the CPU, not timed) and kept in memory; 
 them after one warm-up pair, and the table gives pairs/s, median time per stage and success. Run it on a GPU
 machine as is; on a CPU it measures the CPU with all its threads.
 
-    .venv/bin/python benchmarks/device_throughput.py --presets accurate,balanced,fast --pairs 3
+    .venv/bin/python benchmarks/device_throughput.py --presets accurate,balanced,fast --pairs 3 --precisions auto,fp32
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import torch
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.hardware import choose_precision, machine_summary
 from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipeline import STAGES, resolve_device
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
@@ -28,7 +29,9 @@ def main() -> None:
     ap.add_argument("--presets", default="accurate,balanced,fast")
     ap.add_argument("--datasets", default="3dmatch-like,kitti-like,scannetpp-faro-like,mit-like")
     ap.add_argument("--pairs", type=int, default=2, help="pairs per dataset")
-    ap.add_argument("--fp32", action="store_true", help="also time each preset without bf16 autocast")
+    ap.add_argument(
+        "--precisions", default="auto", help="comma-separated: auto (the default's choice here), bf16, fp32"
+    )
     add_benchmark_seed_arguments(ap)
     args = ap.parse_args()
     args.seed = seed_from_args(args)
@@ -38,13 +41,13 @@ def main() -> None:
         for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
         for i in range(args.pairs)
     ]
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU, {torch.get_num_threads()} threads"
-    print(f"device: {name}; {len(pairs)} pairs from {args.datasets}")
-    print("| preset | bf16 | pairs/s | median time [s] | success | " + " | ".join(STAGES) + " |")
-    print("|---|---|---:|---:|---:|" + "---:|" * len(STAGES))
+    machine = machine_summary(device, choose_precision("auto", device))
+    print(f"machine: {machine}; {len(pairs)} pairs from {args.datasets}")
+    print("| preset | precision asked | ran in | pairs/s | median time [s] | success | " + " | ".join(STAGES) + " |")
+    print("|---|---|---|---:|---:|---:|" + "---:|" * len(STAGES))
     for preset in args.presets.split(","):
-        for bf16 in [True, False] if args.fp32 else [True]:
-            cfg = BufferXConfig.preset(preset).model_copy(update={"bf16": bf16})
+        for precision in args.precisions.split(","):
+            cfg = BufferXConfig.preset(preset).model_copy(update={"precision": precision})
             reg = BufferX(cfg, device=device)
             reg.register(pairs[0].source, pairs[0].target)  # warm-up (kernels, allocator)
             times, stages, ok = [], {k: [] for k in STAGES}, 0
@@ -60,7 +63,7 @@ def main() -> None:
                 ok += bool(r.success and score_registration(r.transformation, p.T_gt, p.criteria, p.info).success)
             wall = time.perf_counter() - t_all
             print(
-                f"| {preset} | {'yes' if bf16 else 'no'} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
+                f"| {preset} | {precision} | {reg.precision} | {len(pairs) / wall:.2f} | {np.median(times):.2f} | "
                 f"{ok}/{len(pairs)} | " + " | ".join(f"{np.median(stages[k]):.3f}" for k in STAGES) + " |"
             )
 

@@ -6,7 +6,11 @@
 2. The real samples in ``../shared/data`` when present (the 3DMatch pair; KITTI scan 5 onto scan 0), every
    method warm in this process, the baselines at the oracle voxel of the matching simulated mirror.
 3. bf16 against fp32: the cosine similarity of the descriptors of the very same patches (every scale of every
-   pair above), and the success of ``bufferx`` (bf16) against ``bufferx-fp32``.
+   pair above), and the success of ``bufferx-bf16`` against ``bufferx-fp32`` (and of the fast preset's two).
+
+The tables state the CPU model and capability (AVX2, AVX-512, AVX-512 BF16, AMX), the threads and the
+precision each BUFFER-X method ran in: ``bufferx`` and ``bufferx-fast`` run ``precision="auto"``, which is fp32 on
+a CPU without native bf16; the ``-bf16`` methods force bf16 autocast (emulated, so slow, on such a CPU).
 
 Prints Markdown tables and writes them to ``<out>/speed.md``; the harness's own report is in ``<out>/``.
 
@@ -37,7 +41,7 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 def descriptor_agreement(pairs: list[RegistrationPair], seed: int = 0) -> list[dict]:
     """Per pair: cosine of bf16 and fp32 descriptors of the same patches, over every scale of both clouds."""
-    bf16, fp32 = BufferX(BufferXConfig(bf16=True)), BufferX(BufferXConfig(bf16=False))
+    bf16, fp32 = BufferX(BufferXConfig(precision="bf16")), BufferX(BufferXConfig(precision="fp32"))
     rows = []
     for pair in pairs:
         rng = np.random.default_rng(seed)
@@ -138,19 +142,19 @@ def main() -> None:
             "",
         ]
         by = {(r["dataset"], r["pair_id"], r["method"]): r["success"] for r in all_records}
-        both = [
-            (by[(d, p, "bufferx")], by[(d, p, "bufferx-fp32")])
-            for (d, p, m) in by
-            if m == "bufferx" and (d, p, "bufferx-fp32") in by
-        ]
-        if both:
-            sections.append(
-                f"Success with bf16 {sum(a for a, _ in both)}/{len(both)}, with fp32 "
-                f"{sum(b for _, b in both)}/{len(both)} on the same pairs."
-            )
+        for bf16, fp32 in (("bufferx-bf16", "bufferx-fp32"), ("bufferx-fast-bf16", "bufferx-fast-fp32")):
+            both = [(by[(d, p, bf16)], by[(d, p, fp32)]) for (d, p, m) in by if m == bf16 and (d, p, fp32) in by]
+            if both:
+                sections.append(
+                    f"Success of {bf16} {sum(a for a, _ in both)}/{len(both)}, of {fp32} "
+                    f"{sum(b for _, b in both)}/{len(both)} on the same pairs."
+                )
     text = "\n".join(
         [
             "# Speed: BUFFER-X presets vs FPFH + RANSAC and KISS-Matcher (one thread each)",
+            "",
+            f"CPU {run.meta['cpu']} ({run.meta['capability']}), one thread per method, torch {torch.__version__}; "
+            "networks' precision: " + ", ".join(f"{k} {v}" for k, v in run.meta["precision"].items()) + ".",
             "",
             f"Wall time of the simulated part {run.meta['wall_time_s'] / 60:.1f} min.",
             "",

@@ -52,6 +52,21 @@ app = typer.Typer(
 )
 
 EXIT_OK, EXIT_NO_POSE, EXIT_BAD_INPUT = 0, 1, 2
+PRECISION_DEFAULT = "auto"
+PRECISION_HELP = (
+    "The networks' precision: auto (bf16 only where the hardware runs it natively: AVX512-BF16 / AMX CPUs, "
+    "bf16 CUDA devices; fp32 elsewhere), bf16 or fp32."
+)
+THREADS_HELP = (
+    "torch and Open3D threads (0: all cores). When several registrations run in parallel processes, give each "
+    "cores / processes threads."
+)
+
+
+def _precision_choice(value: str) -> str:
+    if value not in ("auto", "bf16", "fp32"):
+        raise typer.BadParameter(f"{value!r} is not one of 'auto', 'bf16', 'fp32'")
+    return value
 
 
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
@@ -96,6 +111,8 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
         "fitness": _finite_or_none(result.fitness),
         "inlier_rmse": _finite_or_none(result.inlier_rmse),
         "timings": {k: round(v, 4) for k, v in result.timings.items()},
+        "precision": result.precision,
+        "hardware": result.hardware,
         "message": result.message,
         **(extra or {}),
     }
@@ -119,7 +136,7 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
     typer.echo(
         "time: "
         + ", ".join(f"{k} {v:.2f}s" for k, v in result.timings.items())
-        + f"  total {sum(result.timings.values()):.2f}s"
+        + f"  total {sum(result.timings.values()):.2f}s  ({result.precision} on {result.hardware})"
     )
     if not result.success:
         typer.echo(f"no pose found: {result.message}", err=True)
@@ -131,6 +148,8 @@ def register(
     target: Path = typer.Argument(..., help="Target cloud."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the 4x4 pose here (text)."),
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
+    precision: str = typer.Option(PRECISION_DEFAULT, help=PRECISION_HELP, callback=_precision_choice),
+    threads: int = typer.Option(0, min=0, help=THREADS_HELP),
     preset: str = typer.Option(
         "accurate", help="accurate (the default), paper (Table A1 exactly, no refinement), balanced or fast."
     ),
@@ -158,7 +177,7 @@ def register(
         src = read_point_cloud(source)
         tgt = read_point_cloud(target)
         cfg = BufferXConfig.preset(preset)
-        cfg.seed = seed
+        cfg.seed, cfg.precision, cfg.threads = seed, precision, threads
         if refinement is not None:
             cfg.refinement = refinement
         if keypoints is not None:
@@ -182,6 +201,8 @@ def demo(
     preset: str = typer.Option("3dmatch-like", help="Simulator preset of the pair."),
     seed: int = typer.Option(424242, help="Scene seed (not one the bundled weights were trained on)."),
     device: str = typer.Option("auto", help="cpu, cuda or auto."),
+    precision: str = typer.Option(PRECISION_DEFAULT, help=PRECISION_HELP, callback=_precision_choice),
+    threads: int = typer.Option(0, min=0, help=THREADS_HELP),
 ) -> None:
     """Simulate a scan pair, register it with the bundled weights and compare with the ground truth."""
     import numpy as np
@@ -193,12 +214,16 @@ def demo(
     from .transforms import rotation_error, translation_error
     from .visualize import render_registration
 
+    try:
+        cfg = BufferXConfig(precision=precision, threads=threads)
+    except ValueError as exc:
+        _fail(str(exc).replace("\n", " "))
     pair = generate_pairs(preset, 1, seed)[0]
     out.mkdir(parents=True, exist_ok=True)
     write_point_cloud(out / "source.ply", pair.source)
     write_point_cloud(out / "target.ply", pair.target)
     np.savetxt(out / "gt.txt", pair.T_gt, fmt="%.9f")
-    result = BufferX(BufferXConfig(), device=device).register(pair.source, pair.target)
+    result = BufferX(cfg, device=device).register(pair.source, pair.target)
     T = result.transformation
     rte, rre = translation_error(T, pair.T_gt), rotation_error(T, pair.T_gt)
     ok = result.success and rte < pair.criteria["rte"] and rre < pair.criteria["rre"]

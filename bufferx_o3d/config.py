@@ -185,9 +185,33 @@ class BufferXConfig(_Section):
     early_exit_inliers: Optional[int] = Field(
         None, description="BUFFER-X++: stop after a scale once the consensus has this many inliers"
     )
-    bf16: bool = Field(True, description="bf16 autocast for the networks on CPUs with AMX/AVX-512 bf16")
+    precision: Literal["auto", "bf16", "fp32"] = Field(
+        "auto",
+        description="the networks' precision. 'auto': bf16 autocast only where the hardware runs bf16 natively "
+        "(x86 CPUs with AVX512-BF16 or AMX, CUDA devices with bf16), float32 everywhere else: AVX2-only CPUs "
+        "emulate bf16 and ran 6-9x slower than float32 (bufferx_o3d.hardware.choose_precision)",
+    )
+    threads: int = Field(
+        0,
+        ge=0,
+        description="torch and Open3D threads, set for the whole process when a BufferX is built (0: leave "
+        "them, all cores by default). Give each of P parallel processes cores / P threads",
+    )
     max_points: int = Field(2_000_000, ge=100, description="larger inputs are randomly subsampled first")
     seed: int = 0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _legacy_bf16(cls, data):
+        """Configs written before ``precision`` had ``bf16: bool``, documented as "bf16 autocast on CPUs with
+        AMX/AVX-512 bf16": True reads as 'auto', False as 'fp32'."""
+        if isinstance(data, dict) and "bf16" in data:
+            data = dict(data)
+            bf16 = data.pop("bf16")
+            if not isinstance(bf16, bool):
+                raise ValueError(f"bf16 must be true or false, got {bf16!r} (use precision: auto, bf16 or fp32)")
+            data.setdefault("precision", "auto" if bf16 else "fp32")
+        return data
 
     @field_validator("refinement", mode="before")
     @classmethod

@@ -15,6 +15,7 @@ import torch
 
 from .bootstrapping import Bootstrap, estimate
 from .config import BufferXConfig
+from .hardware import apply_threads, choose_precision, cpu_capability
 from .inlier_search import (
     ScaleMatches,
     consensus_maximization,
@@ -79,6 +80,10 @@ class BufferXResult:
     inlier_search: Optional["InlierSearch"] = None
     """the hierarchical inlier search: every scale's mutual matches (source keypoints in the source's frame,
     their partners in the target's) and the consensus mask over them; None when it did not run"""
+    precision: str = "fp32"
+    """the precision the networks ran in: 'bf16' or 'fp32' (``BufferXConfig.precision`` resolved for the device)"""
+    hardware: str = ""
+    """where it ran: the CPU model and capability (``'AMD EPYC (AVX2)'``) or the CUDA device, and the threads"""
 
 
 def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -120,14 +125,25 @@ class BufferX:
     ):
         self.config = config if config is not None else BufferXConfig()
         self.device = resolve_device(device)
+        apply_threads(self.config.threads)
+        self.precision = choose_precision(self.config.precision, self.device)
+        """'bf16' or 'fp32': ``config.precision`` resolved once for this device (:func:`choose_precision`)"""
         net = network if network is not None else load_network(self.config, weights)
         self.net = fuse_for_inference(net.to(self.device))
+
+    @property
+    def hardware(self) -> str:
+        """The device the networks run on, as results state it: ``'AMD EPYC (AVX2), 2 threads'``."""
+        if self.device.type == "cuda":
+            return torch.cuda.get_device_name(self.device)
+        return f"{cpu_capability().describe()}, {torch.get_num_threads()} threads"
 
     # ----------------------------------------------------------------------------------- features
     @property
     def compute_dtype(self) -> torch.dtype:
-        """The dtype the networks compute in: bfloat16 autocast (``config.bf16``) on CPU and CUDA, else float32."""
-        return torch.bfloat16 if self.config.bf16 and self.device.type in ("cpu", "cuda") else torch.float32
+        """The dtype the networks compute in: bfloat16 autocast where :attr:`precision` is 'bf16' (CPU and CUDA),
+        else float32."""
+        return torch.bfloat16 if self.precision == "bf16" and self.device.type in ("cpu", "cuda") else torch.float32
 
     def _autocast(self):
         if self.compute_dtype == torch.bfloat16:
@@ -229,6 +245,17 @@ class BufferX:
         frame (the origin); for clouds in map or UTM coordinates it keeps the patch axes facing the sensor, which
         otherwise face the cloud's centre (see :func:`sensor_viewpoint`).
         """
+        result = self._register(source, target, source_viewpoint, target_viewpoint)
+        result.precision, result.hardware = self.precision, self.hardware
+        return result
+
+    def _register(
+        self,
+        source: Any,
+        target: Any,
+        source_viewpoint: Optional[np.ndarray],
+        target_viewpoint: Optional[np.ndarray],
+    ) -> BufferXResult:
         cfg = self.config
         timings = {k: 0.0 for k in STAGES}
         rng = np.random.default_rng(cfg.seed)

@@ -12,6 +12,35 @@ from bufferx_o3d.transforms import transform_points
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--precision",
+        choices=("auto", "fp32", "bf16"),
+        default="auto",
+        help="what BufferXConfig(precision='auto') picks in this test run: 'fp32' times the suite as an AVX2-only CPU "
+        "runs it, 'bf16' as an AMX / AVX512-BF16 CPU does (in-process registrations; CLI subprocesses keep auto)",
+    )
+
+
+@pytest.fixture(autouse=True, scope="session")
+def forced_precision(request):
+    """``--precision fp32|bf16``: the CPU capability that ``precision='auto'`` reads is replaced for the run."""
+    forced = request.config.getoption("--precision")
+    if forced == "auto":
+        yield forced
+        return
+    import dataclasses
+
+    from bufferx_o3d import hardware
+
+    real = hardware.cpu_capability()
+    pretend = dataclasses.replace(real, machine="x86_64", avx512_bf16=forced == "bf16", amx=forced == "bf16")
+    patch = pytest.MonkeyPatch()
+    patch.setattr(hardware, "cpu_capability", lambda: pretend)
+    yield forced
+    patch.undo()
+
+
 def shared_data(*parts: str) -> Path:
     path = SHARED_DATA.joinpath(*parts)
     if not path.exists():

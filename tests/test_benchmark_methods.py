@@ -106,7 +106,7 @@ def test_speed_presets_are_the_config_presets():
     assert fast.scales == BufferXConfig.preset("fast").scales and fast.patch.num_keypoints == 1000
     assert balanced.early_exit_inliers == BufferXConfig.preset("balanced").early_exit_inliers and balanced.seed == 3
     fp32 = bufferx_config("bufferx-fp32", opts)
-    assert not fp32.bf16 and fp32.scales == BufferXConfig().scales
+    assert fp32.precision == "fp32" and fp32.scales == BufferXConfig().scales
     assert [m.key for m in parse_methods("speed")][:4] == [
         "bufferx",
         "bufferx-raw",

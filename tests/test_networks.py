@@ -252,7 +252,7 @@ def test_describe_skips_the_repeats_without_changing_outputs(density):
     # sparse: balls of radius 0.15 hold ~50 points; dense: ~1,000, of which 512 draws hit ~400 distinct ones
     cloud = surface_cloud(rng, n=3000 if density == "sparse" else 60000)
     kps = cloud[rng.choice(len(cloud), 40, replace=False)]
-    cfg = BufferXConfig(bf16=False, patch=PatchConfig(chunk_size=16))
+    cfg = BufferXConfig(precision="fp32", patch=PatchConfig(chunk_size=16))
     reg = BufferX(cfg, network=_with_random_batchnorm_statistics(untrained_network(cfg, seed=6)))
     patches = extract_patches(cloud, kps, 0.15, cfg.patch, np.random.default_rng(0))
     assert len(set(patches.distinct.tolist())) > 5
@@ -305,7 +305,9 @@ def test_maps_kept_in_bf16_give_the_3dccn_the_same_yaw_as_float32_maps_under_aut
     from bufferx_o3d import BufferX
     from bufferx_o3d.inlier_search import estimate_yaw_offsets
 
-    reg = BufferX(BufferXConfig(bf16=True), network=_with_random_batchnorm_statistics(untrained_network(CFG, seed=11)))
+    reg = BufferX(
+        BufferXConfig(precision="bf16"), network=_with_random_batchnorm_statistics(untrained_network(CFG, seed=11))
+    )
     assert reg.compute_dtype == torch.bfloat16
     rng = np.random.default_rng(5)
     cloud = surface_cloud(rng, n=5000)
@@ -320,4 +322,4 @@ def test_maps_kept_in_bf16_give_the_3dccn_the_same_yaw_as_float32_maps_under_aut
             from_bf16 = estimate_yaw_offsets(reg.net, m32[:12].bfloat16(), m32[12:].bfloat16())
     assert torch.equal(from_bf16, from_fp32)
     assert torch.allclose(maps.float(), m32, atol=1e-2)  # describe()'s maps are those, rounded to bf16
-    assert BufferX(BufferXConfig(bf16=False), network=reg.net).describe(patches)[1].dtype == torch.float32
+    assert BufferX(BufferXConfig(precision="fp32"), network=reg.net).describe(patches)[1].dtype == torch.float32

@@ -27,7 +27,7 @@ def test_a_run_resumes_on_its_device_with_the_same_random_streams(tiny_cache, tm
         checkpoint_minutes=100,
         validate_minutes=100,
         device=device,
-        bf16=False,
+        precision="fp32",
     )
     t = Trainer(BufferXConfig(), settings, tiny_cache / "train", tmp_path, tiny_cache / "val", resume=False)
     t.train_step()

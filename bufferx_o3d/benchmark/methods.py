@@ -27,8 +27,17 @@ from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.timing import timed
 
 BUFFERX_VARIANTS = ("bufferx", "bufferx-raw", "bufferx-rm", "bufferx-km")
-BUFFERX_PRESETS = ("bufferx-paper", "bufferx-balanced", "bufferx-fast", "bufferx-fp32")
-"""the presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate') and 'accurate' without bf16"""
+BUFFERX_PRESETS = (
+    "bufferx-paper",
+    "bufferx-balanced",
+    "bufferx-fast",
+    "bufferx-fp32",
+    "bufferx-bf16",
+    "bufferx-fast-fp32",
+    "bufferx-fast-bf16",
+)
+"""the presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate'); a '-fp32' / '-bf16' suffix forces that
+precision instead of ``precision='auto'`` (bf16 on a CPU without AVX512-BF16 / AMX is emulated: slow, but measurable)"""
 BUFFERX_METHODS = BUFFERX_VARIANTS + BUFFERX_PRESETS
 BASELINES = ("fpfh-ransac", "fpfh-fgr", "kiss-matcher")
 ORACLE_SUFFIX = "+oracle"
@@ -46,6 +55,9 @@ LABELS = {
     "bufferx-balanced": "BUFFER-X balanced",
     "bufferx-fast": "BUFFER-X fast",
     "bufferx-fp32": "BUFFER-X fp32",
+    "bufferx-bf16": "BUFFER-X bf16",
+    "bufferx-fast-fp32": "BUFFER-X fast fp32",
+    "bufferx-fast-bf16": "BUFFER-X fast bf16",
     "fpfh-ransac": "FPFH + RANSAC",
     "fpfh-fgr": "FPFH + FGR",
     "kiss-matcher": "KISS-Matcher",
@@ -344,8 +356,11 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
     """The :class:`~bufferx_o3d.config.BufferXConfig` of a BUFFER-X variant under ``options``."""
     from bufferx_o3d.config import BufferXConfig
 
-    preset = {"bufferx-paper": "paper", "bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(base, "accurate")
+    name, _, precision = base.rpartition("-") if base.endswith(("-fp32", "-bf16")) else (base, "", "")
+    preset = {"bufferx-paper": "paper", "bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(name, "accurate")
     cfg = BufferXConfig.preset(preset).with_overrides(options.bufferx_overrides).model_dump()
+    if precision:
+        cfg["precision"] = precision
     cfg["matching"]["ransac_iterations"] = options.ransac_iterations
     cfg["seed"] = options.seed
     if base == "bufferx-raw":
@@ -354,8 +369,6 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
         cfg["scales"] = ("middle",)
     elif base == "bufferx-km":
         cfg["matching"]["solver"] = "kiss_matcher"
-    elif base == "bufferx-fp32":
-        cfg["bf16"] = False
     return BufferXConfig.model_validate(cfg)
 
 

@@ -30,7 +30,10 @@ METHOD_ORDER = (
     "bufferx-rm",
     "bufferx-fast",
     "bufferx-balanced",
+    "bufferx-fast-fp32",
+    "bufferx-fast-bf16",
     "bufferx-fp32",
+    "bufferx-bf16",
     "bufferx-paper",
     "bufferx-raw",
     "bufferx",
@@ -382,6 +385,13 @@ def _settings_lines(settings: dict) -> list[str]:
     ]
 
 
+def _precision_lines(precision: dict) -> list[str]:
+    if not precision:
+        return []
+    listed = ", ".join(f"{method_label(k)} {v}" for k, v in precision.items())
+    return [f"Networks' precision: {listed}.", ""]
+
+
 def write_report(
     out: Path, records: Sequence[dict], oracle: dict, meta: dict, command: Optional[str] = None
 ) -> dict[str, Path]:
@@ -420,8 +430,11 @@ def write_report(
     lines += [
         f"Started {meta.get('started', '?')}, wall time {_fmt((meta.get('wall_time_s') or 0) / 60, 1)} min, "
         f"engine {meta.get('engine', '?')} with {meta.get('workers', '?')} workers "
-        f"on a machine with {meta.get('cpu_count', '?')} CPUs.",
+        f"on a machine with {meta.get('cpu_count', '?')} CPUs"
+        + (f" ({meta['cpu']}, {meta.get('capability', '?')})" if meta.get("cpu") else "")
+        + ", one thread per worker.",
         "",
+        *_precision_lines(meta.get("precision") or {}),
         *_settings_lines(meta.get("settings") or {}),
         "## Success rate [%]",
         "",

@@ -26,9 +26,11 @@ import numpy as np
 from bufferx_o3d.benchmark.memory import PeakMemory
 from bufferx_o3d.benchmark.methods import (
     BASELINES,
+    BUFFERX_METHODS,
     MethodOptions,
     MethodSpec,
     MethodUnavailable,
+    bufferx_config,
     build_method,
     parse_method,
 )
@@ -247,6 +249,22 @@ def _thread_env() -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _machine(specs: Sequence[MethodSpec], options: MethodOptions) -> dict:
+    """The CPU model and capability, and the precision each BUFFER-X method runs in here (for the report)."""
+    import torch
+
+    from bufferx_o3d.hardware import choose_precision, cpu_capability
+
+    cap = cpu_capability()
+    device = torch.device("cuda" if options.device == "cuda" else "cpu")
+    precision = {
+        s.key: choose_precision(bufferx_config(s.base, options).precision, device)
+        for s in specs
+        if s.base in BUFFERX_METHODS
+    }
+    return {"cpu": cap.model, "capability": cap.label, "precision": precision}
 
 
 def _run_inline(jobs: Iterable[PairJob], on_done: Callable[[list[dict]], None]) -> None:
@@ -515,6 +533,7 @@ def run_benchmark(
         "unavailable": unavailable,
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),
+        **_machine(specs, settings.options),
         "sessions": sessions,
     }
     (out / "run.json").write_text(json.dumps(meta, indent=2))

@@ -150,7 +150,11 @@ def train(
         help="width multiplier of the patch embedder (1: ~0.1 M parameters; 3: ~0.8 M); keep it when resuming",
     ),
     threads: int = typer.Option(1, help="torch CPU threads (1 holds up best on a shared 2-core machine)"),
-    bf16: bool = typer.Option(True, help="bf16 autocast (AMX on CPU)"),
+    precision: str = typer.Option(
+        "auto",
+        help="auto: bf16 autocast where the hardware runs bf16 natively (AVX512-BF16 / AMX CPUs, bf16 CUDA "
+        "devices), fp32 elsewhere; or bf16 / fp32",
+    ),
     seed: int = typer.Option(0, help="initialisation and batch-sampling seed"),
     ship: Optional[Path] = typer.Option(None, help="copy the final checkpoint here (e.g. the bundled weights path)"),
 ) -> None:
@@ -175,6 +179,8 @@ def train(
             raise SeedPlanError(
                 f"--val-seeds must lie in the validation seeds {VALIDATION_SEEDS.start}-{VALIDATION_SEEDS.stop - 1}"
             )
+        if precision not in ("auto", "bf16", "fp32"):
+            raise ValueError(f"--precision must be auto, bf16 or fp32, not {precision!r}")
         plan = shard_plan(presets, train_range)
         if min_shards < 1 or min_shards > len(plan):
             raise ValueError(f"--min-shards must lie in [1, {len(plan)}] (presets x train seeds)")
@@ -217,7 +223,7 @@ def train(
         pose_steps=pose_steps,
         batch_size=batch_size,
         threads=threads,
-        bf16=bf16,
+        precision=precision,
         seed=seed,
         device=str(dev),
         validation_pairs=validation_pairs,

@@ -22,6 +22,10 @@ _VAL_KEYS = ("val_match_acc", "val_corr_yaw_acc", "val_pose_yaw_acc", "val_loss_
 _SHARD = re.compile(r"^(?P<preset>.+)_seed(?P<seed>\d+)\.npz$")
 
 
+RUN_SETTINGS = ("batch_size", "lr", "lr_halvings", "balance_presets", "bf16", "precision", "threads", "seed", "device")
+"""the training settings a card lists ('bf16' in runs from before ``precision``)"""
+
+
 def read_log(path: Union[str, os.PathLike, None]) -> list[dict[str, Any]]:
     """The records of a trainer's ``log.jsonl`` (``[]`` when there is no log); a torn last line is skipped."""
     if path is None or not Path(path).is_file():
@@ -127,8 +131,7 @@ def render_model_card(
         rows.append(("Budget", f"{meta['steps']:,} steps{per_stage} in {meta.get('minutes', '?')} min of training"))
     settings = meta.get("settings", {})
     if settings:
-        keys = ("desc_steps", "pose_steps", "batch_size", "lr", "lr_halvings", "desc_share", "bf16", "threads", "seed")
-        keys += ("device",)
+        keys = ("desc_steps", "pose_steps", "batch_size", "lr", "lr_halvings", "desc_share") + RUN_SETTINGS[5:]
         rows.append(("Settings", ", ".join(f"{k} {_fmt(settings[k])}" for k in keys if k in settings)))
     for key, label in (("hardware", "Hardware"), ("torch", "torch"), ("command", "Command")):
         if key in meta:
@@ -204,13 +207,7 @@ def render_run_progress(run: Union[str, os.PathLike], curve_rows: int = 12) -> s
         "|---|---|",
         f"| Stage | {stage} (step {blob['step']:,}) |",
         f"| Budget used | {budget} |",
-        "| Settings | "
-        + ", ".join(
-            f"{k} {_fmt(st[k])}"
-            for k in ("batch_size", "lr", "lr_halvings", "balance_presets", "bf16", "threads", "seed", "device")
-            if k in st
-        )
-        + " |",
+        "| Settings | " + ", ".join(f"{k} {_fmt(st[k])}" for k in RUN_SETTINGS if k in st) + " |",
     ]
     shards = sorted({r.get("num_pairs") for r in records if "num_pairs" in r} - {None})
     if shards:

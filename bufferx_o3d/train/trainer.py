@@ -19,9 +19,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import platform
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Optional, Union
 
@@ -30,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from ..config import BufferXConfig
+from ..hardware import choose_precision, cpu_capability
 from ..networks import BufferXNet, soft_argmax_offset
 from ..progress import progress_bar
 from ..weights import save_checkpoint, untrained_network
@@ -60,7 +60,9 @@ class TrainSettings:
     huber_delta: float = 1.0
     pose_ce_weight: float = 1.0
     axis_agreement: float = 0.95
-    bf16: bool = True
+    precision: str = "auto"
+    """'auto' (bf16 autocast only where the hardware runs it natively: bufferx_o3d.hardware.choose_precision),
+    'bf16' or 'fp32'; the trainer stores the resolved one, so checkpoints and model cards say what ran"""
     threads: int = 1
     checkpoint_minutes: float = 3.0
     validate_minutes: float = 5.0
@@ -79,14 +81,8 @@ class TrainSettings:
 
 
 def hardware_description(device: str) -> str:
-    """CPU model and core count (and the GPU when training on CUDA), for the model card."""
-    cpu = platform.processor() or "cpu"
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    text = f"{cpu}, {os.cpu_count()} cores"
+    """CPU model, capability and core count (and the GPU when training on CUDA), for the model card."""
+    text = f"{cpu_capability().describe()}, {os.cpu_count()} cores"
     if device.startswith("cuda") and torch.cuda.is_available():
         text += f", {torch.cuda.get_device_name(0)}"
     return text
@@ -137,6 +133,7 @@ class Trainer:
         meta: Optional[dict[str, Any]] = None,
         shard_source: Optional[ShardSource] = None,
     ) -> None:
+        settings = replace(settings, precision=choose_precision(settings.precision, torch.device(settings.device)))
         self.config, self.settings = config, settings
         self.train_dir, self.out_dir = Path(train_dir), Path(out_dir)
         self.val_dir = Path(val_dir) if val_dir is not None else None
@@ -262,7 +259,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ steps
     def _autocast(self):
-        if not self.settings.bf16:
+        if self.settings.precision != "bf16":
             return contextlib.nullcontext()
         return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
 

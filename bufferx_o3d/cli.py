@@ -27,9 +27,11 @@ LAZY_COMMANDS = {
     "model-card": ("bufferx_o3d.train.model_card", "model_card"),
     "render": ("bufferx_o3d.sim.commands", "render"),
     "benchmark": ("bufferx_o3d.benchmark.commands", "benchmark"),
+    "slam": ("bufferx_o3d.pipelines.commands", "slam"),
+    "map": ("bufferx_o3d.pipelines.commands", "map_recordings"),
 }
-"""the commands that live beside the core (simulator, training, benchmark): their modules are imported only when
-the command runs or its help is asked for, so that ``bufferx register`` starts without them"""
+"""the commands that live beside the core (simulator, training, benchmark, pipelines): their modules are imported only
+when the command runs or its help is asked for, so that ``bufferx register`` starts without them"""
 
 
 class LazyGroup(TyperGroup):

@@ -1,0 +1,175 @@
+"""What a long run keeps on disk so that, stopped, it starts again where it was: odometry poses and global
+registrations.
+
+:class:`OdometryCache` appends each scan's odometry pose to a text file as soon as it is computed;
+:class:`ReplayOdometry` gives the cached poses back for the scans that have one and runs KISS-ICP from the last of
+them on (its local map rebuilt from that scan). :class:`CachedRegistration` wraps the global registration and
+keeps each result in a file named by the two scans' bytes and the registration's settings. Both caches belong to
+one input and one set of settings (``key``): a cache made for other ones is started afresh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import open3d as o3d
+
+from bufferx_o3d.transforms import as_transform
+
+from .global_registration import GlobalRegistration
+from .odometry import KissOdometry, default_kiss_config
+
+
+def digest(*parts: bytes) -> str:
+    """A short hex digest of some bytes (cache file names)."""
+    h = hashlib.sha1()
+    for part in parts:
+        h.update(part)
+    return h.hexdigest()[:20]
+
+
+class OdometryCache:
+    """Odometry rows ``(scan index, pose)`` of one input, appended to ``path`` one line at a time; the file's first
+    line holds ``key`` (JSON). An existing file with the same key is read back (a last line cut short by an
+    interruption is dropped); any other is replaced."""
+
+    def __init__(self, path: Path, key: dict, resume: bool = True) -> None:
+        self.path = Path(path)
+        self.key = json.dumps(key, sort_keys=True)
+        self.rows: list[tuple[int, np.ndarray]] = []
+        if resume and self.path.is_file():
+            lines = self.path.read_text().splitlines()
+            if lines and lines[0] == "# " + self.key:
+                for line in lines[1:]:
+                    vals = line.split()
+                    if len(vals) != 13:
+                        break  # cut short
+                    T = np.eye(4)
+                    T[:3] = np.array([float(v) for v in vals[1:]]).reshape(3, 4)
+                    self.rows.append((int(vals[0]), T))
+        self.resumed = len(self.rows)
+        self._rewrite()
+
+    def _rewrite(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text("".join([f"# {self.key}\n"] + [self._line(i, T) for i, T in self.rows]))
+        os.replace(tmp, self.path)
+
+    @staticmethod
+    def _line(index: int, T: np.ndarray) -> str:
+        return f"{index} " + " ".join(f"{v:.12e}" for v in np.asarray(T)[:3].ravel()) + "\n"
+
+    def truncate(self, n: int) -> None:
+        """Keep only the first ``n`` rows (the input changed after them)."""
+        self.rows = self.rows[:n]
+        self._rewrite()
+
+    def append(self, index: int, T: np.ndarray) -> None:
+        self.rows.append((int(index), np.asarray(T, dtype=np.float64)))
+        with self.path.open("a") as f:
+            f.write(self._line(index, T))
+
+
+class ReplayOdometry:
+    """KISS-ICP odometry with a cache: :meth:`register` (the interface of
+    :class:`bufferx_o3d.pipelines.odometry.KissOdometry`) returns the cached pose of each scan that has one and
+    registers the others with KISS-ICP, appending their poses to the cache. Call :meth:`next_frame` with each
+    scan's index before registering it, so that a cache whose scans differ from the input is not replayed."""
+
+    def __init__(self, cache: OdometryCache, config: Any = None) -> None:
+        self.cache = cache
+        self._config = config
+        self._kiss: Optional[KissOdometry] = None
+        self._anchor = np.eye(4)
+        self._k = 0
+        self._index: Optional[int] = None
+        self._last: Optional[tuple[np.ndarray, np.ndarray]] = None  # previous (scan, pose)
+        self.replayed = 0
+        self.seconds = 0.0
+
+    def next_frame(self, index: int) -> None:
+        self._index = int(index)
+
+    def register(self, scan: np.ndarray) -> np.ndarray:
+        if self._index is None:
+            raise RuntimeError("ReplayOdometry.register: call next_frame(index) first")
+        t0 = time.perf_counter()
+        rows = self.cache.rows
+        if self._kiss is None and self._k < len(rows) and rows[self._k][0] == self._index:
+            T = rows[self._k][1]
+            self.replayed += 1
+        else:
+            if self._k < len(rows):
+                self.cache.truncate(self._k)
+            T = self._live(scan)
+            self.cache.append(self._index, T)
+        self._k += 1
+        self._index = None
+        self._last = (scan, T)
+        self.seconds += time.perf_counter() - t0
+        return as_transform(T, name="odometry pose")
+
+    def _live(self, scan: np.ndarray) -> np.ndarray:
+        if self._kiss is None:
+            if self._last is None:  # the first scan: KISS-ICP from the start
+                self._kiss = KissOdometry(self._config)
+            else:  # after replayed poses: KISS-ICP's map rebuilt from the last of them
+                last_scan, self._anchor = self._last
+                self._kiss = KissOdometry(self._config or default_kiss_config(last_scan))
+                self._kiss.register(last_scan)
+        return self._anchor @ self._kiss.register(scan)
+
+
+class CachedRegistration:
+    """A global registration whose results are kept in ``folder``, one ``.npz`` per pair of scans, keyed by the
+    two scans' bytes and ``key`` (the registration's settings)."""
+
+    def __init__(self, register: GlobalRegistration, folder: Optional[Path], key: str) -> None:
+        self.register = register
+        self.folder = Path(folder) if folder is not None else None
+        self.key = key.encode()
+        self.computed = 0
+        self.reused = 0
+        self.seconds = 0.0
+
+    def __call__(self, source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
+        path = None
+        if self.folder is not None:
+            src, tgt = (np.ascontiguousarray(np.asarray(x, dtype=np.float64)) for x in (source, target))
+            path = self.folder / f"{digest(self.key, src.tobytes(), tgt.tobytes())}.npz"
+            if path.is_file():
+                self.reused += 1
+                return _load_result(path)
+        t0 = time.perf_counter()
+        result = self.register(source, target)
+        self.seconds += time.perf_counter() - t0
+        self.computed += 1
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.stem + ".tmp.npz")
+            np.savez(
+                tmp,
+                transformation=np.asarray(result.transformation),
+                fitness=result.fitness,
+                inlier_rmse=result.inlier_rmse,
+                correspondences=np.asarray(result.correspondence_set, dtype=np.int64).reshape(-1, 2),
+            )
+            os.replace(tmp, path)
+        return result
+
+
+def _load_result(path: Path) -> o3d.pipelines.registration.RegistrationResult:
+    with np.load(path) as f:
+        result = o3d.pipelines.registration.RegistrationResult()
+        result.transformation = f["transformation"]
+        result.fitness = float(f["fitness"])
+        result.inlier_rmse = float(f["inlier_rmse"])
+        result.correspondence_set = o3d.utility.Vector2iVector(f["correspondences"].astype(np.int32))
+    return result

@@ -10,8 +10,9 @@ import importlib
 import json
 import math
 import sys
+from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING, Iterator, Optional
 
 import click
 import typer
@@ -74,6 +75,29 @@ def _precision_choice(value: str) -> str:
 def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
+
+
+@contextmanager
+def quiet_libraries() -> Iterator[None]:
+    """Keep library noise off the terminal while a command runs, so that its own one line is all the user reads:
+    Python warnings (NumPy, torch) are dropped, the ``bufferx_o3d`` logger's reader messages too (failed reads are
+    the command's error already, see :func:`bufferx_o3d.io.native_output_captured`), and Open3D prints errors only."""
+    import logging
+    import warnings
+
+    import open3d as o3d
+
+    logger = logging.getLogger("bufferx_o3d")
+    handler, propagate = logging.NullHandler(), logger.propagate
+    with warnings.catch_warnings(), o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        warnings.simplefilter("ignore")
+        logger.addHandler(handler)
+        logger.propagate = False
+        try:
+            yield
+        finally:
+            logger.removeHandler(handler)
+            logger.propagate = propagate
 
 
 def _version_callback(value: bool) -> None:
@@ -175,25 +199,26 @@ def register(
     from .io import read_point_cloud
     from .pipeline import BufferX
 
-    try:
-        src = read_point_cloud(source)
-        tgt = read_point_cloud(target)
-        cfg = BufferXConfig.preset(preset)
-        cfg.seed, cfg.precision, cfg.threads = seed, precision, threads
-        if refinement is not None:
-            cfg.refinement = refinement
-        if keypoints is not None:
-            cfg.patch.num_keypoints = keypoints
-        result = BufferX(cfg, device=device, weights=weights).register(src, tgt)
-    except (ValueError, FileNotFoundError, ImportError) as exc:
-        _fail(str(exc).replace("\n", " "))
-    _report(result, result.transformation, as_json)
-    if output is not None:
-        np.savetxt(output, result.transformation, fmt="%.9f")
-    if visualize is not None:
-        from .visualize import render_registration
+    with quiet_libraries():
+        try:
+            src = read_point_cloud(source)
+            tgt = read_point_cloud(target)
+            cfg = BufferXConfig.preset(preset)
+            cfg.seed, cfg.precision, cfg.threads = seed, precision, threads
+            if refinement is not None:
+                cfg.refinement = refinement
+            if keypoints is not None:
+                cfg.patch.num_keypoints = keypoints
+            result = BufferX(cfg, device=device, weights=weights).register(src, tgt)
+        except (ValueError, FileNotFoundError, ImportError) as exc:
+            _fail(str(exc).replace("\n", " "))
+        _report(result, result.transformation, as_json)
+        if output is not None:
+            np.savetxt(output, result.transformation, fmt="%.9f")
+        if visualize is not None:
+            from .visualize import render_registration
 
-        render_registration(src, tgt, result.transformation, visualize, title=f"{source.name} -> {target.name}")
+            render_registration(src, tgt, result.transformation, visualize, title=f"{source.name} -> {target.name}")
     raise typer.Exit(EXIT_OK if result.success else EXIT_NO_POSE)
 
 

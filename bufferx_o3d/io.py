@@ -15,12 +15,21 @@ Layout formats:
 
 from __future__ import annotations
 
+import ctypes
+import logging
 import os
+import re
+import sys
+import tempfile
+import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Mapping, Union
+from typing import Any, Iterator, Mapping, Union
 
 import numpy as np
 import open3d as o3d
+
+from .diagnosis import check_values
 
 PathLike = Union[str, os.PathLike]
 SUPPORTED_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".bin", ".npy", ".txt")
@@ -59,17 +68,7 @@ def as_points(cloud: Any, name: str = "cloud", min_points: int = 1) -> np.ndarra
     if arr.shape[1] > 3 and arr.shape[0] == 3 and arr.shape[1] > 4:
         raise ValueError(f"{name}: got shape {arr.shape}, which looks like a (3, N) array; pass points as rows (N, 3)")
     pts = np.ascontiguousarray(arr[:, :3], dtype=np.float64)
-    if pts.shape[0] == 0:
-        raise ValueError(f"{name} is empty (0 points)")
-    finite = np.isfinite(pts).all(axis=1)
-    if not finite.all():
-        bad = int((~finite).sum())
-        raise ValueError(
-            f"{name}: {bad} of {len(pts)} points have NaN or inf coordinates; remove them first "
-            f"(e.g. pts[np.isfinite(pts).all(axis=1)])"
-        )
-    if pts.shape[0] < min_points:
-        raise ValueError(f"{name} has {pts.shape[0]} points; at least {min_points} are needed")
+    check_values(pts, name, min_points)
     return pts
 
 
@@ -132,11 +131,69 @@ def read_point_cloud(path: PathLike, drop_invalid: bool = True) -> np.ndarray:
 def _read_open3d(p: Path) -> np.ndarray:
     if p.suffix.lower() == ".ply":
         _check_ply_header(p)
-    pcd = o3d.io.read_point_cloud(str(p), remove_nan_points=False, remove_infinite_points=False)
+    with native_output_captured() as said:
+        pcd = o3d.io.read_point_cloud(str(p), remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pcd.points)
-    if pts.size == 0:
-        raise ValueError(f"{p}: no points could be read (corrupt, truncated or empty file)")
+    failed = any(re.search(r"fail|error", line, re.IGNORECASE) for line in said)
+    if pts.size == 0 or failed:  # Open3D returns the points it had allocated when a body fails half-way
+        why = f"; the reader said: {' / '.join(said)}" if said else ""
+        raise ValueError(f"{p}: no points could be read (corrupt, truncated or empty file){why}")
+    for line in said:
+        LOGGER.warning("%s: %s", p, line)
     return pts
+
+
+LOGGER = logging.getLogger("bufferx_o3d")
+"""reader messages that are not failures (Open3D's warnings on a file that was read) go here, at WARNING"""
+_NATIVE_LOCK = threading.Lock()
+_READER_LINE = re.compile(r"^(?:\x1b\[[0-9;]*m)*\[Open3D [A-Z]+\] |^RPly: ")
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+@contextmanager
+def native_output_captured() -> Iterator[list[str]]:
+    """Collect what Open3D's readers print while the block runs, instead of letting it reach the terminal.
+
+    Open3D's logger writes its warnings to stdout from C++ and RPly (its PLY parser) to stderr through C stdio;
+    neither goes through Python's ``sys.stdout`` / ``sys.stderr``, and Open3D's verbosity level does not reach RPly.
+    So the process's file descriptors 1 and 2 point at temporary files for the block (one block at a time), Open3D
+    is set to print warnings, and the lines of the two libraries are put in the yielded list (without colour codes
+    and prefixes); anything else printed meanwhile (another thread) is written back where it was going.
+    """
+    said: list[str] = []
+    with _NATIVE_LOCK, tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        saved = (os.dup(1), os.dup(2))
+        try:
+            os.dup2(out.fileno(), 1)
+            os.dup2(err.fileno(), 2)
+            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Warning):
+                yield said
+        finally:
+            _flush_c_stdio()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            for tmp, fd in ((out, 1), (err, 2)):
+                tmp.seek(0)
+                other = []
+                for line in tmp.read().decode("utf-8", errors="replace").splitlines():
+                    if _READER_LINE.match(line):
+                        said.append(_READER_LINE.sub("", _ANSI.sub("", line)).strip())
+                    elif line.strip():
+                        other.append(line + "\n")
+                if other:
+                    os.write(fd, "".join(other).encode())
+
+
+def _flush_c_stdio() -> None:
+    """fflush(NULL): C stdio's buffers (RPly's stderr, Open3D's stdout) into the captured files before they close."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to load (e.g. Windows without a CRT handle)
+        pass
 
 
 def _check_ply_header(p: Path) -> None:

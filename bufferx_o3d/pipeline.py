@@ -15,6 +15,7 @@ import torch
 
 from .bootstrapping import Bootstrap, estimate
 from .config import BufferXConfig
+from .diagnosis import MIN_POINTS, Refusal, check_cloud, diagnose, no_pose
 from .hardware import apply_threads, choose_precision, cpu_capability
 from .inlier_search import (
     ScaleMatches,
@@ -32,7 +33,6 @@ from .solvers import get_solver
 from .timing import timed
 from .weights import load_network
 
-MIN_POINTS = 16
 STAGES = ("bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver", "refinement")
 
 
@@ -65,6 +65,9 @@ class BufferXResult:
     scales_used: tuple[str, ...]
     timings: dict[str, float] = field(default_factory=dict)
     message: str = ""
+    cause: str = ""
+    """why no pose was found, one of :mod:`bufferx_o3d.diagnosis`'s causes ('too_sparse', 'no_overlap', ...); '' on
+    success"""
     unrefined_transformation: Optional[np.ndarray] = None
     """the solver's pose before the local refinement (the paper's output); None when no pose was found"""
     refined: bool = False
@@ -97,15 +100,8 @@ def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
 
 
 def check_geometry(points: np.ndarray, name: str) -> None:
-    """Reject clouds that no registration can use: too few, coincident or collinear points."""
-    extent = points.max(axis=0) - points.min(axis=0)
-    if float(extent.max()) <= 1e-9 * max(1.0, float(np.abs(points).max())):
-        raise ValueError(f"{name}: all {len(points)} points coincide; there is no geometry to register")
-    sample = points[:: max(1, len(points) // 20000)]
-    centred = sample - sample.mean(axis=0)
-    ev = np.linalg.eigvalsh(centred.T @ centred)  # squared singular values of the sample, ascending
-    if ev[1] <= 1e-12 * ev[2]:
-        raise ValueError(f"{name}: the points are collinear; a rotation about their line cannot be determined")
+    """Reject clouds that no registration can use: coincident or collinear points (:func:`diagnosis.check_cloud`)."""
+    check_cloud(points, name)
 
 
 class BufferX:
@@ -264,8 +260,8 @@ class BufferX:
         with timed(timings, "bootstrapping"):
             boot = estimate(src.points, tgt.points, cfg.bootstrapping, rng)
             src_v, tgt_v = boot.voxelized(src.points, tgt.points)
-        problem = unusable_bootstrap(boot, src_v, tgt_v, src.points, cfg.scales)
-        if problem:
+        problem = unusable_bootstrap(boot, src_v, tgt_v, src.points, tgt.points, cfg)
+        if problem is not None:
             return self._failure(boot, timings, problem)
         search = self.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, timings)
         found = search.moved(src.mean, tgt.mean)
@@ -273,7 +269,7 @@ class BufferX:
             failed = self._failure(
                 boot,
                 timings,
-                f"only {search.num_inliers} consensus inliers among {search.num_matches} matches",
+                no_pose(src.points, tgt.points, cfg, "consensus", search.num_inliers, search.num_matches),
                 search.num_matches,
                 search.scales_used,
             )
@@ -284,7 +280,11 @@ class BufferX:
             T_c, inl = get_solver(cfg.matching, cfg.seed)(s_in, t_in, search.distance)
         if len(inl) < cfg.matching.min_inliers:
             failed = self._failure(
-                boot, timings, f"the solver kept only {len(inl)} inliers", search.num_matches, search.scales_used
+                boot,
+                timings,
+                no_pose(src.points, tgt.points, cfg, "solver", len(inl), search.num_matches),
+                search.num_matches,
+                search.scales_used,
             )
             failed.num_inliers = int(len(inl))
             failed.source_inliers, failed.target_inliers = s_in[inl] + src.mean, t_in[inl] + tgt.mean
@@ -357,7 +357,12 @@ class BufferX:
         return max(m.ransac_distance_factor * voxel_size, m.spacing_factor * spacing)
 
     def _failure(
-        self, boot: Bootstrap, timings: dict[str, float], message: str, num_matches: int = 0, used: tuple[str, ...] = ()
+        self,
+        boot: Bootstrap,
+        timings: dict[str, float],
+        refusal: Refusal,
+        num_matches: int = 0,
+        used: tuple[str, ...] = (),
     ) -> BufferXResult:
         return BufferXResult(
             transformation=np.eye(4),
@@ -371,7 +376,8 @@ class BufferX:
             gravity_aligned=boot.gravity_aligned,
             scales_used=tuple(used),
             timings=timings,
-            message=message,
+            message=refusal.message,
+            cause=refusal.cause,
             inlier_distance=self.config.refinement.fine_factor * boot.voxel_size,
         )
 
@@ -431,20 +437,16 @@ def prepare_cloud(
 
 
 def unusable_bootstrap(
-    boot: Bootstrap, src_v: np.ndarray, tgt_v: np.ndarray, src_c: np.ndarray, scales: tuple[str, ...]
-) -> str:
-    """Why the bootstrapped voxel grid cannot be registered ('' when it can)."""
-    if min(len(src_v), len(tgt_v)) < MIN_POINTS:
-        return f"fewer than {MIN_POINTS} points left after voxelization"
-    smallest = min(boot.radii[s] for s in scales)
-    if smallest < boot.voxel_size:
-        # The metric floors (min_voxel_size 1 mm) exceed the geometry: a cloud in kilometres, or a speck.
-        return (
-            f"the clouds are too small for metric units: patch radius {smallest:.3g} < voxel "
-            f"{boot.voxel_size:.3g} (extent {float(np.ptp(src_c, axis=0).max()):.3g}); BUFFER-X expects "
-            "coordinates in metres"
-        )
-    return ""
+    boot: Bootstrap,
+    src_v: np.ndarray,
+    tgt_v: np.ndarray,
+    src_c: np.ndarray,
+    tgt_c: np.ndarray,
+    config: BufferXConfig,
+) -> Optional[Refusal]:
+    """Why the bootstrapped pair cannot be registered (None when it can): :func:`bufferx_o3d.diagnosis.diagnose` on
+    the centred clouds and their voxel grids."""
+    return diagnose(src_c, tgt_c, config, boot.voxel_size, boot.radii, (src_v, tgt_v))
 
 
 def select_maps(maps: torch.Tensor, index: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,314 @@
+"""Why a cloud pair cannot be registered, in the user's terms: the one home of every refusal message.
+
+The checks run in a fixed order and name the first cause that holds, with the numbers that show it:
+
+1. ``non_finite``: NaN / inf coordinates (input check, :func:`check_values`);
+2. ``too_few_points``: fewer than :data:`MIN_POINTS` points, or too few for the smallest scale's patches (a patch
+   holds that scale's share ``tau`` of the cloud: 0.5% for the local scale);
+3. ``coincident`` / ``linear``: a point or a line, which no rotation can be read from (:func:`check_cloud`);
+4. ``units_km`` / ``too_small``: under :data:`MIN_EXTENT_VOXELS` floor voxels across (5 cm at the 1 mm floor);
+   kilometres when the points are also closer than the voxel floor;
+5. ``units_mm`` / ``too_sparse``: most points have no neighbour within the largest patch radius (``r_max``, 5 m);
+   millimetres when the cloud would be dense enough in metres (extent and spacing both out of the metric range);
+6. ``flat``: a plane whose patches hold more points than a patch samples: random subsets of a plane, with no shape;
+7. ``no_overlap``: the search ran and too few matches agree on one pose.
+
+Checks 1-3 raise :class:`RefusalError` (a ``ValueError``) from the input checks; checks 4-6 (:func:`diagnose`, after
+bootstrapping) and 7 (after the inlier search) give the ``message`` of a failed ``BufferXResult``. Other causes
+that hold as well are named after the first (``Refusal.also``): a sparse cloud that is also flat says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Optional
+
+import numpy as np
+
+from .config import BufferXConfig
+
+MIN_POINTS = 16
+"""fewer points than this are refused before anything runs"""
+LINEAR_RATIO = 1e-12
+"""lambda2 / lambda1 below this: collinear points (spread across the line under 1e-6 of the spread along it)"""
+FLAT_RATIO = 1e-8
+"""lambda3 / lambda1 below this: a flat cloud (thickness under 1e-4 of its length: a 100 m plane within 1 cm)"""
+MIN_EXTENT_VOXELS = 50
+"""a cloud narrower than this many floor voxels (``min_voxel_size``) cannot be told from a rotated copy of itself"""
+MAX_ISOLATED_SHARE = 0.95
+"""more points than this share with no other point within ``r_max``: too sparse for any patch"""
+NN_QUERIES = 1000
+NN_MAX_SUPPORT = 50_000
+
+
+@dataclass(frozen=True)
+class Refusal:
+    """The first cause that stops a registration, the message naming it, and other causes that hold too."""
+
+    cause: str
+    message: str
+    also: tuple[str, ...] = ()
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class RefusalError(ValueError):
+    """An input that cannot be registered; ``refusal.cause`` names why (see :mod:`bufferx_o3d.diagnosis`)."""
+
+    def __init__(self, refusal: Refusal):
+        super().__init__(refusal.message)
+        self.refusal = refusal
+
+    @property
+    def cause(self) -> str:
+        return self.refusal.cause
+
+
+def _refuse(cause: str, message: str) -> RefusalError:
+    return RefusalError(Refusal(cause, message))
+
+
+# --------------------------------------------------------------------------------------------- input checks
+def check_values(points: np.ndarray, name: str, min_points: int) -> None:
+    """Raise for NaN / inf coordinates, an empty cloud and fewer than ``min_points`` points."""
+    if points.shape[0] == 0:
+        raise _refuse("too_few_points", f"{name} is empty (0 points)")
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        bad = int((~finite).sum())
+        raise _refuse(
+            "non_finite",
+            f"{name}: {bad} of {len(points)} points have NaN or inf coordinates; remove them first "
+            f"(e.g. pts[np.isfinite(pts).all(axis=1)])",
+        )
+    if points.shape[0] < min_points:
+        raise _refuse("too_few_points", f"{name} has {points.shape[0]} points; at least {min_points} are needed")
+
+
+def check_cloud(points: np.ndarray, name: str) -> None:
+    """Raise for clouds that no registration can use: coincident or collinear points."""
+    g = CloudGeometry(points, name)
+    if g.coincident:
+        raise _refuse("coincident", f"{name}: all {len(points)} points coincide; there is no geometry to register")
+    if g.linearity <= LINEAR_RATIO:
+        raise _refuse(
+            "linear",
+            f"{name}: the points are collinear (eigenvalue ratios lambda2/lambda1 {g.linearity:.1e}, "
+            f"lambda3/lambda1 {g.flatness:.1e}, along {_m(g.sizes[0])}); a rotation about their line cannot be "
+            "determined",
+        )
+
+
+# ----------------------------------------------------------------------------------------------- geometry
+@dataclass
+class CloudGeometry:
+    """What the diagnosis measures on one cloud: principal sizes, eigenvalue ratios and point spacing."""
+
+    points: np.ndarray
+    name: str
+    seed: int = 0
+    eigenvalues: np.ndarray = field(init=False)
+    """of the covariance, descending"""
+    sizes: np.ndarray = field(init=False)
+    """max - min of the points along each principal axis, descending"""
+
+    def __post_init__(self):
+        pts = self.points[:: max(1, len(self.points) // 20000)]
+        centred = pts - pts.mean(axis=0)
+        w, v = np.linalg.eigh(centred.T @ centred / max(len(pts) - 1, 1))
+        self.eigenvalues = np.maximum(w[::-1], 0.0)
+        proj = (self.points - pts.mean(axis=0)) @ v[:, ::-1]
+        self.sizes = proj.max(axis=0) - proj.min(axis=0)
+
+    @property
+    def coincident(self) -> bool:
+        return float(self.sizes[0]) <= 1e-9 * max(1.0, float(np.abs(self.points).max()))
+
+    @property
+    def linearity(self) -> float:
+        """lambda2 / lambda1"""
+        return float(self.eigenvalues[1] / max(self.eigenvalues[0], 1e-300))
+
+    @property
+    def flatness(self) -> float:
+        """lambda3 / lambda1"""
+        return float(self.eigenvalues[2] / max(self.eigenvalues[0], 1e-300))
+
+    @property
+    def flat(self) -> bool:
+        return self.flatness < FLAT_RATIO
+
+    @property
+    def extent(self) -> float:
+        return float(self.sizes.max())
+
+    @cached_property
+    def neighbour_distances(self) -> np.ndarray:
+        """Distances from up to :data:`NN_QUERIES` random points to their nearest other point."""
+        return neighbour_distances(self.points, np.random.default_rng(self.seed))
+
+    @property
+    def spacing(self) -> float:
+        """Median distance from a point to its nearest other point."""
+        return float(np.median(self.neighbour_distances))
+
+    def region(self) -> str:
+        """'over 3.2e+04 m x 3.2e+04 m (1e+09 m2)' and the like."""
+        a, b, c = (float(x) for x in self.sizes)
+        if self.flat:
+            return f"over {_m(a)} x {_m(b)} ({a * b:.2g} m2)"
+        return f"over {_m(a)} x {_m(b)} x {_m(c)}"
+
+    def shape_note(self) -> str:
+        return f"flat (lambda3/lambda1 = {self.flatness:.1e})" if self.flat else ""
+
+
+def neighbour_distances(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Distances from up to :data:`NN_QUERIES` random points of ``points`` to their nearest other point."""
+    from .sampling import nearest_neighbours
+
+    queries = points[rng.choice(len(points), min(len(points), NN_QUERIES), replace=False)]
+    return np.sqrt(nearest_neighbours(points, queries, 2, squared=True)[1][:, 1].astype(np.float64))
+
+
+def isolated_share(points: np.ndarray, radius: float, rng: np.random.Generator) -> float:
+    """Share of points with no other point within ``radius``: on a random subset of :data:`NN_MAX_SUPPORT` points
+    first (its distances bound the cloud's from above, so a subset with neighbours proves the cloud has them, in a
+    fraction of the time on dense clouds), on the whole cloud when the subset looks sparse."""
+    if len(points) > NN_MAX_SUPPORT:
+        sub = points[rng.choice(len(points), NN_MAX_SUPPORT, replace=False)]
+        share = float((neighbour_distances(sub, rng) > radius).mean())
+        if share <= MAX_ISOLATED_SHARE:
+            return share
+    return float((neighbour_distances(points, rng) > radius).mean())
+
+
+def _m(x: float) -> str:
+    return f"{x:.2g} m"
+
+
+# ------------------------------------------------------------------------------------ after bootstrapping
+def diagnose(
+    source: np.ndarray,
+    target: np.ndarray,
+    config: BufferXConfig,
+    voxel_size: float,
+    radii: dict[str, float],
+    voxelized: tuple[np.ndarray, np.ndarray],
+) -> Optional[Refusal]:
+    """The first reason (checks 4-6 of the module) why the bootstrapped pair cannot be registered, or None.
+
+    ``source`` / ``target``: the (centred) clouds as given; ``voxelized``: both at the bootstrapped ``voxel_size``.
+    """
+    for cloud, down, name in zip((source, target), voxelized, ("source", "target")):
+        found = _diagnose_cloud(CloudGeometry(cloud, name, config.seed), down, config, voxel_size, radii)
+        if found is not None:
+            return found
+    smallest = min(radii[s] for s in config.scales)
+    if min(len(v) for v in voxelized) < MIN_POINTS or smallest < voxel_size:  # not explained by the geometry
+        return Refusal(
+            "too_small",
+            f"the bootstrapped voxel grid cannot be registered: {min(len(v) for v in voxelized)} points at voxel "
+            f"{voxel_size:.3g} m (at least {MIN_POINTS} are needed), smallest patch radius {smallest:.3g} m",
+        )
+    return None
+
+
+def _diagnose_cloud(
+    g: CloudGeometry, voxelized: np.ndarray, cfg: BufferXConfig, voxel_size: float, radii: dict[str, float]
+) -> Optional[Refusal]:
+    boot = cfg.bootstrapping
+    floor, r_max = boot.min_voxel_size, boot.r_max
+    tau = dict(zip(("global", "middle", "local"), boot.tau_radius))
+    scale = min(cfg.scales, key=lambda s: tau[s])  # the scale with the smallest patches
+    note = g.shape_note()
+    also = f"; also {note}" if note else ""
+    # 4. narrower than the voxel floor allows
+    if g.extent < MIN_EXTENT_VOXELS * floor:
+        if g.spacing < floor:
+            return Refusal(
+                "units_km",
+                f"{g.name} looks like kilometres, not metres: it is {_m(g.extent)} across with points "
+                f"{_m(g.spacing)} apart, below BUFFER-X's {_m(floor)} voxel floor (at least "
+                f"{_m(MIN_EXTENT_VOXELS * floor)} across is needed); give the coordinates in metres{also}",
+                ("flat",) if note else (),
+            )
+        return Refusal(
+            "too_small",
+            f"{g.name} is too small: {_m(g.extent)} across with {len(g.points)} points {_m(g.spacing)} apart; "
+            f"with BUFFER-X's {_m(floor)} voxel floor at least {_m(MIN_EXTENT_VOXELS * floor)} across is needed, "
+            f"in metres{also}",
+            ("flat",) if note else (),
+        )
+    # 5. patches of at most r_max find no neighbours
+    rng = np.random.default_rng(cfg.seed)
+    isolated = isolated_share(voxelized, r_max, rng)
+    if isolated > MAX_ISOLATED_SHARE:
+        # in millimetres: a thousandth of the extent is still wide enough, a thousandth of the spacing leaves
+        # neighbours within r_max, and the points are enough for every scale's patches to hold MIN_POINTS
+        enough = len(g.points) * min(boot.tau_radius) >= MIN_POINTS
+        if g.extent / 1000 >= MIN_EXTENT_VOXELS * floor and g.spacing / 1000 < r_max / 2 and enough:
+            return Refusal(
+                "units_mm",
+                f"{g.name} looks like millimetres, not metres: it is {_m(g.extent)} across with points "
+                f"{_m(g.spacing)} apart, while patches reach at most r_max = {_m(r_max)} and {isolated:.0%} of the "
+                f"points have no neighbour that close; give the coordinates in metres{also}",
+                ("flat",) if note else (),
+            )
+        return Refusal(
+            "too_sparse",
+            f"{g.name} is too sparse for its extent: {len(g.points)} points {g.region()}, {_m(g.spacing)} apart "
+            f"(median nearest neighbour) against a voxel of {_m(voxel_size)} and patches of at most r_max = "
+            f"{_m(r_max)}: {isolated:.0%} of the points have no neighbour within a patch{also}",
+            ("flat",) if note else (),
+        )
+    # 2b. too few points for the smallest scale's share
+    per_patch = tau[scale] * len(voxelized)
+    if per_patch < 1:
+        after = f" after voxelization at {_m(voxel_size)}" if len(voxelized) < len(g.points) else ""
+        return Refusal(
+            "too_few_points",
+            f"{g.name} has too few points for the {scale} scale's patches: {len(voxelized)} points{after}, of which "
+            f"a patch holds {tau[scale]:.1%} = {per_patch:.2g}; at least {int(np.ceil(1 / tau[scale]))} are needed "
+            f"(fewer scales, e.g. BufferXConfig.preset('fast'), need fewer){also}",
+            ("flat",) if note else (),
+        )
+    # 6. a plane whose patches are random subsets of it
+    if g.flat and per_patch > cfg.patch.num_patch_points:
+        return Refusal(
+            "flat",
+            f"{g.name} is flat (lambda3/lambda1 = {g.flatness:.1e}, {_m(g.extent)} across): a {scale} patch holds "
+            f"about {per_patch:.0f} points and samples {cfg.patch.num_patch_points} of them at random, so the "
+            "patches of a plane have no shape to match; its shift and turn within the plane cannot be determined",
+        )
+    return None
+
+
+# ------------------------------------------------------------------------------------ after the search
+def no_pose(
+    source: np.ndarray, target: np.ndarray, config: BufferXConfig, what: str, num_inliers: int, num_matches: int
+) -> Refusal:
+    """Why the inlier search or the solver found no pose: flatness when a cloud is flat, else no overlap.
+
+    ``what``: 'consensus' or 'solver' (which of the two kept too few inliers).
+    """
+    need = config.matching.min_inliers
+    counted = (
+        f"only {num_inliers} consensus inliers among {num_matches} matches"
+        if what == "consensus"
+        else f"the solver kept only {num_inliers} inliers of the consensus"
+    )
+    for cloud, name in ((source, "source"), (target, "target")):
+        g = CloudGeometry(cloud, name, config.seed)
+        if g.flat:
+            return Refusal(
+                "flat",
+                f"{name} is flat (lambda3/lambda1 = {g.flatness:.1e}, {_m(g.extent)} across): {counted} (at least "
+                f"{need} are needed); a plane's shift and turn within itself are not determined by its shape",
+            )
+    return Refusal(
+        "no_overlap",
+        f"no overlap found: {counted} (at least {need} are needed); the clouds share no part that matches",
+    )

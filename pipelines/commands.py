@@ -405,7 +405,8 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
             if odometry.replayed or register.reused
             else f"cache: {cache}",
             _timing_line(timings),
-            f"wall time {time.perf_counter() - t_start:.1f} s; results in {out}: " + " ".join(results.names),
+            f"wall time {time.perf_counter() - t_start:.1f} s; results in {out}: "
+            + " ".join(results.names + ["summary.txt"]),
         ]
         results.path("summary.txt").write_text("\n".join(summary + [f"warning: {n}" for n in notes]) + "\n")
         results.commit()
@@ -699,7 +700,8 @@ def _run_map(a: dict, console: Any, notes: list[str]) -> int:
             n_closures = sum(c.accepted for c in result.closures[s])
             summary.append(
                 f"session {s}: {paths[s]} ({recording.format}), {len(tracks[s].indices)} keyframes: {status}"
-                + (f", {len(result.consensus[s])} of {n_closures} accepted closures agree" if s else "")
+                + (f", {len(result.consensus[s])} of {n_closures} accepted closures agree" if s in aligned[1:] else "")
+                + (f", {n_closures} of {len(result.closures[s])} closures accepted" if s not in aligned else "")
                 + (f"; {sum(c.accepted for c in result.revisits[s])} revisits" if result.revisits[s] else "")
             )
         for s, why in sorted(result.unaligned.items()):
@@ -710,7 +712,8 @@ def _run_map(a: dict, console: Any, notes: list[str]) -> int:
             + (f"; cache reused odometry of {replayed} scans, {register.reused} registrations" if replayed else ""),
             f"map: {len(map_points)} points, voxel {builder.voxel_size:.3f} m",
             _timing_line(timings),
-            f"wall time {time.perf_counter() - t_start:.1f} s; results in {out}: " + " ".join(results.names),
+            f"wall time {time.perf_counter() - t_start:.1f} s; results in {out}: "
+            + " ".join(results.names + ["summary.txt"]),
         ]
         results.path("summary.txt").write_text("\n".join(summary + [f"warning: {n}" for n in notes]) + "\n")
         results.commit()

@@ -42,29 +42,31 @@ def render_top_view(
     import matplotlib.pyplot as plt
 
     pts = random_subset(np.asarray(map_points, dtype=np.float64), max_points, np.random.default_rng(0))
-    fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
+    paths = [np.asarray(t.positions, dtype=np.float64).reshape(-1, 3) for t in tracks]
+    xy = np.concatenate([p[:, :2] for p in paths] + [pts[:, :2]])
+    lo, hi = np.percentile(xy, [0.5, 99.5], axis=0) if len(pts) else (xy.min(axis=0), xy.max(axis=0))
+    if paths:  # every trajectory in view, however few map points lie around it
+        lo = np.minimum(lo, np.concatenate(paths)[:, :2].min(axis=0))
+        hi = np.maximum(hi, np.concatenate(paths)[:, :2].max(axis=0))
+    pad = 0.05 * float((hi - lo).max()) + 1.0
+    lo, hi = lo - pad, hi + pad
+    aspect = float(np.clip((hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-6), 0.4, 2.5))
+    fig, ax = plt.subplots(figsize=(9, 9 * aspect) if aspect <= 1 else (9 / aspect, 9), dpi=110)
     if len(pts):
-        lo, hi = np.percentile(pts[:, 2], [2, 98])
-        shade = np.clip((pts[:, 2] - lo) / max(hi - lo, 1e-6), 0, 1)
+        zlo, zhi = np.percentile(pts[:, 2], [2, 98])
+        shade = np.clip((pts[:, 2] - zlo) / max(zhi - zlo, 1e-6), 0, 1)
         ax.scatter(pts[:, 0], pts[:, 1], s=0.2, c=shade, cmap="Greys", vmin=-0.3, vmax=1.3, linewidths=0, zorder=1)
-    for k, (a, b) in enumerate(closures):
-        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="#2ca02c", lw=1.0, alpha=0.8, zorder=3,
+    for t, p in zip(tracks, paths):
+        ax.plot(p[:, 0], p[:, 1], t.style, color=t.colour, lw=t.width, label=t.label, zorder=4)
+        ax.plot(p[:1, 0], p[:1, 1], "o", color=t.colour, ms=4, zorder=5)
+    for k, (a, b) in enumerate(closures):  # above the trajectories: a closure joins two places on them
+        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="#2ca02c", lw=1.2, marker="o", ms=3, mfc="none", zorder=6,
                 label=closure_label if k == 0 else None)  # fmt: skip
-    for t in tracks:
-        xy = np.asarray(t.positions, dtype=np.float64).reshape(-1, 3)
-        ax.plot(xy[:, 0], xy[:, 1], t.style, color=t.colour, lw=t.width, label=t.label, zorder=4)
-        ax.plot(xy[:1, 0], xy[:1, 1], "o", color=t.colour, ms=4, zorder=5)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    everything = [np.asarray(t.positions)[:, :2] for t in tracks] + ([pts[:, :2]] if len(pts) else [])
-    if everything:
-        lo, hi = np.percentile(np.concatenate(everything), [0.5, 99.5], axis=0)
-        lo = np.minimum(lo, np.min([np.asarray(t.positions)[:, :2].min(axis=0) for t in tracks], axis=0))
-        hi = np.maximum(hi, np.max([np.asarray(t.positions)[:, :2].max(axis=0) for t in tracks], axis=0))
-        pad = 0.05 * float((hi - lo).max()) + 1.0
-        ax.set_xlim(lo[0] - pad, hi[0] + pad)
-        ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title, fontsize=10)

@@ -10,7 +10,8 @@ The checks run in a fixed order and name the first cause that holds, with the nu
    kilometres when the points are also closer than the voxel floor;
 5. ``units_mm`` / ``too_sparse``: most points have no neighbour within the largest patch radius (``r_max``, 5 m);
    millimetres when the cloud would be dense enough in metres (extent and spacing both out of the metric range);
-6. ``flat``: a plane whose patches hold more points than a patch samples: random subsets of a plane, with no shape;
+6. ``flat``: a plane (lambda3 / lambda1 under :data:`FLAT_RATIO`): its shift and turn within itself are not
+   determined by its shape;
 7. ``no_overlap``: the search ran and too few matches agree on one pose.
 
 Checks 1-3 raise :class:`RefusalError` (a ``ValueError``) from the input checks; checks 4-6 (:func:`diagnose`, after
@@ -40,6 +41,7 @@ MAX_ISOLATED_SHARE = 0.95
 """more points than this share with no other point within ``r_max``: too sparse for any patch"""
 NN_QUERIES = 1000
 NN_MAX_SUPPORT = 50_000
+SPACING_SUPPORT = 200_000
 
 
 @dataclass(frozen=True)
@@ -145,14 +147,14 @@ class CloudGeometry:
         return float(self.sizes.max())
 
     @cached_property
-    def neighbour_distances(self) -> np.ndarray:
-        """Distances from up to :data:`NN_QUERIES` random points to their nearest other point."""
-        return neighbour_distances(self.points, np.random.default_rng(self.seed))
-
-    @property
     def spacing(self) -> float:
-        """Median distance from a point to its nearest other point."""
-        return float(np.median(self.neighbour_distances))
+        """Median distance from a point to its nearest other point (among a random :data:`SPACING_SUPPORT` points
+        of larger clouds: an upper bound, within a factor (N / SPACING_SUPPORT)^(1/2) on surfaces)."""
+        rng = np.random.default_rng(self.seed)
+        pts = self.points
+        if len(pts) > SPACING_SUPPORT:
+            pts = pts[rng.choice(len(pts), SPACING_SUPPORT, replace=False)]
+        return float(np.median(neighbour_distances(pts, rng)))
 
     def region(self) -> str:
         """'over 3.2e+04 m x 3.2e+04 m (1e+09 m2)' and the like."""
@@ -231,13 +233,13 @@ def _diagnose_cloud(
             return Refusal(
                 "units_km",
                 f"{g.name} looks like kilometres, not metres: it is {_m(g.extent)} across with points "
-                f"{_m(g.spacing)} apart, below BUFFER-X's {_m(floor)} voxel floor (at least "
+                f"about {_m(g.spacing)} apart, below BUFFER-X's {_m(floor)} voxel floor (at least "
                 f"{_m(MIN_EXTENT_VOXELS * floor)} across is needed); give the coordinates in metres{also}",
                 ("flat",) if note else (),
             )
         return Refusal(
             "too_small",
-            f"{g.name} is too small: {_m(g.extent)} across with {len(g.points)} points {_m(g.spacing)} apart; "
+            f"{g.name} is too small: {_m(g.extent)} across with {len(g.points)} points about {_m(g.spacing)} apart; "
             f"with BUFFER-X's {_m(floor)} voxel floor at least {_m(MIN_EXTENT_VOXELS * floor)} across is needed, "
             f"in metres{also}",
             ("flat",) if note else (),
@@ -253,7 +255,7 @@ def _diagnose_cloud(
             return Refusal(
                 "units_mm",
                 f"{g.name} looks like millimetres, not metres: it is {_m(g.extent)} across with points "
-                f"{_m(g.spacing)} apart, while patches reach at most r_max = {_m(r_max)} and {isolated:.0%} of the "
+                f"about {_m(g.spacing)} apart, while patches reach at most r_max = {_m(r_max)} and {isolated:.0%} of the "
                 f"points have no neighbour that close; give the coordinates in metres{also}",
                 ("flat",) if note else (),
             )
@@ -275,40 +277,28 @@ def _diagnose_cloud(
             f"(fewer scales, e.g. BufferXConfig.preset('fast'), need fewer){also}",
             ("flat",) if note else (),
         )
-    # 6. a plane whose patches are random subsets of it
-    if g.flat and per_patch > cfg.patch.num_patch_points:
+    # 6. a plane
+    if g.flat:
         return Refusal(
             "flat",
-            f"{g.name} is flat (lambda3/lambda1 = {g.flatness:.1e}, {_m(g.extent)} across): a {scale} patch holds "
-            f"about {per_patch:.0f} points and samples {cfg.patch.num_patch_points} of them at random, so the "
-            "patches of a plane have no shape to match; its shift and turn within the plane cannot be determined",
+            f"{g.name} is flat (lambda3/lambda1 = {g.flatness:.1e}, {len(g.points)} points {g.region()}): a plane's "
+            "shift and turn within itself are not determined by its shape, only by where its points happen to lie, "
+            "which a second scan does not repeat",
         )
     return None
 
 
 # ------------------------------------------------------------------------------------ after the search
-def no_pose(
-    source: np.ndarray, target: np.ndarray, config: BufferXConfig, what: str, num_inliers: int, num_matches: int
-) -> Refusal:
-    """Why the inlier search or the solver found no pose: flatness when a cloud is flat, else no overlap.
-
-    ``what``: 'consensus' or 'solver' (which of the two kept too few inliers).
-    """
-    need = config.matching.min_inliers
+def no_pose(config: BufferXConfig, what: str, num_inliers: int, num_matches: int) -> Refusal:
+    """Why the inlier search (``what`` 'consensus') or the solver (``what`` 'solver') found no pose: the clouds
+    passed every geometric check, so what is left is that no part of them matches."""
     counted = (
         f"only {num_inliers} consensus inliers among {num_matches} matches"
         if what == "consensus"
         else f"the solver kept only {num_inliers} inliers of the consensus"
     )
-    for cloud, name in ((source, "source"), (target, "target")):
-        g = CloudGeometry(cloud, name, config.seed)
-        if g.flat:
-            return Refusal(
-                "flat",
-                f"{name} is flat (lambda3/lambda1 = {g.flatness:.1e}, {_m(g.extent)} across): {counted} (at least "
-                f"{need} are needed); a plane's shift and turn within itself are not determined by its shape",
-            )
     return Refusal(
         "no_overlap",
-        f"no overlap found: {counted} (at least {need} are needed); the clouds share no part that matches",
+        f"no overlap found: {counted} (at least {config.matching.min_inliers} are needed); the clouds share no part "
+        "that matches",
     )

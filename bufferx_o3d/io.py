@@ -16,13 +16,14 @@ Layout formats:
 from __future__ import annotations
 
 import ctypes
+import io
 import logging
 import os
 import re
 import sys
 import tempfile
 import threading
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Union
 
@@ -161,14 +162,20 @@ def native_output_captured() -> Iterator[list[str]]:
     and prefixes); anything else printed meanwhile (another thread) is written back where it was going.
     """
     said: list[str] = []
+    py_out, py_err = io.StringIO(), io.StringIO()  # Open3D's Python module prints its log through sys.stdout
     with _NATIVE_LOCK, tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
-        for stream in (sys.stdout, sys.stderr):
+        streams = (sys.stdout, sys.stderr)
+        for stream in streams:
             stream.flush()
         saved = (os.dup(1), os.dup(2))
         try:
             os.dup2(out.fileno(), 1)
             os.dup2(err.fileno(), 2)
-            with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Warning):
+            with (
+                redirect_stdout(py_out),
+                redirect_stderr(py_err),
+                o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Warning),
+            ):
                 yield said
         finally:
             _flush_c_stdio()
@@ -176,16 +183,17 @@ def native_output_captured() -> Iterator[list[str]]:
             os.dup2(saved[1], 2)
             for fd in saved:
                 os.close(fd)
-            for tmp, fd in ((out, 1), (err, 2)):
+            for tmp, captured, stream in ((out, py_out, streams[0]), (err, py_err, streams[1])):
                 tmp.seek(0)
+                text = tmp.read().decode("utf-8", errors="replace") + captured.getvalue()
                 other = []
-                for line in tmp.read().decode("utf-8", errors="replace").splitlines():
+                for line in text.splitlines():
                     if _READER_LINE.match(line):
                         said.append(_READER_LINE.sub("", _ANSI.sub("", line)).strip())
                     elif line.strip():
                         other.append(line + "\n")
                 if other:
-                    os.write(fd, "".join(other).encode())
+                    stream.write("".join(other))
 
 
 def _flush_c_stdio() -> None:

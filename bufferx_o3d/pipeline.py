@@ -269,7 +269,7 @@ class BufferX:
             failed = self._failure(
                 boot,
                 timings,
-                no_pose(src.points, tgt.points, cfg, "consensus", search.num_inliers, search.num_matches),
+                no_pose(cfg, "consensus", search.num_inliers, search.num_matches),
                 search.num_matches,
                 search.scales_used,
             )
@@ -282,7 +282,7 @@ class BufferX:
             failed = self._failure(
                 boot,
                 timings,
-                no_pose(src.points, tgt.points, cfg, "solver", len(inl), search.num_matches),
+                no_pose(cfg, "solver", len(inl), search.num_matches),
                 search.num_matches,
                 search.scales_used,
             )

@@ -1,10 +1,15 @@
 """Every bad input gets a clear error naming the problem."""
 
+import subprocess
+import sys
+import warnings
+
 import numpy as np
 import open3d as o3d
 import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig, compute_bufferx_feature
+from bufferx_o3d.diagnosis import RefusalError
 from bufferx_o3d.io import as_points, read_point_cloud, write_point_cloud
 from bufferx_o3d.weights import WeightsError, load_network
 
@@ -106,3 +111,81 @@ def test_feature_api_rejects_bad_scale_and_radius(untrained_weights):
         compute_bufferx_feature(GOOD, scale="huge", weights=untrained_weights)
     with pytest.raises(ValueError, match="positive"):
         compute_bufferx_feature(GOOD, voxel_size=0.01, radius=-1.0, weights=untrained_weights)
+
+
+@pytest.mark.parametrize(
+    "cloud, cause",
+    [
+        (np.array([[np.nan, 0, 0]] * 50 + list(GOOD[:50])), "non_finite"),
+        (GOOD[:5], "too_few_points"),
+        (np.zeros((0, 3)), "too_few_points"),
+        (np.ones((100, 3)), "coincident"),
+        (np.outer(np.linspace(0, 1, 100), [1.0, 2.0, 3.0]), "linear"),
+    ],
+)
+def test_input_refusals_carry_their_cause(reg, cloud, cause):
+    with pytest.raises(RefusalError) as info:
+        reg.register(cloud, GOOD)
+    assert info.value.cause == cause and str(info.value).startswith("source")
+
+
+def corrupt_files(d):
+    """A PLY whose header has a typo, an ASCII PLY whose body fails half-way, a PCD cut in half, a PCD header with
+    two fields: the four ways Open3D's readers complain (from C++ to stdout, and RPly from C to stderr)."""
+    write_point_cloud(d / "good.ply", GOOD)
+    write_point_cloud(d / "good.pcd", GOOD)
+    text = (d / "good.ply").read_bytes()
+    (d / "typo.ply").write_bytes(text.replace(b"property double x", b"property doubl x"))
+    (d / "body.ply").write_bytes(
+        b"ply\nformat ascii 1.0\nelement vertex 20\nproperty float x\nproperty float y\nproperty float z\n"
+        b"end_header\n1 2 3\nfoo bar\n"
+    )
+    pcd = (d / "good.pcd").read_bytes()
+    (d / "cut.pcd").write_bytes(pcd[: len(pcd) // 2])
+    (d / "fields.pcd").write_bytes(
+        b"VERSION 0.7\nFIELDS x y\nSIZE 4\nTYPE F\nCOUNT 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n"
+    )
+    return [d / "typo.ply", d / "body.ply", d / "cut.pcd", d / "fields.pcd"]
+
+
+def test_open3d_verbosity_silences_its_own_warnings_but_not_rply(tmp_path, capfd):
+    # Why the reader captures file descriptors: Open3D's verbosity reaches its C++ logger (stdout), not RPly (stderr).
+    typo = corrupt_files(tmp_path)[0]
+    capfd.readouterr()
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        assert len(o3d.io.read_point_cloud(str(typo)).points) == 0
+    out, err = capfd.readouterr()
+    assert "Open3D" not in out and "RPly" in err
+    o3d.io.read_point_cloud(str(typo))
+    out, err = capfd.readouterr()
+    assert "[Open3D WARNING] Read PLY failed" in out
+
+
+def test_corrupt_files_become_our_error_and_print_nothing(tmp_path, capfd):
+    for path in corrupt_files(tmp_path):
+        capfd.readouterr()
+        with pytest.raises(ValueError, match="no points could be read.*the reader said"):
+            read_point_cloud(path)  # the ASCII body that fails half-way used to give Open3D's uninitialised points
+        assert capfd.readouterr() == ("", ""), path.name
+
+
+def test_cli_prints_exactly_one_line_on_stderr_for_a_corrupt_file(tmp_path):
+    for path in corrupt_files(tmp_path)[1:3]:  # the PLY that fails in its body (RPly and Open3D), the cut PCD
+        out = subprocess.run(
+            [sys.executable, "-m", "bufferx_o3d.cli", "register", str(path), str(tmp_path / "good.ply")],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        lines = out.stderr.splitlines()
+        assert out.returncode == 2 and out.stdout == "", (path.name, out.stdout)
+        assert len(lines) == 1 and lines[0].startswith(f"error: {path}: no points could be read"), out.stderr
+
+
+def test_cli_quiets_python_warnings(capfd):
+    from bufferx_o3d.cli import quiet_libraries
+
+    with quiet_libraries():
+        assert np.isinf(np.float64(1e308) * 10.0)  # a NumPy overflow RuntimeWarning
+        warnings.warn("a library's UserWarning")
+    assert capfd.readouterr().err == ""

@@ -11,6 +11,8 @@ from bufferx_o3d.io import as_points
 from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.weights import bundled_weights_available
 
+from conftest import apply, rigid
+
 pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
 
 
@@ -28,19 +30,29 @@ def errors(T_est, T_gt):
     return translation_error(T_est, T_gt), rotation_error(T_est, T_gt)
 
 
-def test_a_room_in_millimetres_is_refused_for_want_of_consensus(reg, room_pair):
-    # The metric floors (voxel >= 1 mm, radius <= r_max = 5 m) assume metres: in millimetres the patches are far
-    # too small for the room, the matches do not agree, and the pair is refused rather than misregistered.
+def test_a_room_in_millimetres_names_the_units(reg, room_pair):
+    # The metric floors (voxel >= 1 mm, radius <= r_max = 5 m) assume metres: in millimetres the room is 4 km wide
+    # with points 20 m apart, so patches of at most 5 m hold no second point; refused before the search runs.
     src, tgt, _ = room_pair
     r = reg.register(src * 1000.0, tgt * 1000.0)
-    assert not r.success and "consensus inliers" in r.message
-    assert np.array_equal(r.transformation, np.eye(4))
+    assert not r.success and r.cause == "units_mm" and "millimetres" in r.message
+    assert np.array_equal(r.transformation, np.eye(4)) and r.num_matches == 0
 
 
 def test_a_room_in_kilometres_names_the_units(reg, room_pair):
     src, tgt, _ = room_pair
     r = reg.register(src / 1000.0, tgt / 1000.0)
-    assert not r.success and "metres" in r.message and np.array_equal(r.transformation, np.eye(4))
+    assert not r.success and r.cause == "units_km" and "kilometres" in r.message
+    assert np.array_equal(r.transformation, np.eye(4))
+
+
+def test_a_centimetre_object_is_refused_not_misregistered(reg, room_pair):
+    # 1 cm across: the voxel (1.5 mm) and the solver's distance (3 voxels) are a sixth and half of the object, so any
+    # pose would pass the consensus (before the extent check, such clouds came back as successes with wrong poses).
+    src, _, _ = room_pair
+    tiny = src / np.ptp(src, axis=0).max() * 0.01
+    r = reg.register(tiny, apply(rigid(np.random.default_rng(1), 0.001), tiny))
+    assert not r.success and r.cause == "units_km" and np.array_equal(r.transformation, np.eye(4))
 
 
 def test_duplicated_points_register_like_the_originals(light, room_pair):
@@ -68,14 +80,14 @@ def test_strided_and_fortran_views_read_the_right_coordinates(light, room_pair):
         assert np.array_equal(light.register(view, tgt).transformation, expected)
 
 
-def test_a_plane_shifted_in_itself_is_recovered(light):
+def test_a_plane_is_refused_as_flat(light):
+    # A plane's shift and turn within itself show only in where its points happen to lie: an exact copy sometimes
+    # registers on that pattern (1,000 points over 1 m: with one seed, not with another), a second scan never would.
     rng = np.random.default_rng(0)
     plane = np.column_stack([rng.random((4000, 2)) * 10, np.zeros(4000)])
     r = light.register(plane, plane + [1.0, 0.0, 0.0])
-    # random points in a plane are not self-similar: the shift is found, in the plane and without a turn
-    assert r.success, r.message
-    assert np.allclose(r.transformation[:3, 3], [1.0, 0.0, 0.0], atol=0.05)
-    assert rotation_error(r.transformation, np.eye(4)) < 0.5
+    assert not r.success and r.cause == "flat" and "flat" in r.message
+    assert np.array_equal(r.transformation, np.eye(4)) and r.num_matches == 0
 
 
 def test_utm_offset_with_the_sensor_position_registers_like_at_the_origin(light, room_pair):

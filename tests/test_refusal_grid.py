@@ -1,0 +1,123 @@
+"""A grid of scale, density and shape: each cloud registered onto a rigidly moved copy of itself either registers with
+the right pose or is refused with the cause its geometry has.
+
+The expected outcome of a cell is computed here from the cloud alone (its eigenvalues, its nearest-neighbour
+spacing, measured by brute force) and the documented limits of BUFFER-X's bootstrapping (the 1 mm voxel floor,
+patches of at most r_max = 5 m, a patch holding a fixed share of the cloud), never from what the diagnosis says.
+A cell that the geometry allows to register and that is refused is a failure.
+"""
+
+import numpy as np
+import pytest
+
+from bufferx_o3d import BufferX, BufferXConfig
+from bufferx_o3d.transforms import rotation_error, translation_error
+from bufferx_o3d.weights import bundled_weights_available
+
+from conftest import apply, rigid
+
+pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
+
+PRESET = "fast"  # the middle scale only, 1,000 keypoints
+POINTS = (10, 1_000, 100_000)
+EXTENTS = (1e-3, 1.0, 100.0, 1e5)  # metres
+SHAPES = ("volumetric", "planar", "linear")
+CHEAP_MILLION = (("volumetric", 1e-3), ("planar", 1.0), ("linear", 1.0))  # 10^6 points where refusals are cheap
+CELLS = [(s, n, e) for s in SHAPES for n in POINTS for e in EXTENTS] + [(s, 1_000_000, e) for s, e in CHEAP_MILLION]
+
+# BUFFER-X's limits, as documented (docs/robustness.md, BootstrappingConfig), not read from the diagnosis module
+VOXEL_FLOOR, R_MAX = 0.001, 5.0  # min_voxel_size, r_max
+
+
+@pytest.fixture(scope="module")
+def reg():
+    return BufferX(BufferXConfig.preset(PRESET))
+
+
+@pytest.fixture(scope="module")
+def object_mesh():
+    from bufferx_o3d.sim.scenes.objects import build_object
+
+    return build_object(np.random.default_rng(3), "mechanical_part").mesh
+
+
+def make_cloud(shape: str, n: int, extent: float, mesh, rng: np.random.Generator) -> np.ndarray:
+    """``n`` points whose largest side is ``extent``: the surface of a simulated mechanical part (volumetric),
+    uniform in a square (planar) or on a segment (linear)."""
+    if shape == "volumetric":
+        v, f = mesh.vertices.astype(np.float64), mesh.triangles.astype(np.int64)
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        tri = rng.choice(len(f), n, p=area / area.sum())
+        u, w = rng.random((2, n))
+        flip = u + w > 1
+        u[flip], w[flip] = 1 - u[flip], 1 - w[flip]
+        pts = a[tri] + u[:, None] * (b[tri] - a[tri]) + w[:, None] * (c[tri] - a[tri])
+        return (pts - pts.min(axis=0)) / np.ptp(pts, axis=0).max() * extent
+    if shape == "planar":
+        return np.column_stack([rng.random((n, 2)) * extent, np.zeros(n)])
+    return np.outer(rng.random(n) * extent, [1.0, 0.0, 0.0])
+
+
+def nearest_distances(pts: np.ndarray, rng: np.random.Generator, queries: int = 200) -> np.ndarray:
+    """Exact distances from random points to their nearest other point, by brute force."""
+    idx = rng.choice(len(pts), min(queries, len(pts)), replace=False)
+    out = np.empty(len(idx))
+    for k, i in enumerate(idx):
+        d2 = ((pts - pts[i]) ** 2).sum(axis=1)
+        d2[i] = np.inf
+        out[k] = np.sqrt(d2.min())
+    return out
+
+
+def expected(pts: np.ndarray, rng: np.random.Generator) -> str:
+    """The cell's outcome from its geometry: 'registers' or the cause of the refusal."""
+    n = len(pts)
+    if n < 16:
+        return "too_few_points"
+    centred = pts - pts.mean(axis=0)
+    lam = np.linalg.svd(centred, compute_uv=False) ** 2  # eigenvalues of the scatter, descending
+    if lam[1] <= 1e-12 * lam[0]:
+        return "linear"
+    extent = float(np.ptp(pts, axis=0).max())
+    nn = nearest_distances(pts, rng, 200 if n <= 100_000 else 40)
+    spacing = float(np.median(nn))
+    if extent < 50 * VOXEL_FLOOR:  # fewer than 50 floor voxels across
+        return "units_km" if spacing < VOXEL_FLOOR else "too_small"
+    if (nn > R_MAX).mean() > 0.95:  # patches can hold no second point
+        in_mm_fine = extent / 1000 >= 50 * VOXEL_FLOOR and spacing / 1000 < R_MAX / 2 and n * 0.005 >= 16
+        return "units_mm" if in_mm_fine else "too_sparse"
+    if lam[2] < 1e-8 * lam[0]:  # a plane: only where its points happen to lie fixes its in-plane motion
+        return "flat"
+    return "registers"
+
+
+@pytest.mark.parametrize("shape, n, extent", CELLS, ids=[f"{s}-{n:g}pts-{e:g}m" for s, n, e in CELLS])
+def test_each_cell_registers_or_names_its_cause(reg, object_mesh, shape, n, extent):
+    rng = np.random.default_rng([SHAPES.index(shape), n, int(np.log10(extent)) + 3])
+    src = make_cloud(shape, n, extent, object_mesh, rng)
+    T = rigid(rng, 0.1 * extent)
+    tgt = apply(T, src)
+    want = expected(src, rng)
+    try:
+        r = reg.register(src, tgt)
+    except ValueError as exc:
+        assert want != "registers", f"refused although the geometry allows registration: {exc}"
+        assert getattr(exc, "cause", None) == want, str(exc)
+        return
+    if want == "registers":
+        assert r.success, f"the geometry allows registration, but: {r.message}"
+        assert translation_error(r.transformation, T) < 0.01 * extent
+        assert rotation_error(r.transformation, T) < 1.0
+    else:
+        assert not r.success and np.array_equal(r.transformation, np.eye(4))
+        assert r.cause == want, r.message
+
+
+def test_a_planar_cloud_of_100_points_over_32_km_is_called_sparse_and_flat():
+    rng = np.random.default_rng(28)
+    plane = np.column_stack([rng.random((100, 2)) * 32_000, np.zeros(100)])
+    r = BufferX().register(plane, plane)
+    assert not r.success and r.cause == "too_sparse"
+    assert "too sparse" in r.message and "flat" in r.message and "100 points" in r.message
+    assert "metres" not in r.message  # the units are right; nothing tells the user to convert them

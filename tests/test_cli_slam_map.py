@@ -1,0 +1,275 @@
+"""`bufferx slam` and `bufferx map` end to end on simulated drives written as real ROS 1 and ROS 2 bags, a scan folder
+and a KITTI-layout sequence: trajectories read back with evo and checked against the simulator's ground truth,
+pictures, maps and pose graphs opened by the tools that read them, a stopped run resumed, and bad input refused
+with one line and exit code 2."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+pytest.importorskip("kiss_icp")
+pytest.importorskip("gtsam")
+evo_file_interface = pytest.importorskip("evo.tools.file_interface")
+
+from typer.testing import CliRunner  # noqa: E402
+
+from bufferx_o3d.cli import app  # noqa: E402
+from bufferx_o3d.pipelines.readers.rosbag import POINTCLOUD2, encode_pointcloud2, typestore_for, write_rosbag  # noqa: E402
+from bufferx_o3d.pipelines.sequence import write_tum  # noqa: E402
+from bufferx_o3d.weights import bundled_weights_available  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="needs the bundled BUFFER-X weights")
+
+FRAMES = 14
+RATE = 10.0
+# closures on a 14-scan drive: scans 6+ back along the path, a search every 4th scan
+SLAM_CONFIG = {"query_every": 4, "loop_closure": {"min_frame_gap": 6, "min_travel_factor": 0}}
+MAP_CONFIG = {"multi_session": {"max_verifications": 4}}
+
+
+def stamps(session: int) -> list[float]:
+    return [1_700_000_000.0 + 100.0 * session + k / RATE for k in range(FRAMES)]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """Tuning seed 2: S0 (VLP-16) and S1 (OS0-128, a lap later and 6 scans on) share 8 places; S2 (OS1-64) is another
+    scene (seed 502). Written as a ROS 2 bag (sqlite3), a ROS 1 bag, a scan folder, a KITTI sequence (S0), a ROS 2
+    mcap bag (S1) and a KITTI sequence (S2), with ground truth as TUM files in one world frame per scene."""
+    from bufferx_o3d.pipelines.simulation import simulate_drives
+    from bufferx_o3d.sampling import voxel_down
+    from bufferx_o3d.sim.export import export_kitti
+    from bufferx_o3d.sim.pairs import ScanSequence
+
+    root = tmp_path_factory.mktemp("recordings")
+    same = simulate_drives("kitti-like", [("vlp16", 0, 0, FRAMES), ("os0_128", 1, 6, FRAMES)], seed=2)
+    other = simulate_drives("kitti-like", [("os1_64", 0, 0, FRAMES)], seed=502)
+    drives = [([voxel_down(s, 0.15) for s in d.scans], d.poses) for d in same + other]  # thinned for a quick test
+    (scans0, poses0), (scans1, poses1), (scans2, poses2) = drives
+    paths = {
+        "ros2": write_rosbag(root / "s0_ros2", scans0, stamps(0)),
+        "ros1": write_rosbag(root / "s0.bag", scans0, stamps(0), ros_version=1),
+        "mcap": write_rosbag(root / "s1_mcap", scans1, stamps(1), storage="mcap"),
+        "kitti": export_kitti(ScanSequence(scans0, poses0), root / "s0_kitti"),
+        "kitti2": export_kitti(ScanSequence(scans2, poses2), root / "s2_kitti"),
+    }
+    folder = root / "s0_folder"
+    folder.mkdir()
+    for k, scan in enumerate(scans0):
+        np.save(folder / f"{k:04d}.npy", scan)
+    (folder / "0007.npy").write_bytes(b"not a numpy file")  # one damaged scan in the middle
+    paths["folder"] = folder
+    for s, poses in enumerate((poses0, poses1)):
+        write_tum(root / f"gt{s}.txt", stamps(s), poses)
+    write_tum(root / "gt2.txt", [k / RATE for k in range(FRAMES)], poses2)  # the KITTI sequence's times.txt
+    for name, cfg in (("slam.json", SLAM_CONFIG), ("map.json", MAP_CONFIG)):
+        (root / name).write_text(json.dumps(cfg))
+    return {"root": root, "paths": paths, "gt": [poses0, poses1, poses2]}
+
+
+def run(*args: str):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def slam_args(data, key: str, out: Path, *more: str) -> list:
+    return ["slam", data["paths"][key], "--out", out, "--preset", "fast", "--no-progress",
+            "--config", data["root"] / "slam.json", *more]  # fmt: skip
+
+
+def evo_ate(tum: Path, gt: Path, align: bool = True) -> float:
+    """ATE RMSE (m) of a TUM file against a TUM ground truth, as ``evo_ape tum gt est [-a]`` computes it."""
+    from evo.core import metrics, sync
+    from evo.main_ape import ape
+
+    ref = evo_file_interface.read_tum_trajectory_file(str(gt))
+    est = evo_file_interface.read_tum_trajectory_file(str(tum))
+    ref, est = sync.associate_trajectories(ref, est, max_diff=0.01)
+    assert est.num_poses == FRAMES or est.num_poses >= FRAMES - 1
+    result = ape(ref, est, metrics.PoseRelation.translation_part, align=align)
+    return float(result.stats["rmse"])
+
+
+def assert_picture(path: Path) -> None:
+    from matplotlib.image import imread
+
+    img = imread(path)[..., :3]
+    assert img.shape[0] > 300 and img.shape[1] > 300
+    inked = (img.mean(axis=2) < 0.9).mean()  # share of pixels that are not (near) white
+    assert 0.01 < inked < 0.9, inked
+    assert img.std() > 0.05
+
+
+def assert_map(path: Path) -> None:
+    import open3d as o3d
+
+    pcd = o3d.io.read_point_cloud(str(path))
+    assert len(pcd.points) > 5000
+    extent = np.asarray(pcd.get_max_bound()) - np.asarray(pcd.get_min_bound())
+    assert extent[:2].min() > 20  # a street, not one scan's worth of points at the origin
+
+
+def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(data, tmp_path) -> None:
+    import gtsam
+    import open3d as o3d
+
+    out = tmp_path / "slam"
+    r = run(*slam_args(data, "ros2", out, "--gt", data["root"] / "gt0.txt"))
+    assert r.exit_code == 0, r.output
+    assert "ATE against ground truth" in r.stdout and "loop closures: 2 proposed, 2 accepted" in r.stdout
+    for stem in ("odometry", "poses"):  # the scans' own timestamps; ~5 cm on 14 m
+        assert evo_ate(out / f"{stem}_tum.txt", data["root"] / "gt0.txt") < 0.3
+    stamps_written = np.loadtxt(out / "poses_tum.txt")[:, 0]
+    np.testing.assert_allclose(stamps_written, stamps(0), atol=1e-6)
+    kitti = np.loadtxt(out / "poses_kitti.txt")
+    assert kitti.shape == (FRAMES, 12)
+    assert_picture(out / "map.png")
+    assert_map(out / "map.ply")
+    graph = o3d.io.read_pose_graph(str(out / "pose_graph.json"))
+    assert len(graph.nodes) == FRAMES and len(graph.edges) == FRAMES - 1 + 2
+    factors, values = gtsam.readG2o(str(out / "pose_graph.g2o"), True)
+    assert values.size() == FRAMES and factors.size() == FRAMES - 1 + 2
+    np.testing.assert_allclose(values.atPose3(FRAMES - 1).translation(), kitti[-1].reshape(3, 4)[:, 3], atol=1e-6)
+    closures = (out / "closures.txt").read_text().splitlines()
+    assert len(closures) == 3 and all("\t1\t" in line for line in closures[1:])
+    assert not list(out.glob(".partial-*"))
+
+    # Run again: odometry and registrations come from the cache, the results are the same.
+    r = run(*slam_args(data, "ros2", out))
+    assert r.exit_code == 0, r.output
+    assert "odometry of 14 scans and 2 registrations reused" in r.stdout
+    np.testing.assert_allclose(np.loadtxt(out / "poses_kitti.txt"), kitti, atol=1e-9)
+    assert "ATE" not in r.stdout  # no ground truth this time
+
+    # Stopped after 8 scans' odometry: the run replays those and continues with KISS-ICP.
+    cache = out / ".cache" / "odometry.txt"
+    cache.write_text("".join(cache.read_text().splitlines(keepends=True)[: 1 + 8]) + "9 1.0 2.0")  # cut mid-line
+    r = run(*slam_args(data, "ros2", out))
+    assert r.exit_code == 0, r.output
+    assert "odometry of 8 scans" in r.stdout
+    resumed = np.loadtxt(out / "odometry_kitti.txt")
+    assert np.abs(resumed[:, [3, 7, 11]] - np.loadtxt(out / "poses_kitti.txt")[:, [3, 7, 11]]).max() < 0.5
+    assert len(cache.read_text().splitlines()) == 1 + FRAMES
+
+
+def test_slam_on_a_ros1_bag_a_kitti_sequence_and_a_scan_folder(data, tmp_path) -> None:
+    r = run(*slam_args(data, "ros1", tmp_path / "ros1", "--query-every", "100"))
+    assert r.exit_code == 0, r.output
+    assert "ROS 1 bag" in r.stdout and "loop closures: 0 proposed" in r.stdout
+    assert evo_ate(tmp_path / "ros1" / "poses_tum.txt", data["root"] / "gt0.txt") < 0.3
+
+    # The KITTI sequence brings its times and poses: the summary gives the error without --gt.
+    r = run(*slam_args(data, "kitti", tmp_path / "kitti", "--query-every", "100", "--stride", "2"))
+    assert r.exit_code == 0, r.output
+    assert "KITTI sequence" in r.stdout and "used 7 scans" in r.stdout
+    ate = float(r.stdout.split("odometry ")[1].split(" m")[0])
+    assert ate < 0.3
+    tum = np.loadtxt(tmp_path / "kitti" / "poses_tum.txt")
+    np.testing.assert_allclose(tum[:, 0], np.arange(0, FRAMES, 2) / RATE, atol=1e-6)  # times.txt
+
+    # A folder with one damaged scan: skipped, named, the rest mapped; no timestamps, so TUM gives indices.
+    r = run(*slam_args(data, "folder", tmp_path / "folder", "--query-every", "100", "--frames", "10"))
+    assert r.exit_code == 0, r.output
+    assert "skipping unreadable scan" in r.stderr and "0007.npy" in r.stderr
+    assert "used 9 scans" in r.stdout and "skipped 1" in r.stdout
+    tum = np.loadtxt(tmp_path / "folder" / "poses_tum.txt")
+    assert tum[:, 0].tolist() == [0, 1, 2, 3, 4, 5, 6, 8, 9]
+    assert "0007.npy" in (tmp_path / "folder" / "summary.txt").read_text()
+    assert_picture(tmp_path / "folder" / "map.png")
+
+
+def test_map_merges_a_ros1_bag_and_an_mcap_bag_and_leaves_out_a_kitti_sequence_of_elsewhere(data, tmp_path) -> None:
+    out = tmp_path / "map"
+    p, root = data["paths"], data["root"]
+    gts = [root / f"gt{s}.txt" for s in range(3)]
+    r = run("map", p["ros1"], p["mcap"], p["kitti2"], "--out", out, "--preset", "fast", "--descriptor",
+            "scan_context", "--config", root / "map.json", "--no-progress",
+            *[x for g in gts for x in ("--gt", g)])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "session 1: " in r.stdout and "aligned" in r.stdout
+    assert "session 2 left out: it matches no other session" in r.stdout
+    assert "merged map: ATE" in r.stdout
+    assert sorted(x.name for x in out.glob("session_*_tum.txt")) == ["session_0_tum.txt", "session_1_tum.txt"]
+    # Both sessions in the first one's frame: S1's ground truth moved into S0's first-scan frame, no alignment.
+    gt0, gt1 = data["gt"][0], data["gt"][1]
+    in_map = tmp_path / "gt1_in_map.txt"
+    write_tum(in_map, stamps(1), [np.linalg.inv(gt0[0]) @ T for T in gt1])
+    assert evo_ate(out / "session_1_tum.txt", in_map, align=False) < 0.5
+    assert evo_ate(out / "session_0_tum.txt", root / "gt0.txt") < 0.3
+    assert_picture(out / "map.png")
+    assert_map(out / "map.ply")
+    closures = (out / "closures.txt").read_text()
+    assert "\t1\t1\t" in closures  # accepted and in the consensus
+
+
+def test_bad_input_exits_2_with_one_line_and_writes_no_result(data, tmp_path) -> None:
+    from rosbags.rosbag2 import Writer
+
+    store = typestore_for(2)
+    no_clouds = tmp_path / "chatter"
+    with Writer(no_clouds, version=9) as w:
+        c = w.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        w.write(c, 1, store.serialize_cdr(store.types["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String"))
+    two = tmp_path / "two_topics"
+    with Writer(two, version=9) as w:
+        for topic in ("/front", "/rear"):
+            c = w.add_connection(topic, POINTCLOUD2, typestore=store)
+            for k in range(3):
+                msg = encode_pointcloud2(np.random.default_rng(k).random((50, 3)), 1.0 + k, "lidar", store)
+                w.write(c, k + 1, store.serialize_cdr(msg, POINTCLOUD2))
+    backwards = tmp_path / "backwards"  # recorded in order, but the sensor's stamps go back at message 3
+    with Writer(backwards, version=9) as w:
+        c = w.add_connection("/points", POINTCLOUD2, typestore=store)
+        for k, stamp in enumerate([1.0, 1.1, 1.2, 1.15, 1.3]):
+            msg = encode_pointcloud2(np.random.default_rng(k).random((50, 3)) * 10, stamp, "lidar", store)
+            w.write(c, 2_000_000_000 + k * 100_000_000, store.serialize_cdr(msg, POINTCLOUD2))
+    (tmp_path / "empty").mkdir()
+    out = tmp_path / "out"
+    cases = [
+        (["slam", no_clouds], "no sensor_msgs/msg/PointCloud2 topic; the bag has: /chatter (std_msgs/msg/String"),
+        (
+            ["slam", two],
+            "several point cloud topics (/front (3 messages), /rear (3 messages)); choose one with --topic",
+        ),
+        (["slam", two, "--topic", "/side"], "no topic /side"),
+        (["slam", tmp_path / "empty"], "no scan files"),
+        (["slam", tmp_path / "missing"], "recording not found"),
+        (["slam", data["paths"]["folder"], "--topic", "/points"], "--topic /points is for ROS bags"),
+        (["slam", backwards, "--method", "fpfh"], "timestamps go backwards: scan /points message 3 at 1.150000 s"),
+        (["slam", data["paths"]["ros2"], "--config", tmp_path / "nope.json"], "config file not found"),
+        (["map", data["paths"]["ros2"]], "needs two or more sessions, got 1"),
+        (["map", data["paths"]["ros2"], data["paths"]["mcap"], "--gt", data["root"] / "gt0.txt"], "once per session"),
+        (["map", data["paths"]["ros2"], data["paths"]["mcap"], "--engine", "spark"], "--engine 'spark'"),
+    ]
+    for args, message in cases:
+        r = run(*args, "--out", out, "--no-progress")
+        lines = r.stderr.strip().splitlines()
+        assert r.exit_code == 2, (args, r.output)
+        assert lines[-1].startswith("error: ") and message in lines[-1], (args, r.stderr)
+        assert not [x for x in out.glob("*") if x.name != ".cache"], (args, list(out.iterdir()))
+    shutil.rmtree(out, ignore_errors=True)
+
+
+def test_help_documents_every_option() -> None:
+    import typer
+    import typer.main
+
+    from bufferx_o3d.pipelines.commands import map_recordings, slam
+
+    for name, func in (("slam", slam), ("map", map_recordings)):
+        single = typer.Typer(add_completion=False)
+        single.command(name)(func)
+        command = typer.main.get_command(single)
+        r = run(name, "--help")
+        assert r.exit_code == 0, r.output
+        for param in command.params:
+            if param.param_type_name == "option":
+                assert param.help, f"{name} {param.opts[0]}: no help"
+                assert param.opts[0] in r.stdout, f"{name} --help does not show {param.opts[0]}"
+            else:
+                assert param.name in r.stdout and param.help

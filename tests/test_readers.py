@@ -1,0 +1,217 @@
+"""Recording readers (scan folder, KITTI sequence, ROS 1 / ROS 2 bags), PointCloud2 decoding, and the pose and
+pose-graph files the SLAM commands write (TUM read by evo, g2o read by GTSAM)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bufferx_o3d.pipelines.mapping import MapBuilder, merge_scans
+from bufferx_o3d.pipelines.readers import (
+    KittiSequence,
+    RecordingError,
+    RosBag,
+    ScanFolder,
+    Selection,
+    open_recording,
+)
+from bufferx_o3d.pipelines.readers.rosbag import decode_pointcloud2
+from bufferx_o3d.pipelines.sequence import read_trajectory, read_tum, write_g2o, write_poses, write_tum
+from bufferx_o3d.transforms import make_transform, quaternion_from_rotation, rotation_from_quaternion
+
+from conftest import rigid
+
+
+def field(name: str, offset: int, datatype: int = 7):
+    return SimpleNamespace(name=name, offset=offset, datatype=datatype, count=1)
+
+
+def test_pointcloud2_decoding_handles_padding_byte_order_types_and_invalid_points() -> None:
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(2, 3, 3)) * 10  # an organized cloud: 2 rows of 3 points
+    pts[0, 1] = np.nan  # no return (NaN)
+    pts[1, 2] = 0.0  # no return (zeros, as Ouster drivers write)
+    # big-endian float64 x y z after 4 bytes of something else, 40-byte points, rows padded to 128 bytes
+    dtype = np.dtype({"names": list("xyz"), "formats": [">f8"] * 3, "offsets": [4, 12, 20], "itemsize": 40})
+    data = np.zeros(2 * 128, dtype=np.uint8)
+    for r in range(2):
+        row = np.zeros(3, dtype=dtype)
+        for k, n in enumerate("xyz"):
+            row[n] = pts[r, :, k]
+        data[r * 128 : r * 128 + 120] = np.frombuffer(row.tobytes(), dtype=np.uint8)
+    msg = SimpleNamespace(
+        fields=[field("x", 4, 8), field("y", 12, 8), field("z", 20, 8), field("ring", 28, 4)],
+        is_bigendian=True,
+        point_step=40,
+        row_step=128,
+        width=3,
+        height=2,
+        data=data,
+    )
+    out = decode_pointcloud2(msg)
+    expected = pts.reshape(-1, 3)[[0, 2, 3, 4]]
+    np.testing.assert_array_equal(out, expected)
+    # int16 coordinates (a scaled driver format) come out as numbers too
+    ints = np.array([[1, 2, 3], [4, 5, 6]], dtype="<i2")
+    msg16 = SimpleNamespace(
+        fields=[field("x", 0, 3), field("y", 2, 3), field("z", 4, 3)],
+        is_bigendian=False,
+        point_step=6,
+        row_step=12,
+        width=2,
+        height=1,
+        data=np.frombuffer(ints.tobytes(), dtype=np.uint8),
+    )
+    np.testing.assert_array_equal(decode_pointcloud2(msg16), ints.astype(float))
+    with pytest.raises(ValueError, match=r"without field\(s\) z \(fields: x, y\)"):
+        decode_pointcloud2(SimpleNamespace(**{**vars(msg16), "fields": msg16.fields[:2]}))
+    with pytest.raises(ValueError, match="too short"):
+        decode_pointcloud2(SimpleNamespace(**{**vars(msg16), "width": 5, "row_step": 30}))
+    with pytest.raises(ValueError, match="outside point_step"):
+        decode_pointcloud2(SimpleNamespace(**{**vars(msg16), "point_step": 4, "row_step": 8}))
+
+
+@pytest.mark.parametrize("ros_version, storage, name", [(1, "sqlite3", "a.bag"), (2, "sqlite3", "b"), (2, "mcap", "c")])
+def test_bags_round_trip_scans_and_stamps_and_select_frames(tmp_path, ros_version, storage, name) -> None:
+    pytest.importorskip("rosbags")
+    from bufferx_o3d.pipelines.readers.rosbag import write_rosbag
+
+    rng = np.random.default_rng(1)
+    scans = [rng.normal(size=(200 + k, 3)) * 5 for k in range(7)]
+    stamps = [1_700_000_000.25 + 0.1 * k for k in range(7)]
+    path = write_rosbag(tmp_path / name, scans, stamps, ros_version=ros_version, storage=storage)
+    rec = open_recording(path)
+    assert isinstance(rec, RosBag) and rec.topic == "/points" and len(rec) == 7 and rec.ros_version == ros_version
+    frames = list(rec.frames(Selection(start=1, stride=2, count=2)))
+    assert [f.index for f in frames] == [1, 3]
+    for f in frames:
+        np.testing.assert_allclose(f.points, scans[f.index], atol=1e-5)  # float32 on the wire
+        assert abs(f.timestamp - stamps[f.index]) < 1e-6
+    if path.is_dir():  # a bag folder holds no scan files
+        with pytest.raises(RecordingError, match="no scan files"):
+            open_recording(path, "folder")
+    with pytest.raises(RecordingError, match="not a kitti recording"):
+        open_recording(path, "kitti")
+
+
+def test_scan_folder_streams_skips_unreadable_files_and_kitti_adds_times_and_calibrated_poses(tmp_path) -> None:
+    rng = np.random.default_rng(2)
+    seq = tmp_path / "sequences" / "07"
+    velo = seq / "velodyne"
+    velo.mkdir(parents=True)
+    for k in range(5):
+        pts = np.hstack([rng.normal(size=(100, 3)), np.zeros((100, 1))]).astype("<f4")
+        pts.tofile(velo / f"{k:06d}.bin")
+    (velo / "000002.bin").write_bytes(b"\x00" * 10)  # truncated
+    folder = open_recording(seq, "folder")
+    assert isinstance(folder, ScanFolder) and len(folder) == 5 and folder.ground_truth is None
+    with pytest.warns(UserWarning, match="skipping unreadable scan .*000002.bin"):
+        frames = list(folder.frames())
+    assert [f.index for f in frames] == [0, 1, 3, 4] and all(f.timestamp is None for f in frames)
+
+    # KITTI: times.txt and camera poses turned into LiDAR poses by calib.txt's Tr
+    (seq / "times.txt").write_text("".join(f"{0.1 * k:.6e}\n" for k in range(5)))
+    Tr = rigid(rng)
+    P = [rigid(rng, 3.0) for _ in range(5)]
+    write_poses(tmp_path / "poses" / "07.txt", P)  # KITTI's <root>/poses/<seq>.txt, beside <root>/sequences/
+    (seq / "calib.txt").write_text("P0: 1 0 0 0 0 1 0 0 0 0 1 0\nTr: " + " ".join(map(str, Tr[:3].ravel())))
+    kitti = open_recording(seq)
+    assert isinstance(kitti, KittiSequence) and "times, poses" in kitti.describe()
+    np.testing.assert_allclose(kitti.ground_truth[3], P[3] @ Tr, atol=1e-6)
+    with pytest.warns(UserWarning):
+        assert [f.timestamp for f in kitti.frames(Selection(count=4))] == pytest.approx([0.0, 0.1, 0.3])
+    (seq / "times.txt").write_text("0\n0.1\n0.2\n0.15\n0.3\n")
+    with pytest.raises(RecordingError, match="timestamps go backwards: line 4"):
+        open_recording(seq)
+    (seq / "times.txt").write_text("0\n0.1\n")
+    with pytest.raises(RecordingError, match="2 timestamps for 5 scans"):
+        KittiSequence(seq)
+
+
+def test_selection_and_registry_refuse_what_they_cannot_do(tmp_path) -> None:
+    assert list(Selection(2, 3, 2).indices(100)) == [2, 5] and list(Selection(5).indices(3)) == []
+    for bad in ({"start": -1}, {"stride": 0}, {"count": 0}):
+        with pytest.raises(ValueError):
+            Selection(**bad)
+    (tmp_path / "notes.txt").write_text("hello")
+    with pytest.raises(RecordingError, match="not a recording"):
+        open_recording(tmp_path / "notes.txt")
+    with pytest.raises(RecordingError, match="unknown format 'pcap'"):
+        open_recording(tmp_path, "pcap")
+    with pytest.raises(FileNotFoundError):
+        open_recording(tmp_path / "nothing")
+    (tmp_path / "broken.bag").write_bytes(b"#ROSBAG V2.0\ngarbage")
+    with pytest.raises(RecordingError, match="not a readable ROS bag"):
+        open_recording(tmp_path / "broken.bag")
+
+
+def test_tum_files_round_trip_and_evo_reads_them(tmp_path) -> None:
+    rng = np.random.default_rng(3)
+    poses = [rigid(rng, 5.0) for _ in range(6)]
+    stamps = 1_700_000_000.0 + 0.1 * np.arange(6)
+    path = write_tum(tmp_path / "traj.txt", stamps, poses)
+    t, back = read_tum(path)
+    np.testing.assert_allclose(t, stamps, atol=1e-6)
+    for a, b in zip(poses, back):
+        np.testing.assert_allclose(a, b, atol=1e-8)
+    assert read_trajectory(path)[0] is not None
+    write_poses(tmp_path / "kitti.txt", poses)
+    stamps_k, poses_k = read_trajectory(tmp_path / "kitti.txt")
+    assert stamps_k is None and np.allclose(poses_k[2], poses[2], atol=1e-8)
+    evo = pytest.importorskip("evo.tools.file_interface")
+    traj = evo.read_tum_trajectory_file(str(path))
+    np.testing.assert_allclose(traj.poses_se3[4], poses[4], atol=1e-8)
+    np.testing.assert_allclose(traj.timestamps, stamps, atol=1e-6)
+    (tmp_path / "bad.txt").write_text("1 2 3\n")
+    with pytest.raises(ValueError, match="bad.txt:1: a TUM pose is 8 finite numbers"):
+        read_tum(tmp_path / "bad.txt")
+
+
+def test_quaternions_round_trip() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        R = rigid(rng)[:3, :3]
+        np.testing.assert_allclose(rotation_from_quaternion(quaternion_from_rotation(R)), R, atol=1e-12)
+    with pytest.raises(ValueError, match="no direction"):
+        rotation_from_quaternion([0, 0, 0, 0])
+
+
+def test_g2o_export_is_read_by_gtsam_with_the_same_poses_and_information(tmp_path) -> None:
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(5)
+    poses = {k: rigid(rng, 4.0) for k in range(4)}
+    info = np.diag([100.0, 200.0, 300.0, 1.0, 2.0, 3.0])  # rotation first, as the pose graph holds it
+    T01 = np.linalg.inv(poses[0]) @ poses[1]
+    path = write_g2o(tmp_path / "g.g2o", poses, [(0, 1, T01, info), (1, 3, make_transform(t=[1, 0, 0]), info)])
+    graph, values = gtsam.readG2o(str(path), True)
+    assert values.size() == 4 and graph.size() == 2
+    np.testing.assert_allclose(values.atPose3(2).matrix(), poses[2], atol=1e-8)
+    factor = graph.at(0)
+    np.testing.assert_allclose(factor.measured().matrix(), T01, atol=1e-8)
+    # GTSAM's noise model (rotation first) gives back the information we wrote
+    np.testing.assert_allclose(factor.noiseModel().information(), info, rtol=1e-6)
+
+
+def test_map_builder_keeps_a_point_budget_and_merges_like_merge_scans() -> None:
+    rng = np.random.default_rng(6)
+    scans = [rng.uniform(-10, 10, size=(20_000, 3)) for _ in range(4)]
+    poses = [make_transform(t=[5.0 * k, 0, 0]) for k in range(4)]
+    merged = merge_scans(scans, poses, 0.5)
+    builder = MapBuilder(0.5)
+    for s, T in zip(scans, poses):
+        builder.add(s, T)
+    assert abs(len(builder.points()) - len(merged)) < 0.05 * len(merged)
+    small = MapBuilder(0.5, max_points=5000)
+    for s, T in zip(scans, poses):
+        small.add(s, T)
+    pts = small.points()
+    assert len(pts) <= 5000 and small.voxel_size >= 1.0
+    assert pts[:, 0].max() - pts[:, 0].min() > 30  # the whole area (x from -10 to 25), coarser
+
+
+def test_folder_reader_needs_scans(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="no scan files"):
+        open_recording(tmp_path)

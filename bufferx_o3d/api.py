@@ -21,6 +21,7 @@ import torch
 
 from .bootstrapping import estimate
 from .config import BufferXConfig
+from .diagnosis import RefusalError, diagnose
 from .io import as_points, to_open3d
 from .pipeline import BufferX, BufferXResult, prepare_cloud
 from .sampling import keypoint_spacing, voxel_down
@@ -107,6 +108,11 @@ def compute_bufferx_feature(
     centred, mu = cloud.points, cloud.mean
     if voxel_size is None or radius is None:
         boot = estimate(centred, centred, cfg.bootstrapping, rng)
+        refusal = diagnose(
+            centred, centred, cfg, boot.voxel_size, boot.radii, (boot.larger_voxelized,) * 2, ("pcd",) * 2
+        )
+        if refusal is not None:
+            raise RefusalError(refusal)
         voxel_size = boot.voxel_size if voxel_size is None else voxel_size
         if scale not in boot.radii:
             raise ValueError(f"scale must be one of {sorted(boot.radii)}, got {scale!r}")

@@ -199,12 +199,15 @@ def diagnose(
     voxel_size: float,
     radii: dict[str, float],
     voxelized: tuple[np.ndarray, np.ndarray],
+    names: tuple[str, str] = ("source", "target"),
 ) -> Optional[Refusal]:
     """The first reason (checks 4-6 of the module) why the bootstrapped pair cannot be registered, or None.
 
-    ``source`` / ``target``: the (centred) clouds as given; ``voxelized``: both at the bootstrapped ``voxel_size``.
+    ``source`` / ``target``: the (centred) clouds as given; ``voxelized``: both at the bootstrapped ``voxel_size``;
+    ``names``: what the messages call them.
     """
-    for cloud, down, name in zip((source, target), voxelized, ("source", "target")):
+    clouds = list(zip((source, target), voxelized, names))
+    for cloud, down, name in clouds[:1] if target is source else clouds:
         found = _diagnose_cloud(CloudGeometry(cloud, name, config.seed), down, config, voxel_size, radii)
         if found is not None:
             return found

@@ -296,9 +296,16 @@ def _worker_rss(source: np.ndarray, target: np.ndarray) -> float:
 CACHE: list[Path] = []
 
 
+def verification_settings(config) -> str:
+    """The loop-closure settings a verification between sessions depends on (fitness, correspondences,
+    refinement), as JSON: the sanity bound and the consistency test decide afterwards, so a change to them
+    reuses the cached verifications."""
+    return config.model_dump_json(include={"min_fitness", "min_correspondences", "refinement"})
+
+
 class CachedEngine:
     """Verification results kept on disk (``--verification-cache``), keyed by both scans' bytes, the scale, the
-    loop-closure configuration and the registration (method, preset, a digest of its weights): a rerun that changes only how closures are judged afterwards (consensus,
+    verification settings (:func:`verification_settings`) and the registration (method, preset, a digest of its weights): a rerun that changes only how closures are judged afterwards (consensus,
     places) re-verifies nothing. A closure depends only on those inputs (see
     :mod:`bufferx_o3d.pipelines.verification`), so the cached one is the one the engine would return."""
 
@@ -312,7 +319,7 @@ class CachedEngine:
         h = hashlib.sha1()
         for x in (target, source):
             h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
-        h.update(repr(scale).encode() + config.model_dump_json().encode() + self.registration.encode())
+        h.update(repr(scale).encode() + verification_settings(config).encode() + self.registration.encode())
         return h.hexdigest()
 
     def verify(self, jobs, targets, sources, scale, config):

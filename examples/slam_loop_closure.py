@@ -2,8 +2,9 @@
 
 Scans are fed one by one: KISS-ICP gives odometry, every scan looks for earlier scans near its
 estimated position that are far back along the path, candidates are verified by global registration
-(no initial guess, so drift does not matter) and refinement, accepted closures become robust factors,
-and the graph is re-optimized. Prints the trajectory error (ATE) before and after loop closure. With
+(no initial guess, so drift does not matter) and refinement, the largest set of verified closures that are
+consistent with each other through odometry (or one confident closure alone) becomes robust factors, and the
+graph is re-optimized. Prints the trajectory error (ATE) before and after loop closure. With
 ``--inject-wrong-closure`` a deliberately wrong closure is added at the end to show that the robust
 back end ignores it.
 
@@ -28,21 +29,31 @@ from bufferx_o3d.pipelines import (
     absolute_trajectory_error,
     global_registration_for_example,
 )
+from bufferx_o3d.pipelines.loop_closure import closure_summary
 from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
-from bufferx_o3d.pipelines.simulation import lap_length, simulate_drives
+from bufferx_o3d.pipelines.simulation import simulate_drives
 from bufferx_o3d.weights import WeightsError
+
+REVISIT = 8  # scans past one lap: the drive is back at its start and sees it again
 
 
 def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
     """Scans and (if known) ground-truth poses: a folder on disk or a simulated drive."""
     if args.folder:
-        scans = read_scan_folder(args.folder, limit=args.frames)
+        scans = read_scan_folder(args.folder, limit=args.frames or (180 if args.quick else 200))
         return scans, (read_poses(args.gt)[: len(scans)] if args.gt else None)
-    drive = simulate_drives(args.preset, [(args.sensor, 0, 0, args.frames)], args.seed)[0]
+    frames = args.frames or (180 if args.quick else 200)
+    drive = simulate_drives(args.preset, [(args.sensor, 0, 0, frames)], args.seed)[0]
+    if args.frames is None and drive.lap >= frames:  # the default is too short for this scene's lap
+        frames = drive.lap + REVISIT
+        print(f"one lap of this drive is {drive.lap} scans: simulating {frames} so that it returns to its start")
+        drive = simulate_drives(args.preset, [(args.sensor, 0, 0, frames)], args.seed)[0]
     print(
         f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
-        f"one lap is {lap_length(drive.poses)} scans"
+        f"one lap is {drive.lap} scans"
     )
+    if drive.lap >= len(drive.scans):
+        print(f"the drive ends before it returns to its start: pass --frames {drive.lap + REVISIT} for a loop closure")
     return drive.scans, drive.poses
 
 
@@ -64,7 +75,9 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--gt", help="ground-truth poses (KITTI format) to report ATE")
     parser.add_argument("--preset", default="kitti-like", help="simulator vehicle preset when no --folder")
     parser.add_argument("--sensor", default="vlp16", help="simulated LiDAR")
-    parser.add_argument("--frames", type=int, default=None, help="number of scans (default: 200, quick: 180)")
+    parser.add_argument(
+        "--frames", type=int, default=None, help="number of scans (default: 200, quick: 180, or a lap and 8 more)"
+    )
     parser.add_argument("--query-every", type=int, default=None, help="closure search period (default: 4, quick: 8)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--method", choices=["bufferx", "fpfh"], default="bufferx", help="global registration")
@@ -74,7 +87,6 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--out", default="out/slam", help="output folder")
     parser.add_argument("--quick", action="store_true", help="fewer scans and BUFFER-X's 'fast' preset")
     args = parser.parse_args(argv)
-    args.frames = args.frames or (180 if args.quick else 200)
     query_every = args.query_every or (8 if args.quick else 4)
 
     scans, gt = load_sequence(args)
@@ -89,11 +101,7 @@ def main(argv: Optional[list[str]] = None) -> None:
         for c in slam.add_scan(scan):
             print(f"scan {k:3d}: closure with scan {c.i:3d}: {c.reason} (fitness {c.fitness:.2f})")
     seconds = time.perf_counter() - start
-    accepted = sum(c.accepted for c in slam.closures)
-    print(
-        f"{len(scans)} scans, {accepted} of {len(slam.closures)} closures accepted, {seconds:.1f} s "
-        f"({seconds / len(scans):.2f} s per scan)"
-    )
+    print(f"{closure_summary(slam.closures, len(scans))}, {seconds:.1f} s ({seconds / len(scans):.2f} s per scan)")
     if gt is not None:
         print(
             f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "

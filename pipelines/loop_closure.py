@@ -1,4 +1,4 @@
-"""Loop closures: propose candidate pairs, verify them by global registration + refinement, reject bad ones.
+"""Loop closures: propose candidate pairs, verify them by global registration + refinement, keep the consistent ones.
 
 A candidate is an earlier scan whose estimated position is near the query's. Verification registers
 the two scans with the injected global registration (BUFFER-X by default: no initial guess needed, so
@@ -7,11 +7,13 @@ drifted odometry does not matter), refines the pose, and rejects the closure whe
 * the global registration found no pose (identity with fitness 0, BUFFER-X's failure signal),
 * the refinement's fitness (share of source points with a target point within 1.5 voxels) is low,
 * too few points correspond, or
-* the pose disagrees with odometry by more than the drift odometry could have accumulated between
-  the two scans (``consistency_*``; skipped between sessions, where there is no odometry link).
+* the pose is further from odometry than any odometry drifts (``consistency_*`` and ``drift_*_per_metre``: a
+  loose sanity bound of 5 m plus 30 % of the path between the two scans; skipped between sessions).
 
-Closures that pass go into the pose graph as robust factors (:mod:`bufferx_o3d.pipelines.pose_graph`), which
-is the second line of defence for the wrong ones that pass.
+Which of the verified closures to believe is then decided by their mutual consistency through odometry, not by
+how far odometry drifted (:mod:`bufferx_o3d.pipelines.closure_consistency`, pairwise consistency maximization):
+the largest set of closures that agree with each other, or one confident closure alone. The kept closures go
+into the pose graph as robust factors (:mod:`bufferx_o3d.pipelines.pose_graph`), the second line of defence.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
+from .closure_consistency import ClosureConsistencyConfig, select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
 from .refine import PipelineRefinementConfig, refine_registration
 from .scale import RegistrationScale
@@ -45,13 +48,22 @@ class LoopClosureConfig(BaseModel):
     min_fitness: float = Field(0.3, ge=0, le=1)
     min_correspondences: int = Field(100, ge=3)
     consistency_translation: float = Field(
-        0.5, ge=0, description="metres of disagreement with odometry allowed on top of the drift share"
+        5.0,
+        ge=0,
+        description="sanity bound: metres a closure may disagree with odometry on top of the drift share (a closure "
+        "further off than any odometry drifts is wrong; which closures to believe is decided by 'consistency')",
     )
-    consistency_rotation_deg: float = Field(5.0, ge=0)
+    consistency_rotation_deg: float = Field(30.0, ge=0, description="sanity bound: degrees on top of the drift share")
     drift_per_metre: float = Field(
-        0.02, ge=0, description="translation drift (m) allowed per metre travelled between the two scans"
+        0.3, ge=0, description="sanity bound: translation drift (m) allowed per metre travelled between the two scans"
     )
-    drift_deg_per_metre: float = Field(0.1, ge=0, description="rotation drift (deg) allowed per metre travelled")
+    drift_deg_per_metre: float = Field(
+        0.5, ge=0, description="sanity bound: rotation drift (deg) allowed per metre travelled"
+    )
+    consistency: ClosureConsistencyConfig = Field(
+        default_factory=ClosureConsistencyConfig,
+        description="which verified closures to accept: the largest mutually consistent set (PCM)",
+    )
     refinement: PipelineRefinementConfig = Field(default_factory=PipelineRefinementConfig)
 
 
@@ -157,14 +169,17 @@ def verify_loop_closure(
 def odometry_inconsistency(
     T_i_j: np.ndarray, odometry_T_i_j: np.ndarray, distance_travelled: float, config: LoopClosureConfig
 ) -> str:
-    """Why a closure's pose disagrees with odometry by more than the drift allowed over ``distance_travelled``
-    metres (``consistency_*`` plus ``drift_*_per_metre``); an empty string when it agrees."""
+    """Why a closure's pose disagrees with odometry by more than any drift over ``distance_travelled`` metres
+    (the sanity bound ``consistency_*`` plus ``drift_*_per_metre``); an empty string when it is within it."""
     dt = translation_error(T_i_j, odometry_T_i_j)
     dr = rotation_error(T_i_j, odometry_T_i_j)
     t_tol = config.consistency_translation + config.drift_per_metre * distance_travelled
     r_tol = config.consistency_rotation_deg + config.drift_deg_per_metre * distance_travelled
     if dt > t_tol or dr > r_tol:
-        return f"inconsistent with odometry: {dt:.2f} m / {dr:.1f} deg off (allowed {t_tol:.2f} m / {r_tol:.1f} deg)"
+        return (
+            f"further from odometry than any drift: {dt:.2f} m / {dr:.1f} deg off "
+            f"(sanity bound {t_tol:.2f} m / {r_tol:.1f} deg)"
+        )
     return ""
 
 
@@ -182,7 +197,11 @@ def find_loop_closures(
     config: Optional[LoopClosureConfig] = None,
     queries: Optional[Sequence[int]] = None,
 ) -> list[LoopClosure]:
-    """Propose and verify closures for each query scan (default: all) against earlier scans."""
+    """Propose and verify closures for each query scan (default: all) against earlier scans, and accept the
+    largest mutually consistent set of the verified ones (:func:`.closure_consistency.select_consistent`).
+
+    Every proposed closure is returned, the rejected ones with their reason; none is proposed when no scan
+    comes back near an earlier one (a sequence without a revisit, or a single scan)."""
     cfg = config or LoopClosureConfig()
     register = global_registration or default_global_registration()
     if len(scans) != len(poses):
@@ -195,4 +214,22 @@ def find_loop_closures(
         ):
             T_odo, travelled = odometry_consistency_inputs(poses, i, j)
             out.append(verify_loop_closure(i, j, scans[i], scans[j], scale, register, cfg, T_odo, travelled))
-    return out
+    return select_consistent(out, poses, path_lengths(poses), cfg.consistency)
+
+
+def closure_summary(closures: Sequence[LoopClosure], num_scans: int) -> str:
+    """One line on what loop closing found: how many closures were accepted of those verified, or why there
+    were none (a single scan; no scan came back near an earlier one; none verified or consistent)."""
+    if num_scans < 2:
+        return f"{num_scans} scan: no loop closure (a closure needs a scan that returns to a place seen before)"
+    if not closures:
+        return (
+            f"{num_scans} scans, no loop closure: no scan came back near an earlier scan far enough back along the "
+            "path (the sequence has no revisit)"
+        )
+    accepted = sum(c.accepted for c in closures)
+    line = f"{num_scans} scans, {accepted} of {len(closures)} closures accepted"
+    if accepted:
+        return line
+    reasons = sorted({c.reason for c in closures})
+    return f"{line}, no loop closed ({'; '.join(reasons[:3])})"

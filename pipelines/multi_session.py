@@ -26,6 +26,7 @@ from bufferx_o3d.transforms import (
     relative_pose,
 )
 
+from .closure_consistency import select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
@@ -79,9 +80,17 @@ class MultiSessionConfig(BaseModel):
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
     consensus_translation: float = Field(
-        1.0, gt=0, description="metres two alignments may differ and agree (map_sessions: plus the odometry drift)"
+        1.0, gt=0, description="metres two alignments may differ and agree, plus the share of the path between them"
     )
     consensus_rotation_deg: float = Field(5.0, gt=0)
+    consensus_translation_per_metre: float = Field(
+        0.02,
+        ge=0,
+        description="metres more per metre of odometry path between two closures' places (both sessions' sides; the "
+        "cycle test of closure_consistency): tight, since places must lie consensus_place_separation apart and a "
+        "look-alike street agrees over tens of metres",
+    )
+    consensus_rotation_deg_per_metre: float = Field(0.1, ge=0, description="degrees more per metre of that path")
     min_consensus: int = Field(
         2, ge=1, description="closures that must agree on the alignment, at as many distinct places"
     )
@@ -112,12 +121,6 @@ class MultiSessionConfig(BaseModel):
     )
     revisit_min_travel: float = Field(
         50.0, gt=0, description="retrieval: metres of path back to an earlier scan of the session it may revisit"
-    )
-    revisit_drift_per_metre: float = Field(
-        0.05,
-        ge=0,
-        description="revisits: odometry drift (m) allowed per metre of path between the two scans (the loop-closure "
-        "test's 2 % rejected correct revisits of a VLP-16 session whose KISS-ICP drifted 2.6-3.5 %)",
     )
 
 
@@ -303,9 +306,10 @@ def map_sessions(
     out and named in ``unaligned`` (it is tried again whenever the map grows). With ``'retrieval'``, each aligned
     session's keyframes also retrieve their nearest earlier keyframe of the same session at least
     ``revisit_min_travel`` metres back along its path, and the ``revisits_per_session`` most similar pairs are
-    verified on ``engine`` and tested against the session's odometry (``revisit_drift_per_metre``; loop closures
-    within the session: the first session's own drift is otherwise corrected only where other sessions overlap
-    it); and the map's first scan, whose frame is the map frame, is verified against its most similar scan of
+    verified on ``engine`` and decided as :func:`~.loop_closure.find_loop_closures` decides (the sanity bound
+    against the session's odometry, then the largest mutually consistent set, :mod:`.closure_consistency`; loop
+    closures within the session: the first session's own drift is otherwise corrected only where other sessions
+    overlap it); and the map's first scan, whose frame is the map frame, is verified against its most similar scan of
     each new session (``anchor_closure``). Finally one GTSAM pose graph holds every session's odometry, the
     consensus closures and the accepted revisits (robust factors) and places all aligned sessions in the first
     one's frame.
@@ -402,8 +406,8 @@ def map_sessions(
                 scales[s] = compute_registration_scale(session.scans[jobs[0].j], targets[jobs[0].i])
             with timed(timings, "verification"):
                 found = engine.verify(jobs, targets, session.scans, scales[s], cfg.loop_closure)
-            check = cfg.loop_closure.model_copy(update={"drift_per_metre": cfg.revisit_drift_per_metre})
-            revisits[s] = [_odometry_checked(c, session.poses, lengths[s], check) for c in found]
+            checked = [_odometry_checked(c, session.poses, lengths[s], cfg.loop_closure) for c in found]
+            revisits[s] = select_consistent(checked, session.poses, lengths[s], cfg.loop_closure.consistency)
 
     with timed(timings, "pose_graph"):
         graph = _optimize_map(sessions, start, map_poses, consensus, revisits, cfg)
@@ -418,8 +422,8 @@ def map_sessions(
 def _odometry_checked(
     closure: LoopClosure, poses: Sequence[np.ndarray], lengths: np.ndarray, config: LoopClosureConfig
 ) -> LoopClosure:
-    """A closure within one session, rejected when it disagrees with the session's odometry by more than the
-    drift allowed on the path between its scans (the test :func:`verify_loop_closure` makes within a session)."""
+    """A closure within one session, rejected when it is further from the session's odometry than any drift on
+    the path between its scans (the sanity bound :func:`verify_loop_closure` applies within a session)."""
     if not closure.accepted:
         return closure
     problem = odometry_inconsistency(

@@ -5,7 +5,9 @@ ICP-from-identity, so consecutive scans need no initial alignment:
 
 1. odometry edges: each consecutive pair ``(k, k+1)`` registered globally and refined;
 2. loop-closure edges: non-adjacent pairs near each other under the chained odometry, verified by
-   global registration + refinement + the rejection tests of :mod:`bufferx_o3d.pipelines.loop_closure`;
+   global registration + refinement + the rejection tests of :mod:`bufferx_o3d.pipelines.loop_closure`,
+   and kept when consistent with each other through the chained odometry
+   (:mod:`bufferx_o3d.pipelines.closure_consistency`, as in every loop-closing pipeline);
 3. a GTSAM pose graph, robust on the closures (Cauchy kernel, LM), optimized;
 4. the scans merged into a voxel-downsampled map (:mod:`bufferx_o3d.pipelines.mapping`).
 """

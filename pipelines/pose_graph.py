@@ -105,6 +105,7 @@ class PoseGraph:
         self._graph = gtsam.NonlinearFactorGraph()
         self._pending_graph = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
+        self._pending_removals: list[int] = []
         self._isam: Optional[gtsam.ISAM2] = None
         if self.config.optimizer == "isam2":
             params = gtsam.ISAM2Params()
@@ -162,6 +163,17 @@ class PoseGraph:
         self.edges.append(edge)
         return edge
 
+    def remove_edge(self, edge: Edge) -> None:
+        """Take a loop closure out of the graph (a closure the consistency test no longer keeps); the next
+        :meth:`optimize` runs without it. Odometry edges stay."""
+        if edge.kind != "loop":
+            raise ValueError(f"edge ({edge.i}, {edge.j}) is odometry; only loop closures can be removed")
+        if edge not in self.edges:
+            raise ValueError(f"edge ({edge.i}, {edge.j}) is not in the graph")
+        self.edges.remove(edge)
+        self._graph.remove(edge.factor)  # the slot stays (null), so the other factors keep their indices
+        self._pending_removals.append(edge.factor)
+
     def _add_factor(self, factor) -> int:
         self._graph.add(factor)
         self._pending_graph.add(factor)
@@ -181,24 +193,31 @@ class PoseGraph:
                 values.insert(node, gtsam.Pose3(T))
             lm = gtsam.LevenbergMarquardtParams()
             lm.setMaxIterations(self.config.max_iterations)
-            if self.config.optimizer == "gnc" and self._graph.size() > len(self._trusted):
+            kept = [k for k in range(self._graph.size()) if self._graph.exists(k)]
+            if self.config.optimizer == "gnc" and len(kept) > len(self._trusted):
+                compact = gtsam.NonlinearFactorGraph()  # GNC wants no removed (null) factors
+                for k in kept:
+                    compact.add(self._graph.at(k))
+                position = {k: n for n, k in enumerate(kept)}
                 params = gtsam.GncLMParams(lm)
                 params.setLossType(gtsam.GncLossType.GM)
-                params.setKnownInliers(self._trusted)
-                gnc = gtsam.GncLMOptimizer(self._graph, values, params)
+                params.setKnownInliers([position[k] for k in self._trusted])
+                gnc = gtsam.GncLMOptimizer(compact, values, params)
                 gnc.setInlierCostThresholdsAtProbability(self.config.gnc_inlier_probability)
                 result = gnc.optimize()
-                self._gnc_weights = np.asarray(gnc.getWeights())
+                self._gnc_weights = np.zeros(self._graph.size())
+                self._gnc_weights[kept] = np.asarray(gnc.getWeights())
             else:
                 result = gtsam.LevenbergMarquardtOptimizer(self._graph, values, lm).optimize()
                 self._gnc_weights = None
         self._pending_graph = gtsam.NonlinearFactorGraph()
         self._pending_values = gtsam.Values()
+        self._pending_removals = []
         self._estimate = {node: result.atPose3(node).matrix() for node in self._initial}
         return self.poses
 
     def _optimize_isam2(self) -> gtsam.Values:
-        self._isam.update(self._pending_graph, self._pending_values)
+        self._isam.update(self._pending_graph, self._pending_values, self._pending_removals)
         result = self._isam.calculateEstimate()
         for _ in range(self.config.isam2_iterations - 1):
             self._isam.update()

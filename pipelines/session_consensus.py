@@ -1,8 +1,10 @@
 """Consensus of inter-session closures: which closures agree on a session's alignment, and how many places back them.
 
 Each accepted closure between a map keyframe and a session scan implies the session's alignment. Closures agree
-when their alignments put the session's scans in the same place (within a tolerance that grows with the odometry
-drift between them); the group backed by the most distinct places wins, and a session is merged only when that
+when their alignments put the session's scans in the same place, within a tolerance that grows with the odometry
+path between them: the pairwise cycle test of :mod:`.closure_consistency`, with the map's and the session's
+odometry as the two sides of the cycle. Of the sets of mutually agreeing closures (maximal cliques, as in PCM),
+the one backed by the most distinct places wins, and a session is merged only when that
 group holds ``min_consensus`` places more than ``consensus_place_separation`` apart on both sides
 (:func:`bufferx_o3d.pipelines.multi_session.map_sessions` and ``align_sessions``).
 """
@@ -13,8 +15,7 @@ from typing import TYPE_CHECKING, Optional, Sequence
 
 import numpy as np
 
-from bufferx_o3d.transforms import rotation_error, transform_points
-
+from .closure_consistency import ClosureConsistencyConfig, consistency_matrix, maximal_cliques, path_between
 from .loop_closure import LoopClosure
 
 if TYPE_CHECKING:
@@ -46,36 +47,30 @@ def agreeing_group(
     cfg: "MultiSessionConfig",
     separation: float = 0.0,
 ) -> list[int]:
-    """Indices of the group of closures whose implied alignments agree that is backed by the most places
-    (:func:`support` at ``separation``; ties: the larger group, then the higher total fitness).
+    """Indices of the set of mutually agreeing closures that is backed by the most places (:func:`support` at
+    ``separation``; ties: the larger set, then the higher total fitness).
 
-    Two alignments agree when, at both closures' places in the session, they put the scan within
-    ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus the
-    drift odometry may accumulate between the two places (``loop_closure.drift_per_metre`` and
-    ``drift_deg_per_metre`` times the path between them, on the session's side and on the map's). Without the
-    drift allowance two correct closures a few hundred metres apart on a drifting session never agree.
-    ``places[k] = (map session, map path length, session path length)`` and ``at[k] = (map keyframe position,
-    session scan position in the session's odometry frame)`` of closure ``k``.
+    Two closures agree when their implied alignments ``T`` pass the cycle test of
+    :func:`.closure_consistency.consistency_matrix`: at both closures' places in the session, they put the scan
+    within ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus
+    ``consensus_translation_per_metre`` (``consensus_rotation_deg_per_metre``) times the odometry path between the
+    two places, on the session's side and on the map's. ``places[k] = (map session, map path length, session
+    path length)`` and ``at[k] = (map keyframe position, session scan position in the session's odometry frame)``
+    of closure ``k``.
     """
     if not closures:
         return []
-    lc = cfg.loop_closure
-
-    def agree(a: int, b: int) -> bool:
-        (ma, la, sa), (mb, lb, sb) = places[a], places[b]
-        travelled = abs(sa - sb) + (abs(la - lb) if ma == mb else abs(sa - sb))
-        t_tol = cfg.consensus_translation + lc.drift_per_metre * travelled
-        r_tol = cfg.consensus_rotation_deg + lc.drift_deg_per_metre * travelled
-        if rotation_error(T[a], T[b]) > r_tol:
-            return False
-        return all(
-            np.linalg.norm(transform_points(T[a], p[None]) - transform_points(T[b], p[None])) <= t_tol
-            for p in (np.asarray(at[a][1]), np.asarray(at[b][1]))
-        )
-
-    groups = [[k for k in range(len(T)) if k == h or agree(h, k)] for h in range(len(T))]
+    rule = ClosureConsistencyConfig(
+        translation=cfg.consensus_translation,
+        rotation_deg=cfg.consensus_rotation_deg,
+        translation_per_metre=cfg.consensus_translation_per_metre,
+        rotation_deg_per_metre=cfg.consensus_rotation_deg_per_metre,
+    )
+    path = path_between([p[1] for p in places], [p[2] for p in places], [p[0] for p in places])
+    consistent = consistency_matrix(T, [np.asarray(a[1]) for a in at], path, rule)
     return max(
-        groups, key=lambda g: (support(closures, g, at, separation), len(g), sum(closures[k].fitness for k in g))
+        maximal_cliques(consistent),
+        key=lambda g: (support(closures, g, at, separation), len(g), sum(closures[k].fitness for k in g)),
     )
 
 

@@ -9,18 +9,20 @@ place, possibly with different sensors.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 
 @dataclass
 class SimulatedDrive:
-    """Scans (sensor frame), ground-truth ``T_world_sensor`` poses and the sensor's name."""
+    """Scans (sensor frame), ground-truth ``T_world_sensor`` poses and the sensor's name; ``lap``: frames of one
+    lap of the looping trajectory (``None`` for drives that do not loop)."""
 
     scans: list[np.ndarray]
     poses: list[np.ndarray]
     sensor: str
+    lap: Optional[int] = None
 
 
 def lap_length(poses: Sequence[np.ndarray], min_frames: int = 30, radius: float = 3.0) -> int:
@@ -68,9 +70,42 @@ def simulate_drives(
             sensor = get_sensor(name)
             first = laps * lap + offset
             poses = path[first : first + frames]
-            out.append(SimulatedDrive([sensor.scan(caster, T, rng) for T in poses], poses, name))
+            out.append(SimulatedDrive([sensor.scan(caster, T, rng) for T in poses], poses, name, lap))
         return out
     raise ValueError(f"preset {preset_name!r}: no scene could host the requested drives")
+
+
+def drifted_odometry(
+    poses: Sequence[np.ndarray], drift: float, seed: int = 0, direction_deg: float = 135.0
+) -> list[np.ndarray]:
+    """Ground-truth poses turned into odometry that drifts by about ``drift`` (a fraction) of the path, in
+    translation and in yaw, as a LiDAR odometry does on a slope, in a corridor or with a sparse sensor: each step
+    is pushed ``drift / 2`` of its length along a fixed world direction (``direction_deg`` in the x-y plane) and
+    its heading turned ``drift`` degrees per metre (100 x drift %: 0.05 deg/m at 5 %), plus small random
+    noise (0.2 % of the step, 0.01 deg). The first pose is kept. On the kitti-like lap of seed 0 (177 m) the
+    position error where the lap closes is 1.06-1.09 x ``drift`` of the lap's path."""
+    from bufferx_o3d.transforms import relative_pose
+
+    if drift < 0:
+        raise ValueError(f"drift must be >= 0, got {drift}")
+    rng = np.random.default_rng(seed)
+    a = np.radians(direction_deg)
+    push = np.array([np.cos(a), np.sin(a), 0.0])
+    out = [np.asarray(poses[0], dtype=np.float64).copy()]
+    for prev, cur in zip(poses[:-1], poses[1:]):
+        step = relative_pose(cur, prev)
+        length = float(np.linalg.norm(step[:3, 3]))
+        yaw = np.radians(drift * length + 0.01 * rng.normal())
+        c, s = np.cos(yaw), np.sin(yaw)
+        turn = np.eye(4)
+        turn[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        noisy = step.copy()
+        noisy[:3, 3] += 0.002 * length * rng.normal(size=3)
+        noisy = noisy @ turn
+        T = out[-1] @ noisy
+        T[:3, 3] += 0.5 * drift * length * push
+        out.append(T)
+    return out
 
 
 def simulate_shared_route_drives(

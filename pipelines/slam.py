@@ -1,9 +1,11 @@
 """Pose-graph SLAM: KISS-ICP odometry, BUFFER-X loop closures, incremental GTSAM optimization.
 
 Each scan becomes a node linked to the previous one by a KISS-ICP odometry factor; every
-``query_every``-th scan looks for loop closures against earlier scans near its current estimate,
-verifies them (:mod:`bufferx_o3d.pipelines.loop_closure`), adds the accepted ones as robust factors and
-re-optimizes: by default a batch LM solve (Cauchy kernel on closures) whenever a closure is accepted
+``query_every``-th scan looks for loop closures against earlier scans near its current estimate and
+verifies them (:mod:`bufferx_o3d.pipelines.loop_closure`). Of all closures verified so far, the largest
+mutually consistent set (or one confident closure alone) is kept in the graph as robust factors
+(:mod:`bufferx_o3d.pipelines.closure_consistency`; a closure that a later, larger consistent set contradicts
+leaves the graph again), and the graph is re-optimized: by default a batch LM solve (Cauchy kernel on closures) whenever a closure is accepted
 (between closures a new node's odometry-chained pose is already optimal), or iSAM2 after every
 scan with ``pose_graph.optimizer = "isam2"``.
 """
@@ -18,17 +20,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points
 from bufferx_o3d.transforms import relative_pose
 
+from .closure_consistency import select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
     LoopClosureConfig,
     median_range,
     odometry_consistency_inputs,
+    path_lengths,
     propose_candidates,
     verify_loop_closure,
 )
 from .odometry import KissOdometry
-from .pose_graph import PoseGraph, PoseGraphConfig
+from .pose_graph import Edge, PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
 
 
@@ -43,7 +47,10 @@ class SLAMConfig(BaseModel):
 
 
 class LoopClosingSLAM:
-    """Feed scans in order with :meth:`add_scan`; read :attr:`poses` (optimized) and :attr:`odometry_poses`."""
+    """Feed scans in order with :meth:`add_scan`; read :attr:`poses` (optimized) and :attr:`odometry_poses`.
+
+    :attr:`closures` holds every verified candidate with the current decision (``accepted``: in the graph now).
+    """
 
     def __init__(
         self,
@@ -58,6 +65,8 @@ class LoopClosingSLAM:
         self.scans: list[np.ndarray] = []
         self.odometry_poses: list[np.ndarray] = []
         self.closures: list[LoopClosure] = []
+        self._verified: list[LoopClosure] = []  # passed verification: the candidates of the consistency test
+        self._loop_edges: dict[tuple[int, int], Edge] = {}
         self.scale: Optional[RegistrationScale] = None
 
     @property
@@ -81,12 +90,17 @@ class LoopClosingSLAM:
             self.graph.add_edge(k - 1, k, delta, kind="odometry")
         if k == 1:
             self.scale = compute_registration_scale(pts, self.scans[0])
-        found = self._close_loops(k) if k % self.config.query_every == 0 and self.scale is not None else []
-        if self.config.pose_graph.optimizer == "isam2" or any(c.accepted for c in found):
+        changed = False
+        found: list[LoopClosure] = []
+        if k % self.config.query_every == 0 and self.scale is not None:
+            found, changed = self._close_loops(k)
+        if self.config.pose_graph.optimizer == "isam2" or changed:
             self.graph.optimize()
         return found
 
-    def _close_loops(self, j: int) -> list[LoopClosure]:
+    def _close_loops(self, j: int) -> tuple[list[LoopClosure], bool]:
+        """Verify scan ``j``'s candidates, then decide again which of all verified closures the graph holds;
+        returns ``j``'s closures (with that decision) and whether the graph's closures changed."""
         cfg = self.config.loop_closure
         radius = cfg.search_radius or median_range(self.scans[j])
         found = []
@@ -94,11 +108,34 @@ class LoopClosingSLAM:
             self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius
         ):
             T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
-            closure = verify_loop_closure(
-                i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg, T_odo, travelled
+            found.append(
+                verify_loop_closure(
+                    i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg, T_odo, travelled
+                )
             )
-            if closure.accepted:
-                self.graph.add_edge(i, j, closure.T_i_j, kind="loop")
-            found.append(closure)
         self.closures.extend(found)
-        return found
+        changed = self._decide([c for c in found if c.accepted])
+        now = {(c.i, c.j): c for c in self.closures}
+        return [now[(c.i, c.j)] for c in found], changed
+
+    def _decide(self, verified: list[LoopClosure]) -> bool:
+        """Add newly ``verified`` closures to the candidates, decide again which of all candidates the graph
+        holds (:func:`.closure_consistency.select_consistent` on the odometry) and update the graph and
+        :attr:`closures` (which must hold them) to match; returns whether the graph's closures changed."""
+        if not verified:
+            return False
+        self._verified += verified
+        rule = self.config.loop_closure.consistency
+        decided = select_consistent(self._verified, self.odometry_poses, path_lengths(self.odometry_poses), rule)
+        keep = {(c.i, c.j): c for c in decided if c.accepted}
+        changed = False
+        for key in [key for key in self._loop_edges if key not in keep]:
+            self.graph.remove_edge(self._loop_edges.pop(key))
+            changed = True
+        for key, c in keep.items():
+            if key not in self._loop_edges:
+                self._loop_edges[key] = self.graph.add_edge(c.i, c.j, c.T_i_j, kind="loop")
+                changed = True
+        now = {(c.i, c.j): c for c in decided}
+        self.closures = [now.get((c.i, c.j), c) for c in self.closures]
+        return changed

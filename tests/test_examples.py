@@ -50,8 +50,11 @@ def test_multiway_registration(tmp_path, capsys) -> None:
 def test_slam_loop_closure(tmp_path, capsys) -> None:
     _run("slam_loop_closure", f"--method={METHOD}", "--inject-wrong-closure", f"--out={tmp_path}")
     out = capsys.readouterr().out
+    accepted, verified = _numbers(r"(\d+) of (\d+) closures accepted", out)
+    assert accepted >= 1, out  # the revisit closes the loop, however far the odometry drifted (seed 0: 2.3 %)
     odometry, closed = _numbers(r"ATE: odometry only ([\d.]+) m, with loop closures ([\d.]+) m", out)
-    assert closed < 0.9 * odometry
+    # measured (AMD EPYC, one thread): 0.873 -> 0.266 m, a 70 % fall; asked: at least 35 %, half of it
+    assert closed < 0.65 * odometry
     weight, injected = _numbers(r"wrong closure \d+ <- \d+ injected: graph weight ([\d.]+), ATE ([\d.]+) m", out)
     assert weight < 0.01 and injected < closed + 0.05
 

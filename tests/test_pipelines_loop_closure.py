@@ -95,16 +95,18 @@ def test_failed_global_registration_is_rejected(room_setup) -> None:
     assert not c.accepted and c.reason == "global registration found no pose"
 
 
-def test_closure_inconsistent_with_odometry_is_rejected(room_setup) -> None:
+def test_closure_further_from_odometry_than_any_drift_is_rejected(room_setup) -> None:
     source, target, T_gt, scale = room_setup
     far = T_gt.copy()
-    far[:3, 3] += [3.0, 0.0, 0.0]  # odometry says the scans are 3 m from where registration puts them
+    far[:3, 3] += [20.0, 0.0, 0.0]  # odometry says the scans are 20 m from where registration puts them
     cfg = LoopClosureConfig()
     c = verify_loop_closure(
         0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg, odometry_T_i_j=far, distance_travelled=10.0
     )
-    assert not c.accepted and "inconsistent with odometry" in c.reason
-    # Enough travel between the scans and the same offset is within the drift odometry may have.
+    # 10 m of path allow 5 m + 30 %: 8 m, far less than 20 m
+    assert not c.accepted and "further from odometry than any drift" in c.reason, c.reason
+    # Enough travel between the scans (5 m + 30 % of 150 m = 50 m) and the same offset is within the sanity bound:
+    # the consistency of the closures with each other decides then (closure_consistency).
     ok = verify_loop_closure(
         0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg, odometry_T_i_j=far, distance_travelled=150.0
     )

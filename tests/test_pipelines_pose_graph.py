@@ -75,6 +75,33 @@ def test_loop_closure_removes_drift_and_survives_a_wrong_closure(optimizer: str)
     assert min(weights[(0, n - 1)], weights[(1, n - 2)]) > 0.1
 
 
+@pytest.mark.parametrize("optimizer", ["gnc", "lm", "isam2"])
+def test_a_removed_closure_no_longer_acts(optimizer: str) -> None:
+    """A closure that the consistency test drops later (LoopClosingSLAM) leaves the graph: without a robust
+    kernel (lm, isam2) it bends the map while in, and with every optimizer the map is as without it once removed."""
+    gt = _circle()
+    odom = _drifting_odometry(gt)
+    n = len(gt)
+    correct = (0, n - 1, relative_pose(gt[n - 1], gt[0]))
+    cfg = PoseGraphConfig(optimizer=optimizer, loop_kernel="none")
+    reference = _graph(gt, odom, cfg, [correct])
+    reference.optimize()
+    g = _graph(gt, odom, cfg, [correct])
+    wrong = g.add_edge(5, 25, _pose(3.0, -2.0, 0.8), kind="loop")
+    g.optimize()
+    bent = _ate(g, gt)
+    g.remove_edge(wrong)
+    g.optimize()
+    assert [(e.i, e.j) for e in g.edges if e.kind == "loop"] == [(0, n - 1)]
+    if optimizer != "gnc":  # GNC weighs the wrong closure down by itself
+        assert _ate(g, gt) < 0.5 * bent, (bent, _ate(g, gt))
+    assert _ate(g, gt) == pytest.approx(_ate(reference, gt), abs=0.01)
+    with pytest.raises(ValueError, match="odometry"):
+        g.remove_edge(g.edges[0])
+    with pytest.raises(ValueError, match="not in the graph"):
+        g.remove_edge(wrong)
+
+
 def test_without_a_robust_kernel_a_wrong_closure_bends_the_map() -> None:
     gt = _circle()
     odom = _drifting_odometry(gt)

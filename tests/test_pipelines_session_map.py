@@ -152,6 +152,20 @@ def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_g
     assert support(closures, [0, 1, 2], at, 30.0) == 1
 
 
+def test_the_consensus_holds_only_closures_that_all_agree_with_each_other() -> None:
+    # Closure 0 agrees with 1 and with 2 (each 0.8 m off it), but 1 and 2 are 1.6 m apart: more than the 1 m
+    # (+ 2 % of the 0 m of path between them) allowed. Agreeing with one closure is not enough: the consensus is a
+    # set in which every two closures agree (a clique, as in PCM), never all the closures that agree with one.
+    poses = [np.eye(4) for _ in range(3)]
+    closures = [_closure(k, k) for k in range(3)]
+    implied = [np.eye(4) for _ in range(3)]
+    implied[1][1, 3], implied[2][1, 3] = 0.8, -0.8
+    places = [(0, 0.0, 0.0)] * 3
+    at = [(T[:3, 3], T[:3, 3]) for T in poses]
+    group = agreeing_group(closures, implied, places, at, MultiSessionConfig(), 0.0)
+    assert len(group) == 2 and 0 in group
+
+
 def test_shared_route_drives_meet_only_along_the_shared_street() -> None:
     from bufferx_o3d.pipelines.simulation import simulate_shared_route_drives
 
@@ -185,13 +199,13 @@ def test_revisit_jobs_pair_a_scan_with_its_look_alike_far_enough_back() -> None:
     assert revisit_jobs(describer, desc, lengths, min_travel=50.0, budget=4) == []
 
 
-def test_a_revisit_that_contradicts_odometry_is_rejected() -> None:
+def test_a_revisit_further_from_odometry_than_any_drift_is_rejected() -> None:
     cfg = LoopClosureConfig()
     T = np.eye(4)
-    T[0, 3] = 3.0
-    # 100 m of path allow 0.5 + 2 m: 3 m off is too much, 2 m is not
-    assert odometry_inconsistency(T, np.eye(4), 100.0, cfg).startswith("inconsistent with odometry: 3.00 m")
-    T[0, 3] = 2.0
+    T[0, 3] = 40.0
+    # 100 m of path allow 5 m + 30 m: 40 m off is too much, 30 m is not (the consistency test decides then)
+    assert odometry_inconsistency(T, np.eye(4), 100.0, cfg).startswith("further from odometry than any drift: 40.00 m")
+    T[0, 3] = 30.0
     assert odometry_inconsistency(T, np.eye(4), 100.0, cfg) == ""
 
 

@@ -1,0 +1,200 @@
+"""Which verified loop closures to believe: pairwise consistency maximization (PCM) through odometry.
+
+Mangelson et al., "Pairwise Consistent Measurement Set Maximization for Robust Multi-robot Map Merging"
+(ICRA 2018), as Kimera-Multi and LAMP use it. Two closures ``a = (i, j)`` and ``b = (k, l)`` (``T_i_j`` and
+``T_k_l``, each registering scan ``j`` onto scan ``i``) are consistent when the cycle
+
+    T_i_k (odometry)  T_k_l (closure b)  T_l_j (odometry)  T_i_j (closure a)^-1
+
+is near the identity. The odometry in the cycle covers only the path between the two closures' scans (``i`` to
+``k`` and ``l`` to ``j``), not the path of the loop, so the test does not depend on how far odometry drifted
+around the loop: two closures of one revisit a few metres apart are checked over a few metres of odometry
+whatever the drift over the lap. The tolerance grows with that path, as odometry covariance does
+(:class:`ClosureConsistencyConfig`). The accepted closures are the largest set in which every two are
+consistent (a maximum clique; ties: the higher total fitness). A closure that agrees with no other (a loop
+closed by one revisit) is accepted alone only when its registration is confident (fitness and correspondence
+count, ``single_*``) and it is the most confident of the closures left; the robust pose graph
+(:mod:`bufferx_o3d.pipelines.pose_graph`) stays the second line of defence.
+
+The same test serves :func:`~bufferx_o3d.pipelines.loop_closure.find_loop_closures`,
+:class:`~bufferx_o3d.pipelines.slam.LoopClosingSLAM`, multiway registration, the revisits of
+:func:`~bufferx_o3d.pipelines.multi_session.map_sessions` and, between sessions (where the two sides of a
+cycle are two trajectories), the consensus of :mod:`bufferx_o3d.pipelines.session_consensus`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, Optional, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from bufferx_o3d.transforms import inverse, rotation_error, transform_points
+
+
+class ClosureConsistencyConfig(BaseModel):
+    """Tolerance of the pairwise cycle test and what a closure needs to be accepted alone."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    translation: float = Field(1.0, gt=0, description="metres of cycle error allowed between closures at one place")
+    rotation_deg: float = Field(5.0, gt=0, description="degrees of cycle error allowed between closures at one place")
+    translation_per_metre: float = Field(
+        0.1, ge=0, description="metres more per metre of odometry path in the cycle (between the two closures' scans)"
+    )
+    rotation_deg_per_metre: float = Field(0.1, ge=0, description="degrees more per metre of odometry path")
+    single_min_fitness: float = Field(
+        0.5, ge=0, le=1, description="a closure consistent with no other is accepted alone from this fitness on"
+    )
+    single_min_correspondences: int = Field(
+        300, ge=0, description="... and with at least this many corresponding points"
+    )
+
+
+def correction(T_i_j: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A T_i_j B^-1``: where closure ``(i, j)`` says scan ``j``'s side must move (``A``, ``B``: the odometry poses
+    of scans ``i`` and ``j``). Between sessions it is the alignment ``T_a_b`` the closure implies; within one
+    trajectory, the drift correction. Two correct closures imply the same one, up to odometry drift between them."""
+    return A @ T_i_j @ inverse(B)
+
+
+def disagreement(C_a: np.ndarray, C_b: np.ndarray, p_a: np.ndarray, p_b: np.ndarray) -> tuple[float, float]:
+    """``(metres, degrees)`` between two closures' :func:`correction` s, at both closures' scans ``j`` (``p_a``,
+    ``p_b``: their positions in odometry): the error of the cycle ``T_i_k (odometry) T_k_l (closure b) T_l_j
+    (odometry) T_i_j^-1 (closure a)``, seen from scan ``j`` and from scan ``l``."""
+    t = max(float(np.linalg.norm(transform_points(C_a, p[None]) - transform_points(C_b, p[None]))) for p in (p_a, p_b))
+    return t, rotation_error(C_a, C_b)
+
+
+def cycle_error(
+    T_a: np.ndarray, T_b: np.ndarray, A_a: np.ndarray, A_b: np.ndarray, B_a: np.ndarray, B_b: np.ndarray
+) -> tuple[float, float]:
+    """``(metres, degrees)`` by which closures ``a = (i, j)`` and ``b = (k, l)`` disagree through odometry.
+
+    ``T_x`` is closure ``x``'s ``T_i_j``; ``A_x`` the odometry pose of its scan ``i`` and ``B_x`` that of its scan
+    ``j`` (the two sides may be two trajectories, or one); see :func:`disagreement`.
+    """
+    return disagreement(correction(T_a, A_a, B_a), correction(T_b, A_b, B_b), B_a[:3, 3], B_b[:3, 3])
+
+
+def tolerance(path: float, config: ClosureConsistencyConfig) -> tuple[float, float]:
+    """``(metres, degrees)`` of cycle error allowed over ``path`` metres of odometry."""
+    return (
+        config.translation + config.translation_per_metre * path,
+        config.rotation_deg + config.rotation_deg_per_metre * path,
+    )
+
+
+def consistency_matrix(
+    corrections: Sequence[np.ndarray],
+    positions: Sequence[np.ndarray],
+    path: np.ndarray,
+    config: ClosureConsistencyConfig,
+) -> np.ndarray:
+    """``(n, n)`` booleans: which pairs of closures pass the cycle test, from their :func:`correction` s, the
+    positions of their scans ``j`` and ``path[a, b]``, the metres of odometry in their cycle
+    (:func:`path_between`). The diagonal is True."""
+    n = len(corrections)
+    ok = np.eye(n, dtype=bool)
+    for a in range(n):
+        for b in range(a + 1, n):
+            t, r = disagreement(corrections[a], corrections[b], np.asarray(positions[a]), np.asarray(positions[b]))
+            t_tol, r_tol = tolerance(float(path[a, b]), config)
+            ok[a, b] = ok[b, a] = t <= t_tol and r <= r_tol
+    return ok
+
+
+def maximal_cliques(consistent: np.ndarray) -> list[list[int]]:
+    """Every maximal set of mutually consistent closures (Bron-Kerbosch with pivoting), each sorted."""
+    n = len(consistent)
+    neighbours = [set(np.flatnonzero(consistent[v])) - {v} for v in range(n)]
+    out: list[list[int]] = []
+
+    def expand(r: set, p: set, x: set) -> None:
+        if not p and not x:
+            out.append(sorted(r))
+            return
+        pivot = max(p | x, key=lambda u: len(neighbours[u] & p))
+        for v in list(p - neighbours[pivot]):
+            expand(r | {v}, p & neighbours[v], x & neighbours[v])
+            p = p - {v}
+            x = x | {v}
+
+    if n:
+        expand(set(), set(range(n)), set())
+    return out
+
+
+def path_between(
+    lengths_a: Sequence[float], lengths_b: Sequence[float], chains_a: Optional[Sequence[Any]] = None
+) -> np.ndarray:
+    """``path[a, b]``: metres of odometry in the cycle of closures ``a`` and ``b``, from the path length at each
+    closure's scan ``i`` (``lengths_a``) and scan ``j`` (``lengths_b``). Where ``chains_a`` says two scans ``i``
+    lie on different trajectories (no odometry between them: two sessions of a map), the ``j`` side's path
+    counts twice instead."""
+    la, lb = np.asarray(lengths_a, dtype=float), np.asarray(lengths_b, dtype=float)
+    side_b = np.abs(lb[:, None] - lb[None, :])
+    side_a = np.abs(la[:, None] - la[None, :])
+    if chains_a is not None:
+        chains = np.asarray(chains_a)
+        side_a = np.where(chains[:, None] == chains[None, :], side_a, side_b)
+    return side_a + side_b
+
+
+def select_consistent(
+    closures: Sequence[Any],
+    poses: Sequence[np.ndarray],
+    lengths: Sequence[float],
+    config: Optional[ClosureConsistencyConfig] = None,
+) -> list[Any]:
+    """The closures of one trajectory (``i`` and ``j`` index ``poses``, its odometry, and ``lengths``, the path
+    length at each pose) with the decision of this module: those already rejected stay rejected; of the
+    others (verified), the largest mutually consistent set is accepted, or, when no two agree, the most
+    confident closure alone if it is confident enough. The rest are returned rejected, with the reason."""
+    cfg = config or ClosureConsistencyConfig()
+    verified = [k for k, c in enumerate(closures) if c.accepted]
+    out = list(closures)
+    if not verified:
+        return out
+    chosen = [closures[k] for k in verified]
+    consistent = consistency_matrix(
+        [correction(c.T_i_j, poses[c.i], poses[c.j]) for c in chosen],
+        [poses[c.j][:3, 3] for c in chosen],
+        path_between([lengths[c.i] for c in chosen], [lengths[c.j] for c in chosen]),
+        cfg,
+    )
+    keep, reasons = choose(chosen, consistent, cfg)
+    for idx, k in enumerate(verified):
+        if idx not in keep:
+            out[k] = replace(closures[k], accepted=False, reason=reasons[idx])
+    return out
+
+
+def choose(
+    closures: Sequence[Any], consistent: np.ndarray, config: ClosureConsistencyConfig
+) -> tuple[set[int], dict[int, str]]:
+    """Indices of the accepted closures among verified ``closures`` with their ``consistent`` matrix, and the
+    reason for each of the others."""
+    cliques = maximal_cliques(consistent)
+    best = max(cliques, key=lambda g: (len(g), sum(closures[k].fitness for k in g)))
+    others = [k for k in range(len(closures)) if k not in best]
+    if len(best) >= 2:
+        why = f"not consistent with the {len(best)} mutually consistent closures accepted (PCM)"
+        return set(best), {k: why for k in others}
+    confident = [
+        k
+        for k, c in enumerate(closures)
+        if c.fitness >= config.single_min_fitness and c.num_correspondences >= config.single_min_correspondences
+    ]
+    weak = (
+        f"consistent with no other closure, and alone it would need fitness >= {config.single_min_fitness} and "
+        f">= {config.single_min_correspondences} correspondences"
+    )
+    reasons = {k: weak for k in range(len(closures))}
+    if not confident:
+        return set(), reasons
+    top = max(confident, key=lambda k: (closures[k].fitness, closures[k].num_correspondences))
+    for k in confident:
+        reasons[k] = "consistent with no other closure, and a more confident one is accepted alone"
+    return {top}, reasons

@@ -21,7 +21,7 @@ import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Annotated, Any, Iterator, Optional
 
 import numpy as np
 import typer
@@ -179,6 +179,24 @@ class Results:
     def discard(self) -> None:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
+    def finish(self, summary: list[str], notes: list[str], timings: dict[str, float], t_start: float) -> list[str]:
+        """Add the times and the file list to ``summary``, write it as ``summary.txt`` (with the warnings) and move
+        every result into ``OUT``; returns the summary's lines."""
+        summary = summary + [
+            _timing_line(timings),
+            f"wall time {time.perf_counter() - t_start:.1f} s; results in {self.out}: "
+            + " ".join(self.names + ["summary.txt"]),
+        ]
+        self.path("summary.txt").write_text("\n".join(summary + [f"warning: {n}" for n in notes]) + "\n")
+        self.commit()
+        return summary
+
+    def __enter__(self) -> "Results":
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        self.discard()  # after commit() nothing is left to discard; after an error, the partial results go
+
 
 def _write_poses_files(results: Results, stem: str, track: Track, poses: list[np.ndarray]) -> None:
     from .sequence import write_poses, write_tum
@@ -233,6 +251,52 @@ def _errors():
     return (BadInput, ValueError, FileNotFoundError, ImportError, WeightsError, OSError)
 
 
+# the options both commands take (typer reads the help and the flag from the annotation)
+Format = Annotated[str, typer.Option("--format", help="Reader: auto (from each path), folder, kitti or rosbag.")]
+Frames = Annotated[Optional[int], typer.Option("--frames", min=1, help="Use at most this many scans of a recording.")]
+Start = Annotated[int, typer.Option("--start", min=0, help="First scan to use (0-based index in the recording).")]
+Stride = Annotated[int, typer.Option("--stride", min=1, help="Use every this-many-th scan.")]
+Method = Annotated[str, typer.Option("--method", help="Global registration of the closures: bufferx or fpfh.")]
+Preset = Annotated[str, typer.Option("--preset", help="BUFFER-X preset: accurate, balanced, fast or paper.")]
+Weights = Annotated[
+    Optional[str],
+    typer.Option("--weights", help="BUFFER-X checkpoint file or bundled name (default: the bundled weights)."),
+]
+Device = Annotated[str, typer.Option("--device", help="cpu, cuda or auto.")]
+MapVoxel = Annotated[
+    Optional[float],
+    typer.Option(
+        "--map-voxel",
+        min=0.0,
+        help="Voxel of the merged map in metres (default: a quarter of the registration voxel); coarsened while "
+        "the map has more than --map-points points.",
+    ),
+]
+MapPoints = Annotated[int, typer.Option("--map-points", min=1000, help="Most points in the merged map.")]
+Resume = Annotated[
+    bool,
+    typer.Option(
+        "--resume/--no-resume",
+        help="Reuse what an earlier run on the same input left in OUT/.cache (odometry, registrations, descriptors).",
+    ),
+]
+Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar per stage.")]
+
+
+def _run(runner: Any, args: dict) -> None:
+    """Run a command's body: warnings as lines, bad input as one line and exit code 2, the body's exit code."""
+    console = _console()
+    notes: list[str] = []
+    try:
+        with _warnings_as_lines(console, notes):
+            code = runner(args, console, notes)
+    except KeyboardInterrupt:
+        _fail("interrupted; the odometry and registrations so far are kept in OUT/.cache: run again to resume", 130)
+    except _errors() as exc:
+        _fail(str(exc))
+    raise typer.Exit(code)
+
+
 # -------------------------------------------------------------------------------------------------------- slam
 def slam(
     input: Path = typer.Argument(..., help=f"The recording: {INPUT_HELP}.", show_default=False),
@@ -240,22 +304,20 @@ def slam(
     topic: Optional[str] = typer.Option(
         None, "--topic", help="Point cloud topic of a bag (sensor_msgs/PointCloud2); default: its only one."
     ),
-    format: str = typer.Option("auto", "--format", help="Reader: auto (from the path), folder, kitti or rosbag."),
-    frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Use at most this many scans."),
-    start: int = typer.Option(0, "--start", min=0, help="First scan to use (0-based index in the recording)."),
-    stride: int = typer.Option(1, "--stride", min=1, help="Use every this-many-th scan."),
+    format: Format = "auto",
+    frames: Frames = None,
+    start: Start = 0,
+    stride: Stride = 1,
     gt: Optional[Path] = typer.Option(
         None,
         "--gt",
         help="Ground-truth poses of the recording's scans (KITTI rows by scan index, or TUM by timestamp) to report "
         "the trajectory error; a KITTI sequence's own poses are used without it.",
     ),
-    method: str = typer.Option("bufferx", "--method", help="Global registration of loop closures: bufferx or fpfh."),
-    preset: str = typer.Option("accurate", "--preset", help="BUFFER-X preset: accurate, balanced, fast or paper."),
-    weights: Optional[str] = typer.Option(
-        None, "--weights", help="BUFFER-X checkpoint file or bundled name (default: the bundled weights)."
-    ),
-    device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
+    method: Method = "bufferx",
+    preset: Preset = "accurate",
+    weights: Weights = None,
+    device: Device = "auto",
     query_every: Optional[int] = typer.Option(
         None, "--query-every", min=1, help="Search for loop closures at every this-many-th scan (default: every scan)."
     ),
@@ -264,18 +326,10 @@ def slam(
         "--config",
         help="JSON file of SLAMConfig settings (pose_graph, loop_closure, query_every); --query-every overrides.",
     ),
-    map_voxel: Optional[float] = typer.Option(
-        None,
-        "--map-voxel",
-        min=0.0,
-        help="Voxel of the merged map in metres (default: a quarter of the registration voxel); coarsened while "
-        "the map has more than --map-points points.",
-    ),
-    map_points: int = typer.Option(2_000_000, "--map-points", min=1000, help="Most points in the merged map."),
-    resume: bool = typer.Option(
-        True, "--resume/--no-resume", help="Reuse the odometry and registrations an earlier run left in OUT/.cache."
-    ),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar per stage."),
+    map_voxel: MapVoxel = None,
+    map_points: MapPoints = 2_000_000,
+    resume: Resume = True,
+    progress: Progress = True,
 ) -> None:
     """Loop-closing SLAM on one recording: KISS-ICP odometry, BUFFER-X loop closures, a GTSAM pose graph.
 
@@ -285,16 +339,7 @@ def slam(
     pose_graph.g2o), the merged map (map.ply), its top view with both trajectories and the accepted closures
     (map.png) and summary.txt.
     """
-    console = _console()
-    notes: list[str] = []
-    try:
-        with _warnings_as_lines(console, notes):
-            code = _run_slam(locals(), console, notes)
-    except KeyboardInterrupt:
-        _fail("interrupted; the odometry and registrations so far are kept in OUT/.cache: run again to resume", 130)
-    except _errors() as exc:
-        _fail(str(exc))
-    raise typer.Exit(code)
+    _run(_run_slam, locals())
 
 
 def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
@@ -321,7 +366,6 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
     key = {"input": recording.fingerprint(), "selection": [selection.start, selection.stride, selection.count]}
     odometry = ReplayOdometry(OdometryCache(cache / "odometry.txt", key, a["resume"]))
     register = _registration(a["method"], a["preset"], a["weights"], a["device"], cache / "registrations")
-    results = Results(out)
     console.print(f"{recording.describe()}; scans used: {selection.describe()} ({total})", highlight=False)
     if odometry.cache.resumed:
         console.print(f"resuming: odometry of {odometry.cache.resumed} scans from {cache}", highlight=False)
@@ -330,7 +374,7 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
     slam._odometry = odometry  # LoopClosingSLAM registers each scan with this object's register(scan) -> pose
     track = Track()
     t_loop = time.perf_counter()
-    try:
+    with Results(out) as results:
         with _progress(a["progress"], console) as bar:
             task = bar.add_task("odometry + loop closures", total=total)
             for frame in _read_timed(recording.frames(selection), timings):
@@ -404,15 +448,8 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
             f"cache: odometry of {odometry.replayed} scans and {register.reused} registrations reused"
             if odometry.replayed or register.reused
             else f"cache: {cache}",
-            _timing_line(timings),
-            f"wall time {time.perf_counter() - t_start:.1f} s; results in {out}: "
-            + " ".join(results.names + ["summary.txt"]),
         ]
-        results.path("summary.txt").write_text("\n".join(summary + [f"warning: {n}" for n in notes]) + "\n")
-        results.commit()
-    except BaseException:
-        results.discard()
-        raise
+        summary = results.finish(summary, notes, timings, t_start)
     typer.echo("\n".join(summary))
     return EXIT_OK
 
@@ -450,10 +487,10 @@ def map_recordings(
     topic: Optional[str] = typer.Option(
         None, "--topic", help="Point cloud topic of the bags (sensor_msgs/PointCloud2); default: each bag's only one."
     ),
-    format: str = typer.Option("auto", "--format", help="Reader: auto (from each path), folder, kitti or rosbag."),
-    frames: Optional[int] = typer.Option(None, "--frames", min=1, help="Use at most this many scans per session."),
-    start: int = typer.Option(0, "--start", min=0, help="First scan of each session (0-based index)."),
-    stride: int = typer.Option(1, "--stride", min=1, help="Use every this-many-th scan of each session."),
+    format: Format = "auto",
+    frames: Frames = None,
+    start: Start = 0,
+    stride: Stride = 1,
     keyframe_every: int = typer.Option(
         1,
         "--keyframe-every",
@@ -480,36 +517,28 @@ def map_recordings(
         None, "--budget", min=1, help="Registrations per session against the map (default: MultiSessionConfig's 16)."
     ),
     engine: str = typer.Option(
-        "in-process", "--engine", help="Where closures are verified: in-process or ray (a local or running cluster)."
+        "in-process",
+        "--engine",
+        help="Where closures are verified: in-process or ray (a local or running cluster; Ray workers use the CPU).",
     ),
     workers: int = typer.Option(2, "--workers", min=1, help="CPUs of the local Ray started by --engine ray."),
     ray_address: Optional[str] = typer.Option(
         None, "--ray-address", help="With --engine ray: join this running Ray cluster (e.g. auto, or host:6379)."
     ),
-    method: str = typer.Option("bufferx", "--method", help="Global registration of closures: bufferx or fpfh."),
-    preset: str = typer.Option("accurate", "--preset", help="BUFFER-X preset: accurate, balanced, fast or paper."),
-    weights: Optional[str] = typer.Option(
-        None, "--weights", help="BUFFER-X checkpoint file or bundled name (default: the bundled weights)."
-    ),
-    device: str = typer.Option("auto", "--device", help="cpu, cuda or auto (Ray workers use the CPU)."),
+    method: Method = "bufferx",
+    preset: Preset = "accurate",
+    weights: Weights = None,
+    device: Device = "auto",
     config: Optional[Path] = typer.Option(
         None,
         "--config",
         help='JSON file: {"multi_session": MultiSessionConfig settings, "bufferx_place": BufferXPlaceConfig, '
         '"scan_context": ScanContextConfig}, each optional; --descriptor, --candidates and --budget override.',
     ),
-    map_voxel: Optional[float] = typer.Option(
-        None,
-        "--map-voxel",
-        min=0.0,
-        help="Voxel of the merged map in metres (default: a quarter of the registration voxel); coarsened while "
-        "the map has more than --map-points points.",
-    ),
-    map_points: int = typer.Option(2_000_000, "--map-points", min=1000, help="Most points in the merged map."),
-    resume: bool = typer.Option(
-        True, "--resume/--no-resume", help="Reuse the odometry, descriptors and registrations cached in OUT/.cache."
-    ),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar per stage."),
+    map_voxel: MapVoxel = None,
+    map_points: MapPoints = 2_000_000,
+    resume: Resume = True,
+    progress: Progress = True,
 ) -> None:
     """Multi-session mapping: several recordings of one place merged into one map with no initial guess.
 
@@ -523,16 +552,7 @@ def map_recordings(
     the pose graph (pose_graph.json, pose_graph.g2o), the merged map (map.ply), its top view with each session in
     its own colour and the closures between sessions (map.png) and summary.txt.
     """
-    console = _console()
-    notes: list[str] = []
-    try:
-        with _warnings_as_lines(console, notes):
-            code = _run_map(locals(), console, notes)
-    except KeyboardInterrupt:
-        _fail("interrupted; the odometry and registrations so far are kept in OUT/.cache: run again to resume", 130)
-    except _errors() as exc:
-        _fail(str(exc))
-    raise typer.Exit(code)
+    _run(_run_map, locals())
 
 
 def _map_settings():
@@ -589,8 +609,7 @@ def _run_map(a: dict, console: Any, notes: list[str]) -> int:
     out: Path = a["out"]
     cache = out / CACHE
     register = _registration(a["method"], a["preset"], a["weights"], a["device"], cache / "registrations")
-    results = Results(out)
-    try:
+    with Results(out) as results:
         tracks: list[Track] = []
         sessions: list[Session] = []
         replayed = 0
@@ -711,15 +730,8 @@ def _run_map(a: dict, console: Any, notes: list[str]) -> int:
             f"registrations: {result.num_verifications} verified ({a['engine']})"
             + (f"; cache reused odometry of {replayed} scans, {register.reused} registrations" if replayed else ""),
             f"map: {len(map_points)} points, voxel {builder.voxel_size:.3f} m",
-            _timing_line(timings),
-            f"wall time {time.perf_counter() - t_start:.1f} s; results in {out}: "
-            + " ".join(results.names + ["summary.txt"]),
         ]
-        results.path("summary.txt").write_text("\n".join(summary + [f"warning: {n}" for n in notes]) + "\n")
-        results.commit()
-    except BaseException:
-        results.discard()
-        raise
+        summary = results.finish(summary, notes, timings, t_start)
     typer.echo("\n".join(summary))
     if len(aligned) < 2:
         typer.echo("error: no session could be added to the first one's map", err=True)

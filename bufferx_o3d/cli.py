@@ -140,6 +140,7 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
         "precision": result.precision,
         "hardware": result.hardware,
         "message": result.message,
+        "cause": result.cause,
         **(extra or {}),
     }
     if as_json:

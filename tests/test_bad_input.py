@@ -1,5 +1,6 @@
 """Every bad input gets a clear error naming the problem."""
 
+import json
 import subprocess
 import sys
 import warnings
@@ -189,3 +190,13 @@ def test_cli_quiets_python_warnings(capfd):
         assert np.isinf(np.float64(1e308) * 10.0)  # a NumPy overflow RuntimeWarning
         warnings.warn("a library's UserWarning")
     assert capfd.readouterr().err == ""
+
+
+def test_cli_names_the_cause_of_a_refusal(tmp_path, untrained_weights):
+    rng = np.random.default_rng(0)
+    write_point_cloud(tmp_path / "plane.ply", np.column_stack([rng.random((2000, 2)), np.zeros(2000)]))
+    args = ["register", str(tmp_path / "plane.ply"), str(tmp_path / "plane.ply"), "--weights", str(untrained_weights)]
+    out = subprocess.run([sys.executable, "-m", "bufferx_o3d.cli", *args, "--json"], capture_output=True, text=True)
+    info = json.loads(out.stdout)
+    assert out.returncode == 1 and info["cause"] == "flat" and "flat" in info["message"]
+    assert out.stderr == ""  # --json: the one JSON object is all there is, nothing from the libraries around it

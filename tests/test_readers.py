@@ -215,3 +215,13 @@ def test_map_builder_keeps_a_point_budget_and_merges_like_merge_scans() -> None:
 def test_folder_reader_needs_scans(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no scan files"):
         open_recording(tmp_path)
+
+
+def test_a_bag_without_rosbags_installed_names_the_extra(tmp_path: Path, monkeypatch) -> None:
+    import sys
+
+    (tmp_path / "drive.bag").write_bytes(b"#ROSBAG V2.0\n")
+    for name in [m for m in sys.modules if m == "rosbags" or m.startswith("rosbags.")] + ["rosbags"]:
+        monkeypatch.setitem(sys.modules, name, None)  # as if the package were not installed
+    with pytest.raises(ImportError, match=r"needs rosbags, an optional dependency: pip install 'bufferx-o3d\[ros\]'"):
+        open_recording(tmp_path / "drive.bag")

@@ -5,7 +5,7 @@ The checks run in a fixed order and name the first cause that holds, with the nu
 1. ``non_finite``: NaN / inf coordinates (input check, :func:`check_values`);
 2. ``too_few_points``: fewer than :data:`MIN_POINTS` points, or too few for the smallest scale's patches (a patch
    holds that scale's share ``tau`` of the cloud: 0.5% for the local scale);
-3. ``coincident`` / ``linear``: a point or a line, which no rotation can be read from (:func:`check_cloud`);
+3. ``too_large`` / ``coincident`` / ``linear``: wider than 1,000 km, a point or a line (:func:`check_cloud`);
 4. ``units_km`` / ``too_small``: under :data:`MIN_EXTENT_VOXELS` floor voxels across (5 cm at the 1 mm floor);
    kilometres when the points are also closer than the voxel floor;
 5. ``units_mm`` / ``too_sparse``: most points have no neighbour within the largest patch radius (``r_max``, 5 m);
@@ -35,6 +35,9 @@ LINEAR_RATIO = 1e-12
 """lambda2 / lambda1 below this: collinear points (spread across the line under 1e-6 of the spread along it)"""
 FLAT_RATIO = 1e-8
 """lambda3 / lambda1 below this: a flat cloud (thickness under 1e-4 of its length: a 100 m plane within 1 cm)"""
+MAX_EXTENT = 1e6
+"""clouds wider than this (1,000 km) are refused before anything runs: its square and its count of 1 mm voxels are
+the largest the eigenvalues and Open3D's voxel grid hold"""
 MIN_EXTENT_VOXELS = 50
 """a cloud narrower than this many floor voxels (``min_voxel_size``) cannot be told from a rotated copy of itself"""
 MAX_ISOLATED_SHARE = 0.95
@@ -90,7 +93,14 @@ def check_values(points: np.ndarray, name: str, min_points: int) -> None:
 
 
 def check_cloud(points: np.ndarray, name: str) -> None:
-    """Raise for clouds that no registration can use: coincident or collinear points."""
+    """Raise for clouds that no registration can use: wider than :data:`MAX_EXTENT`, coincident or collinear."""
+    box = float(np.ptp(points, axis=0).max())
+    if not box <= MAX_EXTENT:  # before any square of a coordinate overflows, or a 1 mm voxel index does
+        raise _refuse(
+            "too_large",
+            f"{name} is {box:.2g} m across, more than the {MAX_EXTENT:.0g} m BUFFER-X handles: the coordinates "
+            "are not in metres, or the clouds are not scans of one place; give the coordinates in metres",
+        )
     g = CloudGeometry(points, name)
     if g.coincident:
         raise _refuse("coincident", f"{name}: all {len(points)} points coincide; there is no geometry to register")

@@ -122,6 +122,8 @@ def test_feature_api_rejects_bad_scale_and_radius(untrained_weights):
         (np.zeros((0, 3)), "too_few_points"),
         (np.ones((100, 3)), "coincident"),
         (np.outer(np.linspace(0, 1, 100), [1.0, 2.0, 3.0]), "linear"),
+        (GOOD * 1e30, "too_large"),  # was Open3D's "voxel_size is too small" from inside the bootstrapping
+        (GOOD * 1e200, "too_large"),  # was numpy's LinAlgError: the covariance overflowed
     ],
 )
 def test_input_refusals_carry_their_cause(reg, cloud, cause):

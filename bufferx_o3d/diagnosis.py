@@ -267,8 +267,8 @@ def _diagnose_cloud(
         if g.extent / 1000 >= MIN_EXTENT_VOXELS * floor and g.spacing / 1000 < r_max / 2 and enough:
             return Refusal(
                 "units_mm",
-                f"{g.name} looks like millimetres, not metres: it is {_m(g.extent)} across with points "
-                f"about {_m(g.spacing)} apart, while patches reach at most r_max = {_m(r_max)} and {isolated:.0%} of the "
+                f"{g.name} looks like millimetres, not metres: it is {_m(g.extent)} across with points about "
+                f"{_m(g.spacing)} apart, while patches reach at most r_max = {_m(r_max)} and {isolated:.0%} of the "
                 f"points have no neighbour that close; give the coordinates in metres{also}",
                 ("flat",) if note else (),
             )
@@ -279,7 +279,7 @@ def _diagnose_cloud(
             f"{_m(r_max)}: {isolated:.0%} of the points have no neighbour within a patch{also}",
             ("flat",) if note else (),
         )
-    # 2b. too few points for the smallest scale's share
+    # 2, after voxelization: too few points for the smallest scale's share
     per_patch = tau[scale] * len(voxelized)
     if per_patch < 1:
         after = f" after voxelization at {_m(voxel_size)}" if len(voxelized) < len(g.points) else ""

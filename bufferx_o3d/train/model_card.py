@@ -131,7 +131,7 @@ def render_model_card(
         rows.append(("Budget", f"{meta['steps']:,} steps{per_stage} in {meta.get('minutes', '?')} min of training"))
     settings = meta.get("settings", {})
     if settings:
-        keys = ("desc_steps", "pose_steps", "batch_size", "lr", "lr_halvings", "desc_share") + RUN_SETTINGS[5:]
+        keys = ("desc_steps", "pose_steps", "batch_size", "lr", "lr_halvings", "desc_share") + RUN_SETTINGS[4:]
         rows.append(("Settings", ", ".join(f"{k} {_fmt(settings[k])}" for k in keys if k in settings)))
     for key, label in (("hardware", "Hardware"), ("torch", "torch"), ("command", "Command")):
         if key in meta:

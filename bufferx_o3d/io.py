@@ -132,6 +132,8 @@ def read_point_cloud(path: PathLike, drop_invalid: bool = True) -> np.ndarray:
 def _read_open3d(p: Path) -> np.ndarray:
     if p.suffix.lower() == ".ply":
         _check_ply_header(p)
+    elif p.suffix.lower() == ".pcd":
+        _check_pcd_ascii(p)
     with native_output_captured() as said:
         pcd = o3d.io.read_point_cloud(str(p), remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pcd.points)
@@ -235,6 +237,37 @@ def _check_ply_header(p: Path) -> None:
     actual = p.stat().st_size - body_start
     if actual < expected:
         raise ValueError(f"{p}: truncated PLY: the header promises {expected} bytes of data, the file has {actual}")
+
+
+def _check_pcd_ascii(p: Path) -> None:
+    """Reject ASCII PCD files with missing values or rows (Open3D fills them with uninitialised memory, silently)."""
+    with open(p, "rb") as fh:
+        data = fh.read()
+    header: dict[str, list[str]] = {}
+    pos = 0
+    while pos < len(data):
+        nl = data.find(b"\n", pos)
+        line = data[pos : nl if nl >= 0 else len(data)].decode("ascii", errors="replace").split()
+        pos = nl + 1 if nl >= 0 else len(data)
+        if line and not line[0].startswith("#"):
+            header[line[0].upper()] = line[1:]
+            if line[0].upper() == "DATA":
+                break
+    if header.get("DATA", [""])[:1] != ["ascii"]:
+        return  # binary bodies: Open3D itself reports short reads
+    try:
+        values = sum(int(c) for c in header.get("COUNT", ["1"] * len(header.get("FIELDS", []))))
+        points = int(header["POINTS"][0])
+    except (KeyError, IndexError, ValueError):
+        return  # a header Open3D will refuse itself
+    rows = [r for r in data[pos:].split(b"\n") if r.strip()]
+    if len(rows) < points:
+        raise ValueError(f"{p}: truncated PCD: the header promises {points} points, the file has {len(rows)} rows")
+    for k, row in enumerate(rows[:points]):
+        if len(row.split()) != values:
+            raise ValueError(
+                f"{p}: PCD data row {k + 1} has {len(row.split())} values, the header declares {values} per point"
+            )
 
 
 _PLY_SIZES = {

@@ -146,7 +146,7 @@ def corrupt_files(d):
     pcd = (d / "good.pcd").read_bytes()
     (d / "cut.pcd").write_bytes(pcd[: len(pcd) // 2])
     (d / "fields.pcd").write_bytes(
-        b"VERSION 0.7\nFIELDS x y\nSIZE 4\nTYPE F\nCOUNT 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n"
+        b"VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nPOINTS 1\nDATA ascii\n1 2\n"
     )
     return [d / "typo.ply", d / "body.ply", d / "cut.pcd", d / "fields.pcd"]
 
@@ -202,3 +202,16 @@ def test_cli_names_the_cause_of_a_refusal(tmp_path, untrained_weights):
     info = json.loads(out.stdout)
     assert out.returncode == 1 and info["cause"] == "flat" and "flat" in info["message"]
     assert out.stderr == ""  # --json: the one JSON object is all there is, nothing from the libraries around it
+
+
+def test_an_ascii_pcd_with_a_missing_value_is_refused(tmp_path):
+    # Open3D reads it without a word, filling the missing value with whatever its memory held
+    head = b"VERSION 0.7\nFIELDS x y z i\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 3\nHEIGHT 1\n"
+    (tmp_path / "short.pcd").write_bytes(head + b"POINTS 3\nDATA ascii\n0 0 0 1\n1 0 0 1\n0 1 0\n")
+    with pytest.raises(ValueError, match="row 3 has 3 values, the header declares 4"):
+        read_point_cloud(tmp_path / "short.pcd")
+    (tmp_path / "few.pcd").write_bytes(head + b"POINTS 5\nDATA ascii\n0 0 0 1\n1 0 0 1\n0 1 0 1\n")
+    with pytest.raises(ValueError, match="promises 5 points, the file has 3 rows"):
+        read_point_cloud(tmp_path / "few.pcd")
+    (tmp_path / "ok.pcd").write_bytes(head + b"POINTS 3\nDATA ascii\n0 0 0 1\n1 0 0 1\n0 1 0 1\n")
+    assert read_point_cloud(tmp_path / "ok.pcd").shape == (3, 3)

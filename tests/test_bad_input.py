@@ -215,3 +215,19 @@ def test_an_ascii_pcd_with_a_missing_value_is_refused(tmp_path):
         read_point_cloud(tmp_path / "few.pcd")
     (tmp_path / "ok.pcd").write_bytes(head + b"POINTS 3\nDATA ascii\n0 0 0 1\n1 0 0 1\n0 1 0 1\n")
     assert read_point_cloud(tmp_path / "ok.pcd").shape == (3, 3)
+
+
+def test_reading_in_threads_keeps_other_output_and_the_points(tmp_path, capfd):
+    # The reader captures the process's stdout and stderr while Open3D reads; what other threads print meanwhile is
+    # written back (none of it lost; lines printed during a read may come after later ones), and reads in parallel
+    # threads each get their own file's points.
+    from concurrent.futures import ThreadPoolExecutor
+
+    paths = [write_point_cloud(tmp_path / f"c{k}.pcd", GOOD + k) for k in range(4)]
+    with ThreadPoolExecutor(3) as pool:
+        reads = pool.map(lambda k: read_point_cloud(paths[k % 4]) - k % 4, range(40))
+        for k in range(200):
+            print(f"marker {k}", flush=True)
+        assert all(np.abs(r - GOOD).max() < 1e-6 for r in reads)
+    out = capfd.readouterr().out.splitlines()
+    assert sorted(ln for ln in out if ln.startswith("marker")) == sorted(f"marker {k}" for k in range(200))

@@ -31,8 +31,8 @@ from .config import BufferXConfig
 
 MIN_POINTS = 16
 """fewer points than this are refused before anything runs"""
-LINEAR_RATIO = 1e-12
-"""lambda2 / lambda1 below this: collinear points (spread across the line under 1e-6 of the spread along it)"""
+LINEAR_RATIO = 1e-8
+"""lambda2 / lambda1 below this: collinear points (spread across the line under 1e-4 of the spread along it)"""
 FLAT_RATIO = 1e-8
 """lambda3 / lambda1 below this: a flat cloud (thickness under 1e-4 of its length: a 100 m plane within 1 cm)"""
 MAX_EXTENT = 1e6
@@ -283,11 +283,13 @@ def _diagnose_cloud(
     per_patch = tau[scale] * len(voxelized)
     if per_patch < 1:
         after = f" after voxelization at {_m(voxel_size)}" if len(voxelized) < len(g.points) else ""
+        middle = tau["middle"]
+        fewer = f" (the middle scale alone, BufferXConfig.preset('fast'), needs {np.ceil(1 / middle):.0f})"
         return Refusal(
             "too_few_points",
             f"{g.name} has too few points for the {scale} scale's patches: {len(voxelized)} points{after}, of which "
-            f"a patch holds {tau[scale]:.1%} = {per_patch:.2g}; at least {int(np.ceil(1 / tau[scale]))} are needed "
-            f"(fewer scales, e.g. BufferXConfig.preset('fast'), need fewer){also}",
+            f"a patch holds {tau[scale]:.1%} = {per_patch:.2g}; at least {np.ceil(1 / tau[scale]):.0f} are needed"
+            f"{fewer if tau[scale] < middle else ''}{also}",
             ("flat",) if note else (),
         )
     # 6. a plane

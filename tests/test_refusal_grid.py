@@ -77,7 +77,7 @@ def expected(pts: np.ndarray, rng: np.random.Generator) -> str:
         return "too_few_points"
     centred = pts - pts.mean(axis=0)
     lam = np.linalg.svd(centred, compute_uv=False) ** 2  # eigenvalues of the scatter, descending
-    if lam[1] <= 1e-12 * lam[0]:
+    if lam[1] <= 1e-8 * lam[0]:
         return "linear"
     extent = float(np.ptp(pts, axis=0).max())
     nn = nearest_distances(pts, rng, 200 if n <= 100_000 else 40)

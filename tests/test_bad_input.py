@@ -122,6 +122,7 @@ def test_feature_api_rejects_bad_scale_and_radius(untrained_weights):
         (np.zeros((0, 3)), "too_few_points"),
         (np.ones((100, 3)), "coincident"),
         (np.outer(np.linspace(0, 1, 100), [1.0, 2.0, 3.0]), "linear"),
+        (np.outer(GOOD[:, 0] * 10, [1.0, 0, 0]) + GOOD * 1e-5, "linear"),  # 10 m long, 10 um thick
         (GOOD * 1e30, "too_large"),  # was Open3D's "voxel_size is too small" from inside the bootstrapping
         (GOOD * 1e200, "too_large"),  # was numpy's LinAlgError: the covariance overflowed
     ],

@@ -8,9 +8,12 @@ seconds per 1,000 patches (descriptor) and per 1,000 map pairs (3DCCN, chunks of
 compiling or exporting included), and the agreement with eager float32: largest absolute descriptor difference,
 smallest cosine, largest yaw-offset difference in sectors.
 
-Variants whose package or compiler is missing are listed as unavailable with the reason. Prints a Markdown table.
+Variants whose package or compiler is missing are listed as unavailable with the reason (ONNX Runtime and OpenVINO
+need ``pip install onnxruntime openvino onnx onnxscript``). Prints a Markdown table; results in
+docs/results/network-runtimes/.
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 taskset -c 0 .venv/bin/python benchmarks/network_runtimes.py --threads 1
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 taskset -c 0 .venv/bin/python benchmarks/network_runtimes.py --threads 1 \
+        --repeats 5 --out docs/results/network-runtimes
 """
 
 from __future__ import annotations
@@ -450,7 +453,7 @@ def main() -> None:
     ap.add_argument("--variants", default="all", help="comma-separated variant names (default: all; eager first)")
     ap.add_argument("--timeout", type=float, default=1200, help="seconds per variant")
     ap.add_argument("--shared", type=Path, default=SHARED, help="folder of the real samples")
-    ap.add_argument("--out", type=Path, default=None, help="also write the table to <out>/network-runtimes.md")
+    ap.add_argument("--out", type=Path, default=None, help="also write the table to <out>/threads<N>.md")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # internal: one variant in this process
     ap.add_argument("--inputs", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--result", type=Path, default=None, help=argparse.SUPPRESS)
@@ -537,7 +540,7 @@ def main() -> None:
     print(text)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "network-runtimes.md").write_text(text)
+        (args.out / f"threads{args.threads}.md").write_text(text)
 
 
 if __name__ == "__main__":

@@ -721,7 +721,12 @@ def _run_map(a: dict, console: Any, notes: list[str]) -> int:
                 f"session {s}: {paths[s]} ({recording.format}), {len(tracks[s].indices)} keyframes: {status}"
                 + (f", {len(result.consensus[s])} of {n_closures} accepted closures agree" if s in aligned[1:] else "")
                 + (f", {n_closures} of {len(result.closures[s])} closures accepted" if s not in aligned else "")
-                + (f"; {sum(c.accepted for c in result.revisits[s])} revisits" if result.revisits[s] else "")
+                + (
+                    f"; {sum(c.accepted for c in result.revisits[s])} of {len(result.revisits[s])} revisits (closures "
+                    "within the session) kept"
+                    if result.revisits[s]
+                    else ""
+                )
             )
         for s, why in sorted(result.unaligned.items()):
             summary.append(f"session {s} left out: it matches no other session ({why})")

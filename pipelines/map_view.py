@@ -11,7 +11,9 @@ import numpy as np
 
 from bufferx_o3d.sampling import random_subset
 
-SESSION_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf")
+SESSION_COLOURS = ("#1f77b4", "#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
+CLOSURE_COLOUR = "#2ca02c"
+"""closures are green; no trajectory is"""
 
 
 @dataclass(frozen=True)
@@ -60,7 +62,7 @@ def render_top_view(
         ax.plot(p[:, 0], p[:, 1], t.style, color=t.colour, lw=t.width, label=t.label, zorder=4)
         ax.plot(p[:1, 0], p[:1, 1], "o", color=t.colour, ms=4, zorder=5)
     for k, (a, b) in enumerate(closures):  # above the trajectories: a closure joins two places on them
-        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="#2ca02c", lw=1.2, marker="o", ms=3, mfc="none", zorder=6,
+        ax.plot([a[0], b[0]], [a[1], b[1]], "-", color=CLOSURE_COLOUR, lw=1.2, marker="o", ms=3, mfc="none", zorder=6,
                 label=closure_label if k == 0 else None)  # fmt: skip
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")

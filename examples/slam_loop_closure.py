@@ -22,6 +22,7 @@ from typing import Optional
 
 import numpy as np
 
+from bufferx_o3d.metrics import registration_error
 from bufferx_o3d.pipelines import (
     LoopClosingSLAM,
     PoseGraphConfig,
@@ -31,10 +32,12 @@ from bufferx_o3d.pipelines import (
 )
 from bufferx_o3d.pipelines.loop_closure import closure_summary
 from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
-from bufferx_o3d.pipelines.simulation import simulate_drives
+from bufferx_o3d.pipelines.simulation import lap_frames, simulate_drives
+from bufferx_o3d.transforms import relative_pose
 from bufferx_o3d.weights import WeightsError
 
 REVISIT = 8  # scans past one lap: the drive is back at its start and sees it again
+RIGHT_M = 1.0  # a closure within this many metres of ground truth counts as right
 
 
 def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
@@ -43,11 +46,11 @@ def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
         scans = read_scan_folder(args.folder, limit=args.frames or (180 if args.quick else 200))
         return scans, (read_poses(args.gt)[: len(scans)] if args.gt else None)
     frames = args.frames or (180 if args.quick else 200)
+    lap = lap_frames(args.preset, args.seed, frames)
+    if args.frames is None and lap >= frames:  # the default is too short for this scene's lap
+        frames = lap + REVISIT
+        print(f"one lap of this drive is {lap} scans: simulating {frames} so that it returns to its start")
     drive = simulate_drives(args.preset, [(args.sensor, 0, 0, frames)], args.seed)[0]
-    if args.frames is None and drive.lap >= frames:  # the default is too short for this scene's lap
-        frames = drive.lap + REVISIT
-        print(f"one lap of this drive is {drive.lap} scans: simulating {frames} so that it returns to its start")
-        drive = simulate_drives(args.preset, [(args.sensor, 0, 0, frames)], args.seed)[0]
     print(
         f"simulated {args.preset} drive with a {args.sensor} (seed {args.seed}): {len(drive.scans)} scans, "
         f"one lap is {drive.lap} scans"
@@ -55,6 +58,12 @@ def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
     if drive.lap >= len(drive.scans):
         print(f"the drive ends before it returns to its start: pass --frames {drive.lap + REVISIT} for a loop closure")
     return drive.scans, drive.poses
+
+
+def off_ground_truth(closure, gt: list[np.ndarray]) -> str:
+    """How far a closure's pose is from the ground-truth relative pose of its two scans."""
+    err = registration_error(closure.T_i_j, relative_pose(gt[closure.j], gt[closure.i]))
+    return f"{err.rte:.2f} m / {err.rre:.1f} deg"
 
 
 def wrong_closure(poses: list[np.ndarray]) -> tuple[int, int, np.ndarray]:
@@ -99,9 +108,16 @@ def main(argv: Optional[list[str]] = None) -> None:
     start = time.perf_counter()
     for k, scan in enumerate(scans):
         for c in slam.add_scan(scan):
-            print(f"scan {k:3d}: closure with scan {c.i:3d}: {c.reason} (fitness {c.fitness:.2f})")
+            truth = "" if gt is None else f", {off_ground_truth(c, gt)} from ground truth"
+            print(f"scan {k:3d}: closure with scan {c.i:3d}: {c.reason} (fitness {c.fitness:.2f}{truth})")
     seconds = time.perf_counter() - start
     print(f"{closure_summary(slam.closures, len(scans))}, {seconds:.1f} s ({seconds / len(scans):.2f} s per scan)")
+    if gt is not None and slam.closures:
+        kept = [c for c in slam.closures if c.accepted]
+        right = sum(registration_error(c.T_i_j, relative_pose(gt[c.j], gt[c.i])).rte < RIGHT_M for c in kept)
+        print(
+            f"closures in the graph at the end: {len(kept)}, {right} right and {len(kept) - right} wrong (ground truth)"
+        )
     if gt is not None:
         print(
             f"ATE: odometry only {absolute_trajectory_error(slam.odometry_poses, gt):.3f} m, "

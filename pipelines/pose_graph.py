@@ -28,7 +28,7 @@ import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.optional import require
-from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.transforms import as_transform, relative_pose
 
 gtsam = require("gtsam", "bufferx_o3d.pipelines.pose_graph")
 
@@ -112,6 +112,21 @@ class PoseGraph:
             params.setRelinearizeThreshold(self.config.relinearize_threshold)
             params.relinearizeSkip = 1
             self._isam = gtsam.ISAM2(params)
+
+    @classmethod
+    def from_odometry(cls, poses, closures=(), config: Optional[PoseGraphConfig] = None) -> "PoseGraph":
+        """A graph of one trajectory: nodes at the odometry ``poses`` (the first fixed), an odometry edge between
+        consecutive ones and a loop edge for each accepted closure (anything with ``i``, ``j``, ``T_i_j`` and
+        ``accepted``, such as :class:`~bufferx_o3d.pipelines.loop_closure.LoopClosure`); not yet optimized."""
+        graph = cls(config)
+        for k, T in enumerate(poses):
+            graph.add_node(k, T, fixed=k == 0)
+            if k:
+                graph.add_edge(k - 1, k, relative_pose(T, poses[k - 1]))
+        for c in closures:
+            if c.accepted:
+                graph.add_edge(c.i, c.j, c.T_i_j, kind="loop")
+        return graph
 
     def add_node(self, node: int, initial_pose: np.ndarray, fixed: bool = False) -> None:
         """Add a node with its initial ``T_world_node``; ``fixed`` anchors it with a tight prior."""

@@ -44,11 +44,30 @@ def simulate_drives(
     on, at nearly the place of frame 5 of the first. Raises ``ValueError`` for presets without
     looping trajectories.
     """
+    from bufferx_o3d.sim.raycast import RayCaster
+    from bufferx_o3d.sim.sensors import get_sensor
+
+    scene, path, lap, rng = _plan_laps(preset_name, drives, seed)
+    caster = RayCaster(scene.mesh)
+    out = []
+    for name, laps, offset, frames in drives:
+        sensor = get_sensor(name)
+        first = laps * lap + offset
+        poses = path[first : first + frames]
+        out.append(SimulatedDrive([sensor.scan(caster, T, rng) for T in poses], poses, name, lap))
+    return out
+
+
+def lap_frames(preset_name: str, seed: int = 0, frames: int = 200) -> int:
+    """Frames of one lap of the trajectory :func:`simulate_drives` drives for ``seed`` (no scan is simulated)."""
+    return _plan_laps(preset_name, [("", 0, 0, frames)], seed)[2]
+
+
+def _plan_laps(preset_name: str, drives: Sequence[tuple[str, int, int, int]], seed: int):
+    """``(scene, path, lap, rng)``: the first scene of the preset whose looping trajectory hosts every drive."""
     from bufferx_o3d.sim import get_preset
     from bufferx_o3d.sim.generate import platform_poses, scene_rng
-    from bufferx_o3d.sim.raycast import RayCaster
     from bufferx_o3d.sim.scenes.base import PlacementError
-    from bufferx_o3d.sim.sensors import get_sensor
 
     preset = get_preset(preset_name)
     if not preset.revisit:
@@ -64,14 +83,7 @@ def simulate_drives(
             continue
         if any(laps * lap + offset + frames > len(path) for _, laps, offset, frames in drives):
             continue
-        caster = RayCaster(scene.mesh)
-        out = []
-        for name, laps, offset, frames in drives:
-            sensor = get_sensor(name)
-            first = laps * lap + offset
-            poses = path[first : first + frames]
-            out.append(SimulatedDrive([sensor.scan(caster, T, rng) for T in poses], poses, name, lap))
-        return out
+        return scene, path, lap, rng
     raise ValueError(f"preset {preset_name!r}: no scene could host the requested drives")
 
 
@@ -106,6 +118,34 @@ def drifted_odometry(
         T[:3, 3] += 0.5 * drift * length * push
         out.append(T)
     return out
+
+
+def injected_wrong_closures(poses: Sequence[np.ndarray], like, seed: int = 5) -> list:
+    """Six wrong loop closures on a drive with ground truth ``poses``, each as confident as the closure ``like``
+    (its fitness, RMSE and correspondence count; all marked verified): three random poses (up to 8 m off in x and
+    y, any yaw) between random scans 30 or more frames and 20 m apart, and three look-alike places: two scans 25 m
+    or more apart, 20-45 and 140-170 frames into the drive, claimed to be one place with ``like``'s pose, as a
+    registration of two similar street corners returns. For the tests and benchmarks of loop-closure acceptance."""
+    from .loop_closure import LoopClosure
+
+    pos = np.array([np.asarray(T)[:3, 3] for T in poses])
+    if len(pos) < 170:
+        raise ValueError(f"injected_wrong_closures needs a drive of at least 170 poses, got {len(pos)}")
+    rng = np.random.default_rng(seed)
+    conf = (like.fitness, like.inlier_rmse, like.num_correspondences, True, "injected")
+    wrong = []
+    while len(wrong) < 3:
+        i, j = sorted(int(x) for x in rng.integers(0, len(pos), size=2))
+        if j - i >= 30 and np.linalg.norm(pos[i] - pos[j]) > 20.0:
+            a = np.radians(rng.uniform(-180.0, 180.0))
+            T = np.eye(4)
+            T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+            T[:2, 3] = rng.uniform(-8.0, 8.0, size=2)
+            wrong.append(LoopClosure(i, j, T, *conf))
+    pairs = [(i, j) for i in range(20, 45, 3) for j in range(140, 170, 3) if np.linalg.norm(pos[i] - pos[j]) > 25.0]
+    for i, j in pairs[:: max(1, len(pairs) // 3)][:3]:
+        wrong.append(LoopClosure(i, j, np.asarray(like.T_i_j), *conf))
+    return wrong
 
 
 def simulate_shared_route_drives(

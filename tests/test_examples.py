@@ -52,6 +52,8 @@ def test_slam_loop_closure(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     accepted, verified = _numbers(r"(\d+) of (\d+) closures accepted", out)
     assert accepted >= 1, out  # the revisit closes the loop, however far the odometry drifted (seed 0: 2.3 %)
+    kept, right, wrong = _numbers(r"in the graph at the end: (\d+), (\d+) right and (\d+) wrong", out)
+    assert kept == right >= 1 and wrong == 0
     odometry, closed = _numbers(r"ATE: odometry only ([\d.]+) m, with loop closures ([\d.]+) m", out)
     # measured (AMD EPYC, one thread): 0.873 -> 0.266 m, a 70 % fall; asked: at least 35 %, half of it
     assert closed < 0.65 * odometry

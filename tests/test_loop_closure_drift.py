@@ -41,7 +41,7 @@ from bufferx_o3d.pipelines.loop_closure import (
 )
 from bufferx_o3d.pipelines.pose_graph import PoseGraph
 from bufferx_o3d.pipelines.scale import compute_registration_scale
-from bufferx_o3d.pipelines.simulation import drifted_odometry, simulate_drives
+from bufferx_o3d.pipelines.simulation import drifted_odometry, injected_wrong_closures, simulate_drives
 from bufferx_o3d.transforms import relative_pose
 from bufferx_o3d.weights import bundled_weights_available
 
@@ -64,42 +64,15 @@ def lap():
     return drive, true, scale, register
 
 
-def _rz(deg: float) -> np.ndarray:
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    return T
-
-
 def _wrong_closures(drive, true) -> list[LoopClosure]:
     """Random poses between random scans, and look-alike places, each as confident as the best true closure."""
-    best = max(true, key=lambda c: c.fitness)
-    pos = np.array([T[:3, 3] for T in drive.poses])
-    rng = np.random.default_rng(5)
-    wrong = []
-    while len(wrong) < 3:  # random poses: up to 8 m off in x and y, any yaw
-        i, j = sorted(int(x) for x in rng.integers(0, len(pos), size=2))
-        if j - i >= 30 and np.linalg.norm(pos[i] - pos[j]) > 20.0:
-            T = _rz(rng.uniform(-180.0, 180.0))
-            T[:2, 3] = rng.uniform(-8.0, 8.0, size=2)
-            wrong.append(LoopClosure(i, j, T, best.fitness, best.inlier_rmse, best.num_correspondences, True, "ok"))
-    # look-alikes: scans 25 m or more apart near the revisit, claimed to be one place
-    pairs = [(i, j) for i in range(20, 45, 3) for j in range(140, 170, 3) if np.linalg.norm(pos[i] - pos[j]) > 25.0]
-    for i, j in pairs[:: max(1, len(pairs) // 3)][:3]:
-        wrong.append(LoopClosure(i, j, best.T_i_j, best.fitness, best.inlier_rmse, best.num_correspondences, True, ""))
+    wrong = injected_wrong_closures(drive.poses, max(true, key=lambda c: c.fitness))
     assert len(wrong) == 6
     return wrong
 
 
 def _optimized(odometry: list[np.ndarray], closures: list[LoopClosure]) -> tuple[list[np.ndarray], PoseGraph]:
-    graph = PoseGraph()
-    for k, T in enumerate(odometry):
-        graph.add_node(k, T, fixed=k == 0)
-        if k:
-            graph.add_edge(k - 1, k, relative_pose(T, odometry[k - 1]))
-    for c in closures:
-        if c.accepted:
-            graph.add_edge(c.i, c.j, c.T_i_j, kind="loop")
+    graph = PoseGraph.from_odometry(odometry, closures)
     estimate = graph.optimize()
     return [estimate[k] for k in range(len(odometry))], graph
 

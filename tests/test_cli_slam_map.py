@@ -206,6 +206,14 @@ def test_map_merges_a_ros1_bag_and_an_mcap_bag_and_leaves_out_a_kitti_sequence_o
     closures = (out / "closures.txt").read_text()
     assert "\t1\t1\t" in closures  # accepted and in the consensus
 
+    # Only the first session and one of elsewhere: nothing joins the map, exit code 1, the first session alone.
+    alone = tmp_path / "alone"
+    r = run("map", p["ros1"], p["kitti2"], "--out", alone, "--method", "fpfh", "--descriptor", "scan_context",
+            "--budget", "2", "--no-progress")  # fmt: skip
+    assert r.exit_code == 1, r.output
+    assert "no session could be added to the first one's map" in r.stderr
+    assert (alone / "session_0_tum.txt").is_file() and not (alone / "session_1_tum.txt").exists()
+
 
 def test_bad_input_exits_2_with_one_line_and_writes_no_result(data, tmp_path) -> None:
     from rosbags.rosbag2 import Writer

@@ -444,38 +444,8 @@ def load_inputs(path: Path) -> Inputs:
     return Inputs([(p, d.numpy()) for p, d in blob["patches"]], blob["map_p"], blob["map_q"])
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--threads", type=int, default=1, help="threads of torch, ONNX Runtime and OpenVINO")
-    ap.add_argument("--repeats", type=int, default=3, help="timed passes over all inputs per variant (best kept)")
-    ap.add_argument("--seed", type=int, default=0, help="the pipeline seed that samples the patches")
-    ap.add_argument("--chunk-size", type=int, default=BufferXConfig().patch.chunk_size)
-    ap.add_argument("--variants", default="all", help="comma-separated variant names (default: all; eager first)")
-    ap.add_argument("--timeout", type=float, default=1200, help="seconds per variant")
-    ap.add_argument("--shared", type=Path, default=SHARED, help="folder of the real samples")
-    ap.add_argument("--out", type=Path, default=None, help="also write the table to <out>/threads<N>.md")
-    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # internal: one variant in this process
-    ap.add_argument("--inputs", type=Path, default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--result", type=Path, default=None, help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.worker is not None:
-        torch.save(
-            worker(args.worker, load_inputs(args.inputs), args.chunk_size, args.threads, args.repeats), args.result
-        )
-        return
-
-    chosen = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",")]
-    unknown = [v for v in chosen if v not in VARIANTS]
-    if unknown:
-        raise SystemExit(f"unknown variants {unknown}; choose from {list(VARIANTS)}")
-    names = [VARIANTS[0]] + [v for v in chosen if v != VARIANTS[0]]
-    torch.set_num_threads(args.threads)
-    inputs = collect_inputs(args.shared, args.seed, args.threads)
-    from bufferx_o3d.networks import fuse_for_inference
-    from bufferx_o3d.weights import load_network
-
-    net = fuse_for_inference(load_network(BufferXConfig(), None))
-    work = Path(tempfile.mkdtemp(prefix="bufferx-runtimes-"))
+def run_variants(names: list[str], inputs: Inputs, args: argparse.Namespace, work: Path) -> list[dict]:
+    """Each variant in a worker process (files under ``work``); rows with the agreement against the first."""
     save_inputs(inputs, work / "inputs.pt")
     rows, reference = [], None
     for i, name in enumerate(names):
@@ -503,6 +473,43 @@ def main() -> None:
             result.update(agreement(result, reference))
         rows.append({"variant": name, **{k: v for k, v in result.items() if k not in ("desc", "scores")}})
         print(rows[-1], flush=True)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=1, help="threads of torch, ONNX Runtime and OpenVINO")
+    ap.add_argument("--repeats", type=int, default=3, help="timed passes over all inputs per variant (best kept)")
+    ap.add_argument("--seed", type=int, default=0, help="the pipeline seed that samples the patches")
+    ap.add_argument("--chunk-size", type=int, default=BufferXConfig().patch.chunk_size)
+    ap.add_argument("--variants", default="all", help="comma-separated variant names (default: all; eager first)")
+    ap.add_argument("--timeout", type=float, default=1200, help="seconds per variant")
+    ap.add_argument("--shared", type=Path, default=SHARED, help="folder of the real samples")
+    ap.add_argument("--out", type=Path, default=None, help="also write the table to <out>/threads<N>.md")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # internal: one variant in this process
+    ap.add_argument("--inputs", type=Path, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--result", type=Path, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker is not None:
+        tempfile.tempdir = str(args.inputs.parent)  # exports and caches of this worker go with the run's folder
+        torch.save(
+            worker(args.worker, load_inputs(args.inputs), args.chunk_size, args.threads, args.repeats), args.result
+        )
+        return
+
+    chosen = list(VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",")]
+    unknown = [v for v in chosen if v not in VARIANTS]
+    if unknown:
+        raise SystemExit(f"unknown variants {unknown}; choose from {list(VARIANTS)}")
+    names = [VARIANTS[0]] + [v for v in chosen if v != VARIANTS[0]]
+    torch.set_num_threads(args.threads)
+    inputs = collect_inputs(args.shared, args.seed, args.threads)
+    from bufferx_o3d.networks import fuse_for_inference
+    from bufferx_o3d.weights import load_network
+
+    net = fuse_for_inference(load_network(BufferXConfig(), None))
+    with tempfile.TemporaryDirectory(prefix="bufferx-runtimes-") as work:
+        rows = run_variants(names, inputs, args, Path(work))
     if "unavailable" in rows[0]:
         raise SystemExit(f"eager torch failed: {rows[0]['unavailable']}")
 

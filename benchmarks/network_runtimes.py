@@ -93,6 +93,20 @@ class Unavailable(Exception):
     """The variant cannot run here (package or compiler missing, export failed): the reason."""
 
 
+def without_grad(d: Callable, p: Callable) -> tuple[DescFn, PoseFn]:
+    """The descriptor and 3DCCN callables ``d(points)`` and ``p(map_a, map_b)`` run under ``torch.no_grad``."""
+
+    def desc(x):
+        with torch.no_grad():
+            return d(x)
+
+    def pose(a, b):
+        with torch.no_grad():
+            return p(a, b)
+
+    return desc, pose
+
+
 def pad_points(points: torch.Tensor, multiple: int) -> torch.Tensor:
     """Pad the point axis up to a multiple by repeating the patch's points cyclically: the network max-pools per
     cell, so repeats leave its outputs unchanged (see BufferX.describe)."""
@@ -156,15 +170,7 @@ def torchscript(
         if optimize:
             d, p = torch.jit.optimize_for_inference(d), torch.jit.optimize_for_inference(p)
 
-    def desc(x):
-        with torch.no_grad():
-            return d(x)
-
-    def pose(a, b):
-        with torch.no_grad():
-            return p(a, b)
-
-    return desc, pose
+    return without_grad(d, p)
 
 
 def compiled(net: BufferXNet, freezing: bool) -> tuple[DescFn, PoseFn]:
@@ -174,15 +180,7 @@ def compiled(net: BufferXNet, freezing: bool) -> tuple[DescFn, PoseFn]:
     d = torch.compile(lambda x: net.descriptor(x)[0], dynamic=True, options={"freezing": freezing})
     p = torch.compile(net.pose, dynamic=True)
 
-    def desc(x):
-        with torch.no_grad():
-            return d(x)
-
-    def pose(a, b):
-        with torch.no_grad():
-            return p(a, b)
-
-    return desc, pose
+    return without_grad(d, p)
 
 
 def quantized(net: BufferXNet) -> tuple[DescFn, PoseFn]:

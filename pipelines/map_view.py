@@ -10,6 +10,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from bufferx_o3d.sampling import random_subset
+from bufferx_o3d.visualize import save_figure
 
 SESSION_COLOURS = ("#1f77b4", "#d62728", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
 CLOSURE_COLOUR = "#2ca02c"
@@ -72,9 +73,4 @@ def render_top_view(
     ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bufferx_o3d.transforms import transform_points
+from bufferx_o3d.transforms import rotation_from_quaternion, transform_points
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -86,16 +86,8 @@ def tiny_cache(room_pair, tmp_path_factory) -> Path:
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """A uniformly random rotation: the rotation of a normally distributed quaternion."""
+    return rotation_from_quaternion(rng.normal(size=4))
 
 
 def rigid(rng: np.random.Generator, translation_scale: float = 1.0) -> np.ndarray:

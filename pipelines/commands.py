@@ -370,8 +370,7 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
     if odometry.cache.resumed:
         console.print(f"resuming: odometry of {odometry.cache.resumed} scans from {cache}", highlight=False)
 
-    slam = LoopClosingSLAM(register, cfg)
-    slam._odometry = odometry  # LoopClosingSLAM registers each scan with this object's register(scan) -> pose
+    slam = LoopClosingSLAM(register, cfg, odometry=odometry)
     track = Track()
     t_loop = time.perf_counter()
     with Results(out) as results:

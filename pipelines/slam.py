@@ -50,6 +50,9 @@ class LoopClosingSLAM:
     """Feed scans in order with :meth:`add_scan`; read :attr:`poses` (optimized) and :attr:`odometry_poses`.
 
     :attr:`closures` holds every verified candidate with the current decision (``accepted``: in the graph now).
+    ``odometry``: anything with ``register(scan) -> T_world_sensor`` called once per scan in order (default:
+    :class:`KissOdometry` with ``odometry_config``), e.g. poses replayed from a cache. Scans are kept in float32 as
+    the closures' targets (12 bytes a point).
     """
 
     def __init__(
@@ -57,10 +60,11 @@ class LoopClosingSLAM:
         global_registration: Optional[GlobalRegistration] = None,
         config: Optional[SLAMConfig] = None,
         odometry_config: Any = None,
+        odometry: Any = None,
     ) -> None:
         self.config = config or SLAMConfig()
         self._register = global_registration or default_global_registration()
-        self._odometry = KissOdometry(odometry_config)
+        self._odometry = odometry if odometry is not None else KissOdometry(odometry_config)
         self.graph = PoseGraph(self.config.pose_graph)
         self.scans: list[np.ndarray] = []
         self.odometry_poses: list[np.ndarray] = []
@@ -80,7 +84,7 @@ class LoopClosingSLAM:
         pts = as_points(scan, name=f"scan {len(self.scans)}", min_points=10)
         T_odo = self._odometry.register(pts)
         k = len(self.scans)
-        self.scans.append(pts)
+        self.scans.append(pts.astype(np.float32))
         self.odometry_poses.append(T_odo)
         if k == 0:
             self.graph.add_node(0, T_odo, fixed=True)

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.datasets.samples import load_shared_samples
 from bufferx_o3d.hardware import choose_precision, machine_summary
 from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipeline import STAGES, resolve_device
@@ -28,7 +30,10 @@ def main() -> None:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--presets", default="accurate,balanced,fast")
     ap.add_argument("--datasets", default="3dmatch-like,kitti-like,scannetpp-faro-like,mit-like")
-    ap.add_argument("--pairs", type=int, default=2, help="pairs per dataset")
+    ap.add_argument("--pairs", type=int, default=2, help="pairs per dataset (0: none)")
+    ap.add_argument(
+        "--real-samples", type=Path, default=None, help="also the real samples of this folder (shared/data)"
+    )
     ap.add_argument(
         "--precisions", default="auto", help="comma-separated: auto (the default's choice here), bf16, fp32"
     )
@@ -38,11 +43,15 @@ def main() -> None:
     device = resolve_device(args.device)
     pairs = [
         d.load(i)
-        for d in get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed)
+        for d in (get_suite("sim", args.datasets.split(","), None, args.pairs, args.seed) if args.pairs > 0 else [])
         for i in range(args.pairs)
-    ]
+    ] + (load_shared_samples(args.real_samples) if args.real_samples else [])
+    if not pairs:
+        ap.error("no pairs: give --pairs > 0 or --real-samples")
+    names = args.datasets if args.pairs else ""
+    names += (", " if names else "") + (f"the real samples of {args.real_samples}" if args.real_samples else "")
     machine = machine_summary(device, choose_precision("auto", device))
-    print(f"machine: {machine}; {len(pairs)} pairs from {args.datasets}")
+    print(f"machine: {machine}; {len(pairs)} pairs from {names}")
     print("| preset | precision asked | ran in | pairs/s | median time [s] | success | " + " | ".join(STAGES) + " |")
     print("|---|---|---|---:|---:|---:|" + "---:|" * len(STAGES))
     for preset in args.presets.split(","):

@@ -142,7 +142,9 @@ def main() -> None:
             "",
         ]
         by = {(r["dataset"], r["pair_id"], r["method"]): r["success"] for r in all_records}
-        for bf16, fp32 in (("bufferx-bf16", "bufferx-fp32"), ("bufferx-fast-bf16", "bufferx-fast-fp32")):
+        ran = run.meta["precision"]
+        for bf16, auto in (("bufferx-bf16", "bufferx"), ("bufferx-fast-bf16", "bufferx-fast")):
+            fp32 = auto if ran.get(auto) == "fp32" else f"{auto}-fp32"  # 'auto' ran fp32 on this CPU, or forced
             both = [(by[(d, p, bf16)], by[(d, p, fp32)]) for (d, p, m) in by if m == bf16 and (d, p, fp32) in by]
             if both:
                 sections.append(

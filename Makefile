@@ -3,6 +3,7 @@
 #   make test   set up the environment, check lint and formatting (ruff), and run the test suite
 PYTHON ?= python3
 VENV ?= .venv
+PYTEST_ARGS ?=  # e.g. make test PYTEST_ARGS=--precision=fp32 (time the suite as an AVX2-only CPU runs it)
 PY := $(VENV)/bin/python
 PIP := $(VENV)/bin/pip
 
@@ -29,7 +30,7 @@ lint: setup
 	$(VENV)/bin/ruff format --check .
 
 test: setup lint
-	$(PY) -m pytest -q -x --durations=15 tests
+	$(PY) -m pytest -q -x --durations=15 $(PYTEST_ARGS) tests
 
 clean:
 	rm -rf $(VENV) build *.egg-info

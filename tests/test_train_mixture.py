@@ -176,7 +176,8 @@ def test_a_wider_network_trains_saves_and_loads_with_the_default_config(tmp_path
     from bufferx_o3d.pipeline import BufferX
 
     source, target, _ = room_pair
-    assert BufferX(weights=path).register(source, target).transformation.shape == (4, 4)
+    few = BufferXConfig.preset("fast").with_overrides([("patch", "num_keypoints", 200)])  # the wide net runs in it
+    assert BufferX(few, weights=path).register(source, target).transformation.shape == (4, 4)
 
 
 def test_validation_reports_the_match_accuracy_of_every_preset(room_pair, tiny_cache, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,32 @@ import pytest
 from bufferx_o3d.transforms import rotation_from_quaternion, transform_points
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+# Modules that start a local Ray cluster: with pytest-xdist they run in one worker, one after the other.
+RAY_MODULES = {"test_benchmark_runner", "test_pipelines_session_map"}
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (``-n 2``) each worker takes its share of the cores, for torch and Open3D here and (through
+    OMP_NUM_THREADS) for the processes it starts: two workers with all cores each would slow each other down ~10x."""
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        from bufferx_o3d.hardware import apply_threads
+
+        threads = max(1, (os.cpu_count() or 1) // int(workers))
+        os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
+        apply_threads(threads)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist's ``--dist loadgroup`` a module's tests stay in one worker (its module fixtures are made
+    once), and the Ray modules share one worker."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        item.add_marker(pytest.mark.xdist_group("ray" if module in RAY_MODULES else module))
 
 
 def pytest_addoption(parser):
@@ -61,12 +88,19 @@ def untrained_weights(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def room_pair():
-    """One simulated 3DMatch-like fragment pair (a held-out seed), voxel-thinned for speed."""
-    from bufferx_o3d.sampling import voxel_down
+def simulated_room_pair():
+    """One simulated 3DMatch-like fragment pair (a held-out seed) as the simulator makes it, made once per run."""
     from bufferx_o3d.sim import generate_pairs
 
-    pair = generate_pairs("3dmatch-like", 1, 777001)[0]
+    return generate_pairs("3dmatch-like", 1, 777001)[0]
+
+
+@pytest.fixture(scope="session")
+def room_pair(simulated_room_pair):
+    """The simulated room pair voxel-thinned for speed: ``(source, target, T_gt)``."""
+    from bufferx_o3d.sampling import voxel_down
+
+    pair = simulated_room_pair
     return voxel_down(pair.source, 0.035), voxel_down(pair.target, 0.035), pair.T_gt
 
 

@@ -63,14 +63,22 @@ def register():
 
 
 @pytest.fixture(scope="module")
+def descriptor_cache(tmp_path_factory) -> Path:
+    """One place-descriptor cache for the module: a scan described by one test is read back by the next."""
+    return tmp_path_factory.mktemp("descriptors")
+
+
+@pytest.fixture(scope="module")
 def sessions(drives):
     return [Session(d.scans, compute_odometry(d.scans)) for d in drives]
 
 
-def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, drives, sessions, register) -> None:
+def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(
+    descriptor_cache, drives, sessions, register
+) -> None:
     cfg = MultiSessionConfig(max_verifications=5)
     describer = BufferXPlaceDescriptor(BufferXPlaceConfig(num_keypoints=96))
-    result = map_sessions(sessions, register, cfg, describer=describer, cache=tmp_path)
+    result = map_sessions(sessions, register, cfg, describer=describer, cache=descriptor_cache)
     assert result.aligned() == [0, 1]
     assert 2 in result.unaligned and "agreeing closures" in result.unaligned[2]
     assert result.poses[2] is None and result.T_map_session[2] is None
@@ -85,13 +93,13 @@ def test_sessions_merge_by_retrieval_and_a_foreign_session_stays_out(tmp_path, d
     assert absolute_trajectory_error(est, ref, align=False) < 0.5
     # Map keyframes name (session, scan); every consensus closure joins a scan of S0 to one of S1.
     assert all(result.keyframes[c.i][0] == 0 for c in result.consensus[1])
-    assert len(list(tmp_path.glob("*.npy"))) == 3 * FRAMES  # every keyframe described and cached
+    assert len(list(descriptor_cache.glob("*.npy"))) == 3 * FRAMES  # every keyframe described and cached
     assert result.revisits == [[], [], []]  # 14 m sessions: no scan lies 50 m of path back from another
     assert set(result.timings) == {"descriptors", "retrieval", "verification", "pose_graph"}
 
 
 def test_two_sessions_align_on_places_and_a_foreign_session_is_refused(drives, sessions, register) -> None:
-    cfg = MultiSessionConfig(keyframes_per_session=5)
+    cfg = MultiSessionConfig(keyframes_per_session=4)  # 4 evenly spaced keyframes per session: 16 pairs
     result = align_sessions(sessions[0], sessions[1], register, cfg)
     places = [(sessions[0].poses[c.i][:3, 3], sessions[1].poses[c.j][:3, 3]) for c in result.consensus]
     assert len(result.consensus) >= 2 and support(result.consensus, range(len(result.consensus)), places, 3.0) >= 2
@@ -105,11 +113,13 @@ def test_two_sessions_align_on_places_and_a_foreign_session_is_refused(drives, s
         align_sessions(sessions[0], sessions[2], register, MultiSessionConfig(keyframes_per_session=3))
 
 
-def test_agreeing_closures_closer_than_the_place_separation_count_as_one_place(sessions, register) -> None:
+def test_agreeing_closures_closer_than_the_place_separation_count_as_one_place(
+    descriptor_cache, sessions, register
+) -> None:
     # S1 shares 8 m of street with S0: its closures agree, but no two lie 20 m apart, so they back one place.
     cfg = MultiSessionConfig(max_verifications=5, consensus_place_separation=20.0, consensus_place_fraction=10.0)
     describer = BufferXPlaceDescriptor(BufferXPlaceConfig(num_keypoints=96))
-    result = map_sessions(sessions[:2], register, cfg, describer=describer)
+    result = map_sessions(sessions[:2], register, cfg, describer=describer, cache=descriptor_cache)
     assert result.aligned() == [0]
     assert "agreeing closures at 1 distinct places (more than 20.0 m apart" in result.unaligned[1], result.unaligned
     assert sum(c.accepted for c in result.closures[1]) >= 2  # they were accepted, and agreed, yet do not suffice

@@ -16,8 +16,8 @@ from bufferx_o3d.transforms import transform_points
 
 
 @pytest.fixture(scope="module")
-def pair():
-    return generate_pairs("3dmatch-like", 1, seed=1)[0]
+def pair(simulated_room_pair):
+    return simulated_room_pair  # the conftest's pair: the simulator runs once for every test that needs a room
 
 
 def test_pair_fields_and_overlap_rule(pair):

@@ -321,10 +321,18 @@ def slam(
     query_every: Optional[int] = typer.Option(
         None, "--query-every", min=1, help="Search for loop closures at every this-many-th scan (default: every scan)."
     ),
+    keyframe_every: Optional[int] = typer.Option(
+        None,
+        "--keyframe-every",
+        min=1,
+        help="Keep every this-many-th used scan as a keyframe: the loop closures' targets and the map's scans "
+        "(default: every scan). Every scan gets odometry and a pose; memory grows with the keyframes only.",
+    ),
     config: Optional[Path] = typer.Option(
         None,
         "--config",
-        help="JSON file of SLAMConfig settings (pose_graph, loop_closure, query_every); --query-every overrides.",
+        help="JSON file of SLAMConfig settings (pose_graph, loop_closure, query_every, keyframe_every); "
+        "--query-every and --keyframe-every override.",
     ),
     map_voxel: MapVoxel = None,
     map_points: MapPoints = 2_000_000,
@@ -359,8 +367,9 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
     if total < 2:
         raise BadInput(f"{a['input']}: {total} scan(s) selected of {len(recording)}; SLAM needs at least two")
     cfg = _load_config(SLAMConfig, a["config"])
-    if a["query_every"] is not None:
-        cfg = cfg.model_copy(update={"query_every": a["query_every"]})
+    for option in ("query_every", "keyframe_every"):
+        if a[option] is not None:
+            cfg = cfg.model_copy(update={option: a[option]})
     out: Path = a["out"]
     cache = out / CACHE
     key = {"input": recording.fingerprint(), "selection": [selection.start, selection.stride, selection.count]}
@@ -393,9 +402,9 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
         voxel = a["map_voxel"] or slam.scale.voxel_size / 4
         builder = MapBuilder(voxel, a["map_points"])
         with _progress(a["progress"], console) as bar:
-            task = bar.add_task("map", total=len(poses))
-            for scan, T in zip(slam.scans, poses):
-                builder.add(scan, T)
+            task = bar.add_task("map", total=len(slam.keyframes))
+            for k, scan in slam.keyframes.items():
+                builder.add(scan, poses[k])
                 bar.advance(task)
         map_points = builder.points()
         timings["map"] = time.perf_counter() - t0
@@ -443,7 +452,7 @@ def _run_slam(a: dict, console: Any, notes: list[str]) -> int:
             summary.append(f"ATE against ground truth (after a rigid alignment): odometry {before:.3f} m, "
                            f"with loop closures {after:.3f} m")  # fmt: skip
         summary += [
-            f"map: {len(map_points)} points, voxel {builder.voxel_size:.3f} m",
+            f"map: {len(map_points)} points, voxel {builder.voxel_size:.3f} m, from {len(slam.keyframes)} keyframes",
             f"cache: odometry of {odometry.replayed} scans and {register.reused} registrations reused"
             if odometry.replayed or register.reused
             else f"cache: {cache}",

@@ -19,7 +19,7 @@ into the pose graph as robust factors (:mod:`bufferx_o3d.pipelines.pose_graph`),
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Iterable, Optional, Sequence
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -99,17 +99,21 @@ def propose_candidates(
     min_frame_gap: int,
     max_candidates: int,
     min_travel: float = 0.0,
+    among: Optional[Iterable[int]] = None,
 ) -> list[int]:
     """Earlier scans within ``radius`` of scan ``query``'s position, nearest first.
 
     Scans closer than ``min_frame_gap`` frames, or than ``min_travel`` metres of path, to the query
     are left out: they are already linked by odometry, and a loop closure is a return to a place.
+    ``among``: only these scan indices may be candidates (the keyframes kept in memory); default: every scan.
     """
     if not 0 <= query < len(poses):
         raise ValueError(f"query {query} is not a pose index (0..{len(poses) - 1})")
     if radius <= 0:
         raise ValueError(f"radius must be positive, got {radius}")
     earlier = np.arange(0, query - min_frame_gap + 1)
+    if among is not None:
+        earlier = np.intersect1d(earlier, np.fromiter(among, dtype=np.int64))
     if min_travel > 0 and len(earlier):
         lengths = path_lengths(poses[: query + 1])
         earlier = earlier[lengths[query] - lengths[earlier] >= min_travel]

@@ -44,6 +44,12 @@ class SLAMConfig(BaseModel):
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     query_every: int = Field(1, ge=1, description="search for closures at every this-many-th scan")
+    keyframe_every: int = Field(
+        1,
+        ge=1,
+        description="keep every this-many-th scan as a keyframe: the loop closures' targets and the map's scans "
+        "(memory grows with the keyframes only); every scan gets odometry, a pose and, at query_every, a search",
+    )
 
 
 class LoopClosingSLAM:
@@ -51,8 +57,9 @@ class LoopClosingSLAM:
 
     :attr:`closures` holds every verified candidate with the current decision (``accepted``: in the graph now).
     ``odometry``: anything with ``register(scan) -> T_world_sensor`` called once per scan in order (default:
-    :class:`KissOdometry` with ``odometry_config``), e.g. poses replayed from a cache. Scans are kept in float32 as
-    the closures' targets (12 bytes a point).
+    :class:`KissOdometry` with ``odometry_config``), e.g. poses replayed from a cache. :attr:`keyframes` holds every
+    ``config.keyframe_every``-th scan (index -> points, float32, 12 bytes a point) as the closures' targets; a query
+    scan is registered against them while it is the newest scan, and is kept only if it is a keyframe itself.
     """
 
     def __init__(
@@ -66,7 +73,7 @@ class LoopClosingSLAM:
         self._register = global_registration or default_global_registration()
         self._odometry = odometry if odometry is not None else KissOdometry(odometry_config)
         self.graph = PoseGraph(self.config.pose_graph)
-        self.scans: list[np.ndarray] = []
+        self.keyframes: dict[int, np.ndarray] = {}
         self.odometry_poses: list[np.ndarray] = []
         self.closures: list[LoopClosure] = []
         self._verified: list[LoopClosure] = []  # passed verification: the candidates of the consistency test
@@ -77,14 +84,15 @@ class LoopClosingSLAM:
     def poses(self) -> list[np.ndarray]:
         """Current estimate of every scan's ``T_world_sensor``."""
         estimate = self.graph.poses
-        return [estimate[k] for k in range(len(self.scans))]
+        return [estimate[k] for k in range(len(self.odometry_poses))]
 
     def add_scan(self, scan: Any) -> list[LoopClosure]:
         """Add the next scan; returns the loop closures verified for it (accepted and rejected)."""
-        pts = as_points(scan, name=f"scan {len(self.scans)}", min_points=10)
+        k = len(self.odometry_poses)
+        pts = as_points(scan, name=f"scan {k}", min_points=10)
         T_odo = self._odometry.register(pts)
-        k = len(self.scans)
-        self.scans.append(pts.astype(np.float32))
+        if k % self.config.keyframe_every == 0:
+            self.keyframes[k] = pts.astype(np.float32)
         self.odometry_poses.append(T_odo)
         if k == 0:
             self.graph.add_node(0, T_odo, fixed=True)
@@ -93,29 +101,29 @@ class LoopClosingSLAM:
             self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
             self.graph.add_edge(k - 1, k, delta, kind="odometry")
         if k == 1:
-            self.scale = compute_registration_scale(pts, self.scans[0])
+            self.scale = compute_registration_scale(pts, self.keyframes[0])
         changed = False
         found: list[LoopClosure] = []
         if k % self.config.query_every == 0 and self.scale is not None:
-            found, changed = self._close_loops(k)
+            found, changed = self._close_loops(k, self.keyframes.get(k, pts.astype(np.float32)))
         if self.config.pose_graph.optimizer == "isam2" or changed:
             self.graph.optimize()
         return found
 
-    def _close_loops(self, j: int) -> tuple[list[LoopClosure], bool]:
-        """Verify scan ``j``'s candidates, then decide again which of all verified closures the graph holds;
-        returns ``j``'s closures (with that decision) and whether the graph's closures changed."""
+    def _close_loops(self, j: int, scan: np.ndarray) -> tuple[list[LoopClosure], bool]:
+        """Verify the candidates (keyframes) of scan ``j`` (its points: ``scan``), then decide again which of all
+        verified closures the graph holds; returns ``j``'s closures (with that decision) and whether the graph's
+        closures changed."""
         cfg = self.config.loop_closure
-        radius = cfg.search_radius or median_range(self.scans[j])
+        radius = cfg.search_radius or median_range(scan)
         found = []
         for i in propose_candidates(
-            self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius
-        ):
+            self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius,
+            among=self.keyframes,
+        ):  # fmt: skip
             T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
             found.append(
-                verify_loop_closure(
-                    i, j, self.scans[i], self.scans[j], self.scale, self._register, cfg, T_odo, travelled
-                )
+                verify_loop_closure(i, j, self.keyframes[i], scan, self.scale, self._register, cfg, T_odo, travelled)
             )
         self.closures.extend(found)
         changed = self._decide([c for c in found if c.accepted])

@@ -157,6 +157,19 @@ def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(da
     assert len(cache.read_text().splitlines()) == 1 + FRAMES
 
 
+def test_slam_keeps_every_third_scan_as_a_closure_target_and_map_scan_and_poses_every_scan(data, tmp_path) -> None:
+    out = tmp_path / "keyframes"
+    r = run(*slam_args(data, "ros2", out, "--keyframe-every", "3", "--gt", data["root"] / "gt0.txt"))
+    assert r.exit_code == 0, r.output
+    assert "from 5 keyframes" in r.stdout  # scans 0, 3, 6, 9 and 12 of 14
+    assert np.loadtxt(out / "poses_kitti.txt").shape == (FRAMES, 12)
+    assert evo_ate(out / "poses_tum.txt", data["root"] / "gt0.txt") < 0.3
+    rows = [line.split("\t") for line in (out / "closures.txt").read_text().splitlines()[1:]]
+    assert rows and all(int(row[0]) % 3 == 0 for row in rows)  # every closure's target is a keyframe
+    assert any(row[4] == "1" for row in rows)  # and the loop still closes
+    assert_map(out / "map.ply")
+
+
 def test_slam_on_a_ros1_bag_a_kitti_sequence_and_a_scan_folder(data, tmp_path) -> None:
     r = run(*slam_args(data, "ros1", tmp_path / "ros1", "--query-every", "100"))
     assert r.exit_code == 0, r.output

@@ -191,7 +191,7 @@ def test_slam_drops_a_lone_closure_once_consistent_closures_contradict_it(lap) -
     drive, true, _, register = lap
     odometry = drifted_odometry(drive.poses, 0.05)
     slam = LoopClosingSLAM(register)
-    slam.scans = list(drive.scans)  # the graph as add_scan builds it, on the drifted odometry
+    slam.keyframes = dict(enumerate(drive.scans))  # the graph as add_scan builds it, on the drifted odometry
     for k, T in enumerate(odometry):
         slam.odometry_poses.append(T)
         slam.graph.add_node(k, T, fixed=k == 0)

@@ -28,6 +28,9 @@ def test_candidates_are_nearby_earlier_scans_nearest_first() -> None:
     # Scan 19 is at x = 0.1: scans 0 (x = 0) and 1 (x = 1) are near, the recent ones are skipped.
     assert propose_candidates(poses, 19, radius=1.5, min_frame_gap=5, max_candidates=3) == [0, 1]
     assert propose_candidates(poses, 19, radius=1.5, min_frame_gap=5, max_candidates=1) == [0]
+    # only the keyframes kept in memory may be candidates: the nearest keyframe, not the nearest scan
+    assert propose_candidates(poses, 19, radius=1.5, min_frame_gap=5, max_candidates=1, among={1: None, 3: None}) == [1]
+    assert propose_candidates(poses, 19, radius=1.5, min_frame_gap=5, max_candidates=3, among=range(2, 20)) == []
     assert propose_candidates(poses, 3, radius=10.0, min_frame_gap=5, max_candidates=3) == []
     assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=5, max_candidates=3) == [7]  # x 7.1 vs 7
     assert propose_candidates(poses, 12, radius=0.5, min_frame_gap=6, max_candidates=3) == []

@@ -14,7 +14,7 @@ SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 # Modules that start a local Ray cluster: with pytest-xdist they run in one worker, one after the other.
-RAY_MODULES = {"test_benchmark_runner", "test_pipelines_session_map"}
+RAY_MODULES = {"test_benchmark_runner", "test_cli_slam_map", "test_pipelines_session_map"}
 
 
 def pytest_configure(config):

@@ -5,6 +5,7 @@ with one line and exit code 2."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -218,6 +219,21 @@ def test_map_merges_a_ros1_bag_and_an_mcap_bag_and_leaves_out_a_kitti_sequence_o
     assert_map(out / "map.ply")
     closures = (out / "closures.txt").read_text()
     assert "\t1\t1\t" in closures  # accepted and in the consensus
+
+    # The same map with the closures verified by a Ray worker: the same closures and decisions, the same poses.
+    if importlib.util.find_spec("ray") is not None:
+        on_ray = tmp_path / "ray"
+        r = run("map", p["ros1"], p["mcap"], p["kitti2"], "--out", on_ray, "--preset", "fast", "--descriptor",
+                "scan_context", "--config", root / "map.json", "--no-progress", "--engine", "ray", "--workers", "1")  # fmt: skip
+        assert r.exit_code == 0, r.output
+        assert "verified (ray)" in r.stdout and "session 2 left out" in r.stdout
+        rows = [[line.split("\t") for line in (d / "closures.txt").read_text().splitlines()] for d in (out, on_ray)]
+        assert len(rows[0]) == len(rows[1]) > 1
+        for x, y in zip(*rows):  # fitness (column 5) to its printed rounding, every other column exactly
+            assert x[:5] + x[6:] == y[:5] + y[6:] and (x[0].startswith("#") or abs(float(x[5]) - float(y[5])) <= 1e-4)
+        np.testing.assert_allclose(
+            np.loadtxt(on_ray / "session_1_tum.txt"), np.loadtxt(out / "session_1_tum.txt"), rtol=0, atol=1e-5
+        )
 
     # Only the first session and one of elsewhere: nothing joins the map, exit code 1, the first session alone.
     alone = tmp_path / "alone"

@@ -30,8 +30,8 @@ lint: setup
 	$(VENV)/bin/ruff format --check .
 
 test: setup lint
-	@# Two pytest-xdist workers, each with half the cores (tests/conftest.py): a module's tests stay in one worker.
-	$(PY) -m pytest -q -x -n 2 --dist loadgroup --durations=15 $(PYTEST_ARGS) tests
+	@# Two pytest-xdist workers, each with half the cores (tests/conftest.py); a file's tests stay in one worker.
+	$(PY) -m pytest -q -x -n 2 --dist loadfile --durations=15 $(PYTEST_ARGS) tests
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -13,10 +13,6 @@ from bufferx_o3d.transforms import rotation_from_quaternion, transform_points
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-# Modules that start a local Ray cluster: with pytest-xdist they run in one worker, one after the other.
-RAY_MODULES = {"test_benchmark_runner", "test_cli_slam_map", "test_pipelines_session_map"}
-
-
 def pytest_configure(config):
     """Under pytest-xdist (``-n 2``) each worker takes its share of the cores, for torch and Open3D here and (through
     OMP_NUM_THREADS) for the processes it starts: two workers with all cores each would slow each other down ~10x."""
@@ -27,16 +23,6 @@ def pytest_configure(config):
         threads = max(1, (os.cpu_count() or 1) // int(workers))
         os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(threads)
         apply_threads(threads)
-
-
-def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist's ``--dist loadgroup`` a module's tests stay in one worker (its module fixtures are made
-    once), and the Ray modules share one worker."""
-    if not config.pluginmanager.hasplugin("xdist"):
-        return
-    for item in items:
-        module = item.module.__name__.rsplit(".", 1)[-1]
-        item.add_marker(pytest.mark.xdist_group("ray" if module in RAY_MODULES else module))
 
 
 def pytest_addoption(parser):

@@ -12,7 +12,9 @@ The checks run in a fixed order and name the first cause that holds, with the nu
    millimetres when the cloud would be dense enough in metres (extent and spacing both out of the metric range);
 6. ``flat``: a plane (lambda3 / lambda1 under :data:`FLAT_RATIO`): its shift and turn within itself are not
    determined by its shape;
-7. ``no_overlap``: the search ran and too few matches agree on one pose.
+7. ``flat`` / ``no_overlap``: the search ran and too few matches agree on one pose: ``flat`` when a cloud lies
+   within 1% of its length and a tenth of a patch radius of a plane (a noisy plane, :data:`THIN_PATCH`),
+   ``no_overlap`` otherwise.
 
 Checks 1-3 raise :class:`RefusalError` (a ``ValueError``) from the input checks; checks 4-6 (:func:`diagnose`, after
 bootstrapping) and 7 (after the inlier search) give the ``message`` of a failed ``BufferXResult``. Other causes
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -35,6 +37,12 @@ LINEAR_RATIO = 1e-8
 """lambda2 / lambda1 below this: collinear points (spread across the line under 1e-4 of the spread along it)"""
 FLAT_RATIO = 1e-8
 """lambda3 / lambda1 below this: a flat cloud (thickness under 1e-4 of its length: a 100 m plane within 1 cm)"""
+NOISY_FLAT_RATIO = 1e-4
+THIN_PATCH = 0.1
+"""a search that found no pose on a cloud whose points lie within 1% of its length (lambda3 / lambda1 under
+:data:`NOISY_FLAT_RATIO`) and within this share of the smallest patch radius (standard deviation) of one plane names
+it ``flat``: a noisy plane. Checked only after the search, since a few objects on a floor make a thin cloud
+registrable; a street scan (metres of height over tens of metres) or a room lies far above both."""
 MAX_EXTENT = 1e6
 """clouds wider than this (1,000 km) are refused before anything runs: its square and its count of 1 mm voxels are
 the largest the eigenvalues and Open3D's voxel grid hold"""
@@ -304,16 +312,36 @@ def _diagnose_cloud(
 
 
 # ------------------------------------------------------------------------------------ after the search
-def no_pose(config: BufferXConfig, what: str, num_inliers: int, num_matches: int) -> Refusal:
-    """Why the inlier search (``what`` 'consensus') or the solver (``what`` 'solver') found no pose: the clouds
-    passed every geometric check, so what is left is that no part of them matches."""
+def no_pose(
+    config: BufferXConfig,
+    what: str,
+    num_inliers: int,
+    num_matches: int,
+    clouds: Sequence[tuple[np.ndarray, str]] = (),
+    patch_radius: float = 0.0,
+) -> Refusal:
+    """Why the inlier search (``what`` 'consensus') or the solver (``what`` 'solver') found no pose.
+
+    The clouds passed every geometric check. If one of ``clouds`` (points, name) is a noisy plane, within 1% of its
+    length (:data:`NOISY_FLAT_RATIO`) and within :data:`THIN_PATCH` of the smallest ``patch_radius`` (standard
+    deviation) of one plane, the cause is ``flat``: its patches are all discs with random bumps. Otherwise no part of
+    the clouds matches: ``no_overlap``."""
     counted = (
         f"only {num_inliers} consensus inliers among {num_matches} matches"
         if what == "consensus"
         else f"the solver kept only {num_inliers} inliers of the consensus"
     )
-    return Refusal(
-        "no_overlap",
-        f"no overlap found: {counted} (at least {config.matching.min_inliers} are needed); the clouds share no part "
-        "that matches",
-    )
+    needed = f"(at least {config.matching.min_inliers} are needed)"
+    for points, name in clouds if patch_radius > 0 else ():
+        g = CloudGeometry(points, name, config.seed)
+        thickness = float(np.sqrt(g.eigenvalues[2]))
+        if g.flatness < NOISY_FLAT_RATIO and thickness < THIN_PATCH * patch_radius:
+            a, b = (float(x) for x in g.sizes[:2])
+            return Refusal(
+                "flat",
+                f"no pose found: {counted} {needed}; {name} is a noisy plane: its points lie within {_m(thickness)} "
+                f"(standard deviation; lambda3/lambda1 = {g.flatness:.1e}) of a plane over {_m(a)} x {_m(b)}, under "
+                f"{THIN_PATCH:.0%} of the smallest patch radius {_m(patch_radius)}, so its patches all look alike "
+                "and its shift and turn within the plane are not determined",
+            )
+    return Refusal("no_overlap", f"no overlap found: {counted} {needed}; the clouds share no part that matches")

@@ -265,11 +265,13 @@ class BufferX:
             return self._failure(boot, timings, problem)
         search = self.hierarchical_inlier_search(src_v, tgt_v, src.viewpoint, tgt.viewpoint, boot, rng, timings)
         found = search.moved(src.mean, tgt.mean)
+        clouds = [(src.points, "source")] + ([] if target is source else [(tgt.points, "target")])
+        smallest = min(boot.radii[s] for s in cfg.scales)  # the smallest patches, for naming a noisy plane
         if search.num_inliers < cfg.matching.min_inliers:
             failed = self._failure(
                 boot,
                 timings,
-                no_pose(cfg, "consensus", search.num_inliers, search.num_matches),
+                no_pose(cfg, "consensus", search.num_inliers, search.num_matches, clouds, smallest),
                 search.num_matches,
                 search.scales_used,
             )
@@ -282,7 +284,7 @@ class BufferX:
             failed = self._failure(
                 boot,
                 timings,
-                no_pose(cfg, "solver", len(inl), search.num_matches),
+                no_pose(cfg, "solver", len(inl), search.num_matches, clouds, smallest),
                 search.num_matches,
                 search.scales_used,
             )

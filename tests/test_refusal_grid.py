@@ -14,7 +14,7 @@ from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.transforms import rotation_error, translation_error
 from bufferx_o3d.weights import bundled_weights_available
 
-from conftest import apply, rigid
+from conftest import apply, rigid, shared_data
 
 pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="bundled weights not present")
 
@@ -121,3 +121,33 @@ def test_a_planar_cloud_of_100_points_over_32_km_is_called_sparse_and_flat():
     assert not r.success and r.cause == "too_sparse"
     assert "too sparse" in r.message and "flat" in r.message and "100 points" in r.message
     assert "metres" not in r.message  # the units are right; nothing tells the user to convert them
+
+
+@pytest.mark.parametrize(
+    "extent, noise", [(1.0, 2e-4), (1.0, 2e-3), (10.0, 2e-3)], ids=["1m-0.2mm", "1m-2mm", "10m-2cm"]
+)
+def test_a_noisy_plane_is_named_flat(reg, extent, noise):
+    """Two scans of one plane, each with its own Gaussian noise across it (noise x extent, standard deviation): no
+    exact plane, so they pass the checks before the search; the search finds no pose, and the refusal names the
+    plane, not a missing overlap."""
+    rng = np.random.default_rng([int(extent), int(noise * 1e4)])
+    n = 30_000
+    scans = [np.column_stack([rng.random((n, 2)) * extent, rng.normal(0.0, noise * extent, n)]) for _ in range(2)]
+    lam = np.linalg.svd(scans[0] - scans[0].mean(axis=0), compute_uv=False) ** 2
+    assert 1e-8 < lam[2] / lam[0] < 1e-4  # thicker than an exact plane, within 1 % of its length
+    r = reg.register(scans[0], apply(rigid(rng, 0.1 * extent), scans[1]))
+    assert not r.success and np.array_equal(r.transformation, np.eye(4))
+    assert r.cause == "flat" and "noisy plane" in r.message, r.message
+
+
+def test_unrelated_real_scans_are_named_no_overlap(reg):
+    """The real room against the real street: neither is a plane (the room's points lie 0.26 m from their best
+    plane over 3 m), so a search that finds nothing says the clouds share no part, whatever the patch radius the
+    street gives the pair."""
+    from bufferx_o3d.datasets.samples import load_shared_samples
+
+    pairs = {p.dataset: p for p in load_shared_samples(shared_data())}
+    room, street = pairs["3dmatch-sample"], pairs["kitti-sample"]
+    for source, target in ((room.source, street.target), (street.source, room.target)):
+        r = reg.register(source, target)
+        assert not r.success and r.cause == "no_overlap", r.message

@@ -78,9 +78,12 @@ def _console():
 def _warnings_as_lines(console: Any, collected: list[str]) -> Iterator[None]:
     """Warnings (an unreadable scan skipped, ...) printed as one line each and kept for the summary."""
 
+    from rich.markup import escape
+
     def show(message, category, filename, lineno, file=None, line=None):
-        collected.append(str(message))
-        console.print(f"[yellow]warning:[/yellow] {message}", highlight=False, markup=True)
+        text = " ".join(str(message).split())  # one line, however the console is wide or the reason is worded
+        collected.append(text)
+        console.print(f"[yellow]warning:[/yellow] {escape(text)}", highlight=False, markup=True, soft_wrap=True)
 
     with warnings.catch_warnings():
         warnings.simplefilter("always")

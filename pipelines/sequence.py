@@ -69,7 +69,8 @@ def iter_scan_files(files: Iterable[Path]) -> Iterator[tuple[Path, Optional[np.n
         try:
             scan = read_point_cloud(path)
         except (ValueError, OSError) as exc:
-            warnings.warn(f"skipping unreadable scan {path}: {exc}", UserWarning, stacklevel=2)
+            why = str(exc).removeprefix(f"{path}: ")  # the reader's message names the file too
+            warnings.warn(f"skipping unreadable scan {path}: {why}", UserWarning, stacklevel=2)
             scan = None
         yield path, scan
 

@@ -189,7 +189,9 @@ def test_slam_on_a_ros1_bag_a_kitti_sequence_and_a_scan_folder(data, tmp_path) -
     # A folder with one damaged scan: skipped, named, the rest mapped; no timestamps, so TUM gives indices.
     r = run(*slam_args(data, "folder", tmp_path / "folder", "--query-every", "100", "--frames", "10"))
     assert r.exit_code == 0, r.output
-    assert "skipping unreadable scan" in r.stderr and "0007.npy" in r.stderr
+    # one line (whatever the console's width), naming the file once and why it cannot be read
+    (warned,) = [line for line in r.stderr.splitlines() if "0007.npy" in line]
+    assert warned.startswith("warning: skipping unreadable scan") and warned.count("0007.npy") == 1, r.stderr
     assert "used 9 scans" in r.stdout and "skipped 1" in r.stdout
     tum = np.loadtxt(tmp_path / "folder" / "poses_tum.txt")
     assert tum[:, 0].tolist() == [0, 1, 2, 3, 4, 5, 6, 8, 9]

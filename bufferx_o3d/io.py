@@ -23,6 +23,7 @@ import re
 import sys
 import tempfile
 import threading
+import warnings
 from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Union
@@ -116,9 +117,13 @@ def read_point_cloud(path: PathLike, drop_invalid: bool = True) -> np.ndarray:
             raise ValueError(f"{p}: not a readable .npy array ({exc})") from None
     elif suffix == ".txt":
         try:
-            arr = np.loadtxt(p, ndmin=2)
+            with warnings.catch_warnings():  # numpy warns on a table without rows; the error below names it
+                warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+                arr = np.loadtxt(p, ndmin=2)
         except Exception as exc:
             raise ValueError(f"{p}: not a whitespace-separated numeric table ({exc})") from None
+        if arr.size == 0:
+            raise ValueError(f"{p}: no rows of numbers (only blank lines or # comments)")
     else:
         arr = _read_open3d(p)
     arr = np.asarray(arr)

@@ -85,6 +85,11 @@ def test_files_missing_empty_truncated_or_of_unknown_type(tmp_path):
     (tmp_path / "cut.bin").write_bytes(np.zeros(10, dtype=np.float32).tobytes())
     with pytest.raises(ValueError, match="truncated"):
         read_point_cloud(tmp_path / "cut.bin")
+    (tmp_path / "blank.txt").write_text("# x y z\n\n   \n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's own warning must not reach the caller
+        with pytest.raises(ValueError, match="no rows of numbers"):
+            read_point_cloud(tmp_path / "blank.txt")
     (tmp_path / "bad.npy").write_bytes(b"\x93NUMPY garbage")
     with pytest.raises(ValueError, match="npy"):
         read_point_cloud(tmp_path / "bad.npy")

@@ -184,11 +184,7 @@ def align_sessions(
     T_init = implied_alignment(a, b, best)
 
     offset = len(a.scans)
-    graph = PoseGraph(cfg.pose_graph)
-    for k, T in enumerate(a.poses):
-        graph.add_node(k, T, fixed=k == 0)
-        if k:
-            graph.add_edge(k - 1, k, relative_pose(T, a.poses[k - 1]))
+    graph = PoseGraph.from_odometry(a.poses, config=cfg.pose_graph)
     for k, T in enumerate(b.poses):
         graph.add_node(offset + k, T_init @ T)
         if k:

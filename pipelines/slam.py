@@ -105,7 +105,7 @@ class LoopClosingSLAM:
         changed = False
         found: list[LoopClosure] = []
         if k % self.config.query_every == 0 and self.scale is not None:
-            found, changed = self._close_loops(k, self.keyframes.get(k, pts.astype(np.float32)))
+            found, changed = self._close_loops(k, self.keyframes[k] if k in self.keyframes else pts.astype(np.float32))
         if self.config.pose_graph.optimizer == "isam2" or changed:
             self.graph.optimize()
         return found

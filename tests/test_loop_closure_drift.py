@@ -192,11 +192,8 @@ def test_slam_drops_a_lone_closure_once_consistent_closures_contradict_it(lap) -
     odometry = drifted_odometry(drive.poses, 0.05)
     slam = LoopClosingSLAM(register)
     slam.keyframes = dict(enumerate(drive.scans))  # the graph as add_scan builds it, on the drifted odometry
-    for k, T in enumerate(odometry):
-        slam.odometry_poses.append(T)
-        slam.graph.add_node(k, T, fixed=k == 0)
-        if k:
-            slam.graph.add_edge(k - 1, k, relative_pose(T, odometry[k - 1]))
+    slam.odometry_poses = list(odometry)
+    slam.graph = PoseGraph.from_odometry(odometry, config=slam.config.pose_graph)
     look_alike = _wrong_closures(drive, true)[3]
     look_alike = LoopClosure(look_alike.i, look_alike.j, look_alike.T_i_j, 0.99, 0.1, 9000, True, "accepted")
 

@@ -229,3 +229,30 @@ def _walk(rng: np.random.Generator, graph, start: int, length: float, avoid: set
         prev = cur
         seq.append(nxt)
     return seq
+
+
+def simulate_handheld(
+    sensor: str = "os0_128", frames: int = 120, seed: int = 0, period: float = 0.5, max_yaw_rate_deg: float = 100.0
+) -> SimulatedDrive:
+    """A handheld LiDAR recording through one floor of a building (the TIERS-like interior): walked out at 1.2 m/s
+    and back to the start, ``period`` seconds between scans, turns on the spot and look-arounds at up to
+    ``max_yaw_rate_deg`` (:func:`bufferx_o3d.sim.trajectories.handheld_lidar_trajectory`). The last scans revisit
+    the first ones facing the same way, so a solid-state sensor has a loop to close too."""
+    from bufferx_o3d.sim.generate import scene_rng
+    from bufferx_o3d.sim.raycast import RayCaster
+    from bufferx_o3d.sim.scenes.base import PlacementError
+    from bufferx_o3d.sim.scenes.interiors import build_interior
+    from bufferx_o3d.sim.sensors import get_sensor
+    from bufferx_o3d.sim.trajectories import handheld_lidar_trajectory
+
+    model = get_sensor(sensor)
+    for index in range(20):
+        rng = scene_rng(seed, index)
+        scene = build_interior(rng)
+        try:
+            poses = handheld_lidar_trajectory(scene, frames, rng, 1.2 * period, max_yaw_rate_deg * period)
+        except PlacementError:
+            continue
+        caster = RayCaster(scene.mesh)
+        return SimulatedDrive([model.scan(caster, T, rng) for T in poses], poses, sensor)
+    raise ValueError(f"no interior of seed {seed} hosts a handheld walk of {frames} frames")

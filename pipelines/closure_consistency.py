@@ -41,9 +41,12 @@ class ClosureConsistencyConfig(BaseModel):
     translation: float = Field(1.0, gt=0, description="metres of cycle error allowed between closures at one place")
     rotation_deg: float = Field(5.0, gt=0, description="degrees of cycle error allowed between closures at one place")
     translation_per_metre: float = Field(
-        0.1, ge=0, description="metres more per metre of odometry path in the cycle (between the two closures' scans)"
+        0.02,
+        ge=0,
+        description="metres more per metre of odometry path in the cycle (between the two closures' scans): 2 %, "
+        "about what LiDAR odometry drifts (KISS-ICP: 0.5-1.5 % on KITTI)",
     )
-    rotation_deg_per_metre: float = Field(0.1, ge=0, description="degrees more per metre of odometry path")
+    rotation_deg_per_metre: float = Field(0.05, ge=0, description="degrees more per metre of odometry path")
     single_min_fitness: float = Field(
         0.5, ge=0, le=1, description="a closure consistent with no other is accepted alone from this fitness on"
     )
@@ -171,15 +174,23 @@ def select_consistent(
     return out
 
 
+def distinct_places(closures: Sequence[Any], group: Sequence[int]) -> int:
+    """How many independent places back a ``group`` of closures: distinct scans ``i`` and distinct scans ``j``,
+    whichever are fewer."""
+    return min(len({closures[k].i for k in group}), len({closures[k].j for k in group}))
+
+
 def choose(
     closures: Sequence[Any], consistent: np.ndarray, config: ClosureConsistencyConfig
 ) -> tuple[set[int], dict[int, str]]:
     """Indices of the accepted closures among verified ``closures`` with their ``consistent`` matrix, and the
     reason for each of the others."""
     cliques = maximal_cliques(consistent)
-    best = max(cliques, key=lambda g: (len(g), sum(closures[k].fitness for k in g)))
+    # distinct places first: one keyframe that a wrong registration matches to several neighbouring scans, or several
+    # keyframes to one scan, backs a set once (a repetitive scene's look-alike), then the set's size and fitness
+    best = max(cliques, key=lambda g: (distinct_places(closures, g), len(g), sum(closures[k].fitness for k in g)))
     others = [k for k in range(len(closures)) if k not in best]
-    if len(best) >= 2:
+    if distinct_places(closures, best) >= 2:
         why = f"not consistent with the {len(best)} mutually consistent closures accepted (PCM)"
         return set(best), {k: why for k in others}
     confident = [

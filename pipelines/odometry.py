@@ -1,61 +1,257 @@
-"""LiDAR odometry for a sequence of scans with KISS-ICP's own pipeline (``kiss_icp.kiss_icp.KissICP``)."""
+"""LiDAR odometry with a safety net: KISS-ICP's frame-to-map steps, each checked, a failed one re-registered by
+BUFFER-X.
+
+:class:`KissOdometry` runs KISS-ICP's own parts (``kiss_icp``: preprocessing and deskewing, voxelization, adaptive
+threshold, point-to-map ICP, voxel-hash local map) one step at a time, as ``kiss_icp.kiss_icp.KissICP`` does, with
+one step added between the ICP and the map update: the **step check**. A step whose scan, placed where ICP put it,
+overlaps the local map far less than the recent steps did (:func:`map_fit`: the share of the scan's points that
+fall in voxels of the map) is suspect: on a fast turn the constant-velocity prediction is tens of degrees off and
+ICP settles in a wrong minimum, and once such a scan is in the map every later step is off too. A suspect step is
+re-registered onto the previous scan by global registration (BUFFER-X's fast preset: no initial guess needed), that
+pose is polished by the same point-to-map ICP, and whichever of the two poses fits the map better is kept; the
+constant-velocity prediction is reseeded from it. On a quiet step the check costs one voxel look-up of the scan.
+"""
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Optional
+from typing import Any, Callable, Iterable, Optional
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
-from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.transforms import as_transform, inverse
 
 KISS_MAX_RANGE = 100.0
 
 
+class OdometryConfig(BaseModel):
+    """The odometry's settings: KISS-ICP's (``max_range``, ``min_range``, ``voxel_size``, ``deskew``) and the step
+    check's. Unset KISS-ICP values are derived from the first scan (:meth:`resolve`)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    max_range: Optional[float] = Field(
+        None, gt=0, description="metres; default: the first scan's 99.5th-percentile range, capped at 100 m"
+    )
+    min_range: float = Field(0.0, ge=0, description="metres; returns closer than this are dropped (KISS-ICP's 0)")
+    voxel_size: Optional[float] = Field(None, gt=0, description="metres; default: max_range / 100 (KISS-ICP's rule)")
+    deskew: bool = Field(
+        True, description="motion-compensate each scan with its per-point times, where the recording has them"
+    )
+    max_points_per_voxel: int = Field(20, ge=1, description="KISS-ICP's local map density")
+    safety_net: bool = Field(True, description="check every step and re-register a suspect one by BUFFER-X")
+    suspect_fit_ratio: float = Field(
+        0.6,
+        gt=0,
+        le=1,
+        description="a step is suspect when its map fit falls below this share of the median fit of the recent "
+        "steps (chosen on the tuning seed 0 of the simulated handheld recording: failed steps fit at most 0.4 of "
+        "the median, right ones at least 0.55)",
+    )
+    recent_steps: int = Field(10, ge=1, description="the steps whose median map fit a new step is compared with")
+    suspect_deviation_voxels: float = Field(
+        5.0,
+        gt=0,
+        description="a step is suspect too when ICP moved it this many voxels away from the constant-velocity "
+        "prediction (a slide along a corridor fits the map as well as the truth; chosen on the tuning seed 0: "
+        "right steps of the handheld recording deviate at most 3.2 voxels, slides 4-27)",
+    )
+    rescue_preset: str = Field("fast", description="BUFFER-X preset that re-registers a suspect step")
+    threads: int = Field(1, ge=1, description="KISS-ICP's registration threads")
+
+    def resolve(self, first_scan: Any) -> "OdometryConfig":
+        """A copy with ``max_range`` and ``voxel_size`` set: given values kept, the others derived from
+        ``first_scan`` (a far outlier return does not set the range; KISS-ICP's 100 m cap, its voxel rule)."""
+        max_range = self.max_range
+        if max_range is None:
+            pts = as_points(first_scan, name="first scan", min_points=10)
+            ranges = np.linalg.norm(pts, axis=1)
+            max_range = min(float(np.percentile(ranges, 99.5)), KISS_MAX_RANGE)
+            if max_range <= 0:
+                raise ValueError("first scan: all points are at the sensor origin")
+        voxel = self.voxel_size if self.voxel_size is not None else max_range / 100.0
+        return self.model_copy(update={"max_range": max_range, "voxel_size": voxel})
+
+    def kiss_config(self) -> Any:
+        """KISS-ICP's ``KISSConfig`` for these (resolved) settings."""
+        if self.max_range is None or self.voxel_size is None:
+            raise ValueError("OdometryConfig.kiss_config: resolve() the settings on the first scan first")
+        KISSConfig = require("kiss_icp.config", "KISS-ICP odometry").KISSConfig
+        config = KISSConfig()
+        config.data.max_range = self.max_range
+        config.data.min_range = self.min_range
+        config.data.deskew = self.deskew
+        config.mapping.voxel_size = self.voxel_size
+        config.mapping.max_points_per_voxel = self.max_points_per_voxel
+        config.registration.max_num_threads = self.threads
+        return config
+
+
 def default_kiss_config(first_scan: Any, num_threads: int = 1):
-    """KISS-ICP's defaults (100 m range, 1 m voxel), shrunk for sensors that see less far.
+    """KISS-ICP's ``KISSConfig`` with :class:`OdometryConfig`'s defaults resolved on ``first_scan``."""
+    return OdometryConfig(threads=num_threads).resolve(first_scan).kiss_config()
 
-    ``max_range`` is the farthest return of ``first_scan``, capped at KISS-ICP's 100 m, and the voxel
-    KISS-ICP's usual ``max_range / 100``; deskewing is off because plain point arrays carry no
-    timestamps. (Capping matters: on simulated streets the 1.2 m voxel of a 120 m HDL-64E return
-    drifted 12 m over 60 m where KISS-ICP's own 1 m gave 0.2 m.)
-    """
-    KISSConfig = require("kiss_icp.config", "KISS-ICP odometry").KISSConfig
 
-    pts = as_points(first_scan, name="first scan", min_points=10)
-    max_range = min(float(np.linalg.norm(pts, axis=1).max()), KISS_MAX_RANGE)
-    if max_range <= 0:
-        raise ValueError("first scan: all points are at the sensor origin")
-    config = KISSConfig()
-    config.data.max_range = max_range
-    config.data.min_range = 0.0
-    config.data.deskew = False
-    config.mapping.voxel_size = max_range / 100.0
-    config.registration.max_num_threads = num_threads
-    return config
+def _voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
+    """One int64 per point naming its voxel of edge ``size`` (21 bits an axis: +-1e6 voxels)."""
+    q = np.floor(points / size).astype(np.int64) + (1 << 20)
+    return (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
+
+
+def map_fit(points: np.ndarray, T_world_sensor: np.ndarray, map_points: np.ndarray, voxel_size: float) -> float:
+    """Share of ``points`` (sensor frame) that, placed at ``T_world_sensor``, fall in a voxel holding map points."""
+    if len(points) == 0 or len(map_points) == 0:
+        return 0.0
+    world = points @ T_world_sensor[:3, :3].T + T_world_sensor[:3, 3]
+    return float(np.isin(_voxel_keys(world, voxel_size), np.unique(_voxel_keys(map_points, voxel_size))).mean())
+
+
+GlobalRegistration = Callable[[np.ndarray, np.ndarray], Any]
 
 
 class KissOdometry:
-    """Frame-to-map odometry: feed scans in order, get ``T_world_sensor`` with the first scan at the origin."""
+    """Frame-to-map odometry: feed scans in order, get ``T_world_sensor`` with the first scan at the origin.
 
-    def __init__(self, config: Any = None) -> None:
-        self._config = config
-        self._pipeline = None
+    ``config``: an :class:`OdometryConfig` (resolved on the first scan where values are unset), or a KISS-ICP
+    ``KISSConfig`` (used as it is, with the step check's defaults). ``rescue``: the global registration
+    ``(source, target) -> RegistrationResult`` that re-registers a suspect step (default: BUFFER-X with
+    ``config.rescue_preset``, built when first needed). :attr:`rescued` lists the scans whose pose came from it,
+    :attr:`suspects` every scan the check flagged, :attr:`fits` each step's map fit.
+    """
 
-    def register(self, scan: Any) -> np.ndarray:
-        """Register the next scan (sensor frame) and return its pose."""
-        KissICP = require("kiss_icp.kiss_icp", "KISS-ICP odometry").KissICP
+    def __init__(self, config: Any = None, rescue: Optional[GlobalRegistration] = None) -> None:
+        if config is None or isinstance(config, OdometryConfig):
+            self.settings: OdometryConfig = config or OdometryConfig()
+            self._kiss_config = None
+        else:  # a KISSConfig
+            self.settings = OdometryConfig(
+                max_range=config.data.max_range,
+                min_range=config.data.min_range,
+                voxel_size=config.mapping.voxel_size,
+                deskew=config.data.deskew,
+                max_points_per_voxel=config.mapping.max_points_per_voxel,
+            )
+            self._kiss_config = config
+        self._rescue = rescue
+        self._parts: Optional[dict] = None
+        self.last_pose = np.eye(4)
+        self.last_delta = np.eye(4)
+        self._previous: Optional[np.ndarray] = None
+        self.fits: list[float] = []
+        self.suspects: list[int] = []
+        self.rescued: list[int] = []
+        self.rescue_seconds = 0.0
 
+    @property
+    def kiss_config(self) -> Any:
+        """The KISS-ICP config in use (``None`` before the first scan)."""
+        return self._kiss_config
+
+    def _start(self, first_scan: np.ndarray) -> None:
+        part = {name: require(f"kiss_icp.{name}", "KISS-ICP odometry") for name in
+                ("threshold", "preprocess", "registration", "mapping", "voxelization")}  # fmt: skip
+        if self._kiss_config is None:
+            self.settings = self.settings.resolve(first_scan)
+            self._kiss_config = self.settings.kiss_config()
+        cfg = self._kiss_config
+        self._parts = {
+            "threshold": part["threshold"].get_threshold_estimator(cfg),
+            "preprocessor": part["preprocess"].get_preprocessor(cfg),
+            "registration": part["registration"].get_registration(cfg),
+            "map": part["mapping"].get_voxel_hash_map(cfg),
+            "voxelize": part["voxelization"].voxel_down_sample,
+        }
+
+    def register(self, scan: Any, times: Optional[np.ndarray] = None) -> np.ndarray:
+        """Register the next scan (sensor frame; ``times``: its points' times, any unit, for deskewing) and return
+        its pose."""
         pts = as_points(scan, name="scan", min_points=10)
-        if self._pipeline is None:
-            self._pipeline = KissICP(self._config or default_kiss_config(pts))
-        self._pipeline.register_frame(pts, np.empty(0))
-        return as_transform(self._pipeline.last_pose, name="KISS-ICP pose")
+        if self._parts is None:
+            self._start(pts)
+        p, cfg = self._parts, self._kiss_config
+        stamps = np.empty(0) if times is None else np.asarray(times, dtype=np.float64).ravel()
+        if len(stamps) and len(stamps) != len(pts):
+            raise ValueError(f"scan: {len(stamps)} point times for {len(pts)} points")
+        if len(stamps):  # KISS-ICP deskews with times normalized to the sweep
+            span = stamps.max() - stamps.min()
+            stamps = (stamps - stamps.min()) / span if span > 0 else np.empty(0)
+        frame = p["preprocessor"].preprocess(pts, stamps, self.last_delta)
+        down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
+        source = p["voxelize"](down, cfg.mapping.voxel_size * 1.5)
+        guess = self.last_pose @ self.last_delta
+        k = len(self.fits) + 1 if self._previous is not None else 0
+        if k == 0:
+            pose = guess
+        else:
+            pose = self._align(source, guess)
+            pose = self._check(k, pts, source, guess, pose)
+        deviation = inverse(guess) @ pose
+        if k not in self.rescued:  # a rescued step's deviation is the prediction's failure, not the sensor's noise
+            p["threshold"].update_model_deviation(deviation)
+        p["map"].update(down, pose)
+        self.last_delta = inverse(self.last_pose) @ pose
+        self.last_pose = pose
+        self._previous = pts
+        return as_transform(pose, name="odometry pose")
+
+    def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        sigma = self._parts["threshold"].get_threshold()
+        return np.asarray(
+            self._parts["registration"].align_points_to_map(
+                points=source,
+                voxel_map=self._parts["map"],
+                initial_guess=guess,
+                max_correspondance_distance=3 * sigma,
+                kernel=sigma,
+            )
+        )
+
+    def _check(self, k: int, pts: np.ndarray, source: np.ndarray, guess: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """The step check of scan ``k``: ``pose`` (ICP's from the prediction ``guess``) kept, or the rescued pose
+        where it fits the map better."""
+        if not self.settings.safety_net:
+            self.fits.append(float("nan"))
+            return pose
+        map_points = self._parts["map"].point_cloud()
+        voxel = self._kiss_config.mapping.voxel_size
+        fit = map_fit(source, pose, map_points, voxel)
+        recent = [f for f in self.fits[-self.settings.recent_steps :] if np.isfinite(f)]
+        low_fit = bool(recent) and fit < self.settings.suspect_fit_ratio * float(np.median(recent))
+        slid = np.linalg.norm((inverse(guess) @ pose)[:3, 3]) > self.settings.suspect_deviation_voxels * voxel
+        if low_fit or slid:
+            self.suspects.append(k)
+            rescued = self._rescued_pose(pts, source)
+            if rescued is not None:
+                rescued_fit = map_fit(source, rescued, map_points, voxel)
+                if rescued_fit > fit:
+                    self.rescued.append(k)
+                    pose, fit = rescued, rescued_fit
+        self.fits.append(fit)
+        return pose
+
+    def _rescued_pose(self, pts: np.ndarray, source: np.ndarray) -> Optional[np.ndarray]:
+        """The pose of the scan by global registration onto the previous scan, polished against the map; ``None``
+        where the registration found no pose."""
+        import time
+
+        t0 = time.perf_counter()
+        if self._rescue is None:
+            from .global_registration import make_global_registration
+
+            self._rescue = make_global_registration("bufferx", self.settings.rescue_preset)
+        result = self._rescue(pts, self._previous)
+        self.rescue_seconds += time.perf_counter() - t0
+        if result.fitness == 0 and len(result.correspondence_set) == 0:
+            return None
+        guess = self.last_pose @ np.asarray(result.transformation)
+        return self._align(source, guess)
 
 
 def compute_odometry(scans: Iterable[Any], config: Optional[Any] = None) -> list[np.ndarray]:
-    """Poses ``T_world_sensor`` of every scan by KISS-ICP (``config``: a ``kiss_icp`` ``KISSConfig``)."""
+    """Poses ``T_world_sensor`` of every scan by KISS-ICP with the step check (``config``: an
+    :class:`OdometryConfig` or a ``kiss_icp`` ``KISSConfig``)."""
     odometry = KissOdometry(config)
     poses = [odometry.register(scan) for scan in scans]
     if not poses:

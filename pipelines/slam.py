@@ -31,7 +31,7 @@ from .loop_closure import (
     propose_candidates,
     verify_loop_closure,
 )
-from .odometry import KissOdometry
+from .odometry import KissOdometry, OdometryConfig
 from .pose_graph import Edge, PoseGraph, PoseGraphConfig
 from .scale import RegistrationScale, compute_registration_scale
 
@@ -41,9 +41,20 @@ class SLAMConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    odometry: OdometryConfig = Field(
+        default_factory=OdometryConfig,
+        description="KISS-ICP's settings and the step check that re-registers a failed step by BUFFER-X",
+    )
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     query_every: int = Field(1, ge=1, description="search for closures at every this-many-th scan")
+    query_spacing: Optional[float] = Field(
+        None,
+        ge=0,
+        description="metres travelled (odometry) between two closure searches; default: half the search radius "
+        "(the query scan's median range), so a walk and a drive search as often per place, not per scan; 0: at "
+        "every query_every-th scan",
+    )
     keyframe_every: int = Field(
         1,
         ge=1,
@@ -57,7 +68,8 @@ class LoopClosingSLAM:
 
     :attr:`closures` holds every verified candidate with the current decision (``accepted``: in the graph now).
     ``odometry``: anything with ``register(scan) -> T_world_sensor`` called once per scan in order (default:
-    :class:`KissOdometry` with ``odometry_config``), e.g. poses replayed from a cache. :attr:`keyframes` holds every
+    :class:`KissOdometry` with ``config.odometry``, or with ``odometry_config``, an :class:`OdometryConfig` or a
+    KISS-ICP ``KISSConfig``), e.g. poses replayed from a cache. :attr:`keyframes` holds every
     ``config.keyframe_every``-th scan (index -> points, float32, 12 bytes a point) as the closures' targets; a query
     scan is registered against them while it is the newest scan, and is kept only if it is a keyframe itself.
     """
@@ -71,7 +83,9 @@ class LoopClosingSLAM:
     ) -> None:
         self.config = config or SLAMConfig()
         self._register = global_registration or default_global_registration()
-        self._odometry = odometry if odometry is not None else KissOdometry(odometry_config)
+        if odometry is None:
+            odometry = KissOdometry(odometry_config if odometry_config is not None else self.config.odometry)
+        self._odometry = odometry
         self.graph = PoseGraph(self.config.pose_graph)
         self.keyframes: dict[int, np.ndarray] = {}
         self.odometry_poses: list[np.ndarray] = []
@@ -79,6 +93,8 @@ class LoopClosingSLAM:
         self._verified: list[LoopClosure] = []  # passed verification: the candidates of the consistency test
         self._loop_edges: dict[tuple[int, int], Edge] = {}
         self.scale: Optional[RegistrationScale] = None
+        self._travelled = 0.0  # odometry path length up to the newest scan
+        self._last_query: Optional[float] = None  # path length at the last closure search
 
     @property
     def poses(self) -> list[np.ndarray]:
@@ -100,15 +116,25 @@ class LoopClosingSLAM:
             delta = relative_pose(T_odo, self.odometry_poses[k - 1])
             self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
             self.graph.add_edge(k - 1, k, delta, kind="odometry")
+            self._travelled += float(np.linalg.norm(delta[:3, 3]))
         if k == 1:
             self.scale = compute_registration_scale(pts, self.keyframes[0])
         changed = False
         found: list[LoopClosure] = []
-        if k % self.config.query_every == 0 and self.scale is not None:
+        if k % self.config.query_every == 0 and self.scale is not None and self._query_due(k, pts):
             found, changed = self._close_loops(k, self.keyframes[k] if k in self.keyframes else pts.astype(np.float32))
         if self.config.pose_graph.optimizer == "isam2" or changed:
             self.graph.optimize()
         return found
+
+    def _query_due(self, k: int, pts: np.ndarray) -> bool:
+        """Whether scan ``k`` searches for closures: ``query_spacing`` metres of path since the last search that
+        verified a candidate (a search that finds none costs nothing and does not count)."""
+        spacing = self.config.query_spacing
+        if spacing is None:
+            radius = self.config.loop_closure.search_radius or median_range(pts)
+            spacing = radius / 2
+        return self._last_query is None or self._travelled - self._last_query >= spacing
 
     def _close_loops(self, j: int, scan: np.ndarray) -> tuple[list[LoopClosure], bool]:
         """Verify the candidates (keyframes) of scan ``j`` (its points: ``scan``), then decide again which of all
@@ -117,14 +143,19 @@ class LoopClosingSLAM:
         cfg = self.config.loop_closure
         radius = cfg.search_radius or median_range(scan)
         found = []
+        suspects = np.asarray(getattr(self._odometry, "suspects", ()), dtype=np.int64)
         for i in propose_candidates(
             self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius,
             among=self.keyframes,
         ):  # fmt: skip
-            T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j)
+            # odometry across a step its own check flagged is not trusted: no drift bound judges the closure
+            trusted = not np.any((suspects > i) & (suspects <= j))
+            T_odo, travelled = odometry_consistency_inputs(self.odometry_poses, i, j) if trusted else (None, 0.0)
             found.append(
                 verify_loop_closure(i, j, self.keyframes[i], scan, self.scale, self._register, cfg, T_odo, travelled)
             )
+        if found:
+            self._last_query = self._travelled
         self.closures.extend(found)
         changed = self._decide([c for c in found if c.accepted])
         now = {(c.i, c.j): c for c in self.closures}

@@ -437,8 +437,8 @@ def handheld_lidar_trajectory(
     for k in range(1, n):  # where look-arounds overlap a bend or each other, the sensor still turns at most the rate
         yaw[k] = yaw[k - 1] + np.clip(yaw[k] - yaw[k - 1], -rate, rate)
     s = np.arange(n) * step
-    pitch = np.radians(3.0) * smooth_noise(rng, s, (1.0, 4.0), 1.0)
-    roll = np.radians(3.0) * smooth_noise(rng, s, (1.0, 4.0), 1.0)
+    pitch = np.radians(2.0) * smooth_noise(rng, s, (4.0, 12.0), 1.0)  # a hand's tilt: a few degrees, slowly
+    roll = np.radians(2.0) * smooth_noise(rng, s, (4.0, 12.0), 1.0)
     h = np.clip((height[0] + height[1]) / 2 + smooth_noise(rng, s, (2.0, 8.0), (height[1] - height[0]) / 3), *height)
     z = scene.ground_height(xy) + h
     return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n)]

@@ -1,0 +1,75 @@
+"""The odometry's safety net: KISS-ICP steps checked against the local map, failed ones re-registered by BUFFER-X."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("kiss_icp")
+
+from bufferx_o3d.metrics import absolute_trajectory_error  # noqa: E402
+from bufferx_o3d.pipelines.odometry import KissOdometry, OdometryConfig, map_fit  # noqa: E402
+from bufferx_o3d.pipelines.simulation import simulate_handheld  # noqa: E402
+from bufferx_o3d.transforms import inverse, relative_pose, rotation_error  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def handheld():
+    """A handheld VLP-16 walk with turns on the spot at 50 deg a scan (100 deg/s at 2 Hz): 24 scans."""
+    return simulate_handheld("vlp16", frames=24, seed=0)
+
+
+def _odometry(drive, safety_net: bool) -> tuple[KissOdometry, list[np.ndarray]]:
+    odometry = KissOdometry(OdometryConfig(safety_net=safety_net))
+    return odometry, [odometry.register(scan) for scan in drive.scans]
+
+
+def _truth(drive) -> list[np.ndarray]:
+    return [inverse(drive.poses[0]) @ T for T in drive.poses]
+
+
+def test_the_recording_turns_faster_than_kiss_icp_follows(handheld) -> None:
+    steps = [rotation_error(relative_pose(b, a), np.eye(4)) for a, b in zip(handheld.poses[:-1], handheld.poses[1:])]
+    assert max(steps) > 45.0 and max(steps) < 52.0
+    _, poses = _odometry(handheld, safety_net=False)
+    assert absolute_trajectory_error(poses, _truth(handheld)) > 0.5  # KISS-ICP alone loses its way on the turns
+
+
+def test_the_safety_net_rescues_the_failed_steps(handheld) -> None:
+    odometry, poses = _odometry(handheld, safety_net=True)
+    truth = _truth(handheld)
+    assert absolute_trajectory_error(poses, truth) < 0.1
+    assert odometry.rescued, "no step was re-registered"
+    assert set(odometry.rescued) <= set(odometry.suspects)
+    for k in range(1, len(poses)):  # every step right, the rescued ones included
+        step, true = relative_pose(poses[k], poses[k - 1]), relative_pose(truth[k], truth[k - 1])
+        assert rotation_error(step, true) < 1.5, f"step {k}"
+    # quiet steps stay KISS-ICP's: few checks fire on a walk of 24 scans
+    assert len(odometry.suspects) <= 10
+
+
+def test_map_fit_separates_a_placed_scan_from_a_turned_one(handheld) -> None:
+    scan = handheld.scans[0]
+    assert map_fit(scan, np.eye(4), scan, 0.2) == 1.0
+    turned = np.eye(4)
+    turned[:2, :2] = [[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]]
+    assert map_fit(scan, turned, scan, 0.2) < 0.5
+    assert map_fit(scan[:0], np.eye(4), scan, 0.2) == 0.0
+
+
+def test_settings_resolve_on_the_first_scan(handheld) -> None:
+    settings = OdometryConfig().resolve(handheld.scans[0])
+    ranges = np.linalg.norm(handheld.scans[0], axis=1)
+    assert settings.max_range == pytest.approx(np.percentile(ranges, 99.5))
+    assert settings.voxel_size == pytest.approx(settings.max_range / 100)
+    given = OdometryConfig(max_range=50.0, voxel_size=0.5, min_range=1.0).resolve(handheld.scans[0])
+    kiss = given.kiss_config()
+    assert (kiss.data.max_range, kiss.mapping.voxel_size, kiss.data.min_range) == (50.0, 0.5, 1.0)
+    with pytest.raises(ValueError, match="resolve"):
+        OdometryConfig().kiss_config()
+
+
+def test_point_times_of_another_length_are_refused(handheld) -> None:
+    odometry = KissOdometry(OdometryConfig(safety_net=False))
+    with pytest.raises(ValueError, match="point times"):
+        odometry.register(handheld.scans[0], times=np.zeros(5))

@@ -21,10 +21,11 @@ import torch
 
 from .bootstrapping import estimate
 from .config import BufferXConfig
-from .diagnosis import RefusalError, diagnose
+from .diagnosis import diagnose
 from .io import as_points, to_open3d
 from .pipeline import BufferX, BufferXResult, prepare_cloud
 from .sampling import keypoint_spacing, voxel_down
+from .validation import RefusalError
 
 reg = o3d.pipelines.registration
 

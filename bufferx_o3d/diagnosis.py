@@ -2,8 +2,8 @@
 
 The checks run in a fixed order and name the first cause that holds, with the numbers that show it:
 
-1. ``non_finite``: NaN / inf coordinates (input check, :func:`check_values`);
-2. ``too_few_points``: fewer than :data:`MIN_POINTS` points, or too few for the smallest scale's patches (a patch
+1. ``non_finite``: NaN / inf coordinates (input check, :func:`~bufferx_o3d.validation.check_values`);
+2. ``too_few_points``: fewer than :data:`~bufferx_o3d.validation.MIN_POINTS` points, or too few for the smallest scale's patches (a patch
    holds that scale's share ``tau`` of the cloud: 0.5% for the local scale);
 3. ``too_large`` / ``coincident`` / ``linear``: wider than 1,000 km, a point or a line (:func:`check_cloud`);
 4. ``units_km`` / ``too_small``: under :data:`MIN_EXTENT_VOXELS` floor voxels across (5 cm at the 1 mm floor);
@@ -16,9 +16,10 @@ The checks run in a fixed order and name the first cause that holds, with the nu
    within 1% of its length and a tenth of a patch radius of a plane (a noisy plane, :data:`THIN_PATCH`),
    ``no_overlap`` otherwise.
 
-Checks 1-3 raise :class:`RefusalError` (a ``ValueError``) from the input checks; checks 4-6 (:func:`diagnose`, after
-bootstrapping) and 7 (after the inlier search) give the ``message`` of a failed ``BufferXResult``. Other causes
-that hold as well are named after the first (``Refusal.also``): a sparse cloud that is also flat says so.
+Checks 1-3 raise :class:`~bufferx_o3d.validation.RefusalError` (a ``ValueError``) from the input checks; checks
+4-6 (:func:`diagnose`, after bootstrapping) and 7 (after the inlier search) give the ``message`` of a failed
+``BufferXResult``. Other causes that hold as well are named after the first (``Refusal.also``): a sparse cloud that
+is also flat says so. Check 1 and the first half of 2 live in :mod:`~bufferx_o3d.validation`, beneath file I/O.
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .config import BufferXConfig
+from .sampling import nearest_neighbours
+from .validation import MIN_POINTS, Refusal, refuse
 
-MIN_POINTS = 16
-"""fewer points than this are refused before anything runs"""
 LINEAR_RATIO = 1e-8
 """lambda2 / lambda1 below this: collinear points (spread across the line under 1e-4 of the spread along it)"""
 FLAT_RATIO = 1e-8
@@ -55,65 +56,21 @@ NN_MAX_SUPPORT = 50_000
 SPACING_SUPPORT = 200_000
 
 
-@dataclass(frozen=True)
-class Refusal:
-    """The first cause that stops a registration, the message naming it, and other causes that hold too."""
-
-    cause: str
-    message: str
-    also: tuple[str, ...] = ()
-
-    def __str__(self) -> str:
-        return self.message
-
-
-class RefusalError(ValueError):
-    """An input that cannot be registered; ``refusal.cause`` names why (see :mod:`bufferx_o3d.diagnosis`)."""
-
-    def __init__(self, refusal: Refusal):
-        super().__init__(refusal.message)
-        self.refusal = refusal
-
-    @property
-    def cause(self) -> str:
-        return self.refusal.cause
-
-
-def _refuse(cause: str, message: str) -> RefusalError:
-    return RefusalError(Refusal(cause, message))
-
-
 # --------------------------------------------------------------------------------------------- input checks
-def check_values(points: np.ndarray, name: str, min_points: int) -> None:
-    """Raise for NaN / inf coordinates, an empty cloud and fewer than ``min_points`` points."""
-    if points.shape[0] == 0:
-        raise _refuse("too_few_points", f"{name} is empty (0 points)")
-    finite = np.isfinite(points).all(axis=1)
-    if not finite.all():
-        bad = int((~finite).sum())
-        raise _refuse(
-            "non_finite",
-            f"{name}: {bad} of {len(points)} points have NaN or inf coordinates; remove them first "
-            f"(e.g. pts[np.isfinite(pts).all(axis=1)])",
-        )
-    if points.shape[0] < min_points:
-        raise _refuse("too_few_points", f"{name} has {points.shape[0]} points; at least {min_points} are needed")
-
-
 def check_cloud(points: np.ndarray, name: str) -> None:
     """Raise for clouds that no registration can use: wider than :data:`MAX_EXTENT`, coincident or collinear."""
     box = float(np.ptp(points, axis=0).max())
     if not box <= MAX_EXTENT:  # before any square of a coordinate overflows, or a 1 mm voxel index does
-        raise _refuse(
+        raise refuse(
             "too_large",
             f"{name} is {box:.2g} m across, more than the {MAX_EXTENT:.0g} m BUFFER-X handles: the coordinates "
             "are not in metres, or the clouds are not scans of one place; give the coordinates in metres",
         )
     g = CloudGeometry(points, name)
     if g.coincident:
-        raise _refuse("coincident", f"{name}: all {len(points)} points coincide; there is no geometry to register")
+        raise refuse("coincident", f"{name}: all {len(points)} points coincide; there is no geometry to register")
     if g.linearity <= LINEAR_RATIO:
-        raise _refuse(
+        raise refuse(
             "linear",
             f"{name}: the points are collinear (eigenvalue ratios lambda2/lambda1 {g.linearity:.1e}, "
             f"lambda3/lambda1 {g.flatness:.1e}, along {_m(g.sizes[0])}); a rotation about their line cannot be "
@@ -187,8 +144,6 @@ class CloudGeometry:
 
 def neighbour_distances(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Distances from up to :data:`NN_QUERIES` random points of ``points`` to their nearest other point."""
-    from .sampling import nearest_neighbours
-
     queries = points[rng.choice(len(points), min(len(points), NN_QUERIES), replace=False)]
     return np.sqrt(nearest_neighbours(points, queries, 2, squared=True)[1][:, 1].astype(np.float64))
 

@@ -31,7 +31,7 @@ from typing import Any, Iterator, Mapping, Union
 import numpy as np
 import open3d as o3d
 
-from .diagnosis import check_values
+from .validation import check_values
 
 PathLike = Union[str, os.PathLike]
 SUPPORTED_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".bin", ".npy", ".txt")

@@ -15,7 +15,7 @@ import torch
 
 from .bootstrapping import Bootstrap, estimate
 from .config import BufferXConfig
-from .diagnosis import MIN_POINTS, Refusal, check_cloud, diagnose, no_pose
+from .diagnosis import check_cloud, diagnose, no_pose
 from .hardware import apply_threads, choose_precision, cpu_capability
 from .inlier_search import (
     ScaleMatches,
@@ -31,6 +31,7 @@ from .refinement import refine_pose
 from .sampling import RadiusIndex, farthest_point_sampling, keypoint_spacing, random_subset
 from .solvers import get_solver
 from .timing import timed
+from .validation import MIN_POINTS, Refusal
 from .weights import load_network
 
 STAGES = ("bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver", "refinement")
@@ -119,6 +120,12 @@ class BufferX:
         weights: Union[str, os.PathLike, None] = None,
         network: Optional[BufferXNet] = None,
     ):
+        """Load the networks onto ``device`` (``'auto'`` / None: CUDA when available) and resolve the precision.
+
+        A side effect on the whole process: ``config.threads > 0`` sets torch's and Open3D's thread counts
+        (:func:`~bufferx_o3d.hardware.apply_threads`) for every computation of the process, not only this object's,
+        and they stay set after it is gone; ``threads=0``, the default, leaves them alone.
+        """
         self.config = config if config is not None else BufferXConfig()
         self.device = resolve_device(device)
         apply_threads(self.config.threads)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Optional, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.timing import timed
@@ -26,7 +26,7 @@ from bufferx_o3d.transforms import (
     relative_pose,
 )
 
-from .closure_consistency import select_consistent
+from .closure_consistency import ClosureConsistencyConfig, select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
@@ -62,6 +62,18 @@ class Session:
         self.poses = [as_transform(T, name=f"pose {k}") for k, T in enumerate(self.poses)]
 
 
+SESSION_CONSENSUS = {"translation_per_metre": 0.02}
+"""where MultiSessionConfig.consensus departs from ClosureConsistencyConfig's defaults (0.1 m per metre within one
+trajectory)"""
+FLAT_CONSENSUS_KEYS = {
+    "consensus_translation": "translation",
+    "consensus_rotation_deg": "rotation_deg",
+    "consensus_translation_per_metre": "translation_per_metre",
+    "consensus_rotation_deg_per_metre": "rotation_deg_per_metre",
+}
+"""MultiSessionConfig's keys before its tolerances were nested as ``consensus``, and the field each became"""
+
+
 class MultiSessionConfig(BaseModel):
     """Candidate selection, rejection tests and consensus tolerances."""
 
@@ -79,18 +91,14 @@ class MultiSessionConfig(BaseModel):
     keyframes_per_session: int = Field(5, ge=1, description="evenly spaced scans per session tried pairwise")
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
-    consensus_translation: float = Field(
-        1.0, gt=0, description="metres two alignments may differ and agree, plus the share of the path between them"
+    consensus: ClosureConsistencyConfig = Field(
+        default_factory=lambda: ClosureConsistencyConfig(**SESSION_CONSENSUS),
+        description="when two inter-session closures agree on a session's alignment: the cycle test of "
+        "closure_consistency on both sessions' sides, 1 m / 5 deg plus 0.02 m / 0.1 deg per metre of odometry path "
+        "between their places (tight, since places must lie consensus_place_separation apart and a look-alike "
+        "street agrees over tens of metres); a partial dict keeps these defaults for what it leaves out; its "
+        "single_* fields are not read (a session needs min_consensus places)",
     )
-    consensus_rotation_deg: float = Field(5.0, gt=0)
-    consensus_translation_per_metre: float = Field(
-        0.02,
-        ge=0,
-        description="metres more per metre of odometry path between two closures' places (both sessions' sides; the "
-        "cycle test of closure_consistency): tight, since places must lie consensus_place_separation apart and a "
-        "look-alike street agrees over tens of metres",
-    )
-    consensus_rotation_deg_per_metre: float = Field(0.1, ge=0, description="degrees more per metre of that path")
     min_consensus: int = Field(
         2, ge=1, description="closures that must agree on the alignment, at as many distinct places"
     )
@@ -122,6 +130,38 @@ class MultiSessionConfig(BaseModel):
     revisit_min_travel: float = Field(
         50.0, gt=0, description="retrieval: metres of path back to an earlier scan of the session it may revisit"
     )
+
+    @field_validator("consensus", mode="before")
+    @classmethod
+    def _session_defaults(cls, value: Any) -> Any:
+        return {**SESSION_CONSENSUS, **value} if isinstance(value, dict) else value
+
+    @model_validator(mode="before")
+    @classmethod
+    def _nest_flat_consensus_keys(cls, data: Any) -> Any:
+        """Settings written with the flat keys (``consensus_translation`` and the like, :data:`FLAT_CONSENSUS_KEYS`)
+        load as ``consensus.translation`` and so on."""
+        if not isinstance(data, dict) or not FLAT_CONSENSUS_KEYS.keys() & data.keys():
+            return data
+        data = dict(data)
+        nested = data.get("consensus", {})
+        if not isinstance(nested, dict):
+            raise ValueError(
+                f"give the consensus tolerances either as consensus or as {', '.join(FLAT_CONSENSUS_KEYS)}"
+            )
+        nested = dict(nested)
+        for flat, key in FLAT_CONSENSUS_KEYS.items():
+            if flat in data:
+                if key in nested:
+                    raise ValueError(f"{flat} and consensus.{key} both given; keep consensus.{key}")
+                nested[key] = data.pop(flat)
+        data["consensus"] = nested
+        return data
+
+    def place_separation(self, path_length: float) -> float:
+        """How far apart two closures' places must lie to count as two: ``consensus_place_separation``, or
+        ``consensus_place_fraction`` of ``path_length`` (the path of the session being aligned) when that is less."""
+        return min(self.consensus_place_separation, self.consensus_place_fraction * path_length)
 
 
 @dataclass
@@ -172,7 +212,8 @@ def align_sessions(
     at = [(a.poses[c.i][:3, 3], b.poses[c.j][:3, 3]) for c in accepted]
     # both sides must show the places apart, so the shorter session sets the fraction
     shorter = min(float(lengths_a[-1]), float(lengths_b[-1]))
-    group, found, sep = place_consensus(accepted, implied, places, at, cfg, shorter)
+    sep = cfg.place_separation(shorter)
+    group, found = place_consensus(accepted, implied, places, at, cfg.consensus, sep)
     if found < cfg.min_consensus:
         reasons = "; ".join(f"A{c.i}-B{c.j}: {c.reason}" for c in closures)
         raise SessionAlignmentError(
@@ -368,7 +409,8 @@ def map_sessions(
             implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
             places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
             at = [(map_poses[c.i][:3, 3], session.poses[c.j][:3, 3]) for c in accepted]
-            group, found, sep = place_consensus(accepted, implied, places, at, cfg, float(lengths[s][-1]))
+            sep = cfg.place_separation(float(lengths[s][-1]))
+            group, found = place_consensus(accepted, implied, places, at, cfg.consensus, sep)
             if found < cfg.min_consensus:
                 unaligned[s] = (
                     f"{len(group)} agreeing closures at {found} distinct places (more than {sep:.1f} m apart; "

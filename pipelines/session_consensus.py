@@ -6,20 +6,19 @@ path between them: the pairwise cycle test of :mod:`.closure_consistency`, with 
 odometry as the two sides of the cycle. Of the sets of mutually agreeing closures (maximal cliques, as in PCM),
 the one backed by the most distinct places wins, and a session is merged only when that
 group holds ``min_consensus`` places more than ``consensus_place_separation`` apart on both sides
-(:func:`bufferx_o3d.pipelines.multi_session.map_sessions` and ``align_sessions``).
+(:func:`bufferx_o3d.pipelines.multi_session.map_sessions` and ``align_sessions``). The tolerances are a
+:class:`.closure_consistency.ClosureConsistencyConfig` (``MultiSessionConfig.consensus``); its ``single_*`` fields
+are not read here, since no session is merged on one closure.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from .closure_consistency import ClosureConsistencyConfig, consistency_matrix, maximal_cliques, path_between
 from .loop_closure import LoopClosure
-
-if TYPE_CHECKING:
-    from .multi_session import MultiSessionConfig
 
 
 def place_consensus(
@@ -27,16 +26,14 @@ def place_consensus(
     T: Sequence[np.ndarray],
     places: Sequence[tuple[int, float, float]],
     at: Sequence[tuple[np.ndarray, np.ndarray]],
-    cfg: "MultiSessionConfig",
-    path_length: float,
-) -> tuple[list[int], int, float]:
-    """The consensus test of ``map_sessions`` and ``align_sessions``: ``(group, places, separation)``, the
-    :func:`agreeing_group` of the closures, how many places more than ``separation`` apart back it
-    (:func:`support`), and that separation: ``consensus_place_separation``, or ``consensus_place_fraction`` of
-    ``path_length`` (the path of the session being aligned) when that is less."""
-    separation = min(cfg.consensus_place_separation, cfg.consensus_place_fraction * path_length)
-    group = agreeing_group(closures, T, places, at, cfg, separation)
-    return group, support(closures, group, at, separation), separation
+    rule: ClosureConsistencyConfig,
+    separation: float,
+) -> tuple[list[int], int]:
+    """The consensus test of ``map_sessions`` and ``align_sessions``: ``(group, places)``, the
+    :func:`agreeing_group` of the closures under the cycle test's tolerances ``rule``, and how many places more
+    than ``separation`` apart back it (:func:`support`; ``MultiSessionConfig.place_separation`` gives it)."""
+    group = agreeing_group(closures, T, places, at, rule, separation)
+    return group, support(closures, group, at, separation)
 
 
 def agreeing_group(
@@ -44,7 +41,7 @@ def agreeing_group(
     T: Sequence[np.ndarray],
     places: Sequence[tuple[int, float, float]],
     at: Sequence[tuple[np.ndarray, np.ndarray]],
-    cfg: "MultiSessionConfig",
+    rule: ClosureConsistencyConfig,
     separation: float = 0.0,
 ) -> list[int]:
     """Indices of the set of mutually agreeing closures that is backed by the most places (:func:`support` at
@@ -52,20 +49,14 @@ def agreeing_group(
 
     Two closures agree when their implied alignments ``T`` pass the cycle test of
     :func:`.closure_consistency.consistency_matrix`: at both closures' places in the session, they put the scan
-    within ``consensus_translation`` (and their rotations within ``consensus_rotation_deg``) of each other, plus
-    ``consensus_translation_per_metre`` (``consensus_rotation_deg_per_metre``) times the odometry path between the
-    two places, on the session's side and on the map's. ``places[k] = (map session, map path length, session
+    within ``rule.translation`` (and their rotations within ``rule.rotation_deg``) of each other, plus
+    ``rule.translation_per_metre`` (``rule.rotation_deg_per_metre``) times the odometry path between the two
+    places, on the session's side and on the map's. ``places[k] = (map session, map path length, session
     path length)`` and ``at[k] = (map keyframe position, session scan position in the session's odometry frame)``
     of closure ``k``.
     """
     if not closures:
         return []
-    rule = ClosureConsistencyConfig(
-        translation=cfg.consensus_translation,
-        rotation_deg=cfg.consensus_rotation_deg,
-        translation_per_metre=cfg.consensus_translation_per_metre,
-        rotation_deg_per_metre=cfg.consensus_rotation_deg_per_metre,
-    )
     path = path_between([p[1] for p in places], [p[2] for p in places], [p[0] for p in places])
     consistent = consistency_matrix(T, [np.asarray(a[1]) for a in at], path, rule)
     return max(

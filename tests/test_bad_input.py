@@ -10,8 +10,8 @@ import open3d as o3d
 import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig, compute_bufferx_feature
-from bufferx_o3d.diagnosis import RefusalError
 from bufferx_o3d.io import as_points, read_point_cloud, write_point_cloud
+from bufferx_o3d.validation import RefusalError
 from bufferx_o3d.weights import WeightsError, load_network
 
 GOOD = np.random.default_rng(0).random((500, 3))

@@ -13,6 +13,7 @@ import pytest
 
 from bufferx_o3d.io import write_point_cloud
 from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
+from bufferx_o3d.pipelines.closure_consistency import ClosureConsistencyConfig
 from bufferx_o3d.pipelines.global_registration import make_global_registration
 from bufferx_o3d.pipelines.loop_closure import LoopClosure, LoopClosureConfig, odometry_inconsistency
 from bufferx_o3d.pipelines.multi_session import (
@@ -145,6 +146,21 @@ def test_support_counts_places_further_apart_than_the_separation_on_both_sides()
     assert support(same_keyframe, range(2), [(line[0], line[0]), (line[0], line[3])], 5.0) == 1
 
 
+def test_the_session_consensus_reads_a_nested_closure_consistency_config_and_the_flat_keys_still_load() -> None:
+    cfg = MultiSessionConfig()
+    assert isinstance(cfg.consensus, ClosureConsistencyConfig)
+    assert (cfg.consensus.translation, cfg.consensus.translation_per_metre) == (1.0, 0.02)
+    # a partial dict keeps the session's 0.02 m per metre, not the within-trajectory 0.1
+    partial = MultiSessionConfig.model_validate({"consensus": {"translation": 2.0}})
+    assert (partial.consensus.translation, partial.consensus.translation_per_metre) == (2.0, 0.02)
+    flat = MultiSessionConfig.model_validate({"consensus_translation": 2.0, "consensus_rotation_deg_per_metre": 0.3})
+    assert flat.consensus == partial.consensus.model_copy(update={"rotation_deg_per_metre": 0.3})
+    assert MultiSessionConfig.model_validate(cfg.model_dump()) == cfg
+    with pytest.raises(ValueError, match="both given"):
+        MultiSessionConfig.model_validate({"consensus_translation": 2.0, "consensus": {"translation": 3.0}})
+    assert (cfg.place_separation(1000.0), cfg.place_separation(40.0)) == (30.0, 10.0)
+
+
 def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_group() -> None:
     # Three closures a metre apart agree on one alignment; two closures 40 m apart (along x only) on another.
     xs = (0.0, 1.0, 2.0, 10.0, 50.0)
@@ -157,7 +173,7 @@ def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_g
     implied = [shifted, shifted, shifted, np.eye(4), np.eye(4)]
     places = [(0, x, x) for x in xs]
     at = [(T[:3, 3], T[:3, 3]) for T in poses]
-    group = agreeing_group(closures, implied, places, at, MultiSessionConfig(), 30.0)
+    group = agreeing_group(closures, implied, places, at, MultiSessionConfig().consensus, 30.0)
     assert sorted(group) == [3, 4]
     assert support(closures, group, at, 30.0) == 2
     assert support(closures, [0, 1, 2], at, 30.0) == 1
@@ -173,7 +189,7 @@ def test_the_consensus_holds_only_closures_that_all_agree_with_each_other() -> N
     implied[1][1, 3], implied[2][1, 3] = 0.8, -0.8
     places = [(0, 0.0, 0.0)] * 3
     at = [(T[:3, 3], T[:3, 3]) for T in poses]
-    group = agreeing_group(closures, implied, places, at, MultiSessionConfig(), 0.0)
+    group = agreeing_group(closures, implied, places, at, MultiSessionConfig().consensus, 0.0)
     assert len(group) == 2 and 0 in group
 
 

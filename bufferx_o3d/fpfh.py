@@ -14,6 +14,7 @@ import numpy as np
 import open3d as o3d
 
 from .io import as_points, to_open3d
+from .validation import MIN_POINTS
 
 reg = o3d.pipelines.registration
 
@@ -69,8 +70,8 @@ def registration_fpfh_ransac(
     """
     if seed is not None:
         o3d.utility.random.seed(seed)
-    src = to_open3d(as_points(source, name="source", min_points=10)).voxel_down_sample(voxel_size)
-    tgt = to_open3d(as_points(target, name="target", min_points=10)).voxel_down_sample(voxel_size)
+    src = to_open3d(as_points(source, name="source", min_points=MIN_POINTS)).voxel_down_sample(voxel_size)
+    tgt = to_open3d(as_points(target, name="target", min_points=MIN_POINTS)).voxel_down_sample(voxel_size)
     src, src_fpfh = compute_fpfh(src, voxel_size)
     tgt, tgt_fpfh = compute_fpfh(tgt, voxel_size)
     return ransac_on_features(

@@ -13,6 +13,7 @@ import open3d as o3d
 
 from bufferx_o3d import fpfh
 from bufferx_o3d.io import as_points
+from bufferx_o3d.validation import MIN_POINTS
 
 from .scale import RegistrationScale, compute_registration_scale
 
@@ -30,8 +31,8 @@ def registration_fpfh_ransac(
 
     ``seed`` fixes Open3D's random generator for repeatable results (``None`` leaves it alone).
     """
-    src = as_points(source, name="source", min_points=10)
-    tgt = as_points(target, name="target", min_points=10)
+    src = as_points(source, name="source", min_points=MIN_POINTS)
+    tgt = as_points(target, name="target", min_points=MIN_POINTS)
     sc = scale or compute_registration_scale(src, tgt)
     return fpfh.registration_fpfh_ransac(
         src,

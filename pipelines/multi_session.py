@@ -25,6 +25,7 @@ from bufferx_o3d.transforms import (
     inverse,
     relative_pose,
 )
+from bufferx_o3d.validation import MIN_POINTS
 
 from .closure_consistency import ClosureConsistencyConfig, select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
@@ -58,7 +59,7 @@ class Session:
             raise ValueError(f"session: {len(self.scans)} scans but {len(self.poses)} poses")
         if len(self.scans) == 0:
             raise ValueError("session has no scans")
-        self.scans = [as_points(s, name=f"scan {k}", min_points=10) for k, s in enumerate(self.scans)]
+        self.scans = [as_points(s, name=f"scan {k}", min_points=MIN_POINTS) for k, s in enumerate(self.scans)]
         self.poses = [as_transform(T, name=f"pose {k}") for k, T in enumerate(self.poses)]
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
+from bufferx_o3d.validation import MIN_POINTS
 
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
@@ -72,7 +73,7 @@ def multiway_registration(
     """
     cfg = config or MultiwayConfig()
     register = global_registration or default_global_registration()
-    pts = [as_points(s, name=f"scan {k}", min_points=10) for k, s in enumerate(scans)]
+    pts = [as_points(s, name=f"scan {k}", min_points=MIN_POINTS) for k, s in enumerate(scans)]
     if len(pts) < 2:
         raise ValueError(f"multiway registration needs at least 2 scans, got {len(pts)}")
     scale = compute_registration_scale(pts[1], pts[0])

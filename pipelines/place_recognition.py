@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.sampling import random_subset as random_subset_of
+from bufferx_o3d.validation import MIN_POINTS
 
 
 class PlaceDescriber(Protocol):
@@ -208,7 +209,7 @@ class BufferXPlaceDescriptor:
             return self
         from bufferx_o3d.bootstrapping import estimate
 
-        pts = as_points(scan, "reference scan", 16)
+        pts = as_points(scan, "reference scan", MIN_POINTS)
         rng = np.random.default_rng(self.config.seed)
         pts = random_subset_of(pts, self.config.max_points, rng)
         centred = pts - pts.mean(axis=0)
@@ -220,7 +221,7 @@ class BufferXPlaceDescriptor:
         each keypoint's position relative to the sensor in patch radii: ``(K, 2)`` horizontal when the scan is
         gravity-aligned, ``(K, 3)`` from the centroid otherwise."""
         from bufferx_o3d.bootstrapping import estimate
-        from bufferx_o3d.pipeline import MIN_POINTS, check_geometry, sensor_viewpoint
+        from bufferx_o3d.pipeline import check_geometry, sensor_viewpoint
         from bufferx_o3d.sampling import RadiusIndex, voxel_down
 
         cfg = self.config

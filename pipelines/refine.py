@@ -28,6 +28,7 @@ from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.optional import require
 from bufferx_o3d.refinement import Surface, coarse_to_fine_icp
 from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.validation import MIN_POINTS
 
 from .scale import RegistrationScale, compute_registration_scale
 
@@ -83,8 +84,8 @@ def refine_registration(
     Pose3 tangent space).
     """
     cfg = config or PipelineRefinementConfig()
-    src = as_points(source, name="source", min_points=10)
-    tgt = as_points(target, name="target", min_points=10)
+    src = as_points(source, name="source", min_points=MIN_POINTS)
+    tgt = as_points(target, name="target", min_points=MIN_POINTS)
     T = as_transform(init, name="init")
     if cfg.method == "small_gicp" and not small_gicp_available():
         raise ValueError("method 'small_gicp' needs the small_gicp package: pip install small_gicp")

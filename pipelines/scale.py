@@ -23,6 +23,7 @@ from bufferx_o3d.bootstrapping import estimate
 from bufferx_o3d.config import BootstrappingConfig
 from bufferx_o3d.io import as_points
 from bufferx_o3d.refinement import correspondence_distances
+from bufferx_o3d.validation import MIN_POINTS
 
 LOCAL_RADIUS_VOXELS = 5.0
 FINE_DISTANCE_VOXELS = 1.5
@@ -59,8 +60,8 @@ def compute_registration_scale(
     source: Any, target: Any, config: Optional[BootstrappingConfig] = None, seed: int = 0
 ) -> RegistrationScale:
     """Bootstrap the scale of a pair of clouds (any input :func:`bufferx_o3d.io.as_points` accepts)."""
-    src = as_points(source, name="source", min_points=10)
-    tgt = as_points(target, name="target", min_points=10)
+    src = as_points(source, name="source", min_points=MIN_POINTS)
+    tgt = as_points(target, name="target", min_points=MIN_POINTS)
     boot = estimate(
         src - src.mean(axis=0), tgt - tgt.mean(axis=0), config or BootstrappingConfig(), rng=np.random.default_rng(seed)
     )

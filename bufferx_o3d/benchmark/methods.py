@@ -25,6 +25,7 @@ import open3d as o3d
 from bufferx_o3d.fpfh import compute_fpfh, ransac_on_features
 from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.timing import timed
+from bufferx_o3d.validation import MIN_POINTS
 
 BUFFERX_VARIANTS = ("bufferx", "bufferx-raw", "bufferx-rm", "bufferx-km")
 BUFFERX_PRESETS = (
@@ -100,9 +101,6 @@ def _check_voxel(voxel_size: float) -> float:
     if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size > 0):
         raise ValueError(f"voxel_size must be a positive number of metres, got {voxel_size!r}")
     return float(voxel_size)
-
-
-MIN_POINTS = 10
 
 
 class _FpfhMethod(Method):

@@ -108,6 +108,18 @@ def cpu_capability() -> CpuCapability:
     )
 
 
+def cuda_native_bf16() -> bool:
+    """Whether the current CUDA device executes bf16 natively (compute capability 8.0, Ampere, and newer).
+
+    ``torch.cuda.is_bf16_supported()`` also answers True where a bf16 tensor can merely be made, as on a V100 or
+    T4 that emulate it, unless asked with ``including_emulation=False``; on a torch without that keyword the
+    compute capability answers."""
+    try:
+        return bool(torch.cuda.is_bf16_supported(including_emulation=False))
+    except TypeError:  # a torch from before the keyword
+        return bool(torch.version.hip) or torch.cuda.get_device_capability() >= (8, 0)
+
+
 def choose_precision(
     requested: Precision,
     device: torch.device,
@@ -116,7 +128,8 @@ def choose_precision(
 ) -> Literal["bf16", "fp32"]:
     """The precision the networks run in: ``requested`` unless it is ``'auto'``, which picks
 
-    - on CUDA: bf16 when ``torch.cuda.is_bf16_supported()`` (Ampere and newer), else fp32;
+    - on CUDA: bf16 when the device executes it natively (Ampere and newer, :func:`cuda_native_bf16`), else fp32
+      (a V100 or T4 emulates it);
     - on an x86 CPU: bf16 with AVX512-BF16 or AMX, fp32 otherwise (AVX2 and plain AVX-512 emulate bf16);
     - on any other CPU (ARM, ...): fp32. Some ARM cores have bf16 dot products, but PyTorch's CPU autocast
       does not reliably use them for these convolutions, so fp32 is the safe choice.
@@ -128,7 +141,7 @@ def choose_precision(
     if requested != "auto":
         return requested
     if device.type == "cuda":
-        supported = cuda_bf16 if cuda_bf16 is not None else torch.cuda.is_bf16_supported
+        supported = cuda_bf16 if cuda_bf16 is not None else cuda_native_bf16
         return "bf16" if supported() else "fp32"
     if device.type == "cpu":
         cap = capability if capability is not None else cpu_capability()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -44,6 +45,29 @@ def test_auto_precision_on_cuda_asks_whether_the_device_has_bf16(supported, expe
     asked = []
     answer = choose_precision("auto", CUDA, capability=cap(), cuda_bf16=lambda: asked.append(1) or supported)
     assert answer == expected and asked == [1]
+
+
+@pytest.mark.parametrize(
+    "major, expected", [(7, "fp32"), (8, "fp32"), (9, "bf16")]  # V100 / T4: emulated; an emulating Ampere; native
+)
+def test_auto_precision_on_cuda_asks_for_native_bf16_not_emulation(monkeypatch, major, expected):
+    # torch's own rule: native from compute capability 8; below it, emulation where a bf16 tensor can be made. The
+    # middle case is a device whose native answer is no (as a V100 or T4 gives) but whose emulation works.
+    native = major >= 9
+
+    def is_bf16_supported(including_emulation: bool = True) -> bool:
+        return native or including_emulation
+
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", is_bf16_supported)
+    assert choose_precision("auto", CUDA, capability=cap()) == expected
+
+
+@pytest.mark.parametrize("capability, expected", [((7, 5), "fp32"), ((8, 0), "bf16"), ((9, 0), "bf16")])
+def test_on_a_torch_without_the_emulation_keyword_the_compute_capability_answers(monkeypatch, capability, expected):
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda: True)  # the old signature, counting emulation
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: capability)
+    monkeypatch.setattr(torch.version, "hip", None)
+    assert choose_precision("auto", CUDA, capability=cap()) == expected
 
 
 @pytest.mark.parametrize("requested", ["bf16", "fp32"])
@@ -95,17 +119,22 @@ def test_the_result_says_which_precision_and_hardware_ran(room_pair):
         assert "threads" in result.hardware and cpu_capability().label in result.hardware
 
 
-def test_threads_set_torch_and_open3d_for_the_process():
+def test_threads_set_torch_and_open3d_for_the_process(monkeypatch):
     import open3d as o3d
 
     before, before_o3d = torch.get_num_threads(), o3d.utility.get_max_threads()
+    wanted = before + 1  # a count torch did not have (conftest sets each worker's share of the cores)
+    asked, set_open3d = [], o3d.utility.set_max_threads
+    monkeypatch.setattr(o3d.utility, "set_max_threads", lambda n: asked.append(n) or set_open3d(n))
     try:
-        BufferX(BufferXConfig(threads=1))
-        assert torch.get_num_threads() == 1 and o3d.utility.get_max_threads() == 1
-        assert apply_threads(0) == 1  # 0 leaves them as they are
+        BufferX(BufferXConfig(threads=wanted))
+        assert torch.get_num_threads() == wanted and asked == [wanted]
+        if hasattr(os, "sched_getaffinity"):  # Open3D takes at most the cores the process may run on
+            assert o3d.utility.get_max_threads() == min(wanted, len(os.sched_getaffinity(0)))
+        assert apply_threads(0) == wanted and asked == [wanted]  # 0 leaves them as they are
     finally:
         torch.set_num_threads(before)
-        o3d.utility.set_max_threads(before_o3d)
+        set_open3d(before_o3d)
     with pytest.raises(ValueError):
         BufferXConfig(threads=-1)
 

@@ -1,10 +1,10 @@
 """A grid of scale, density and shape: each cloud registered onto a rigidly moved copy of itself either registers with
 the right pose or is refused with the cause its geometry has.
 
-The expected outcome of a cell is computed here from the cloud alone (its eigenvalues, its nearest-neighbour
-spacing, measured by brute force) and the documented limits of BUFFER-X's bootstrapping (the 1 mm voxel floor,
-patches of at most r_max = 5 m, a patch holding a fixed share of the cloud), never from what the diagnosis says.
-A cell that the geometry allows to register and that is refused is a failure.
+The expected outcome of a cell follows from how the cell was built (a segment is linear, a square is flat, a 1 mm
+object is a 1 m object given in kilometres, 1,000 points over 100 km are sparse) and the documented order of the
+causes (docs/robustness.md), never from a measurement of the cloud or a copy of the diagnosis's rules. A cell that
+the geometry allows to register and that is refused is a failure.
 """
 
 import numpy as np
@@ -23,10 +23,35 @@ POINTS = (10, 1_000, 100_000)
 EXTENTS = (1e-3, 1.0, 100.0, 1e5)  # metres
 SHAPES = ("volumetric", "planar", "linear")
 CHEAP_MILLION = (("volumetric", 1e-3), ("planar", 1.0), ("linear", 1.0))  # 10^6 points where refusals are cheap
-CELLS = [(s, n, e) for s in SHAPES for n in POINTS for e in EXTENTS] + [(s, 1_000_000, e) for s, e in CHEAP_MILLION]
+CELLS = [(s, n, e) for s in SHAPES for n in POINTS for e in EXTENTS]
+CELLS += [(s, 1_000_000, e) for s, e in CHEAP_MILLION]
 
-# BUFFER-X's limits, as documented (docs/robustness.md, BootstrappingConfig), not read from the diagnosis module
-VOXEL_FLOOR, R_MAX = 0.001, 5.0  # min_voxel_size, r_max
+BUILT = {
+    1e-3: "kilometres",  # a 1 m object given in km: 1 mm across, its points micrometres apart
+    1.0: "metres",  # an object
+    100.0: "metres",  # a street-sized cloud
+    1e5: "millimetres",  # a 100 m cloud given in mm: 100 km across, no point within metres of another
+}
+"""what each extent was built as"""
+TOO_FEW_FOR_MILLIMETRES = 1_000
+"""points: as a 100 m scene in millimetres, 1,000 points give a patch of the local scale (0.5 % of the cloud) five
+points, under the documented 16, so they are merely sparse; 100,000 points would be a registrable scene in metres"""
+
+
+def expected(shape: str, n: int, extent: float) -> str:
+    """The outcome of the cell built as ``shape`` with ``n`` points over ``extent`` metres: 'registers' or the cause
+    of its refusal, the first of the documented order that its construction gives it."""
+    if n < 16:  # built under the documented minimum of 16 points
+        return "too_few_points"
+    if shape == "linear":  # built on a segment
+        return "linear"
+    if BUILT[extent] == "kilometres":
+        return "units_km"
+    if BUILT[extent] == "millimetres":
+        return "too_sparse" if n <= TOO_FEW_FOR_MILLIMETRES else "units_mm"
+    if shape == "planar":  # built exactly flat: only where its points happen to lie fixes its in-plane motion
+        return "flat"
+    return "registers"
 
 
 @pytest.fixture(scope="module")
@@ -59,46 +84,13 @@ def make_cloud(shape: str, n: int, extent: float, mesh, rng: np.random.Generator
     return np.outer(rng.random(n) * extent, [1.0, 0.0, 0.0])
 
 
-def nearest_distances(pts: np.ndarray, rng: np.random.Generator, queries: int = 200) -> np.ndarray:
-    """Exact distances from random points to their nearest other point, by brute force."""
-    idx = rng.choice(len(pts), min(queries, len(pts)), replace=False)
-    out = np.empty(len(idx))
-    for k, i in enumerate(idx):
-        d2 = ((pts - pts[i]) ** 2).sum(axis=1)
-        d2[i] = np.inf
-        out[k] = np.sqrt(d2.min())
-    return out
-
-
-def expected(pts: np.ndarray, rng: np.random.Generator) -> str:
-    """The cell's outcome from its geometry: 'registers' or the cause of the refusal."""
-    n = len(pts)
-    if n < 16:
-        return "too_few_points"
-    centred = pts - pts.mean(axis=0)
-    lam = np.linalg.svd(centred, compute_uv=False) ** 2  # eigenvalues of the scatter, descending
-    if lam[1] <= 1e-8 * lam[0]:
-        return "linear"
-    extent = float(np.ptp(pts, axis=0).max())
-    nn = nearest_distances(pts, rng, 200 if n <= 100_000 else 40)
-    spacing = float(np.median(nn))
-    if extent < 50 * VOXEL_FLOOR:  # fewer than 50 floor voxels across
-        return "units_km" if spacing < VOXEL_FLOOR else "too_small"
-    if (nn > R_MAX).mean() > 0.95:  # patches can hold no second point
-        in_mm_fine = extent / 1000 >= 50 * VOXEL_FLOOR and spacing / 1000 < R_MAX / 2 and n * 0.005 >= 16
-        return "units_mm" if in_mm_fine else "too_sparse"
-    if lam[2] < 1e-8 * lam[0]:  # a plane: only where its points happen to lie fixes its in-plane motion
-        return "flat"
-    return "registers"
-
-
 @pytest.mark.parametrize("shape, n, extent", CELLS, ids=[f"{s}-{n:g}pts-{e:g}m" for s, n, e in CELLS])
 def test_each_cell_registers_or_names_its_cause(reg, object_mesh, shape, n, extent):
     rng = np.random.default_rng([SHAPES.index(shape), n, int(np.log10(extent)) + 3])
     src = make_cloud(shape, n, extent, object_mesh, rng)
     T = rigid(rng, 0.1 * extent)
     tgt = apply(T, src)
-    want = expected(src, rng)
+    want = expected(shape, n, extent)
     try:
         r = reg.register(src, tgt)
     except ValueError as exc:

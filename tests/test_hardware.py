@@ -48,15 +48,14 @@ def test_auto_precision_on_cuda_asks_whether_the_device_has_bf16(supported, expe
 
 
 @pytest.mark.parametrize(
-    "major, expected", [(7, "fp32"), (8, "fp32"), (9, "bf16")]  # V100 / T4: emulated; an emulating Ampere; native
+    "native, emulated, expected",
+    [(True, True, "bf16"), (False, True, "fp32"), (False, False, "fp32")],
+    ids=["ampere-and-newer", "v100-t4-emulated", "none"],
 )
-def test_auto_precision_on_cuda_asks_for_native_bf16_not_emulation(monkeypatch, major, expected):
-    # torch's own rule: native from compute capability 8; below it, emulation where a bf16 tensor can be made. The
-    # middle case is a device whose native answer is no (as a V100 or T4 gives) but whose emulation works.
-    native = major >= 9
-
+def test_auto_precision_on_cuda_asks_for_native_bf16_not_emulation(monkeypatch, native, emulated, expected):
+    # torch's rule: native support, or with including_emulation (the default) a bf16 tensor that can be made
     def is_bf16_supported(including_emulation: bool = True) -> bool:
-        return native or including_emulation
+        return native or (including_emulation and emulated)
 
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", is_bf16_supported)
     assert choose_precision("auto", CUDA, capability=cap()) == expected

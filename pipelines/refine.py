@@ -93,8 +93,8 @@ def refine_registration(
     start = time.perf_counter()
     src_down = to_open3d(src).voxel_down_sample(sc.voxel_size)
     tgt_down = to_open3d(tgt).voxel_down_sample(sc.voxel_size)
-    if len(src_down.points) < 10 or len(tgt_down.points) < 10:
-        raise ValueError(f"fewer than 10 points left after {sc.voxel_size:.3g} m voxelization")
+    if len(src_down.points) < MIN_POINTS or len(tgt_down.points) < MIN_POINTS:
+        raise ValueError(f"fewer than {MIN_POINTS} points left after {sc.voxel_size:.3g} m voxelization")
     distances = sc.distances(cfg.stages)
     if cfg.method == "kiss_icp":
         T = _kiss_icp(src, tgt, T, sc.voxel_size, distances, cfg)

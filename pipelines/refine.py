@@ -28,6 +28,7 @@ from bufferx_o3d.io import as_points, to_open3d
 from bufferx_o3d.optional import require
 from bufferx_o3d.refinement import Surface, coarse_to_fine_icp
 from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.validation import MIN_POINTS
 
 from .scale import RegistrationScale, compute_registration_scale
 
@@ -83,8 +84,8 @@ def refine_registration(
     Pose3 tangent space).
     """
     cfg = config or PipelineRefinementConfig()
-    src = as_points(source, name="source", min_points=10)
-    tgt = as_points(target, name="target", min_points=10)
+    src = as_points(source, name="source", min_points=MIN_POINTS)
+    tgt = as_points(target, name="target", min_points=MIN_POINTS)
     T = as_transform(init, name="init")
     if cfg.method == "small_gicp" and not small_gicp_available():
         raise ValueError("method 'small_gicp' needs the small_gicp package: pip install small_gicp")
@@ -92,8 +93,8 @@ def refine_registration(
     start = time.perf_counter()
     src_down = to_open3d(src).voxel_down_sample(sc.voxel_size)
     tgt_down = to_open3d(tgt).voxel_down_sample(sc.voxel_size)
-    if len(src_down.points) < 10 or len(tgt_down.points) < 10:
-        raise ValueError(f"fewer than 10 points left after {sc.voxel_size:.3g} m voxelization")
+    if len(src_down.points) < MIN_POINTS or len(tgt_down.points) < MIN_POINTS:
+        raise ValueError(f"fewer than {MIN_POINTS} points left after {sc.voxel_size:.3g} m voxelization")
     distances = sc.distances(cfg.stages)
     if cfg.method == "kiss_icp":
         T = _kiss_icp(src, tgt, T, sc.voxel_size, distances, cfg)

@@ -18,8 +18,9 @@ CLOSURE_COLOUR = "#2ca02c"
 
 
 @dataclass(frozen=True)
-class Track:
-    """A trajectory to draw: ``positions`` ``(N, 3)`` in the map frame."""
+class Line:
+    """How a trajectory is drawn: ``positions`` ``(N, 3)`` in the map frame (the poses of a
+    :class:`.sequence.Track`, the ground truth, ...), its label, colour, line style and width."""
 
     label: str
     positions: np.ndarray
@@ -31,13 +32,13 @@ class Track:
 def render_top_view(
     path: Path,
     map_points: np.ndarray,
-    tracks: Sequence[Track],
+    lines: Sequence[Line],
     closures: Sequence[tuple[np.ndarray, np.ndarray]] = (),
     closure_label: str = "loop closures",
     title: Optional[str] = None,
     max_points: int = 200_000,
 ) -> Path:
-    """Write a top view (x-y) of ``map_points`` (grey, darker higher up), the ``tracks`` and the ``closures``
+    """Write a top view (x-y) of ``map_points`` (grey, darker higher up), the ``lines`` and the ``closures``
     (green lines between the two positions each joins) to ``path``."""
     import matplotlib
 
@@ -45,7 +46,7 @@ def render_top_view(
     import matplotlib.pyplot as plt
 
     pts = random_subset(np.asarray(map_points, dtype=np.float64), max_points, np.random.default_rng(0))
-    paths = [np.asarray(t.positions, dtype=np.float64).reshape(-1, 3) for t in tracks]
+    paths = [np.asarray(t.positions, dtype=np.float64).reshape(-1, 3) for t in lines]
     xy = np.concatenate([p[:, :2] for p in paths] + [pts[:, :2]])
     lo, hi = np.percentile(xy, [0.5, 99.5], axis=0) if len(pts) else (xy.min(axis=0), xy.max(axis=0))
     if paths:  # every trajectory in view, however few map points lie around it
@@ -59,7 +60,7 @@ def render_top_view(
         zlo, zhi = np.percentile(pts[:, 2], [2, 98])
         shade = np.clip((pts[:, 2] - zlo) / max(zhi - zlo, 1e-6), 0, 1)
         ax.scatter(pts[:, 0], pts[:, 1], s=0.2, c=shade, cmap="Greys", vmin=-0.3, vmax=1.3, linewidths=0, zorder=1)
-    for t, p in zip(tracks, paths):
+    for t, p in zip(lines, paths):
         ax.plot(p[:, 0], p[:, 1], t.style, color=t.colour, lw=t.width, label=t.label, zorder=4)
         ax.plot(p[:1, 0], p[:1, 1], "o", color=t.colour, ms=4, zorder=5)
     for k, (a, b) in enumerate(closures):  # above the trajectories: a closure joins two places on them

@@ -10,8 +10,9 @@ of poses and pose graphs the pipelines write and read:
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator, Optional, Sequence
+from typing import Any, Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -135,6 +136,57 @@ def read_trajectory(path: PathLike) -> tuple[Optional[np.ndarray], list[np.ndarr
     if len(first.replace(",", " ").split()) == 8:
         return read_tum(p)
     return None, read_poses(p)
+
+
+@dataclass
+class Track:
+    """The scans a run kept of one recording: their indices, names, timestamps and odometry poses."""
+
+    indices: list[int] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+    timestamps: list[Optional[float]] = field(default_factory=list)
+    odometry: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, frame: Any, pose: np.ndarray) -> None:
+        """Keep ``frame`` (a :class:`.readers.Frame`) with its odometry ``pose``."""
+        self.indices.append(frame.index)
+        self.names.append(frame.name)
+        self.timestamps.append(frame.timestamp)
+        self.odometry.append(pose)
+
+    def times(self) -> list[float]:
+        """The scans' timestamps, or their indices when the recording has none (TUM needs a time per pose)."""
+        if any(t is None for t in self.timestamps):
+            return [float(k) for k in self.indices]
+        return [float(t) for t in self.timestamps]
+
+    @property
+    def timed(self) -> bool:
+        return bool(self.timestamps) and all(t is not None for t in self.timestamps)
+
+
+def associate_trajectory(
+    stamps: Optional[np.ndarray], poses: list[np.ndarray], track: Track, source: str
+) -> list[np.ndarray]:
+    """The pose of ``(stamps, poses)`` (a trajectory file, :func:`read_trajectory`) for each scan of ``track``: by
+    timestamp when both have them (the nearest, within half the file's median period), else by scan index.
+    Raises ``ValueError`` naming ``source`` and the first scan without a pose."""
+    if stamps is not None and track.timed:
+        stamps = np.asarray(stamps, dtype=np.float64)
+        period = float(np.median(np.abs(np.diff(stamps)))) if len(stamps) > 1 else 1.0
+        order = np.argsort(stamps, kind="stable")
+        sorted_stamps, times = stamps[order], np.asarray(track.times())
+        right = np.clip(np.searchsorted(sorted_stamps, times), 0, len(stamps) - 1)
+        left = np.clip(right - 1, 0, len(stamps) - 1)
+        nearest = np.where(np.abs(sorted_stamps[left] - times) <= np.abs(sorted_stamps[right] - times), left, right)
+        far = np.flatnonzero(np.abs(sorted_stamps[nearest] - times) > 0.5 * period)
+        if len(far):
+            k = int(far[0])
+            raise ValueError(f"{source}: no ground-truth pose near scan {track.names[k]} at {times[k]:.6f} s")
+        return [poses[int(order[k])] for k in nearest]
+    if max(track.indices) >= len(poses):
+        raise ValueError(f"{source}: {len(poses)} poses, but scan {max(track.indices)} is used")
+    return [poses[k] for k in track.indices]
 
 
 def write_g2o(

@@ -91,7 +91,7 @@ def evo_ate(tum: Path, gt: Path, align: bool = True) -> float:
     ref = evo_file_interface.read_tum_trajectory_file(str(gt))
     est = evo_file_interface.read_tum_trajectory_file(str(tum))
     ref, est = sync.associate_trajectories(ref, est, max_diff=0.01)
-    assert est.num_poses == FRAMES or est.num_poses >= FRAMES - 1
+    assert est.num_poses == FRAMES  # every scan has its pose: none dropped, none without a ground-truth match
     result = ape(ref, est, metrics.PoseRelation.translation_part, align=align)
     return float(result.stats["rmse"])
 
@@ -122,6 +122,7 @@ def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(da
     out = tmp_path / "slam"
     r = run(*slam_args(data, "ros2", out, "--gt", data["root"] / "gt0.txt"))
     assert r.exit_code == 0, r.output
+    uninterrupted = np.loadtxt(out / "odometry_kitti.txt")
     assert "ATE against ground truth" in r.stdout and "loop closures: 2 proposed, 2 accepted" in r.stdout
     for stem in ("odometry", "poses"):  # the scans' own timestamps; ~5 cm on 14 m
         assert evo_ate(out / f"{stem}_tum.txt", data["root"] / "gt0.txt") < 0.3
@@ -154,7 +155,12 @@ def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(da
     assert r.exit_code == 0, r.output
     assert "odometry of 8 scans" in r.stdout
     resumed = np.loadtxt(out / "odometry_kitti.txt")
-    assert np.abs(resumed[:, [3, 7, 11]] - np.loadtxt(out / "poses_kitti.txt")[:, [3, 7, 11]]).max() < 0.5
+    assert resumed.shape == (FRAMES, 12)
+    np.testing.assert_allclose(resumed[:8], uninterrupted[:8], rtol=0, atol=1e-9)  # replayed as computed
+    # KISS-ICP restarted at scan 8 with its map rebuilt from that scan alone: close to the uninterrupted run
+    drift = np.abs(resumed[8:, [3, 7, 11]] - uninterrupted[8:, [3, 7, 11]]).max()
+    print(f"resumed odometry: {drift:.4f} m from the uninterrupted run's")
+    assert drift < 0.1  # 0.052 m when this test was written
     assert len(cache.read_text().splitlines()) == 1 + FRAMES
 
 

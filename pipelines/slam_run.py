@@ -1,0 +1,174 @@
+"""``bufferx slam`` as named steps (KISS-ICP's ``OdometryPipeline.run()`` is the model): open the recording and the
+settings, run odometry and loop closures over the stream, build the map, write the results, evaluate against ground
+truth, write the summary. :meth:`SlamRun.run` lists the steps in order."""
+
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import numpy as np
+
+from .results import Results
+from .runs import EXIT_OK, BadInput, Run, ground_truth
+from .sequence import Track
+from .writers import write_closures, write_frames, write_graph, write_pose_files
+
+
+class SlamRun(Run):
+    """Loop-closing SLAM on one recording (``options``: those of :func:`.commands.slam`)."""
+
+    def run(self) -> int:
+        self._open()
+        self._load_settings()
+        with Results(self.out) as self.results:
+            self._run_pipeline()
+            self._build_map()
+            self._write_results()
+            self._run_evaluation()
+            self._write_summary()
+        self.echo(self.summary)
+        return EXIT_OK
+
+    # ------------------------------------------------------------------------------------------------ steps
+    def _open(self) -> None:
+        o = self.options
+        self.recording = self.open_recording(o.input)
+        self.select = self.selection()
+        self.total = len(self.select.indices(len(self.recording)))
+        if self.total < 2:
+            raise BadInput(
+                f"{o.input}: {self.total} scan(s) selected of {len(self.recording)}; SLAM needs at least two"
+            )
+
+    def _load_settings(self) -> None:
+        from .slam import SLAMConfig
+
+        cfg = self.load_config(SLAMConfig, self.options.config)
+        for option in ("query_every", "keyframe_every"):
+            if getattr(self.options, option) is not None:
+                cfg = cfg.model_copy(update={option: getattr(self.options, option)})
+        self.config = cfg
+
+    def _run_pipeline(self) -> None:
+        """Odometry and loop closures, scan by scan as the recording streams."""
+        from .slam import LoopClosingSLAM
+
+        self.odometry_run = self.odometry(self.recording, self.select, "odometry.txt")
+        self.register = self.registration()
+        self.console.print(f"{self.recording.describe()}; scans used: {self.select.describe()} ({self.total})",
+                           highlight=False)  # fmt: skip
+        if self.odometry_run.cache.resumed:
+            self.console.print(f"resuming: odometry of {self.odometry_run.cache.resumed} scans from {self.cache}",
+                               highlight=False)  # fmt: skip
+        self.slam = LoopClosingSLAM(self.register, self.config, odometry=self.odometry_run)
+        self.track = Track()
+        select, t_loop = self.select, time.perf_counter()
+        with self.progress() as bar:
+            task = bar.add_task("odometry + loop closures", total=self.total)
+            for frame in self.read_timed(self.recording.frames(select)):
+                self.odometry_run.next_frame(frame.index)
+                self.slam.add_scan(frame.points)
+                self.track.add(frame, self.slam.odometry_poses[-1])
+                bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
+        if len(self.track.indices) < 2:
+            raise BadInput(f"{self.options.input}: {len(self.track.indices)} readable scan(s); SLAM needs at least two")
+        loop = time.perf_counter() - t_loop - self.timings.get("read", 0.0)
+        odometry, register = self.odometry_run.seconds, self.register.seconds
+        self.timings["odometry"] = odometry
+        self.timings["closure registration"] = register
+        self.timings["closure refinement + pose graph"] = max(loop - odometry - register, 0.0)
+
+    def _build_map(self) -> None:
+        from .mapping import MapBuilder
+
+        t0 = time.perf_counter()
+        self.poses = self.slam.poses
+        voxel = self.options.map_voxel or self.slam.scale.voxel_size / 4
+        self.builder = MapBuilder(voxel, self.options.map_points)
+        with self.progress() as bar:
+            task = bar.add_task("map", total=len(self.slam.keyframes))
+            for k, scan in self.slam.keyframes.items():
+                self.builder.add(scan, self.poses[k])
+                bar.advance(task)
+        self.map_points = self.builder.points()
+        self.timings["map"] = time.perf_counter() - t0
+
+    def _write_results(self) -> None:
+        from bufferx_o3d.io import write_point_cloud
+
+        from .map_view import Line, render_top_view
+
+        t0 = time.perf_counter()
+        results, slam, track, poses = self.results, self.slam, self.track, self.poses
+        write_pose_files(results, "odometry", track, slam.odometry_poses)
+        write_pose_files(results, "poses", track, poses)
+        write_frames(results, "frames.txt", track)
+        write_closures(results, slam.closures, track)
+        write_graph(results, slam.graph)
+        write_point_cloud(results.path("map.ply"), self.map_points, float32=True)
+        self.accepted = [c for c in slam.closures if c.accepted]
+        self.truth = self._ground_truth()
+        lines = []
+        if self.truth is not None:
+            T0 = np.linalg.inv(self.truth[0])
+            lines.append(Line("ground truth", np.array([(T0 @ T)[:3, 3] for T in self.truth]), "#444444", ":", 1.2))
+        lines += [
+            Line("odometry (before closures)", np.array([T[:3, 3] for T in slam.odometry_poses]), "#ff7f0e", "--"),
+            Line("after loop closures", np.array([T[:3, 3] for T in poses]), "#1f77b4"),
+        ]
+        render_top_view(
+            results.path("map.png"),
+            self.map_points,
+            lines,
+            [(poses[c.i][:3, 3], poses[c.j][:3, 3]) for c in self.accepted],
+            f"accepted loop closures ({len(self.accepted)})",
+            title=f"bufferx slam: {self.options.input.name}, {len(poses)} scans, {len(self.accepted)} loop closures",
+        )
+        self.timings["outputs"] = time.perf_counter() - t0
+
+    def _ground_truth(self) -> Optional[list[np.ndarray]]:
+        """Ground-truth ``T_world_sensor`` of each kept scan: from ``--gt`` or the recording's own."""
+        return ground_truth(self.recording, self.track, self.options.gt)
+
+    def _run_evaluation(self) -> None:
+        from bufferx_o3d.metrics import absolute_trajectory_error
+
+        self.errors: list[str] = []
+        if self.truth is not None:
+            before = absolute_trajectory_error(self.slam.odometry_poses, self.truth)
+            after = absolute_trajectory_error(self.poses, self.truth)
+            self.errors.append(f"ATE against ground truth (after a rigid alignment): odometry {before:.3f} m, "
+                               f"with loop closures {after:.3f} m")  # fmt: skip
+
+    def _write_summary(self) -> None:
+        o, slam, odometry, register = self.options, self.slam, self.odometry_run, self.register
+        summary = [
+            f"bufferx slam {o.input}",
+            f"input: {self.recording.describe()}; used {len(self.poses)} scans ({self.select.describe()})"
+            + (f", skipped {len(self.notes)}" if self.notes else "")
+            + ("" if self.track.timed else "; no timestamps: TUM files give the scan index as the time"),
+            f"loop closures: {len(slam.closures)} proposed, {len(self.accepted)} accepted, "
+            f"{len(slam.closures) - len(self.accepted)} rejected" + rejection_reasons(slam.closures),
+        ]
+        summary += self.errors
+        summary += [
+            f"map: {len(self.map_points)} points, voxel {self.builder.voxel_size:.3f} m, "
+            f"from {len(slam.keyframes)} keyframes",
+            f"cache: odometry of {odometry.replayed} scans and {register.reused} registrations reused"
+            if odometry.replayed or register.reused
+            else f"cache: {self.cache}",
+        ]
+        self.summary = self.results.finish(summary, self.notes, self.timings, self.t_start)
+
+
+def rejection_reasons(closures: list) -> str:
+    """`` (reason: count, ...)`` of the rejected closures."""
+    counts: dict[str, int] = {}
+    for c in closures:
+        if not c.accepted:
+            why = c.reason.split(":")[0].split(" < ")[0]
+            why = "fitness too low" if why.startswith("fitness") else why
+            why = "too few correspondences" if why.endswith("correspondences") else why
+            counts[why] = counts.get(why, 0) + 1
+    return f" ({', '.join(f'{k}: {v}' for k, v in counts.items())})" if counts else ""

@@ -17,9 +17,13 @@ PACKAGES = {
 }
 
 
+class MissingDependency(ImportError):
+    """An optional dependency is not installed (the message says which extra brings it)."""
+
+
 def require(module: str, needed_by: str) -> ModuleType:
-    """Import ``module`` (e.g. ``"kiss_icp.kiss_icp"``) or raise ``ImportError`` saying what needs it and how to
-    install it: ``pip install 'bufferx-o3d[EXTRA]'``."""
+    """Import ``module`` (e.g. ``"kiss_icp.kiss_icp"``) or raise :class:`MissingDependency` (an ``ImportError``)
+    saying what needs it and how to install it: ``pip install 'bufferx-o3d[EXTRA]'``."""
     top = module.partition(".")[0]
     try:
         return importlib.import_module(module)
@@ -28,4 +32,4 @@ def require(module: str, needed_by: str) -> ModuleType:
             raise  # the package is there but something it imports is broken: keep the real error
         extra = EXTRAS.get(top)
         hint = f"pip install 'bufferx-o3d[{extra}]'" if extra else f"pip install {PACKAGES.get(top, top)}"
-        raise ImportError(f"{needed_by} needs {PACKAGES.get(top, top)}, an optional dependency: {hint}") from exc
+        raise MissingDependency(f"{needed_by} needs {PACKAGES.get(top, top)}, an optional dependency: {hint}") from exc

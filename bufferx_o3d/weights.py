@@ -111,6 +111,19 @@ def resolve_weights(weights: Union[str, os.PathLike, None] = None) -> Path:
     return path
 
 
+def weights_digest(weights: Union[str, os.PathLike, None] = None) -> str:
+    """SHA-256 of the checkpoint file meant by ``weights`` (:func:`resolve_weights`): what a cache of results keys
+    on, so that weights re-trained under the same name or path are not taken for the old ones."""
+    path = resolve_weights(weights)
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file not found: {path}")
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def load_network(
     config: BufferXConfig, path: Union[str, os.PathLike, None] = None, device: Union[str, torch.device] = "cpu"
 ) -> BufferXNet:

@@ -5,11 +5,13 @@ This module is the command line only: the options, and how errors and warnings a
 :class:`.slam_run.SlamRun` and :class:`.map_run.MapRun`, made of named steps over the pipelines
 (:class:`.slam.LoopClosingSLAM`, :func:`.multi_session.map_sessions`); the cache that lets a stopped run start
 again is :mod:`.run_cache`, the output folder written at once :mod:`.results`, the result files :mod:`.writers`.
-Exit codes: 0 done, 1 ``map`` could add no session to the first, 2 bad input.
+Exit codes: 0 done, 1 ``map`` could add no session to the first, 2 bad input (a one-line error naming it), 3 an
+internal error (one line and a hint: ``BUFFERX_TRACEBACK=1`` shows the traceback), 130 interrupted.
 """
 
 from __future__ import annotations
 
+import os
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,7 +20,10 @@ from typing import Annotated, Any, Iterator, Optional
 
 import typer
 
-from .runs import EXIT_BAD_INPUT, BadInput
+from .runs import EXIT_BAD_INPUT, EXIT_INTERNAL_ERROR, BadInput
+
+TRACEBACK_ENV = "BUFFERX_TRACEBACK"
+"""set (to anything but 0 or empty) to see an internal error's traceback instead of its one line"""
 
 INPUT_HELP = (
     "a folder of scans (.ply .pcd .bin .npy ...), a KITTI sequence folder (velodyne/, times.txt, poses), "
@@ -54,11 +59,26 @@ def _fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     raise typer.Exit(code)
 
 
-def _errors():
-    """The exceptions that mean bad input (one-line error, exit code 2)."""
+def _bad_input():
+    """The exceptions that mean bad input (one-line error, exit code 2): what the runs find wrong with their options
+    and settings (:class:`.runs.BadInput`), recordings no reader can read (:class:`.readers.RecordingError`), weights
+    that are missing or do not fit, a missing optional dependency, and paths that are not there or not allowed.
+    Anything else is an internal error (exit code 3)."""
+    from bufferx_o3d.optional import MissingDependency
     from bufferx_o3d.weights import WeightsError
 
-    return (BadInput, ValueError, FileNotFoundError, ImportError, WeightsError, OSError)
+    from .readers import RecordingError
+
+    return (
+        BadInput,
+        RecordingError,
+        WeightsError,
+        MissingDependency,
+        FileNotFoundError,
+        NotADirectoryError,
+        IsADirectoryError,
+        PermissionError,
+    )
 
 
 # the options both commands take (typer reads the help and the flag from the annotation)
@@ -94,8 +114,8 @@ Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="Show a
 
 
 def _run(run: type, options: dict) -> None:
-    """Run a command (a :class:`.runs.Run` subclass): warnings as lines, bad input as one line and exit code 2, the
-    run's exit code."""
+    """Run a command (a :class:`.runs.Run` subclass): warnings as lines, bad input as one line and exit code 2, an
+    internal error as one line with a hint and exit code 3, else the run's exit code."""
     console = _console()
     notes: list[str] = []
     try:
@@ -103,8 +123,16 @@ def _run(run: type, options: dict) -> None:
             code = run(SimpleNamespace(**options), console, notes).run()
     except KeyboardInterrupt:
         _fail("interrupted; the odometry and registrations so far are kept in OUT/.cache: run again to resume", 130)
-    except _errors() as exc:
+    except _bad_input() as exc:
         _fail(str(exc))
+    except Exception as exc:
+        if os.environ.get(TRACEBACK_ENV, "") not in ("", "0"):
+            raise
+        _fail(
+            f"internal error: {type(exc).__name__}: {exc} (a bug, not your input: re-run with {TRACEBACK_ENV}=1 to "
+            "see the traceback, and report it)",
+            EXIT_INTERNAL_ERROR,
+        )
     raise typer.Exit(code)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable, Literal, Optional
+from typing import Any, Callable, Literal, Optional
 
 import numpy as np
 import open3d as o3d
@@ -36,6 +36,37 @@ def make_global_registration(
         return to_registration_result(registrar.register(source, target), source, target)
 
     return registration_bufferx
+
+
+def registration_settings(
+    method: str = "bufferx", preset: str = "accurate", weights: Optional[str] = None, device: Optional[str] = None
+) -> dict[str, Any]:
+    """What the results of :func:`make_global_registration` with these arguments depend on, resolved (a cache of
+    them is keyed on it): the package version, and for BUFFER-X the preset's full settings, the device and the
+    precision the networks run in there (:func:`bufferx_o3d.hardware.choose_precision`, as :class:`BufferX`
+    resolves it) and the SHA-256 of the weights file."""
+    from bufferx_o3d import __version__
+
+    if method == "fpfh":
+        return {"method": "fpfh", "version": __version__}
+    if method != "bufferx":
+        raise ValueError(f"unknown global registration {method!r}; choose 'bufferx' or 'fpfh'")
+    from bufferx_o3d import BufferXConfig
+    from bufferx_o3d.hardware import choose_precision
+    from bufferx_o3d.pipeline import resolve_device
+    from bufferx_o3d.weights import weights_digest
+
+    config = BufferXConfig.preset(preset)
+    where = resolve_device(device)
+    return {
+        "method": "bufferx",
+        "preset": preset,
+        "config": config.model_dump(mode="json"),
+        "device": where.type,
+        "precision": choose_precision(config.precision, where),
+        "weights": weights_digest(weights),
+        "version": __version__,
+    }
 
 
 def global_registration_for_example(method: str, quick: bool, weights: Optional[str]) -> GlobalRegistration:

@@ -1,6 +1,7 @@
-"""``bufferx map`` as named steps: open the sessions and the settings, odometry of each session, place recognition,
-verification and the session consensus (:func:`.multi_session.map_sessions`), the merged map, the results, the
-errors against ground truth and the summary. :meth:`MapRun.run` lists the steps in order."""
+"""``bufferx map`` as named steps: open the sessions, the settings and the ground truth (all checked before any work),
+then, holding ``OUT``, odometry of each session, place recognition, verification and the session consensus
+(:func:`.multi_session.map_sessions`), the merged map, the results, the errors against ground truth and the summary.
+:meth:`MapRun.run` lists the steps in order."""
 
 from __future__ import annotations
 
@@ -45,11 +46,14 @@ def map_settings() -> Any:
 class MapRun(Run):
     """Multi-session mapping (``options``: those of :func:`.commands.map_recordings`)."""
 
+    command = "map"
+
     def run(self) -> int:
         self._check_options()
         self._load_settings()
         self._open()
-        with Results(self.out) as self.results:
+        with self.lock(), Results(self.out) as self.results:
+            self.register = self.registration()
             self._run_odometry()
             self._run_mapping()
             self._build_map()
@@ -74,6 +78,7 @@ class MapRun(Run):
             value = getattr(o, option)
             if value not in choices:
                 raise BadInput(f"{name} {value!r}: choose {' or '.join(choices)}")
+        self.check_registration_options()
 
     def _load_settings(self) -> None:
         o = self.options
@@ -86,7 +91,8 @@ class MapRun(Run):
     def _open(self) -> None:
         self.recordings = [self.open_recording(p) for p in self.paths]
         self.select = self.selection()
-        self.register = self.registration()
+        gt = self.options.gt or [None] * len(self.paths)
+        self.truth_files = [self.check_ground_truth(r, self.select, g) for r, g in zip(self.recordings, gt)]
 
     def _run_odometry(self) -> None:
         """Each session's odometry; every ``--keyframe-every``-th scan kept (its points and pose)."""
@@ -96,15 +102,18 @@ class MapRun(Run):
         self.tracks: list[Track] = []
         self.sessions: list[Session] = []
         self.replayed = 0
+        kiss_configs = []
         with self.progress() as bar:
             for s, recording in enumerate(self.recordings):
                 total = len(select.indices(len(recording)))
                 self.console.print(f"session {s}: {recording.describe()}; scans used: {select.describe()} ({total})",
                                    highlight=False)  # fmt: skip
-                odometry = self.odometry(recording, select, f"odometry_session_{s}.txt")
+                first, frames = self.first_and_rest(recording, select)
+                odometry, kiss = self.odometry(recording, select, f"odometry_session_{s}.txt", first.points, {})
+                kiss_configs.append(kiss.model_dump(mode="json"))
                 task = bar.add_task(f"session {s} odometry", total=total)
                 track, scans, used = Track(), [], 0
-                for frame in self.read_timed(recording.frames(select)):
+                for frame in frames:
                     odometry.next_frame(frame.index)
                     T = odometry.register(frame.points)
                     if used % every == 0:
@@ -118,6 +127,11 @@ class MapRun(Run):
                     raise BadInput(f"{self.paths[s]}: no readable scans")
                 self.tracks.append(track)
                 self.sessions.append(Session(scans, track.odometry))
+        self.write_settings(
+            map=self.settings.model_dump(mode="json"),
+            multi_session=self.config.model_dump(mode="json"),
+            kiss_icp=kiss_configs,
+        )
 
     def _run_mapping(self) -> None:
         """Place recognition, verification, session consensus and the pose graph."""
@@ -215,10 +229,8 @@ class MapRun(Run):
         from bufferx_o3d.transforms import inverse
 
         gt_files, result, aligned = self.options.gt, self.result, self.aligned
-        truths = [
-            ground_truth(r, t, g)
-            for r, t, g in zip(self.recordings, self.tracks, gt_files or [None] * len(self.tracks))
-        ]
+        files = gt_files or [None] * len(self.tracks)
+        truths = [ground_truth(*x) for x in zip(self.recordings, self.tracks, files, self.truth_files)]
         self.errors: list[str] = []
         for s in aligned:
             if truths[s] is not None:

@@ -2,10 +2,12 @@
 registrations.
 
 :class:`OdometryCache` appends each scan's odometry pose to a text file as soon as it is computed;
-:class:`ReplayOdometry` gives the cached poses back for the scans that have one and runs KISS-ICP from the last of
-them on (its local map rebuilt from that scan). :class:`CachedRegistration` wraps the global registration and
-keeps each result in a file named by the two scans' bytes and the registration's settings. Both caches belong to
-one input and one set of settings (``key``): a cache made for other ones is started afresh.
+:class:`ReplayOdometry` gives the cached poses back for the scans that have one and runs the odometry from the last
+of them on (a fresh odometry from its factory, its local map rebuilt from that scan). :class:`CachedRegistration`
+wraps the global registration and keeps each result in a file named by the two scans' bytes and the registration's
+settings. Both caches belong to one input and one set of settings (``key``: the commands put the package version,
+the resolved settings, the precision and the weights' digest in it): a cache made for other ones is started afresh.
+A cached odometry row is replayed only whole: 13 finite numbers and its newline.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 import open3d as o3d
@@ -23,7 +25,6 @@ import open3d as o3d
 from bufferx_o3d.transforms import as_transform
 
 from .global_registration import GlobalRegistration
-from .odometry import KissOdometry, default_kiss_config
 
 
 def digest(*parts: bytes) -> str:
@@ -36,25 +37,40 @@ def digest(*parts: bytes) -> str:
 
 class OdometryCache:
     """Odometry rows ``(scan index, pose)`` of one input, appended to ``path`` one line at a time; the file's first
-    line holds ``key`` (JSON). An existing file with the same key is read back (a last line cut short by an
-    interruption is dropped); any other is replaced."""
+    line holds ``key`` (JSON). An existing file with the same key is read back up to its first row that is not
+    whole (a last line cut short by an interruption has no newline; a damaged one not 13 finite numbers); any
+    other is replaced."""
 
     def __init__(self, path: Path, key: dict, resume: bool = True) -> None:
         self.path = Path(path)
         self.key = json.dumps(key, sort_keys=True)
         self.rows: list[tuple[int, np.ndarray]] = []
         if resume and self.path.is_file():
-            lines = self.path.read_text().splitlines()
+            lines = self.path.read_text().split("\n")[:-1]  # the part after the last newline is no whole row
             if lines and lines[0] == "# " + self.key:
                 for line in lines[1:]:
-                    vals = line.split()
-                    if len(vals) != 13:
-                        break  # cut short
-                    T = np.eye(4)
-                    T[:3] = np.array([float(v) for v in vals[1:]]).reshape(3, 4)
-                    self.rows.append((int(vals[0]), T))
+                    row = self._parse(line)
+                    if row is None:
+                        break  # damaged: this row and what follows are computed again
+                    self.rows.append(row)
         self.resumed = len(self.rows)
         self._rewrite()
+
+    @staticmethod
+    def _parse(line: str) -> Optional[tuple[int, np.ndarray]]:
+        """``(index, pose)`` of a whole row (an integer and 12 finite numbers), else ``None``."""
+        vals = line.split()
+        if len(vals) != 13 or not vals[0].isdigit():
+            return None
+        try:
+            numbers = np.array([float(v) for v in vals[1:]])
+        except ValueError:
+            return None
+        if not np.isfinite(numbers).all():
+            return None
+        T = np.eye(4)
+        T[:3] = numbers.reshape(3, 4)
+        return int(vals[0]), T
 
     def _rewrite(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -78,15 +94,17 @@ class OdometryCache:
 
 
 class ReplayOdometry:
-    """KISS-ICP odometry with a cache: :meth:`register` (the interface of
-    :class:`bufferx_o3d.pipelines.odometry.KissOdometry`) returns the cached pose of each scan that has one and
-    registers the others with KISS-ICP, appending their poses to the cache. Call :meth:`next_frame` with each
-    scan's index before registering it, so that a cache whose scans differ from the input is not replayed."""
+    """Odometry with a cache: :meth:`register` (the interface of :class:`bufferx_o3d.pipelines.odometry.KissOdometry`)
+    returns the cached pose of each scan that has one and registers the others with an odometry that
+    ``make_odometry()`` builds (anything with ``register(scan) -> T_world_sensor``; its settings fixed beforehand, e.g.
+    a KISS-ICP config derived once from the recording's first scan and part of the cache's key, never from a later
+    scan), appending their poses to the cache. Call :meth:`next_frame` with each scan's index before registering it,
+    so that a cache whose scans differ from the input is not replayed."""
 
-    def __init__(self, cache: OdometryCache, config: Any = None) -> None:
+    def __init__(self, cache: OdometryCache, make_odometry: Callable[[], Any]) -> None:
         self.cache = cache
-        self._config = config
-        self._kiss: Optional[KissOdometry] = None
+        self._make = make_odometry
+        self._kiss: Optional[Any] = None
         self._anchor = np.eye(4)
         self._k = 0
         self._index: Optional[int] = None
@@ -118,18 +136,16 @@ class ReplayOdometry:
 
     def _live(self, scan: np.ndarray) -> np.ndarray:
         if self._kiss is None:
-            if self._last is None:  # the first scan: KISS-ICP from the start
-                self._kiss = KissOdometry(self._config)
-            else:  # after replayed poses: KISS-ICP's map rebuilt from the last of them
+            self._kiss = self._make()
+            if self._last is not None:  # after replayed poses: the odometry's map rebuilt from the last of them
                 last_scan, self._anchor = self._last
-                self._kiss = KissOdometry(self._config or default_kiss_config(last_scan))
                 self._kiss.register(last_scan)
         return self._anchor @ self._kiss.register(scan)
 
 
 class CachedRegistration:
     """A global registration whose results are kept in ``folder``, one ``.npz`` per pair of scans, keyed by the
-    two scans' bytes and ``key`` (the registration's settings)."""
+    two scans' bytes and ``key`` (the registration's settings: :func:`.global_registration.registration_settings`)."""
 
     def __init__(self, register: GlobalRegistration, folder: Optional[Path], key: str) -> None:
         self.register = register

@@ -1,21 +1,31 @@
 """What :class:`.slam_run.SlamRun` and :class:`.map_run.MapRun` share: the options of a command, its recordings
-read as streams, its settings files, the cached global registration and odometry (:mod:`.run_cache`), progress bars
-and the time each stage took."""
+read as streams, its settings files and ground truth (checked before any work), the one run per output folder
+(:meth:`Run.lock`), the cached global registration and odometry (:mod:`.run_cache`), progress bars and the time
+each stage took."""
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import time
+import warnings
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Iterator, Optional
 
 import numpy as np
 
-from .results import CACHE
+from .results import CACHE, RESULTS_LIST
 from .sequence import Track, associate_trajectory, read_trajectory
 
-EXIT_OK, EXIT_NOTHING_ALIGNED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_NOTHING_ALIGNED, EXIT_BAD_INPUT, EXIT_INTERNAL_ERROR = 0, 1, 2, 3
+LOCK = "lock"
+"""in ``OUT/.cache``: held (``flock``) by the run writing into ``OUT``, with its process id"""
+REGISTRATION_METHODS = ("bufferx", "fpfh")
+PRESETS = ("accurate", "balanced", "fast", "paper")
+DEVICES = ("auto", "cpu", "cuda")
 
 
 class BadInput(ValueError):
@@ -35,6 +45,9 @@ class Run:
         self.t_start = time.perf_counter()
         self.out = Path(options.out)
         self.cache = self.out / CACHE
+
+    command = ""
+    """the command's name (``slam``, ``map``)"""
 
     def run(self) -> int:
         raise NotImplementedError
@@ -63,24 +76,146 @@ class Run:
             first = str(exc).splitlines()
             raise BadInput(f"{path}: not valid {model.__name__} settings: {' '.join(first[:3])}") from None
 
+    def check_registration_options(self) -> None:
+        """``--method``, ``--preset`` and ``--device`` are words the registration knows."""
+        o = self.options
+        for name, value, choices in (
+            ("--method", o.method, REGISTRATION_METHODS),
+            ("--preset", o.preset, PRESETS),
+            ("--device", o.device, DEVICES),
+        ):
+            if value not in choices:
+                raise BadInput(f"{name} {value!r}: choose {', '.join(choices)}")
+
+    def check_ground_truth(self, recording: Any, selection: Any, gt_file: Optional[Path]) -> Optional[tuple]:
+        """Read ``--gt`` before any work, so that a typo costs nothing: the file exists and parses, and it has a
+        pose for every selected scan (by index for KITTI rows or scans without times; by timestamp where the scans'
+        times are known before reading them). Returns ``(timestamps or None, poses)``, or ``None`` without a file."""
+        if gt_file is None:
+            return None
+        if not Path(gt_file).is_file():
+            raise BadInput(f"--gt {gt_file}: file not found")
+        try:
+            stamps, poses = read_trajectory(gt_file)
+        except ValueError as exc:
+            raise BadInput(f"--gt {gt_file}: not a KITTI or TUM trajectory: {exc}") from None
+        indices = list(selection.indices(len(recording)))
+        times = [recording.timestamp(k) for k in indices]
+        probe = Track(indices, [f"{k}" for k in indices], times)
+        if stamps is not None and not probe.timed and recording.stamps_in_messages:
+            return stamps, poses  # a bag's scans have their times in the messages: matched once they are read
+        try:
+            associate_trajectory(stamps, poses, probe, f"--gt {gt_file}")
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
+        return stamps, poses
+
     # ------------------------------------------------------------------------------------------ the work
+    @contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold ``OUT/.cache/lock`` (``flock``, with this process's id in it) while the run writes into ``OUT``: a
+        second run on the same ``OUT`` is refused (bad input); with ``--no-resume`` the cache is emptied then."""
+        import fcntl
+
+        self.cache.mkdir(parents=True, exist_ok=True)
+        f = (self.cache / LOCK).open("a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            f.close()
+            raise BadInput(
+                f"{self.out} is in use by another bufferx run (process {holder}); wait for it to end or choose "
+                "another --out"
+            ) from None
+        try:
+            f.seek(0)
+            f.truncate()
+            f.write(f"{os.getpid()}\n")
+            f.flush()
+            if not self.options.resume:
+                self._empty_cache()
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+            f.close()
+
+    def _empty_cache(self) -> None:
+        """``--no-resume``: nothing an earlier run left is reused (odometry, registrations, descriptors)."""
+        for entry in self.cache.iterdir():
+            if entry.name in (LOCK, RESULTS_LIST):
+                continue
+            if entry.is_dir():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+
     def registration(self) -> Any:
-        """The global registration of the closures, its results cached in ``OUT/.cache/registrations``."""
-        from .global_registration import make_global_registration
+        """The global registration of the closures, its results cached in ``OUT/.cache/registrations`` under a
+        key of its resolved settings (:func:`.global_registration.registration_settings`)."""
+        from .global_registration import make_global_registration, registration_settings
         from .run_cache import CachedRegistration
 
         o = self.options
-        key = json.dumps({"method": o.method, "preset": o.preset, "weights": o.weights}, sort_keys=True)
+        self.registration_settings = registration_settings(o.method, o.preset, o.weights, o.device)
+        key = json.dumps(self.registration_settings, sort_keys=True)
         register = make_global_registration(o.method, o.preset, o.weights, o.device)
         return CachedRegistration(register, self.cache / "registrations", key)
 
-    def odometry(self, recording: Any, selection: Any, cache_name: str) -> Any:
-        """KISS-ICP odometry of ``recording`` with its poses cached in ``OUT/.cache/<cache_name>`` (replayed when
-        the recording and the selection are the ones the cache was made for)."""
+    def odometry_config(self, first_scan: np.ndarray) -> Any:
+        """The KISS-ICP config of a recording, derived once from its first scan."""
+        from .odometry import default_kiss_config
+
+        return default_kiss_config(first_scan)
+
+    def make_odometry(self, kiss_config: Any) -> Any:
+        """A fresh odometry (``register(scan) -> T_world_sensor``) with ``kiss_config``: at the first scan, or after
+        the poses a cache replayed."""
+        from .odometry import KissOdometry
+
+        return KissOdometry(kiss_config)
+
+    def odometry(self, recording: Any, selection: Any, cache_name: str, first_scan: np.ndarray, settings: dict):
+        """``(odometry, KISS-ICP config)`` of ``recording``: :meth:`make_odometry` with :meth:`odometry_config` of
+        ``first_scan``, its poses cached in ``OUT/.cache/<cache_name>`` and replayed when the recording, the
+        selection, the package version, ``settings`` (what else the odometry depends on) and the KISS-ICP config are
+        the ones the cache was made for."""
+        from bufferx_o3d import __version__
+
         from .run_cache import OdometryCache, ReplayOdometry
 
-        key = {"input": recording.fingerprint(), "selection": [selection.start, selection.stride, selection.count]}
-        return ReplayOdometry(OdometryCache(self.cache / cache_name, key, self.options.resume))
+        kiss = self.odometry_config(first_scan)
+        key = {
+            "input": recording.fingerprint(),
+            "selection": [selection.start, selection.stride, selection.count],
+            "version": __version__,
+            "settings": settings,
+            "kiss_icp": kiss.model_dump(mode="json"),
+        }
+        cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
+        return ReplayOdometry(cache, lambda: self.make_odometry(kiss)), kiss
+
+    def write_settings(self, **resolved: Any) -> None:
+        """``OUT/settings.json`` (into ``self.results``): the command, its options, the registration's resolved
+        settings and ``resolved`` (the settings models, the KISS-ICP configs)."""
+        from .writers import write_settings
+
+        options = {"command": self.command, "options": vars(self.options)}
+        write_settings(self.results, {**options, "registration": self.registration_settings, **resolved})
+
+    def first_and_rest(self, recording: Any, selection: Any) -> tuple[Any, Iterator[Any]]:
+        """The first readable selected frame of ``recording`` and an iterator over all of them (that one first)."""
+        frames = self.read_timed(recording.frames(selection))
+        first = next(frames, None)
+        if first is None:
+            raise BadInput(f"{recording.path}: no readable scans")
+
+        def again() -> Iterator[Any]:
+            yield first
+            yield from frames
+
+        return first, again()
 
     @staticmethod
     def echo(lines: list[str]) -> None:
@@ -114,14 +249,16 @@ class Run:
             yield frame
 
 
-def ground_truth(recording: Any, track: Track, gt_file: Any) -> Optional[list[np.ndarray]]:
-    """Ground-truth ``T_world_sensor`` of each scan of ``track``: from ``gt_file`` (KITTI rows by scan index; TUM
-    rows by timestamp when the scans have them, else by index) or the recording's own (a KITTI sequence's poses)."""
-    if gt_file is None:
+def ground_truth(recording: Any, track: Track, gt_file: Any, trajectory: Optional[tuple]) -> Optional[list]:
+    """Ground-truth ``T_world_sensor`` of each scan of ``track``: from ``trajectory`` (``gt_file`` read by
+    :meth:`Run.check_ground_truth`: KITTI rows by scan index; TUM rows by timestamp when the scans have them, else by
+    index) or the recording's own (a KITTI sequence's poses). A scan it has no pose for is warned about (the
+    results are written all the same) and gives ``None``."""
+    if trajectory is None:
         truth = recording.ground_truth
         return None if truth is None else [truth[k] for k in track.indices]
-    stamps, poses = read_trajectory(gt_file)
     try:
-        return associate_trajectory(stamps, poses, track, str(gt_file))
+        return associate_trajectory(*trajectory, track, f"--gt {gt_file}")
     except ValueError as exc:
-        raise BadInput(str(exc)) from None
+        warnings.warn(f"no trajectory error: {exc}", UserWarning)
+        return None

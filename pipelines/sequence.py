@@ -9,6 +9,7 @@ of poses and pose graphs the pipelines write and read:
 
 from __future__ import annotations
 
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,20 +23,56 @@ from bufferx_o3d.transforms import as_transform, make_transform, quaternion_from
 
 
 def list_scan_files(folder: PathLike) -> list[Path]:
-    """Scan files of ``folder`` (or of its ``velodyne/`` subfolder, KITTI's layout) in name order."""
+    """Scan files of ``folder`` (or of its ``velodyne/`` subfolder, KITTI's layout) in natural order: the numbers in
+    the names compared as numbers (``full2`` before ``full10``, as KISS-ICP and file managers sort)."""
     root = Path(folder)
     if not root.is_dir():
         raise FileNotFoundError(f"scan folder not found: {root}")
     if (root / "velodyne").is_dir():
         root = root / "velodyne"
     files = sorted(
-        p
-        for p in root.iterdir()
-        if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES and p.suffix.lower() != ".txt"
+        (
+            p
+            for p in root.iterdir()
+            if p.is_file() and p.suffix.lower() in SUPPORTED_SUFFIXES and p.suffix.lower() != ".txt"
+        ),
+        key=natural_key,
     )
     if not files:
         raise ValueError(f"{root}: no scan files ({', '.join(s for s in SUPPORTED_SUFFIXES if s != '.txt')})")
     return files
+
+
+def natural_key(path: PathLike) -> tuple:
+    """Sort key of a file name with its runs of digits compared as numbers (``scan9`` < ``scan10``), then the name
+    itself (``01`` and ``1`` keep one order)."""
+    name = Path(path).name
+    parts = re.split(r"(\d+)", name.lower())  # text, digits, text, ...: the same kind at each position
+    return tuple(int(p) if k % 2 else p for k, p in enumerate(parts)), name
+
+
+EPOCH_SECONDS = (1e9, 1e10)
+"""integer file names read as times: seconds since 1970 from 2001-09-09 to 2286, or the same in ms, us or ns"""
+_STAMP = re.compile(r"\d+(\.\d+)?")
+
+
+def stamp_from_name(path: PathLike) -> Optional[float]:
+    """The time (seconds) a scan file's name gives, or ``None`` when it is no time.
+
+    The name without its extension must be a number: with a decimal point it is seconds (``1689012345.123456.pcd``,
+    ``12.500.pcd``); an integer is a time only where it reads as a date since 1970 in seconds, milliseconds,
+    microseconds or nanoseconds (:data:`EPOCH_SECONDS`: ``1689012345.pcd``, ``1689012345123456789.bin`` ->
+    1689012345.123456789 s). A frame counter (``000001.bin``, ``full12.pcd``) is no time."""
+    stem = Path(path).stem
+    if not _STAMP.fullmatch(stem):
+        return None
+    if "." in stem:
+        return float(stem)
+    value = int(stem)
+    for scale in (1, 10**3, 10**6, 10**9):
+        if EPOCH_SECONDS[0] * scale <= value < EPOCH_SECONDS[1] * scale:
+            return value / scale
+    return None
 
 
 def read_scan_folder(folder: PathLike, limit: Optional[int] = None, skip_unreadable: bool = False) -> list[np.ndarray]:

@@ -1,6 +1,7 @@
-"""``bufferx slam`` as named steps (KISS-ICP's ``OdometryPipeline.run()`` is the model): open the recording and the
-settings, run odometry and loop closures over the stream, build the map, write the results, evaluate against ground
-truth, write the summary. :meth:`SlamRun.run` lists the steps in order."""
+"""``bufferx slam`` as named steps (KISS-ICP's ``OdometryPipeline.run()`` is the model): open the recording, the
+settings and the ground truth (all checked before any work), then, holding ``OUT``, run odometry and loop closures
+over the stream, build the map, write the results, evaluate against ground truth and write the summary.
+:meth:`SlamRun.run` lists the steps in order; :meth:`SlamRun._odometry` builds the odometry from the settings."""
 
 from __future__ import annotations
 
@@ -18,10 +19,13 @@ from .writers import write_closures, write_frames, write_graph, write_pose_files
 class SlamRun(Run):
     """Loop-closing SLAM on one recording (``options``: those of :func:`.commands.slam`)."""
 
+    command = "slam"
+
     def run(self) -> int:
         self._open()
         self._load_settings()
-        with Results(self.out) as self.results:
+        self.truth_file = self.check_ground_truth(self.recording, self.select, self.options.gt)
+        with self.lock(), Results(self.out) as self.results:
             self._run_pipeline()
             self._build_map()
             self._write_results()
@@ -44,6 +48,7 @@ class SlamRun(Run):
     def _load_settings(self) -> None:
         from .slam import SLAMConfig
 
+        self.check_registration_options()
         cfg = self.load_config(SLAMConfig, self.options.config)
         for option in ("query_every", "keyframe_every"):
             if getattr(self.options, option) is not None:
@@ -54,23 +59,26 @@ class SlamRun(Run):
         """Odometry and loop closures, scan by scan as the recording streams."""
         from .slam import LoopClosingSLAM
 
-        self.odometry_run = self.odometry(self.recording, self.select, "odometry.txt")
         self.register = self.registration()
         self.console.print(f"{self.recording.describe()}; scans used: {self.select.describe()} ({self.total})",
                            highlight=False)  # fmt: skip
+        t_loop = time.perf_counter()
+        first, frames = self.first_and_rest(self.recording, self.select)
+        self._odometry(first.points)
         if self.odometry_run.cache.resumed:
             self.console.print(f"resuming: odometry of {self.odometry_run.cache.resumed} scans from {self.cache}",
                                highlight=False)  # fmt: skip
         self.slam = LoopClosingSLAM(self.register, self.config, odometry=self.odometry_run)
         self.track = Track()
-        select, t_loop = self.select, time.perf_counter()
+        select = self.select
         with self.progress() as bar:
             task = bar.add_task("odometry + loop closures", total=self.total)
-            for frame in self.read_timed(self.recording.frames(select)):
+            for frame in frames:
                 self.odometry_run.next_frame(frame.index)
                 self.slam.add_scan(frame.points)
                 self.track.add(frame, self.slam.odometry_poses[-1])
                 bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
+        self.skipped = len(self.notes)  # the scans skipped with a warning each
         if len(self.track.indices) < 2:
             raise BadInput(f"{self.options.input}: {len(self.track.indices)} readable scan(s); SLAM needs at least two")
         loop = time.perf_counter() - t_loop - self.timings.get("read", 0.0)
@@ -78,6 +86,14 @@ class SlamRun(Run):
         self.timings["odometry"] = odometry
         self.timings["closure registration"] = register
         self.timings["closure refinement + pose graph"] = max(loop - odometry - register, 0.0)
+
+    def _odometry(self, first_scan: np.ndarray) -> None:
+        """The odometry: its settings (``self.config``, the KISS-ICP config of the first scan) resolved once,
+        written into ``OUT/settings.json`` and keying its cache."""
+        self.odometry_run, self.kiss_config = self.odometry(
+            self.recording, self.select, "odometry.txt", first_scan, self.config.model_dump(mode="json")
+        )
+        self.write_settings(slam=self.config.model_dump(mode="json"), kiss_icp=self.kiss_config.model_dump(mode="json"))
 
     def _build_map(self) -> None:
         from .mapping import MapBuilder
@@ -129,7 +145,7 @@ class SlamRun(Run):
 
     def _ground_truth(self) -> Optional[list[np.ndarray]]:
         """Ground-truth ``T_world_sensor`` of each kept scan: from ``--gt`` or the recording's own."""
-        return ground_truth(self.recording, self.track, self.options.gt)
+        return ground_truth(self.recording, self.track, self.options.gt, self.truth_file)
 
     def _run_evaluation(self) -> None:
         from bufferx_o3d.metrics import absolute_trajectory_error
@@ -146,7 +162,7 @@ class SlamRun(Run):
         summary = [
             f"bufferx slam {o.input}",
             f"input: {self.recording.describe()}; used {len(self.poses)} scans ({self.select.describe()})"
-            + (f", skipped {len(self.notes)}" if self.notes else "")
+            + (f", skipped {self.skipped}" if self.skipped else "")
             + ("" if self.track.timed else "; no timestamps: TUM files give the scan index as the time"),
             f"loop closures: {len(slam.closures)} proposed, {len(self.accepted)} accepted, "
             f"{len(slam.closures) - len(self.accepted)} rejected" + rejection_reasons(slam.closures),

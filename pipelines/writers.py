@@ -1,9 +1,11 @@
 """The result files of ``bufferx slam`` and ``bufferx map`` beyond the pose formats of :mod:`.sequence`: which scan
-each pose row is, the loop closures with their decisions, and the pose graph for Open3D and g2o. Each writes into a
+each pose row is, the loop closures with their decisions, the pose graph for Open3D and g2o, and the settings the
+run resolved. Each writes into a
 :class:`.results.Results`, so that it lands in ``OUT`` with the run's other results or not at all."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -63,3 +65,12 @@ def write_map_closures(results: Results, result: Any, tracks: list[Track]) -> No
                 f"{c.fitness:.4f}\t{c.num_correspondences}\trevisit: {c.reason}"
             )
     results.path("closures.txt").write_text("\n".join(rows) + "\n")
+
+
+def write_settings(results: Results, settings: dict) -> None:
+    """``settings.json``: what the run resolved (its options, the settings models, the KISS-ICP config derived
+    from the first scan, the registration's settings with precision and weights digest) and the package version."""
+    from bufferx_o3d import __version__
+
+    text = json.dumps({"version": __version__, **settings}, indent=2, sort_keys=True, default=str)
+    results.path("settings.json").write_text(text + "\n")

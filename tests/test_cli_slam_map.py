@@ -148,12 +148,21 @@ def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(da
     np.testing.assert_allclose(np.loadtxt(out / "poses_kitti.txt"), kitti, atol=1e-9)
     assert "ATE" not in r.stdout  # no ground truth this time
 
-    # Stopped after 8 scans' odometry: the run replays those and continues with KISS-ICP.
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["kiss_icp"]["data"]["max_range"] > 10 and settings["slam"]["query_every"] == 4
+    assert settings["registration"]["precision"] in ("fp32", "bf16") and len(settings["registration"]["weights"]) == 64
+
+    # Stopped while writing scan 8's odometry, inside its last number: 13 fields, but no whole row. The run replays
+    # the 8 whole rows and continues with KISS-ICP, with the settings of the first scan (not of scan 8).
     cache = out / ".cache" / "odometry.txt"
-    cache.write_text("".join(cache.read_text().splitlines(keepends=True)[: 1 + 8]) + "9 1.0 2.0")  # cut mid-line
+    lines = cache.read_text().splitlines(keepends=True)
+    cut = lines[1 + 8].rstrip("\n")[:-4]
+    assert len(cut.split()) == 13
+    cache.write_text("".join(lines[: 1 + 8]) + cut)
     r = run(*slam_args(data, "ros2", out))
     assert r.exit_code == 0, r.output
     assert "odometry of 8 scans" in r.stdout
+    assert json.loads((out / "settings.json").read_text())["kiss_icp"] == settings["kiss_icp"]
     resumed = np.loadtxt(out / "odometry_kitti.txt")
     assert resumed.shape == (FRAMES, 12)
     np.testing.assert_allclose(resumed[:8], uninterrupted[:8], rtol=0, atol=1e-9)  # replayed as computed
@@ -162,6 +171,15 @@ def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(da
     print(f"resumed odometry: {drift:.4f} m from the uninterrupted run's")
     assert drift < 0.1  # 0.052 m when this test was written
     assert len(cache.read_text().splitlines()) == 1 + FRAMES
+
+    # --no-resume: nothing is reused, neither odometry nor registrations nor descriptors.
+    planted = out / ".cache" / "descriptors" / "left-by-an-earlier-run.npy"
+    planted.parent.mkdir(parents=True, exist_ok=True)
+    np.save(planted, np.zeros(3))
+    r = run(*slam_args(data, "ros2", out, "--no-resume"))
+    assert r.exit_code == 0, r.output
+    assert "reused" not in r.stdout and not planted.exists()
+    np.testing.assert_allclose(np.loadtxt(out / "odometry_kitti.txt"), uninterrupted, rtol=0, atol=1e-6)
 
 
 def test_slam_keeps_every_third_scan_as_a_closure_target_and_map_scan_and_poses_every_scan(data, tmp_path) -> None:
@@ -267,12 +285,6 @@ def test_bad_input_exits_2_with_one_line_and_writes_no_result(data, tmp_path) ->
             for k in range(3):
                 msg = encode_pointcloud2(np.random.default_rng(k).random((50, 3)), 1.0 + k, "lidar", store)
                 w.write(c, k + 1, store.serialize_cdr(msg, POINTCLOUD2))
-    backwards = tmp_path / "backwards"  # recorded in order, but the sensor's stamps go back at message 3
-    with Writer(backwards, version=9) as w:
-        c = w.add_connection("/points", POINTCLOUD2, typestore=store)
-        for k, stamp in enumerate([1.0, 1.1, 1.2, 1.15, 1.3]):
-            msg = encode_pointcloud2(np.random.default_rng(k).random((50, 3)) * 10, stamp, "lidar", store)
-            w.write(c, 2_000_000_000 + k * 100_000_000, store.serialize_cdr(msg, POINTCLOUD2))
     (tmp_path / "empty").mkdir()
     out = tmp_path / "out"
     cases = [
@@ -285,7 +297,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_no_result(data, tmp_path) ->
         (["slam", tmp_path / "empty"], "no scan files"),
         (["slam", tmp_path / "missing"], "recording not found"),
         (["slam", data["paths"]["folder"], "--topic", "/points"], "--topic /points is for ROS bags"),
-        (["slam", backwards, "--method", "fpfh"], "timestamps go backwards: scan /points message 3 at 1.150000 s"),
+        (["slam", data["paths"]["ros2"], "--preset", "quick"], "--preset 'quick': choose accurate, balanced"),
         (["slam", data["paths"]["ros2"], "--config", tmp_path / "nope.json"], "config file not found"),
         (["map", data["paths"]["ros2"]], "needs two or more sessions, got 1"),
         (["map", data["paths"]["ros2"], data["paths"]["mcap"], "--gt", data["root"] / "gt0.txt"], "once per session"),
@@ -298,6 +310,58 @@ def test_bad_input_exits_2_with_one_line_and_writes_no_result(data, tmp_path) ->
         assert lines[-1].startswith("error: ") and message in lines[-1], (args, r.stderr)
         assert not [x for x in out.glob("*") if x.name != ".cache"], (args, list(out.iterdir()))
     shutil.rmtree(out, ignore_errors=True)
+
+
+def test_ground_truth_is_checked_before_any_work(data, tmp_path) -> None:
+    root, p = data["root"], data["paths"]
+    write_tum(tmp_path / "short.txt", stamps(0)[:5], data["gt"][0][:5])
+    np.savetxt(tmp_path / "kitti_rows.txt", np.array([T[:3].ravel() for T in data["gt"][0][:5]]))
+    (tmp_path / "words.txt").write_text("this is not a trajectory\n")
+    cases = [
+        (["slam", p["ros2"], "--gt", root / "gt0.tx"], "--gt", "gt0.tx: file not found"),  # a typo
+        (["slam", p["folder"], "--gt", tmp_path / "kitti_rows.txt"], "5 poses, but scan 13 is used"),
+        (["slam", p["kitti2"], "--gt", tmp_path / "short.txt"], "no ground-truth pose near scan 0 at 0.000000 s"),
+        (["slam", p["kitti2"], "--gt", tmp_path / "words.txt"], "not a KITTI or TUM trajectory"),
+        (["map", p["kitti"], p["kitti2"], "--gt", root / "gt2.txt", "--gt", tmp_path / "short.txt"], "no ground"),
+    ]
+    for args, *messages in cases:
+        out = tmp_path / "out"
+        r = run(*args, "--out", out, "--no-progress", "--method", "fpfh")
+        assert r.exit_code == 2, (args, r.output)
+        assert all(m in r.stderr.strip().splitlines()[-1] for m in messages), (args, r.stderr)
+        assert not out.exists(), (args, list(out.rglob("*")))  # refused before odometry wrote its cache
+
+
+def test_an_internal_error_says_so_with_a_traceback_hint_and_exit_code_3(data, tmp_path, monkeypatch) -> None:
+    from bufferx_o3d.pipelines.slam import LoopClosingSLAM
+
+    def broken(self, scan):
+        raise ValueError("a bug deep inside")  # a ValueError, but not bad input
+
+    monkeypatch.setattr(LoopClosingSLAM, "add_scan", broken)
+    args = ["slam", data["paths"]["ros2"], "--out", tmp_path / "out", "--method", "fpfh", "--no-progress"]
+    r = run(*args)
+    assert r.exit_code == 3, r.output
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: internal error: ValueError: a bug deep inside") and "BUFFERX_TRACEBACK=1" in last
+    monkeypatch.setenv("BUFFERX_TRACEBACK", "1")
+    r = run(*args)
+    assert isinstance(r.exception, ValueError) and "a bug deep inside" in str(r.exception)
+
+
+def test_a_second_run_on_the_same_out_is_refused(data, tmp_path) -> None:
+    import fcntl
+
+    out = tmp_path / "busy"
+    (out / ".cache").mkdir(parents=True)
+    with open(out / ".cache" / "lock", "w") as held:  # another run holds OUT
+        held.write("4242\n")
+        held.flush()
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        r = run("slam", data["paths"]["ros2"], "--out", out, "--method", "fpfh", "--no-progress")
+    assert r.exit_code == 2, r.output
+    assert "is in use by another bufferx run (process 4242)" in r.stderr
+    assert sorted(x.name for x in (out / ".cache").iterdir()) == ["lock"]  # nothing written
 
 
 def test_help_documents_every_option() -> None:

@@ -19,7 +19,14 @@ from bufferx_o3d.pipelines.readers import (
     open_recording,
 )
 from bufferx_o3d.pipelines.readers.rosbag import decode_pointcloud2
-from bufferx_o3d.pipelines.sequence import read_trajectory, read_tum, write_g2o, write_poses, write_tum
+from bufferx_o3d.pipelines.sequence import (
+    read_trajectory,
+    read_tum,
+    stamp_from_name,
+    write_g2o,
+    write_poses,
+    write_tum,
+)
 from bufferx_o3d.transforms import make_transform, quaternion_from_rotation, rotation_from_quaternion
 
 from conftest import rigid
@@ -123,12 +130,79 @@ def test_scan_folder_streams_skips_unreadable_files_and_kitti_adds_times_and_cal
     np.testing.assert_allclose(kitti.ground_truth[3], P[3] @ Tr, atol=1e-6)
     with pytest.warns(UserWarning):
         assert [f.timestamp for f in kitti.frames(Selection(count=4))] == pytest.approx([0.0, 0.1, 0.3])
-    (seq / "times.txt").write_text("0\n0.1\n0.2\n0.15\n0.3\n")
-    with pytest.raises(RecordingError, match="timestamps go backwards: line 4"):
-        open_recording(seq)
+    (seq / "times.txt").write_text("0\n0.1\n0.2\n0.3\n0.25\n")  # a time that goes back: that scan is skipped
+    with pytest.warns(UserWarning, match=r"skipping scan 000004.bin: its timestamp 0.250000 s is not after 000003.bin"):
+        assert [f.index for f in open_recording(seq).frames()] == [0, 1, 3]  # 000002.bin: truncated
     (seq / "times.txt").write_text("0\n0.1\n")
     with pytest.raises(RecordingError, match="2 timestamps for 5 scans"):
         KittiSequence(seq)
+
+
+def write_scans(folder: Path, names: list[str]) -> Path:
+    """A scan per name, each telling its name by its size (``100 + k`` points for the ``k``-th name)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, name in enumerate(names):
+        np.save(folder / name, np.random.default_rng(k).normal(size=(100 + k, 3)))
+    return folder
+
+
+def test_a_folder_is_read_in_natural_order_and_frame_counters_are_no_times(tmp_path) -> None:
+    names = [f"full{k}.npy" for k in range(13)]  # as shipped: full0 ... full12, text order full0 full1 full10 ...
+    folder = write_scans(tmp_path / "shipped", names[::-1])
+    frames = list(open_recording(folder).frames())
+    assert [f.name for f in frames] == names
+    assert [len(f.points) for f in frames] == [100 + 12 - k for k in range(13)]  # written in reverse
+    counters = write_scans(tmp_path / "counters", [f"{k:06d}.npy" for k in range(3)] + ["1000.npy", "99.npy"])
+    frames = list(open_recording(counters).frames())
+    assert [f.name for f in frames] == ["000000.npy", "000001.npy", "000002.npy", "99.npy", "1000.npy"]
+    assert all(f.timestamp is None for f in frames)  # numbers, but no dates: no timestamps
+
+
+def test_file_names_that_are_times_give_the_scans_their_timestamps() -> None:
+    assert stamp_from_name("1689012345.123456.pcd") == pytest.approx(1689012345.123456, abs=1e-6)
+    assert stamp_from_name("12.500.ply") == 12.5  # a decimal point: seconds, whatever the origin
+    assert stamp_from_name("1689012345.bin") == 1689012345.0
+    assert stamp_from_name("1689012345123.bin") == pytest.approx(1689012345.123)  # ms
+    assert stamp_from_name("1689012345123456.bin") == pytest.approx(1689012345.123456)  # us
+    assert stamp_from_name("1689012345123456789.bin") == pytest.approx(1689012345.123456789, abs=1e-6)  # ns
+    for counter in ("000001.bin", "1000.bin", "123456789.bin", "full12.pcd", "1.2.3.pcd", "-1.5.pcd", "scan.pcd"):
+        assert stamp_from_name(counter) is None, counter
+
+
+def test_a_folder_of_timestamped_files_is_read_in_time_order_and_bad_stamps_are_skipped(tmp_path) -> None:
+    # seconds written as they come (no fixed width: .15 sorts after .1 and before .2 by time, not by text)
+    names = ["1689012345.1.npy", "1689012345.15.npy", "1689012345.2.npy", "1689012346.npy"]
+    bad = ["calibration.npy", "1689012345.10.npy"]  # no time; the same time as .1 again
+    folder = write_scans(tmp_path / "timed", names[::-1] + bad)
+    with pytest.warns(UserWarning) as caught:
+        rec = open_recording(folder)
+    frames = list(rec.frames())
+    assert [f.name for f in frames] == names
+    assert [f.timestamp for f in frames] == pytest.approx([1689012345.1, 1689012345.15, 1689012345.2, 1689012346])
+    warned = " | ".join(str(w.message) for w in caught)
+    assert "skipping scan" in warned and "calibration.npy: its name is no timestamp" in warned
+    assert "1689012345.10.npy: its name gives the time 1689012345.100000 s of 1689012345.1.npy again" in warned
+    ns = write_scans(tmp_path / "ns", [f"{1689012345_000000000 + k * 100_000_000}.npy" for k in range(3)])
+    assert [f.timestamp for f in open_recording(ns).frames()] == pytest.approx(
+        [1689012345.0, 1689012345.1, 1689012345.2]
+    )
+
+
+def test_a_bag_whose_stamps_go_back_skips_that_scan_with_a_warning(tmp_path) -> None:
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag2 import Writer
+
+    from bufferx_o3d.pipelines.readers.rosbag import POINTCLOUD2, encode_pointcloud2, typestore_for
+
+    store, path = typestore_for(2), tmp_path / "backwards"  # recorded in order, the sensor's stamps go back once
+    with Writer(path, version=9) as w:
+        c = w.add_connection("/points", POINTCLOUD2, typestore=store)
+        for k, stamp in enumerate([1.0, 1.1, 1.2, 1.15, 1.3]):
+            msg = encode_pointcloud2(np.random.default_rng(k).normal(size=(50, 3)), stamp, "lidar", store)
+            w.write(c, 2_000_000_000 + k * 100_000_000, store.serialize_cdr(msg, POINTCLOUD2))
+    with pytest.warns(UserWarning, match=r"skipping scan /points message 3: its timestamp 1.150000 s is not after"):
+        frames = list(open_recording(path).frames())
+    assert [f.index for f in frames] == [0, 1, 2, 4]
 
 
 def test_selection_and_registry_refuse_what_they_cannot_do(tmp_path) -> None:

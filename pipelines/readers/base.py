@@ -3,9 +3,9 @@
 A reader opens one recording (a folder of scans, a KITTI sequence, a ROS bag) and yields :class:`Frame` objects one
 at a time, so that a long recording is never held in memory by the reader. :class:`Selection` picks the frames
 (``--start``, ``--stride``, ``--frames``) before they are decoded. A scan that cannot be read (a corrupt file, a
-malformed message, fewer than :data:`MIN_POINTS` points) is skipped with a :class:`UserWarning` that names it;
-timestamps that do not increase are an error (:class:`RecordingError`, a ``ValueError``), raised at the frame where
-it happens.
+malformed message, fewer than :data:`MIN_POINTS` points, a timestamp that is not later than the scan before) is
+skipped with a :class:`UserWarning` that names it; a recording that cannot be read at all raises
+:class:`RecordingError` (a ``ValueError``).
 """
 
 from __future__ import annotations
@@ -23,8 +23,7 @@ MIN_POINTS = 10
 
 
 class RecordingError(ValueError):
-    """A recording that cannot be read as asked: no point cloud topic, several and no topic chosen, no scans,
-    timestamps going backwards."""
+    """A recording that cannot be read as asked: no point cloud topic, several and no topic chosen, no scans."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +72,8 @@ class Recording(ABC):
 
     format: str = ""
     """the registry name of the reader (``folder``, ``kitti``, ``rosbag``)"""
+    stamps_in_messages: bool = False
+    """the scans' times are known only once each is read (a bag's message headers), not by :meth:`timestamp`"""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -86,6 +87,10 @@ class Recording(ABC):
     def _read(self, indices: range) -> Iterator[tuple[int, str, Optional[float], Optional[np.ndarray]]]:
         """``(index, name, timestamp, points or None when unreadable)`` of the scans at ``indices``, in order.
         An unreadable scan is reported (warned about) by the reader itself and comes back as ``None``."""
+
+    def timestamp(self, index: int) -> Optional[float]:
+        """The time of scan ``index`` (seconds) known before reading it, ``None`` when there is none."""
+        return None
 
     def describe(self) -> str:
         """One line: what was opened (e.g. ``ROS 2 bag, topic /points, 120 scans``)."""
@@ -101,8 +106,8 @@ class Recording(ABC):
         }
 
     def frames(self, selection: Selection = Selection()) -> Iterator[Frame]:
-        """The selected scans, one at a time; unreadable ones and scans of fewer than :data:`MIN_POINTS` points
-        skipped with a warning naming them; a timestamp that does not increase raises :class:`RecordingError`."""
+        """The selected scans, one at a time; unreadable ones, scans of fewer than :data:`MIN_POINTS` points and
+        scans whose timestamp is not later than the last scan kept skipped with a warning naming them."""
         previous: Optional[Frame] = None
         for index, name, stamp, points in self._read(selection.indices(len(self))):
             if points is None:
@@ -112,10 +117,12 @@ class Recording(ABC):
                 continue
             if previous is not None and stamp is not None and previous.timestamp is not None:
                 if stamp <= previous.timestamp:
-                    raise RecordingError(
-                        f"{self.path}: timestamps go backwards: scan {name} at {stamp:.6f} s comes after "
-                        f"{previous.name} at {previous.timestamp:.6f} s"
+                    warnings.warn(
+                        f"skipping scan {name}: its timestamp {stamp:.6f} s is not after {previous.name} at "
+                        f"{previous.timestamp:.6f} s",
+                        UserWarning,
                     )
+                    continue
             frame = Frame(index, name, stamp, points)
             previous = frame
             yield frame

@@ -23,7 +23,7 @@ class KittiSequence(ScanFolder):
 
     def __init__(self, path: Path) -> None:
         super().__init__(path)
-        self.times = self._read_times(self.path / "times.txt")
+        self.times = self._read_times(self.path / "times.txt")  # the scans' times: times.txt's, not the file names
         poses = self._ground_truth_file()
         if poses is not None:
             P = read_poses(poses)
@@ -49,14 +49,7 @@ class KittiSequence(ScanFolder):
             raise RecordingError(f"{path}: not one number per line ({exc})") from None
         if times.ndim != 1 or len(times) < len(self):
             raise RecordingError(f"{path}: {times.size} timestamps for {len(self)} scans")
-        bad = np.flatnonzero(np.diff(times[: len(self)]) <= 0)
-        if len(bad):
-            k = int(bad[0])
-            raise RecordingError(
-                f"{path}: timestamps go backwards: line {k + 2} ({times[k + 1]:.6f} s) after line {k + 1} "
-                f"({times[k]:.6f} s)"
-            )
-        return times
+        return times  # a time that does not increase: that scan is skipped with a warning (Recording.frames)
 
     def _ground_truth_file(self) -> Optional[Path]:
         for candidate in (self.path / "poses.txt", self.path.parent.parent / "poses" / f"{self.path.name}.txt"):

@@ -152,6 +152,7 @@ class RosBag(Recording):
     """The point clouds of one topic of a ROS 1 or ROS 2 bag."""
 
     format = "rosbag"
+    stamps_in_messages = True
 
     def __init__(self, path: Path, topic: Optional[str] = None) -> None:
         super().__init__(path)

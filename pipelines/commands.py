@@ -167,11 +167,28 @@ def slam(
         help="Keep every this-many-th used scan as a keyframe: the loop closures' targets and the map's scans "
         "(default: every scan). Every scan gets odometry and a pose; memory grows with the keyframes only.",
     ),
+    max_range: Optional[float] = typer.Option(
+        None, "--max-range", min=0.0, help="Odometry: farthest range used, metres (default: from the first scan)."
+    ),
+    min_range: Optional[float] = typer.Option(
+        None, "--min-range", min=0.0, help="Odometry: returns closer than this are dropped, metres (default 0)."
+    ),
+    voxel_size: Optional[float] = typer.Option(
+        None, "--voxel-size", min=0.0, help="Odometry: KISS-ICP's voxel, metres (default: max range / 100)."
+    ),
+    deskew: Optional[bool] = typer.Option(
+        None, "--deskew/--no-deskew", help="Odometry: motion-compensate scans that carry per-point times (default: on)."
+    ),
+    safety_net: Optional[bool] = typer.Option(
+        None,
+        "--safety-net/--no-safety-net",
+        help="Odometry: check every KISS-ICP step and re-register a failed one by BUFFER-X (default: on).",
+    ),
     config: Optional[Path] = typer.Option(
         None,
         "--config",
-        help="JSON file of SLAMConfig settings (pose_graph, loop_closure, query_every, keyframe_every); "
-        "--query-every and --keyframe-every override.",
+        help="JSON file of SLAMConfig settings (odometry, pose_graph, loop_closure, query_every, query_spacing, "
+        "keyframe_every); the options above override.",
     ),
     map_voxel: MapVoxel = None,
     map_points: MapPoints = 2_000_000,

@@ -110,12 +110,12 @@ class MapRun(Run):
                                    highlight=False)  # fmt: skip
                 first, frames = self.first_and_rest(recording, select)
                 odometry, kiss = self.odometry(recording, select, f"odometry_session_{s}.txt", first.points, {})
-                kiss_configs.append(kiss.model_dump(mode="json"))
+                kiss_configs.append(kiss.kiss_config().model_dump(mode="json"))
                 task = bar.add_task(f"session {s} odometry", total=total)
                 track, scans, used = Track(), [], 0
                 for frame in frames:
                     odometry.next_frame(frame.index)
-                    T = odometry.register(frame.points)
+                    T = odometry.register(frame.points, frame.times)
                     if used % every == 0:
                         track.add(frame, T)
                         scans.append(frame.points)

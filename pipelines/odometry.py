@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
 from bufferx_o3d.transforms import as_transform, inverse
+from bufferx_o3d.validation import MIN_POINTS
 
 KISS_MAX_RANGE = 100.0
 
@@ -66,7 +67,7 @@ class OdometryConfig(BaseModel):
         ``first_scan`` (a far outlier return does not set the range; KISS-ICP's 100 m cap, its voxel rule)."""
         max_range = self.max_range
         if max_range is None:
-            pts = as_points(first_scan, name="first scan", min_points=10)
+            pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
             ranges = np.linalg.norm(pts, axis=1)
             max_range = min(float(np.percentile(ranges, 99.5)), KISS_MAX_RANGE)
             if max_range <= 0:
@@ -167,7 +168,7 @@ class KissOdometry:
     def register(self, scan: Any, times: Optional[np.ndarray] = None) -> np.ndarray:
         """Register the next scan (sensor frame; ``times``: its points' times, any unit, for deskewing) and return
         its pose."""
-        pts = as_points(scan, name="scan", min_points=10)
+        pts = as_points(scan, name="scan", min_points=MIN_POINTS)
         if self._parts is None:
             self._start(pts)
         p, cfg = self._parts, self._kiss_config

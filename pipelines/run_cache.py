@@ -111,11 +111,12 @@ class ReplayOdometry:
         self._last: Optional[tuple[np.ndarray, np.ndarray]] = None  # previous (scan, pose)
         self.replayed = 0
         self.seconds = 0.0
+        self._started, self._rebuilt = 0, False  # the scan the live odometry started at; on a rebuilt map
 
     def next_frame(self, index: int) -> None:
         self._index = int(index)
 
-    def register(self, scan: np.ndarray) -> np.ndarray:
+    def register(self, scan: np.ndarray, times: Optional[np.ndarray] = None) -> np.ndarray:
         if self._index is None:
             raise RuntimeError("ReplayOdometry.register: call next_frame(index) first")
         t0 = time.perf_counter()
@@ -126,7 +127,7 @@ class ReplayOdometry:
         else:
             if self._k < len(rows):
                 self.cache.truncate(self._k)
-            T = self._live(scan)
+            T = self._live(scan, times)
             self.cache.append(self._index, T)
         self._k += 1
         self._index = None
@@ -134,13 +135,25 @@ class ReplayOdometry:
         self.seconds += time.perf_counter() - t0
         return as_transform(T, name="odometry pose")
 
-    def _live(self, scan: np.ndarray) -> np.ndarray:
+    @property
+    def suspects(self) -> list[int]:
+        """The scans (counted from the first registered here) whose step the live odometry's own check flagged
+        (:attr:`.odometry.KissOdometry.suspects`); none among replayed poses."""
+        flagged = getattr(self._kiss, "suspects", None)
+        if not flagged:
+            return []
+        offset = self._started - (1 if self._rebuilt else 0)
+        return [k + offset for k in flagged]
+
+    def _live(self, scan: np.ndarray, times: Optional[np.ndarray]) -> np.ndarray:
         if self._kiss is None:
             self._kiss = self._make()
+            self._started, self._rebuilt = self._k, self._last is not None
             if self._last is not None:  # after replayed poses: the odometry's map rebuilt from the last of them
                 last_scan, self._anchor = self._last
                 self._kiss.register(last_scan)
-        return self._anchor @ self._kiss.register(scan)
+        live = self._kiss.register(scan) if times is None else self._kiss.register(scan, times)
+        return self._anchor @ live
 
 
 class CachedRegistration:

@@ -164,17 +164,19 @@ class Run:
         return CachedRegistration(register, self.cache / "registrations", key)
 
     def odometry_config(self, first_scan: np.ndarray) -> Any:
-        """The KISS-ICP config of a recording, derived once from its first scan."""
-        from .odometry import default_kiss_config
+        """The odometry settings of a recording (:class:`.odometry.OdometryConfig`: the command's ``config.odometry``
+        where it has one, else the defaults), resolved once on its first scan."""
+        from .odometry import OdometryConfig
 
-        return default_kiss_config(first_scan)
+        settings = getattr(getattr(self, "config", None), "odometry", None) or OdometryConfig()
+        return settings.resolve(first_scan)
 
-    def make_odometry(self, kiss_config: Any) -> Any:
-        """A fresh odometry (``register(scan) -> T_world_sensor``) with ``kiss_config``: at the first scan, or after
-        the poses a cache replayed."""
+    def make_odometry(self, settings: Any) -> Any:
+        """A fresh odometry (``register(scan) -> T_world_sensor``) with the resolved ``settings``: at the first scan,
+        or after the poses a cache replayed."""
         from .odometry import KissOdometry
 
-        return KissOdometry(kiss_config)
+        return KissOdometry(settings)
 
     def odometry(self, recording: Any, selection: Any, cache_name: str, first_scan: np.ndarray, settings: dict):
         """``(odometry, KISS-ICP config)`` of ``recording``: :meth:`make_odometry` with :meth:`odometry_config` of
@@ -191,7 +193,8 @@ class Run:
             "selection": [selection.start, selection.stride, selection.count],
             "version": __version__,
             "settings": settings,
-            "kiss_icp": kiss.model_dump(mode="json"),
+            "odometry": kiss.model_dump(mode="json"),
+            "kiss_icp": kiss.kiss_config().model_dump(mode="json"),
         }
         cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
         return ReplayOdometry(cache, lambda: self.make_odometry(kiss)), kiss

@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.transforms import relative_pose
+from bufferx_o3d.validation import MIN_POINTS
 
 from .closure_consistency import select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
@@ -102,11 +103,12 @@ class LoopClosingSLAM:
         estimate = self.graph.poses
         return [estimate[k] for k in range(len(self.odometry_poses))]
 
-    def add_scan(self, scan: Any) -> list[LoopClosure]:
-        """Add the next scan; returns the loop closures verified for it (accepted and rejected)."""
+    def add_scan(self, scan: Any, times: Optional[np.ndarray] = None) -> list[LoopClosure]:
+        """Add the next scan (``times``: its points' times, for the odometry's deskewing); returns the loop closures
+        verified for it (accepted and rejected)."""
         k = len(self.odometry_poses)
-        pts = as_points(scan, name=f"scan {k}", min_points=10)
-        T_odo = self._odometry.register(pts)
+        pts = as_points(scan, name=f"scan {k}", min_points=MIN_POINTS)
+        T_odo = self._odometry.register(pts) if times is None else self._odometry.register(pts, times)
         if k % self.config.keyframe_every == 0:
             self.keyframes[k] = pts.astype(np.float32)
         self.odometry_poses.append(T_odo)

@@ -53,7 +53,9 @@ class SlamRun(Run):
         for option in ("query_every", "keyframe_every"):
             if getattr(self.options, option) is not None:
                 cfg = cfg.model_copy(update={option: getattr(self.options, option)})
-        self.config = cfg
+        given = {k: getattr(self.options, k) for k in ("max_range", "min_range", "voxel_size", "deskew", "safety_net")}
+        odometry = cfg.odometry.model_copy(update={k: v for k, v in given.items() if v is not None})
+        self.config = cfg.model_copy(update={"odometry": type(cfg.odometry).model_validate(odometry.model_dump())})
 
     def _run_pipeline(self) -> None:
         """Odometry and loop closures, scan by scan as the recording streams."""
@@ -75,7 +77,7 @@ class SlamRun(Run):
             task = bar.add_task("odometry + loop closures", total=self.total)
             for frame in frames:
                 self.odometry_run.next_frame(frame.index)
-                self.slam.add_scan(frame.points)
+                self.slam.add_scan(frame.points, frame.times)
                 self.track.add(frame, self.slam.odometry_poses[-1])
                 bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
         self.skipped = len(self.notes)  # the scans skipped with a warning each
@@ -88,12 +90,16 @@ class SlamRun(Run):
         self.timings["closure refinement + pose graph"] = max(loop - odometry - register, 0.0)
 
     def _odometry(self, first_scan: np.ndarray) -> None:
-        """The odometry: its settings (``self.config``, the KISS-ICP config of the first scan) resolved once,
-        written into ``OUT/settings.json`` and keying its cache."""
+        """The odometry: its settings (``self.config.odometry`` resolved on the first scan, and the KISS-ICP config
+        built from them) resolved once, written into ``OUT/settings.json`` and keying its cache."""
         self.odometry_run, self.kiss_config = self.odometry(
             self.recording, self.select, "odometry.txt", first_scan, self.config.model_dump(mode="json")
         )
-        self.write_settings(slam=self.config.model_dump(mode="json"), kiss_icp=self.kiss_config.model_dump(mode="json"))
+        self.write_settings(
+            slam=self.config.model_dump(mode="json"),
+            odometry=self.kiss_config.model_dump(mode="json"),
+            kiss_icp=self.kiss_config.kiss_config().model_dump(mode="json"),
+        )
 
     def _build_map(self) -> None:
         from .mapping import MapBuilder

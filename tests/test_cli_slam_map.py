@@ -30,7 +30,7 @@ pytestmark = pytest.mark.skipif(not bundled_weights_available(), reason="needs t
 FRAMES = 14
 RATE = 10.0
 # closures on a 14-scan drive: scans 6+ back along the path, a search every 4th scan
-SLAM_CONFIG = {"query_every": 4, "loop_closure": {"min_frame_gap": 6, "min_travel_factor": 0}}
+SLAM_CONFIG = {"query_every": 4, "query_spacing": 0, "loop_closure": {"min_frame_gap": 6, "min_travel_factor": 0}}
 MAP_CONFIG = {"multi_session": {"max_verifications": 4}}
 
 
@@ -335,7 +335,7 @@ def test_ground_truth_is_checked_before_any_work(data, tmp_path) -> None:
 def test_an_internal_error_says_so_with_a_traceback_hint_and_exit_code_3(data, tmp_path, monkeypatch) -> None:
     from bufferx_o3d.pipelines.slam import LoopClosingSLAM
 
-    def broken(self, scan):
+    def broken(self, scan, times=None):
         raise ValueError("a bug deep inside")  # a ValueError, but not bad input
 
     monkeypatch.setattr(LoopClosingSLAM, "add_scan", broken)

@@ -29,7 +29,7 @@ from bufferx_o3d.pipelines.sequence import (
 )
 from bufferx_o3d.transforms import make_transform, quaternion_from_rotation, rotation_from_quaternion
 
-from conftest import rigid
+from conftest import rigid, shared_data
 
 
 def field(name: str, offset: int, datatype: int = 7):
@@ -299,3 +299,17 @@ def test_a_bag_without_rosbags_installed_names_the_extra(tmp_path: Path, monkeyp
         monkeypatch.setitem(sys.modules, name, None)  # as if the package were not installed
     with pytest.raises(ImportError, match=r"needs rosbags, an optional dependency: pip install 'bufferx-o3d\[ros\]'"):
         open_recording(tmp_path / "drive.bag")
+
+
+def test_a_bag_with_per_point_times_gives_each_scan_its_times() -> None:
+    """The real Luminar bag's points carry time_sec / time_nsec: each frame has one time a point, spanning one sweep
+    (10 Hz: under 0.1 s); the SICK bag's planar scans have no time field."""
+    from bufferx_o3d.pipelines.readers import open_recording
+
+    frames = list(open_recording(shared_data("bags", "luminar_truck_lz4.bag")).frames())
+    assert len(frames) == 5
+    for frame in frames:
+        assert frame.times is not None and len(frame.times) == len(frame.points)
+        assert 0.04 < frame.times.max() - frame.times.min() < 0.1
+    planar = next(iter(open_recording(shared_data("bags", "sick_lms1xx_radar_bz2.bag"), topic="/cloud").frames()))
+    assert planar.times is None

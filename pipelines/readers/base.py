@@ -18,8 +18,7 @@ from typing import Iterator, Optional
 
 import numpy as np
 
-MIN_POINTS = 10
-"""scans with fewer points are skipped (odometry and registration need a few points to work with)"""
+from bufferx_o3d.validation import MIN_POINTS  # scans with fewer points are skipped
 
 
 class RecordingError(ValueError):
@@ -30,12 +29,14 @@ class RecordingError(ValueError):
 class Frame:
     """One scan of a recording: ``index`` counts the recording's scans from 0 (skipped ones included), ``name``
     says where it came from (a file, a bag message), ``timestamp`` is in seconds (``None`` when unknown) and
-    ``points`` is ``(N, 3)`` float64 in the sensor frame."""
+    ``points`` is ``(N, 3)`` float64 in the sensor frame; ``times`` each point's time within the sweep where the
+    recording has per-point times (any unit; ``None`` otherwise), for deskewing."""
 
     index: int
     name: str
     timestamp: Optional[float]
     points: np.ndarray
+    times: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,8 @@ class Recording(ABC):
 
     @abstractmethod
     def _read(self, indices: range) -> Iterator[tuple[int, str, Optional[float], Optional[np.ndarray]]]:
-        """``(index, name, timestamp, points or None when unreadable)`` of the scans at ``indices``, in order.
+        """``(index, name, timestamp, points or None when unreadable[, per-point times])`` of the scans at
+        ``indices``, in order.
         An unreadable scan is reported (warned about) by the reader itself and comes back as ``None``."""
 
     def timestamp(self, index: int) -> Optional[float]:
@@ -109,7 +111,7 @@ class Recording(ABC):
         """The selected scans, one at a time; unreadable ones, scans of fewer than :data:`MIN_POINTS` points and
         scans whose timestamp is not later than the last scan kept skipped with a warning naming them."""
         previous: Optional[Frame] = None
-        for index, name, stamp, points in self._read(selection.indices(len(self))):
+        for index, name, stamp, points, *times in self._read(selection.indices(len(self))):
             if points is None:
                 continue
             if len(points) < MIN_POINTS:
@@ -123,6 +125,6 @@ class Recording(ABC):
                         UserWarning,
                     )
                     continue
-            frame = Frame(index, name, stamp, points)
+            frame = Frame(index, name, stamp, points, times[0] if times else None)
             previous = frame
             yield frame

@@ -36,35 +36,48 @@ def is_rosbag(path: Path) -> bool:
     return path.is_file() and path.suffix.lower() in (".bag", ".db3", ".mcap")
 
 
+POINT_TIME_FIELDS = (("t",), ("time",), ("timestamp",), ("offset_time",), ("time_sec", "time_nsec"))
+"""per-point time fields, in the order looked for: Ouster ``t`` (ns in the sweep), Velodyne ``time`` (s), Livox and
+Hesai ``timestamp``, Livox ``offset_time``, ``time_sec`` + ``time_nsec`` (Luminar and others); any unit"""
+
+
 def decode_pointcloud2(msg: Any) -> np.ndarray:
     """``(N, 3)`` float64 x, y, z of a ``sensor_msgs/PointCloud2`` message; NaN / inf and all-zero points dropped."""
+    return decode_pointcloud2_timed(msg)[0]
+
+
+def decode_pointcloud2_timed(msg: Any) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """``(points, times)``: :func:`decode_pointcloud2`'s points and each one's time from the first of
+    :data:`POINT_TIME_FIELDS` the message has (float64, the field's own unit; ``None`` without one)."""
     fields = {f.name: f for f in msg.fields}
     missing = [n for n in "xyz" if n not in fields]
     if missing:
         raise ValueError(f"PointCloud2 without field(s) {', '.join(missing)} (fields: {', '.join(fields) or 'none'})")
     order = ">" if msg.is_bigendian else "<"
+    timed = next((names for names in POINT_TIME_FIELDS if all(n in fields for n in names)), ())
+    decoded = [*"xyz", *timed]
     types = {}
-    for n in "xyz":
+    for n in decoded:
         code = _ROS_DTYPES.get(int(fields[n].datatype))
         if code is None:
             raise ValueError(f"PointCloud2 field {n!r} has unknown datatype {fields[n].datatype}")
         types[n] = np.dtype(order + code)
     step, width, height = int(msg.point_step), int(msg.width), int(msg.height)
-    for n in "xyz":
+    for n in decoded:
         if int(fields[n].offset) + types[n].itemsize > step:
             raise ValueError(f"PointCloud2 field {n!r} at offset {fields[n].offset} lies outside point_step {step}")
     dtype = np.dtype(
         {
-            "names": list("xyz"),
-            "formats": [types[n] for n in "xyz"],
-            "offsets": [int(fields[n].offset) for n in "xyz"],
+            "names": decoded,
+            "formats": [types[n] for n in decoded],
+            "offsets": [int(fields[n].offset) for n in decoded],
             "itemsize": step,
         }
     )
     data = np.asarray(msg.data, dtype=np.uint8)
     row = int(msg.row_step) or width * step
     if width * height == 0:
-        return np.empty((0, 3))
+        return np.empty((0, 3)), (np.empty(0) if timed else None)
     if row < width * step or len(data) < row * (height - 1) + width * step:
         raise ValueError(
             f"PointCloud2 data of {len(data)} bytes is too short for {height} x {width} points "
@@ -74,7 +87,12 @@ def decode_pointcloud2(msg: Any) -> np.ndarray:
     cloud = np.concatenate(rows) if height > 1 else rows[0]
     pts = np.stack([cloud[n].astype(np.float64) for n in "xyz"], axis=1)
     keep = np.isfinite(pts).all(axis=1) & (pts != 0).any(axis=1)
-    return pts[keep]
+    if not timed:
+        return pts[keep], None
+    times = cloud[timed[0]].astype(np.float64)
+    if len(timed) == 2:  # seconds and nanoseconds
+        times = times + 1e-9 * cloud[timed[1]].astype(np.float64)
+    return pts[keep], times[keep]
 
 
 def encode_pointcloud2(points: np.ndarray, stamp: float, frame_id: str, typestore: Any, seq: int = 0) -> Any:
@@ -195,7 +213,7 @@ class RosBag(Recording):
     def __len__(self) -> int:
         return self._count
 
-    def _read(self, indices: range) -> Iterator[tuple[int, str, Optional[float], Optional[np.ndarray]]]:
+    def _read(self, indices: range) -> Iterator[tuple]:
         if not len(indices):
             return
         highlevel = _rosbags("highlevel")
@@ -211,12 +229,12 @@ class RosBag(Recording):
                 try:
                     msg = reader.deserialize(raw, connection.msgtype)
                     stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-                    points = decode_pointcloud2(msg)
+                    points, times = decode_pointcloud2_timed(msg)
                 except (highlevel.AnyReaderError, ValueError, AttributeError) as exc:
                     warnings.warn(f"skipping unreadable scan {name}: {exc}", UserWarning, stacklevel=2)
                     yield k, name, None, None
                     continue
-                yield k, name, float(stamp) if stamp > 0 else 1e-9 * recorded, points
+                yield k, name, float(stamp) if stamp > 0 else 1e-9 * recorded, points, times
 
     def describe(self) -> str:
         return f"ROS {self.ros_version} bag {self.path}, topic {self.topic}, {len(self)} scans"

@@ -51,7 +51,7 @@ def main(argv=None) -> None:
     import torch
 
     from bufferx_o3d.hardware import apply_threads, choose_precision, cpu_capability
-    from bufferx_o3d.metrics import absolute_trajectory_error, registration_error
+    from bufferx_o3d.metrics import absolute_trajectory_error, closure_is_right
     from bufferx_o3d.pipelines.global_registration import global_registration_for_example
     from bufferx_o3d.pipelines.simulation import drifted_odometry, lap_frames, simulate_drives
     from bufferx_o3d.pipelines.slam import LoopClosingSLAM, SLAMConfig
@@ -86,8 +86,7 @@ def main(argv=None) -> None:
         accepted = [c for c in slam.closures if c.accepted]
         right = 0
         for c in accepted:
-            err = registration_error(c.T_i_j, relative_pose(drive.poses[c.j], drive.poses[c.i]))
-            right += err.rte < 0.5 and err.rre < 2.0
+            right += closure_is_right(c.T_i_j, relative_pose(drive.poses[c.j], drive.poses[c.i]))
         memory = sum(s.nbytes for s in slam.keyframes.values()) / 2**20
         after = absolute_trajectory_error(slam.poses, drive.poses)
         print(

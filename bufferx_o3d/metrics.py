@@ -155,6 +155,22 @@ def registration_error(T_estimated: Any, T_gt: Any) -> RegistrationError:
     return RegistrationError(rte=translation_error(T_estimated, T_gt), rre=rotation_error(T_estimated, T_gt))
 
 
+CLOSURE_RTE_M = 0.5
+"""How far [m] a loop closure's relative pose may be from the true one and still count as right."""
+CLOSURE_RRE_DEG = 2.0
+"""How far [deg] a loop closure's relative rotation may be from the true one and still count as right."""
+
+
+def closure_is_right(
+    T_est: Any, T_true: Any, max_translation: float = CLOSURE_RTE_M, max_rotation_deg: float = CLOSURE_RRE_DEG
+) -> bool:
+    """Whether a loop closure's relative pose ``T_est`` is right: within ``max_translation`` m and
+    ``max_rotation_deg`` deg of the ground truth's ``T_true`` (both ``T_target_source``, e.g. from
+    :func:`~bufferx_o3d.transforms.relative_pose`). The one definition the benchmarks and tests count right and
+    wrong closures by (0.5 m / 2 deg by default)."""
+    return registration_error(T_est, T_true).within(max_translation, max_rotation_deg)
+
+
 def align_trajectories(estimated: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
     """The rigid ``T`` minimising ``sum |T @ estimated_k - gt_k|^2`` over positions (Umeyama, no scale)."""
     from .solvers import kabsch  # the core's one Kabsch/Umeyama solver

@@ -110,3 +110,13 @@ def test_bad_inputs_raise_clear_errors():
         SuccessCriteria(rte=-1.0)
     with pytest.raises(ValueError, match="unknown keys"):
         SuccessCriteria.from_dict({"rte": 2.0, "angle": 5.0})
+
+
+def test_a_closure_is_right_within_half_a_metre_and_two_degrees():
+    from bufferx_o3d.metrics import closure_is_right
+
+    truth = transform(rot_z(30), (4.0, -2.0, 0.5))
+    assert closure_is_right(truth @ transform(rot_z(1.9), (0.3, 0.0, 0.0)), truth)
+    assert not closure_is_right(truth @ transform(t=(0.51, 0.0, 0.0)), truth)  # too far
+    assert not closure_is_right(truth @ transform(rot_z(2.1)), truth)  # turned too much
+    assert closure_is_right(truth @ transform(t=(0.9, 0.0, 0.0)), truth, max_translation=1.0)

@@ -450,7 +450,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.worker:
         method, path, work = args.worker
-        return worker(method, path, Path(work).resolve(), args.topic)
+        return worker(method, str(Path(path).resolve()), Path(work).resolve(), args.topic)
     seed = seed_from_args(args)
     methods = [m for m in args.methods.split(",") if m]
     for m in methods:

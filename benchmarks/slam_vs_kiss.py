@@ -99,15 +99,15 @@ class Row:
     duration_s: float
     completed: bool
     exit_code: int
-    ate_m: Optional[float]
-    ate_odometry_m: Optional[float]
-    closures_proposed: Optional[int]
-    closures_accepted: Optional[int]
-    closures_right: Optional[int]
-    closures_wrong: Optional[int]
     wall_s: float
     cpu_s: float
     peak_rss_mb: float
+    ate_m: Optional[float] = None
+    ate_odometry_m: Optional[float] = None
+    closures_proposed: Optional[int] = None
+    closures_accepted: Optional[int] = None
+    closures_right: Optional[int] = None
+    closures_wrong: Optional[int] = None
     note: str = ""
     commit: str = ""
     threads: str = ""
@@ -340,8 +340,7 @@ def run_one(method: str, rec: Recording, runs: Path, timeout: float, threads: in
         wall = time.perf_counter() - t0
     row = dict(
         recording=rec.name, method=method, scans=rec.scans, duration_s=rec.duration, completed=code == 0,
-        exit_code=code, ate_m=None, ate_odometry_m=None, closures_proposed=None, closures_accepted=None,
-        closures_right=None, closures_wrong=None, wall_s=wall, cpu_s=usage.ru_utime + usage.ru_stime,
+        exit_code=code, wall_s=wall, cpu_s=usage.ru_utime + usage.ru_stime,
         peak_rss_mb=usage.ru_maxrss / 1024, note=note, commit=_commit(), threads=str(threads),
         cores=",".join(str(c) for c in sorted(os.sched_getaffinity(0))),
     )  # fmt: skip

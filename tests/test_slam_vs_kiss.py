@@ -91,17 +91,7 @@ def test_the_tables_mark_what_does_not_apply_and_the_wrong_closures(bench, tmp_p
             closures_wrong=1,
             **common,
         ),  # fmt: skip
-        bench.Row(
-            "bag-sick",
-            "kiss-icp",
-            ate_m=None,
-            ate_odometry_m=None,
-            closures_proposed=None,
-            closures_accepted=None,
-            closures_right=None,
-            closures_wrong=None,
-            **common,
-        ),  # fmt: skip
+        bench.Row("bag-sick", "kiss-icp", **common),
     ]
     bench.write_tables(rows, tmp_path)
     md = (tmp_path / "table.md").read_text().splitlines()

@@ -28,7 +28,8 @@ ATE after a rigid alignment (:func:`~bufferx_o3d.metrics.absolute_trajectory_err
 many of them are right / wrong against ground truth (:func:`~bufferx_o3d.metrics.closure_is_right`: 0.5 m / 2 deg),
 wall time, CPU time (user + sys of the method's process and its children) and peak memory (the process's max RSS),
 and the recording's duration (scans x period). Resumable: a (recording, method) whose ``WORK/runs/<recording>/
-<method>.json`` exists is not run again (delete the file to rerun it); an interrupted run leaves no such file.
+<method>.json`` exists is not run again (``--rerun METHODS`` or deleting the file runs it again); an interrupted
+run leaves no such file.
 
 Pin every method to one core and one thread so their CPU times compare::
 
@@ -441,6 +442,7 @@ def main(argv=None) -> None:
     ap.add_argument("--bags", type=Path, default=ROOT.parent / "shared" / "data" / "bags", help="the real bags")
     ap.add_argument("--threads", type=int, default=1, help="OMP / MKL threads of each method's process")
     ap.add_argument("--timeout", type=float, default=7200.0, help="seconds before a method's run is stopped")
+    ap.add_argument("--rerun", default="", help="comma-separated methods to run again even where a result exists")
     ap.add_argument(
         "--reevaluate", action="store_true", help="recompute ATE and closures of finished runs from their outputs"
     )
@@ -452,7 +454,8 @@ def main(argv=None) -> None:
         return worker(method, str(Path(path).resolve()), Path(work).resolve(), args.topic)
     seed = seed_from_args(args)
     methods = [m for m in args.methods.split(",") if m]
-    for m in methods:
+    rerun = [m for m in args.rerun.split(",") if m]
+    for m in methods + rerun:
         if m not in METHODS:
             ap.error(f"unknown method {m!r}; known: {', '.join(METHODS)}")
     out = args.out.resolve()
@@ -468,7 +471,7 @@ def main(argv=None) -> None:
         print(f"<!-- {rec.name}: {rec.about}; {rec.scans} scans, {rec.duration:.1f} s; {rec.path} -->", flush=True)
         for method in methods:
             result = runs / rec.name / f"{method}.json"
-            if result.is_file():
+            if result.is_file() and method not in rerun:
                 row = Row(**json.loads(result.read_text()))
                 if args.reevaluate and row.exit_code == 0:
                     row = Row(**{**asdict(row), "completed": True, **evaluate(method, rec, runs / rec.name / method)})

@@ -332,7 +332,7 @@ def run_one(method: str, rec: Recording, runs: Path, timeout: float, threads: in
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     env["OPENBLAS_NUM_THREADS"] = str(threads)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
-    cmd = command(method, rec, work)
+    cmd, commit = command(method, rec, work), _commit()  # the code that runs, before anything can change it
     (work / "command.txt").write_text(" ".join(cmd) + "\n")
     with open(work / "stdout.txt", "wb") as out, open(work / "stderr.txt", "wb") as err:
         t0 = time.perf_counter()
@@ -342,7 +342,7 @@ def run_one(method: str, rec: Recording, runs: Path, timeout: float, threads: in
     row = dict(
         recording=rec.name, method=method, scans=rec.scans, duration_s=rec.duration, completed=code == 0,
         exit_code=code, wall_s=wall, cpu_s=usage.ru_utime + usage.ru_stime,
-        peak_rss_mb=usage.ru_maxrss / 1024, note=note, commit=_commit(), threads=str(threads),
+        peak_rss_mb=usage.ru_maxrss / 1024, note=note, commit=commit, threads=str(threads),
         cores=",".join(str(c) for c in sorted(os.sched_getaffinity(0))),
     )  # fmt: skip
     if code == 0:

@@ -39,7 +39,9 @@ def _circle(n: int) -> list[np.ndarray]:
 def test_bufferx_slam_closures_are_read_back_and_judged_against_the_scans_ground_truth(bench, tmp_path):
     """A right and a wrong accepted closure and a rejected one, written by the command's own writers for a
     recording whose scan 3 was skipped: the benchmark counts 3 proposed, 2 accepted, 1 right, 1 wrong."""
-    from bufferx_o3d.pipelines.commands import Track, _write_closures, _write_frames
+    from bufferx_o3d.pipelines.results import Results
+    from bufferx_o3d.pipelines.sequence import Track
+    from bufferx_o3d.pipelines.writers import write_closures, write_frames
     from bufferx_o3d.pipelines.loop_closure import LoopClosure
     from bufferx_o3d.pipelines.pose_graph import PoseGraph
     from bufferx_o3d.pipelines.readers.base import Frame
@@ -59,8 +61,10 @@ def test_bufferx_slam_closures_are_read_back_and_judged_against_the_scans_ground
     ]
     graph = PoseGraph.from_odometry(poses, closures)
     graph.write(tmp_path / "pose_graph.json")
-    _write_closures(tmp_path / "closures.txt", closures, track)
-    _write_frames(tmp_path / "frames.txt", track)
+    with Results(tmp_path) as results:  # the command's own writers, moved into tmp_path as a run's results are
+        write_closures(results, closures, track)
+        write_frames(results, "frames.txt", track)
+        results.commit()
     write_poses(tmp_path / "poses_kitti.txt", poses)
     write_poses(tmp_path / "odometry_kitti.txt", poses)
 

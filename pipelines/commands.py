@@ -154,7 +154,14 @@ def slam(
         "the trajectory error; a KITTI sequence's own poses are used without it.",
     ),
     method: Method = "bufferx",
-    preset: Preset = "accurate",
+    preset: Annotated[
+        str,
+        typer.Option(
+            "--preset",
+            help="BUFFER-X preset of the loop closures: fast (default: a closure a second of recording and more), "
+            "balanced, accurate or paper.",
+        ),
+    ] = "fast",
     weights: Weights = None,
     device: Device = "auto",
     query_every: Optional[int] = typer.Option(

@@ -136,6 +136,11 @@ class ReplayOdometry:
         return as_transform(T, name="odometry pose")
 
     @property
+    def live(self) -> Optional[Any]:
+        """The odometry that registers the scans no cache row holds (``None`` while every pose was replayed)."""
+        return self._kiss
+
+    @property
     def suspects(self) -> list[int]:
         """The scans (counted from the first registered here) whose step the live odometry's own check flagged
         (:attr:`.odometry.KissOdometry.suspects`); none among replayed poses."""

@@ -174,6 +174,13 @@ class SlamRun(Run):
             f"{len(slam.closures) - len(self.accepted)} rejected" + rejection_reasons(slam.closures),
         ]
         summary += self.errors
+        live = odometry.live
+        if live is not None and getattr(live, "settings", None) is not None and live.settings.safety_net:
+            summary.append(
+                f"odometry: {len(live.suspects)} of {max(len(live.fits), 1)} steps flagged by the step check, "
+                f"{len(live.rescued)} re-registered by BUFFER-X {live.settings.rescue_preset} "
+                f"({live.rescue_seconds:.1f} s)"
+            )
         summary += [
             f"map: {len(self.map_points)} points, voxel {self.builder.voxel_size:.3f} m, "
             f"from {len(slam.keyframes)} keyframes",

@@ -1,0 +1,115 @@
+"""Which closures LoopClosingSLAM verifies and believes: searches spaced by path, no drift bound across a step the
+odometry's own check flagged, consistent sets ranked by distinct places."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("gtsam")
+
+from bufferx_o3d.pipelines.closure_consistency import ClosureConsistencyConfig, select_consistent  # noqa: E402
+from bufferx_o3d.pipelines.global_registration import make_global_registration  # noqa: E402
+from bufferx_o3d.pipelines.loop_closure import LoopClosure, LoopClosureConfig, path_lengths  # noqa: E402
+from bufferx_o3d.pipelines.simulation import simulate_handheld  # noqa: E402
+from bufferx_o3d.pipelines.slam import LoopClosingSLAM, SLAMConfig  # noqa: E402
+from bufferx_o3d.transforms import inverse, make_transform, relative_pose  # noqa: E402
+
+
+def _yaw(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """A handheld VLP-16 walk out and back (24 scans, 0.6 m apart): the last scans revisit the first."""
+    return simulate_handheld("vlp16", frames=24, seed=0)
+
+
+class Replayed:
+    """Odometry that gives back poses it was handed (the truth, or a truth with a failure in it) and the steps its
+    check would have flagged."""
+
+    def __init__(self, poses: list[np.ndarray], suspects: tuple[int, ...] = ()) -> None:
+        self.poses, self.suspects, self.k = poses, list(suspects), 0
+
+    def register(self, scan: np.ndarray) -> np.ndarray:
+        self.k += 1
+        return self.poses[self.k - 1]
+
+
+class Counted:
+    """A real global registration that counts its calls."""
+
+    def __init__(self, register) -> None:
+        self.register, self.calls = register, 0
+
+    def __call__(self, source, target):
+        self.calls += 1
+        return self.register(source, target)
+
+
+def _config(**update) -> SLAMConfig:
+    loop = LoopClosureConfig(min_frame_gap=4, min_travel_factor=0.5, min_correspondences=50)
+    return SLAMConfig(loop_closure=loop, **update)
+
+
+def _truth(walk) -> list[np.ndarray]:
+    return [inverse(walk.poses[0]) @ T for T in walk.poses]
+
+
+def _run(walk, odometry, config, register) -> LoopClosingSLAM:
+    slam = LoopClosingSLAM(register, config, odometry=odometry)
+    for scan in walk.scans:
+        slam.add_scan(scan)
+    return slam
+
+
+@pytest.fixture(scope="module")
+def fast():
+    return make_global_registration("bufferx", "fast")
+
+
+def test_closure_searches_are_spaced_by_the_path_walked(walk, fast) -> None:
+    every = Counted(fast)
+    _run(walk, Replayed(_truth(walk)), _config(query_spacing=0), every)
+    spaced = Counted(fast)
+    slam = _run(walk, Replayed(_truth(walk)), _config(), spaced)  # default: half the median range (~3 m)
+    assert every.calls >= 6
+    assert spaced.calls * 2 <= every.calls
+    assert any(c.accepted for c in slam.closures)  # the revisit is still closed
+
+
+def test_no_drift_bound_judges_a_closure_across_a_flagged_step(walk, fast) -> None:
+    truth = _truth(walk)
+    # odometry that failed at scan 6: every later pose 40 deg and 3 m off, as a missed fast turn leaves it
+    failure = make_transform(_yaw(40.0), [3.0, -2.0, 0.0])
+    failed = truth[:6] + [truth[5] @ failure @ relative_pose(T, truth[5]) for T in truth[6:]]
+    config = _config(query_spacing=0, query_every=3)
+    config.loop_closure.consistency_translation = 1.0  # a tight sanity bound, so that the failure exceeds it
+    trusted = _run(walk, Replayed(failed), config, fast)
+    flagged = _run(walk, Replayed(failed, suspects=(6,)), config, fast)
+    bound = [c for c in trusted.closures if c.reason.startswith("further from odometry")]
+    assert bound, [c.reason for c in trusted.closures]
+    assert not [c for c in flagged.closures if c.reason.startswith("further from odometry")]
+    assert any(c.accepted for c in flagged.closures)
+
+
+def _closure(i: int, j: int, T: np.ndarray, fitness: float = 0.6) -> LoopClosure:
+    return LoopClosure(i, j, T, fitness, 0.05, 900, True, "verified")
+
+
+def test_a_consistent_set_from_one_place_loses_to_one_from_two_places() -> None:
+    """Three closures of one keyframe (a look-alike that matched neighbouring scans) agree with each other; two
+    closures at two places agree too, on another correction: the two places win, and alone the one-place set
+    would be held to the single-closure rule."""
+    poses = [make_transform(np.eye(3), [float(k), 0.0, 0.0]) for k in range(40)]
+    lengths = path_lengths(poses)
+    right = [_closure(2, 30, relative_pose(poses[30], poses[2])), _closure(8, 36, relative_pose(poses[36], poses[8]))]
+    wrong_T = make_transform(_yaw(90.0), [0.0, 5.0, 0.0])
+    look_alike = [_closure(15, j, wrong_T @ relative_pose(poses[j], poses[15]), 0.7) for j in (25, 26, 27)]
+    decided = select_consistent(right + look_alike, poses, lengths, ClosureConsistencyConfig())
+    assert [c.accepted for c in decided] == [True, True, False, False, False]
+    alone = select_consistent(look_alike, poses, lengths, ClosureConsistencyConfig(single_min_fitness=0.8))
+    assert not any(c.accepted for c in alone)  # one place is one closure: not confident enough alone

@@ -39,13 +39,12 @@ def _circle(n: int) -> list[np.ndarray]:
 def test_bufferx_slam_closures_are_read_back_and_judged_against_the_scans_ground_truth(bench, tmp_path):
     """A right and a wrong accepted closure and a rejected one, written by the command's own writers for a
     recording whose scan 3 was skipped: the benchmark counts 3 proposed, 2 accepted, 1 right, 1 wrong."""
-    from bufferx_o3d.pipelines.results import Results
-    from bufferx_o3d.pipelines.sequence import Track
-    from bufferx_o3d.pipelines.writers import write_closures, write_frames
     from bufferx_o3d.pipelines.loop_closure import LoopClosure
     from bufferx_o3d.pipelines.pose_graph import PoseGraph
     from bufferx_o3d.pipelines.readers.base import Frame
-    from bufferx_o3d.pipelines.sequence import write_poses
+    from bufferx_o3d.pipelines.results import Results
+    from bufferx_o3d.pipelines.sequence import Track, write_poses
+    from bufferx_o3d.pipelines.writers import write_closures, write_frames
 
     gt = _circle(13)
     scans = [k for k in range(13) if k != 3]  # pose row r is scan scans[r]

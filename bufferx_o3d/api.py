@@ -47,8 +47,8 @@ def to_registration_result(
     on the caller's clouds under the found (refined) transformation (Open3D's ``evaluate_registration``), within
     ``max_correspondence_distance`` (default: ``result.inlier_distance``, 1.5 bootstrapped voxels).
 
-    A failed registration (``result.success`` False) gives identity with fitness 0 and no
-    correspondences.
+    A failed registration (``result.success`` False, among them a pose refused as ``'ambiguous'``: a far rival is
+    supported and fits about as well) gives identity with fitness 0 and no correspondences.
     """
     if not result.success:
         return reg.RegistrationResult()
@@ -71,8 +71,9 @@ def registration_bufferx(
     Clouds may be ``o3d.geometry.PointCloud`` or ``(N, 3)`` numpy arrays. Returns an Open3D
     ``RegistrationResult``: ``transformation`` maps source into the target frame; ``fitness`` and
     ``inlier_rmse`` are measured on the inputs within 1.5 voxels. When no pose can be trusted the
-    result is identity with ``fitness == 0`` (never a silent wrong pose); use
-    :class:`bufferx_o3d.pipeline.BufferX` for the reason and per-stage timings.
+    result is identity with ``fitness == 0``, also when the best pose does not beat a far rival by the margin
+    success needs (``cause`` 'ambiguous', docs/success-flag.md); use :class:`bufferx_o3d.pipeline.BufferX` for the
+    reason, the runner-up and per-stage timings.
     """
     result = _registrar(config, device, weights).register(source, target)
     return to_registration_result(result, source, target)

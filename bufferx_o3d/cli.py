@@ -12,7 +12,7 @@ import math
 import sys
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator, Optional
+from typing import TYPE_CHECKING, Iterator, Optional, Union
 
 import click
 import typer
@@ -121,6 +121,25 @@ def _finite_or_none(value: float) -> Optional[float]:
     return float(value) if math.isfinite(value) else None
 
 
+def _margin(value: float) -> Optional[Union[float, str]]:
+    """JSON has no infinity: 'inf' when nothing far competes, None when no pose was weighed."""
+    if math.isinf(value):
+        return "inf"
+    return _finite_or_none(value)
+
+
+def _hypothesis(h) -> Optional[dict]:
+    import numpy as np
+
+    if h is None:
+        return None
+    return {
+        "transformation": np.asarray(h.transformation).tolist(),
+        "num_inliers": int(h.num_inliers),
+        "fitness": float(h.fitness),
+    }
+
+
 def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[dict] = None) -> None:
     import numpy as np
 
@@ -141,6 +160,8 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
         "hardware": result.hardware,
         "message": result.message,
         "cause": result.cause,
+        "margin": _margin(result.margin),
+        "runner_up": _hypothesis(result.runner_up),
         **(extra or {}),
     }
     if as_json:
@@ -158,6 +179,8 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
             f"refined: {info['refined']}  fitness: {info['fitness']:.3f}  inlier RMSE: {info['inlier_rmse']:.4f} m"
             + (f"  ({result.message})" if result.message else "")
         )
+    if result.rivalry is not None:
+        typer.echo(f"runner-up: {result.rivalry.describe()}")
     if extra:
         typer.echo("  ".join(f"{k}: {v}" for k, v in extra.items()))
     typer.echo(

@@ -169,6 +169,28 @@ class RefinementConfig(_Section):
     )
 
 
+class AmbiguityConfig(_Section):
+    """Know the rival (:mod:`bufferx_o3d.ambiguity`): the best hypothesis far from the winner and the margin that
+    ``success`` needs over it."""
+
+    min_margin: float = Field(
+        1.66,
+        ge=0,
+        description="success needs the winner's consensus inliers at least this many times the runner-up's "
+        "(BufferXResult.margin); 0 turns the check off (the margin is still reported). Chosen on tuning seeds "
+        "5007 and 6001 by benchmarks/calibration.py --choose (docs/success-flag.md)",
+    )
+    far_angle_deg: float = Field(
+        10.0, gt=0, description="a hypothesis is far from the winner when it turns the source this much more"
+    )
+    far_distance_factor: float = Field(
+        2.0,
+        gt=0,
+        description="... or moves the winner's consensus inliers by a median of more than this x the solver's "
+        "inlier distance (the refinement's motion bound: closer poses are the same pose)",
+    )
+
+
 class BufferXConfig(_Section):
     """Everything BUFFER-X needs; `BufferXConfig()` is the zero-shot default (preset 'accurate'), and
     `BufferXConfig.preset("paper")` the paper's Table A1."""
@@ -180,6 +202,9 @@ class BufferXConfig(_Section):
         default_factory=RefinementConfig,
         description="local refinement after the solver; a bare method name is "
         "accepted too: BufferXConfig(refinement='none')",
+    )
+    ambiguity: AmbiguityConfig = Field(
+        default_factory=AmbiguityConfig, description="the runner-up and the margin success needs over it"
     )
     scales: tuple[Literal["global", "middle", "local"], ...] = ("global", "middle", "local")
     early_exit_inliers: Optional[int] = Field(

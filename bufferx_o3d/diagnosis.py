@@ -14,7 +14,9 @@ The checks run in a fixed order and name the first cause that holds, with the nu
    determined by its shape;
 7. ``flat`` / ``no_overlap``: the search ran and too few matches agree on one pose: ``flat`` when a cloud lies
    within 1% of its length and a tenth of a patch radius of a plane (a noisy plane, :data:`THIN_PATCH`),
-   ``no_overlap`` otherwise.
+   ``no_overlap`` otherwise;
+8. ``ambiguous``: a pose was found, but a far rival (another pose, or the clouds as given) is supported and fits
+   about as well (:mod:`bufferx_o3d.ambiguity`): the scene repeats itself, and the winner could be either.
 
 Checks 1-3 raise :class:`RefusalError` (a ``ValueError``) from the input checks; checks 4-6 (:func:`diagnose`, after
 bootstrapping) and 7 (after the inlier search) give the ``message`` of a failed ``BufferXResult``. Other causes
@@ -345,3 +347,14 @@ def no_pose(
                 "and its shift and turn within the plane are not determined",
             )
     return Refusal("no_overlap", f"no overlap found: {counted} {needed}; the clouds share no part that matches")
+
+
+def ambiguous(rivalry: str) -> Refusal:
+    """The refusal of a pose whose margin over its runner-up is not decisive; ``rivalry`` is
+    :meth:`bufferx_o3d.ambiguity.Rivalry.describe`."""
+    return Refusal(
+        "ambiguous",
+        f"ambiguous: a far pose is supported and fits almost as well as the best one, {rivalry}; the scene repeats "
+        "itself (a symmetric room, identical doors or buildings, random points), so either pose could be the true "
+        "one (the runner-up is on the result)",
+    )

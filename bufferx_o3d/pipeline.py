@@ -13,9 +13,10 @@ from typing import Any, Optional, Union
 import numpy as np
 import torch
 
+from .ambiguity import Hypothesis, Rivalry, identity_in_centred_frames, weigh_rivals
 from .bootstrapping import Bootstrap, estimate
 from .config import BufferXConfig
-from .diagnosis import MIN_POINTS, Refusal, check_cloud, diagnose, no_pose
+from .diagnosis import MIN_POINTS, Refusal, ambiguous, check_cloud, diagnose, no_pose
 from .hardware import apply_threads, choose_precision, cpu_capability
 from .inlier_search import (
     ScaleMatches,
@@ -33,7 +34,17 @@ from .solvers import get_solver
 from .timing import timed
 from .weights import load_network
 
-STAGES = ("bootstrapping", "sampling", "descriptor", "matching", "pose", "consensus", "solver", "refinement")
+STAGES = (
+    "bootstrapping",
+    "sampling",
+    "descriptor",
+    "matching",
+    "pose",
+    "consensus",
+    "solver",
+    "refinement",
+    "ambiguity",
+)
 
 
 @dataclass
@@ -51,7 +62,8 @@ class ScaleFeatures:
 @dataclass
 class BufferXResult:
     """What :meth:`BufferX.register` found. ``success`` is False when no pose could be trusted (then the
-    transformation is the identity with fitness 0)."""
+    transformation is the identity with fitness 0 and ``cause`` says why): among them the pose that won but not by
+    the margin success needs over its runner-up (``cause`` 'ambiguous', ``runner_up`` and ``rivalry`` still set)."""
 
     transformation: np.ndarray
     success: bool
@@ -87,6 +99,13 @@ class BufferXResult:
     """the precision the networks ran in: 'bf16' or 'fp32' (``BufferXConfig.precision`` resolved for the device)"""
     hardware: str = ""
     """where it ran: the CPU model and capability (``'AMD EPYC (AVX2)'``) or the CUDA device, and the threads"""
+    margin: float = float("nan")
+    """how decisively the pose beat its best far rival (:attr:`bufferx_o3d.ambiguity.Rivalry.margin`: its consensus
+    inliers over the runner-up's, 1 a tie, inf when nothing far competes); NaN when no pose was found"""
+    runner_up: Optional[Hypothesis] = None
+    """the best pose far from the winner (pose, consensus inliers, fitness; the caller's frames), None when none"""
+    rivalry: Optional[Rivalry] = None
+    """the winner (its pose also when refused as ambiguous), the runner-up, the identity's fitness and the margins"""
 
 
 def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -294,6 +313,13 @@ class BufferX:
             return failed
         with timed(timings, "refinement"):
             refined = refine_pose(src_v, tgt_v, T_c, boot.voxel_size, search.distance, s_in[inl], cfg.refinement, rng)
+        with timed(timings, "ambiguity"):
+            rivalry = self.rivalry(src_v, tgt_v, search, refined.transformation, boot, src.mean, tgt.mean, rng)
+        if not rivalry.decisive:
+            failed = self._failure(boot, timings, ambiguous(rivalry.describe()), search.num_matches, search.scales_used)
+            failed.inlier_search = found
+            failed.rivalry, failed.runner_up, failed.margin = rivalry, rivalry.runner_up, rivalry.margin
+            return failed
         return BufferXResult(
             transformation=_uncentre(refined.transformation, src.mean, tgt.mean),
             success=True,
@@ -313,7 +339,43 @@ class BufferX:
             inlier_rmse=refined.inlier_rmse,
             inlier_distance=refined.fine_distance,
             inlier_search=found,
+            margin=rivalry.margin,
+            runner_up=rivalry.runner_up,
+            rivalry=rivalry,
         )
+
+    def rivalry(
+        self,
+        src_v: np.ndarray,
+        tgt_v: np.ndarray,
+        search: "InlierSearch",
+        T_c: np.ndarray,
+        boot: Bootstrap,
+        mu_s: np.ndarray,
+        mu_t: np.ndarray,
+        rng: np.random.Generator,
+    ) -> Rivalry:
+        """The final pose ``T_c`` (centred frames) against its runner-up and the identity
+        (:func:`bufferx_o3d.ambiguity.weigh_rivals`), with the poses in the caller's frames."""
+        rivalry, _ = weigh_rivals(
+            src_v,
+            tgt_v,
+            search.source,
+            search.target,
+            search.rotations,
+            search.translations,
+            search.mask,
+            T_c,
+            search.distance,
+            boot.voxel_size,
+            identity_in_centred_frames(mu_s, mu_t),
+            self.config,
+            rng,
+        )
+        for h in (rivalry.winner, rivalry.runner_up):
+            if h is not None:
+                h.transformation = _uncentre(h.transformation, mu_s, mu_t)
+        return rivalry
 
     def hierarchical_inlier_search(
         self,
@@ -348,7 +410,9 @@ class BufferX:
                     cfg.matching.inlier_factor * distance,
                     cfg.matching.range_factor * np.pi / cfg.patch.sectors,
                 )
-            search = InlierSearch(src_all, tgt_all, mask, distance, tuple(m.scale for m in matches))
+            search = InlierSearch(
+                src_all, tgt_all, mask, distance, tuple(m.scale for m in matches), *hypotheses(matches)
+            )
             if cfg.early_exit_inliers is not None and search.num_inliers >= cfg.early_exit_inliers:
                 break
         return search
@@ -394,6 +458,10 @@ class InlierSearch:
     mask: np.ndarray
     distance: float
     scales_used: tuple[str, ...]
+    rotations: Optional[np.ndarray] = None
+    """(N, 3, 3): the pose hypothesis of each match (Eq. 9), mapping the source frame into the target's"""
+    translations: Optional[np.ndarray] = None
+    """(N, 3)"""
 
     @property
     def num_matches(self) -> int:
@@ -410,9 +478,25 @@ class InlierSearch:
     def moved(self, source_offset: np.ndarray, target_offset: np.ndarray) -> "InlierSearch":
         """The same search with the source keypoints shifted by ``source_offset`` and the target ones by
         ``target_offset`` (from the centred frames back to the caller's)."""
+        t = None
+        if self.translations is not None:
+            t = self.translations + target_offset - self.rotations @ np.asarray(source_offset, dtype=np.float64)
         return InlierSearch(
-            self.source + source_offset, self.target + target_offset, self.mask, self.distance, self.scales_used
+            self.source + source_offset,
+            self.target + target_offset,
+            self.mask,
+            self.distance,
+            self.scales_used,
+            self.rotations,
+            t,
         )
+
+
+def hypotheses(matches: list[ScaleMatches]) -> tuple[np.ndarray, np.ndarray]:
+    """Every scale's per-match rotations (M, 3, 3) and translations (M, 3), in the order of the search's rows."""
+    if not matches:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    return np.concatenate([m.rotations for m in matches]), np.concatenate([m.translations for m in matches])
 
 
 @dataclass

@@ -1,0 +1,207 @@
+"""Know the rival: the best hypothesis far from the winner, and the margin by which the winner beats it.
+
+The hierarchical inlier search (Sec. 4.3) keeps the hypothesis that the most matches agree with. When the scene
+repeats itself (a room against its own half turn, a corridor of identical doors, a street of identical buildings, a
+volume of random points) a second, far pose can be almost as well supported, and the winner is then a coin toss
+that no count of inliers reveals. Two measures of the runner-up, taken after the winner's pose is final:
+
+* its **support**: the runner-up is the hypothesis (one per mutual match, as in Eq. 10) with the most consensus
+  inliers among the matches the winner does *not* explain, its pivot one of them, and far from the winner: turning
+  the source by more than ``far_angle_deg`` more, or moving the winner's consensus inliers by a median of more than
+  ``far_distance_factor`` x the solver's inlier distance (closer poses are the winner itself, up to the noise of a
+  single match's pose). ``support_margin`` = winner's consensus inliers / runner-up's.
+* its **fit**, a check the networks cannot fake: the share of the voxelized source points that land within
+  ``refinement.fine_factor`` voxels of a target point (Open3D's fitness) under the winner, under the runner-up
+  (Kabsch on its inliers, then the same local refinement as the winner's) and under the identity (the placement
+  the clouds came in, when it is far from the winner), all on the same random points. ``fitness_margin`` = the
+  winner's fitness / the best of the others'. A volume of random points fits any placement about as well as any
+  other; a symmetric room fits its turn as well as the truth.
+
+``margin`` = ``support_margin``, in the units of the decision the search takes (consensus inliers): how many times
+more matches agree with the winner than with its best far rival; 1 is a tie. ``success`` needs
+``margin >= ambiguity.min_margin``. The fitness margin is reported beside it and not used: on the tuning pairs
+(``benchmarks/calibration.py``, ``docs/success-flag.md``) LiDAR scans fit the identity and a far rival about as
+well as the truth (the dense rings near the sensor land on the ground under any level placement), so it would
+refuse right outdoor pairs before it refused a symmetric room. The threshold and how it was chosen are in
+``docs/success-flag.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .config import BufferXConfig
+from .inlier_search import ScaleMatches, consensus_maximization
+from .refinement import Surface, refine_pose
+from .sampling import random_subset
+from .solvers import solve_consensus
+from .transforms import make_transform, rotation_angle, transform_points
+
+
+@dataclass
+class Hypothesis:
+    """A pose with its support: ``transformation`` maps the source into the target frame (the caller's frames)."""
+
+    transformation: np.ndarray
+    num_inliers: int
+    """consensus inliers (Eq. 10); for a runner-up, among the matches the winner does not explain"""
+    fitness: float
+    """share of the voxelized source points within ``refinement.fine_factor`` voxels of a target point"""
+
+
+@dataclass
+class Rivalry:
+    """The winner against its runner-up and the identity: what :attr:`BufferXResult.margin` is made of."""
+
+    winner: Hypothesis
+    runner_up: Optional[Hypothesis]
+    """None when no match outside the winner's consensus supports a far pose"""
+    identity_fitness: Optional[float]
+    """the fitness of the clouds as given; None when the identity is not far from the winner"""
+    support_margin: float
+    fitness_margin: float
+    min_margin: float
+
+    @property
+    def margin(self) -> float:
+        """The decision's margin, ``support_margin``: 1 is a tie, inf when nothing far competes."""
+        return self.support_margin
+
+    @property
+    def decisive(self) -> bool:
+        return self.min_margin == 0 or self.margin >= self.min_margin
+
+    def describe(self) -> str:
+        """'margin 1.2 (support 7 vs 6 inliers, fitness 0.80 vs 0.79 of the runner-up, 0.81 of the identity)'"""
+        r = self.runner_up
+        rival = f"support {self.winner.num_inliers} vs {r.num_inliers if r else 0} inliers"
+        fits = [f"{r.fitness:.3f} of the runner-up"] if r else []
+        if self.identity_fitness is not None:
+            fits.append(f"{self.identity_fitness:.3f} of the identity")
+        fit = f", fitness {self.winner.fitness:.3f} vs " + " and ".join(fits) if fits else ""
+        return f"margin {self.margin:.3g} ({rival}; fitness margin {self.fitness_margin:.3g}{fit})"
+
+
+def pose_gap(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> tuple[float, float]:
+    """(rotation between the two poses in degrees, median distance between ``points`` moved by each)."""
+    angle = rotation_angle(T_a[:3, :3].T @ T_b[:3, :3])
+    if len(points) == 0:
+        return angle, float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    moved = float(np.median(np.linalg.norm(transform_points(T_a, points) - transform_points(T_b, points), axis=1)))
+    return angle, moved
+
+
+def is_far(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray, distance: float, config: BufferXConfig) -> bool:
+    """Whether ``T_b`` is another pose than ``T_a`` (not the same up to a single match's noise), judged at
+    ``points`` (the winner's consensus inliers) against the solver's inlier ``distance``."""
+    a = config.ambiguity
+    angle, moved = pose_gap(T_a, T_b, points)
+    return angle > a.far_angle_deg or moved > a.far_distance_factor * distance
+
+
+def runner_up_support(
+    source: np.ndarray,
+    target: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    winner_mask: np.ndarray,
+    T_winner: np.ndarray,
+    distance: float,
+    config: BufferXConfig,
+) -> np.ndarray:
+    """The runner-up's consensus inliers (a mask over all matches): Eq. 10 among the matches outside
+    ``winner_mask``, with pivots far from ``T_winner`` only (:func:`is_far`). Rows are the search's matches in the
+    centred frames, with one hypothesis ``(rotations[i], translations[i])`` each."""
+    outside = np.flatnonzero(~winner_mask)
+    mask = np.zeros(len(source), dtype=bool)
+    if len(outside) == 0:
+        return mask
+    anchors = source[winner_mask]
+    R, t = rotations[outside], translations[outside].copy()
+    a = config.ambiguity
+    # the same test as is_far, vectorized over the hypotheses
+    cos = np.clip((np.einsum("ij,nij->n", T_winner[:3, :3], R) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.degrees(np.arccos(cos))
+    sample = anchors[:: max(1, len(anchors) // 64)] if len(anchors) else np.zeros((1, 3))
+    here = transform_points(T_winner, sample)
+    moved = np.median(np.linalg.norm(np.einsum("nij,mj->nmi", R, sample) + t[:, None] - here[None], axis=2), axis=1)
+    near = (angle <= a.far_angle_deg) & (moved <= a.far_distance_factor * distance)
+    if near.all():
+        return mask
+    t[near] = np.inf  # a pivot near the winner is the winner again: it supports nothing
+    m = config.matching
+    rival = ScaleMatches("rival", source[outside], target[outside], R, t, np.zeros(len(outside)))
+    _, _, inliers = consensus_maximization(
+        [rival], m.inlier_factor * distance, m.range_factor * np.pi / config.patch.sectors
+    )
+    mask[outside[inliers]] = True
+    return mask
+
+
+def weigh_rivals(
+    source_voxels: np.ndarray,
+    target_voxels: np.ndarray,
+    search_source: np.ndarray,
+    search_target: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    winner_mask: np.ndarray,
+    T_winner: np.ndarray,
+    distance: float,
+    voxel_size: float,
+    identity: np.ndarray,
+    config: BufferXConfig,
+    rng: np.random.Generator,
+) -> tuple[Rivalry, Optional[np.ndarray]]:
+    """The winner ``T_winner`` (its final pose) against the runner-up and the ``identity`` (the caller's identity
+    in these frames). All inputs are in the pipeline's centred frames: the voxelized clouds, the search's matches
+    with their hypotheses and the consensus ``winner_mask``. Returns the :class:`Rivalry` (poses still centred)
+    and the runner-up's inlier mask (None without a runner-up)."""
+    anchors = search_source[winner_mask]
+    rival_mask = runner_up_support(
+        search_source, search_target, rotations, translations, winner_mask, T_winner, distance, config
+    )
+    ref = config.refinement
+    fine = ref.fine_factor * voxel_size
+    T_rival = None
+    if rival_mask.sum() >= 3:
+        T_rival, _ = solve_consensus(search_source[rival_mask], search_target[rival_mask], distance)
+        if ref.method != "none":
+            refined = refine_pose(
+                source_voxels, target_voxels, T_rival, voxel_size, distance, search_source[rival_mask], ref, rng
+            )
+            if not is_far(T_winner, refined.transformation, anchors, distance, config):
+                refined.transformation = T_rival  # ICP slid onto the winner: the rival is its own pose
+            T_rival = refined.transformation
+    far_identity = is_far(T_winner, identity, anchors, distance, config)
+    # every pose scored on the same random points
+    src = random_subset(source_voxels, ref.source_points, rng)
+    surface = Surface(random_subset(target_voxels, ref.target_points, rng), ref.normal_neighbors, ref.min_planarity)
+    f_win = surface.fit(src, T_winner, fine).fitness
+    f_rival = surface.fit(src, T_rival, fine).fitness if T_rival is not None else None
+    f_id = surface.fit(src, identity, fine).fitness if far_identity else None
+    n_win, n_rival = int(winner_mask.sum()), int(rival_mask.sum()) if T_rival is not None else 0
+    others = [f for f in (f_rival, f_id) if f is not None]
+    rivalry = Rivalry(
+        winner=Hypothesis(T_winner, n_win, f_win),
+        runner_up=Hypothesis(T_rival, n_rival, f_rival) if T_rival is not None else None,
+        identity_fitness=f_id,
+        support_margin=n_win / n_rival if n_rival else float("inf"),
+        fitness_margin=_ratio(f_win, max(others)) if others else float("inf"),
+        min_margin=config.ambiguity.min_margin,
+    )
+    return rivalry, (rival_mask if T_rival is not None else None)
+
+
+def _ratio(a: float, b: float) -> float:
+    if b > 0:
+        return a / b
+    return float("inf") if a > 0 else 1.0
+
+
+def identity_in_centred_frames(source_mean: np.ndarray, target_mean: np.ndarray) -> np.ndarray:
+    """The caller's identity (x_t = x_s) between the centred frames: x_t' = x_s' + mu_s - mu_t."""
+    return make_transform(None, source_mean - target_mean)

@@ -1,0 +1,108 @@
+"""No silent wrong pose: pairs built to fool a registration are refused as ambiguous (bundled weights, preset
+'fast' unless said), the runner-up stays on the result, and every consumer sees the refusal as one.
+
+Each refusal test fails with the margin check removed (``ambiguity.min_margin = 0``): the winner then passes as a
+success, as ``test_without_the_check_the_same_winner_is_a_success`` shows for the corridor."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bufferx_o3d import BufferX, BufferXConfig
+from bufferx_o3d.api import to_registration_result
+from bufferx_o3d.datasets.registry import get_suite
+from bufferx_o3d.metrics import score_registration
+from bufferx_o3d.sim.fooling import fooling_pair, uniform_cubes
+from pipelines.global_registration import make_global_registration
+
+TEST_SEED = 777001  # outside the seed plan's splits, as the other fixtures
+
+
+@pytest.fixture(scope="module")
+def fast():
+    return BufferX(BufferXConfig.preset("fast"), device="cpu")
+
+
+def _refused_as_ambiguous(result) -> None:
+    assert not result.success and result.cause == "ambiguous", (result.cause, result.message)
+    assert np.array_equal(result.transformation, np.eye(4)) and result.fitness == 0.0
+    assert result.rivalry is not None and result.margin < BufferXConfig().ambiguity.min_margin
+    assert result.runner_up is not None and result.runner_up.num_inliers > 0
+    assert "ambiguous" in result.message and "runner-up" in result.message
+
+
+@pytest.mark.parametrize("name", ["turned-room-90", "turned-room-180", "door-corridor"])
+def test_a_scene_that_repeats_itself_is_refused_as_ambiguous(name, fast):
+    pair = fooling_pair(name, TEST_SEED)
+    _refused_as_ambiguous(fast.register(pair.source, pair.target))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limit (docs/success-flag.md): scans one building apart look the same, and the same-place pose "
+    "wins by a wide margin; the true shift is not even the runner-up",
+)
+def test_a_street_of_identical_buildings_is_refused_as_ambiguous(fast):
+    pair = fooling_pair("building-street", TEST_SEED)
+    _refused_as_ambiguous(fast.register(pair.source, pair.target))
+
+
+def test_uniform_random_cubes_are_refused_and_open3d_sees_no_pose():
+    """10^5 random points in a 1 m cube against another such cube: every placement fits alike. The 'fast' preset's
+    solver keeps too few inliers here (no_overlap); 'accurate' finds a winner, and the margin check refuses it."""
+    pair = uniform_cubes(100_000, seed=TEST_SEED)
+    result = BufferX(BufferXConfig.preset("accurate"), device="cpu").register(pair.source, pair.target)
+    _refused_as_ambiguous(result)
+    reg = to_registration_result(result, pair.source, pair.target)
+    assert reg.fitness == 0.0 and len(reg.correspondence_set) == 0
+    assert np.array_equal(np.asarray(reg.transformation), np.eye(4))
+
+
+def test_without_the_check_the_same_winner_is_a_success(fast):
+    unchecked = BufferX(BufferXConfig.preset("fast").with_overrides([("ambiguity", "min_margin", 0.0)]), device="cpu")
+    pair = fooling_pair("door-corridor", TEST_SEED)
+    refused, bare = fast.register(pair.source, pair.target), unchecked.register(pair.source, pair.target)
+    assert not refused.success and bare.success and bare.cause == ""
+    assert np.allclose(bare.transformation, refused.rivalry.winner.transformation)
+    assert bare.margin == pytest.approx(refused.margin)
+    assert not score_registration(bare.transformation, pair.T_gt, pair.criteria).success  # a silent wrong pose
+
+
+def test_a_pipelines_global_registration_of_an_ambiguous_pair_is_no_pose():
+    """What the loop closures receive: fitness 0 and no correspondences, which they reject."""
+    pair = fooling_pair("door-corridor", TEST_SEED)
+    closure = make_global_registration("bufferx", "fast", device="cpu")(pair.source, pair.target)
+    assert closure.fitness == 0.0 and len(closure.correspondence_set) == 0
+    assert np.array_equal(np.asarray(closure.transformation), np.eye(4))
+
+
+def test_a_distinct_pose_is_decisive_and_carries_its_runner_up(fast):
+    (ds,) = get_suite("sim", ["3dmatch"], None, 1, TEST_SEED)
+    pair = ds.load(0)
+    result = fast.register(pair.source, pair.target)
+    assert result.success and score_registration(result.transformation, pair.T_gt, pair.criteria, pair.info).success
+    assert result.margin >= 2 * BufferXConfig().ambiguity.min_margin
+    assert result.rivalry.winner.num_inliers > result.runner_up.num_inliers
+    assert "runner-up" not in result.message
+
+
+def test_the_cli_json_says_ambiguous_and_exits_1(tmp_path):
+    pair = fooling_pair("door-corridor", TEST_SEED)
+    np.save(tmp_path / "a.npy", pair.source)
+    np.save(tmp_path / "b.npy", pair.target)
+    out = subprocess.run(
+        [sys.executable, "-m", "bufferx_o3d.cli", "register", str(tmp_path / "a.npy"), str(tmp_path / "b.npy")]
+        + ["--preset", "fast", "--threads", "1", "--json"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    info = json.loads(out.stdout)
+    assert out.returncode == 1 and not info["success"] and info["cause"] == "ambiguous"
+    assert np.array_equal(info["transformation"], np.eye(4)) and info["runner_up"]["num_inliers"] > 0
+    assert info["margin"] < BufferXConfig().ambiguity.min_margin

@@ -42,6 +42,7 @@ class OdometryConfig(BaseModel):
         True, description="motion-compensate each scan with its per-point times, where the recording has them"
     )
     max_points_per_voxel: int = Field(20, ge=1, description="KISS-ICP's local map density")
+    max_iterations: int = Field(500, ge=1, description="KISS-ICP's ICP iterations at most per scan")
     safety_net: bool = Field(True, description="check every step and re-register a suspect one by BUFFER-X")
     suspect_fit_ratio: float = Field(
         0.6,
@@ -87,6 +88,7 @@ class OdometryConfig(BaseModel):
         config.mapping.voxel_size = self.voxel_size
         config.mapping.max_points_per_voxel = self.max_points_per_voxel
         config.registration.max_num_threads = self.threads
+        config.registration.max_num_iterations = self.max_iterations
         return config
 
 

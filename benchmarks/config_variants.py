@@ -5,7 +5,7 @@ Each variant is a name and dotted config overrides on the preset, e.g. ``fps8=pa
 preset itself runs first as ``base``. The variants take turns on each pair, so that a loaded machine slows them
 alike, and every registration starts from the same pipeline seed. Prints one row per variant (successes under
 each dataset's criteria, median RTE / RRE over successes, median time and its ratio to ``base``, median time by
-stage) and the pairs whose outcome differs from ``base``.
+stage, source keypoints described per pair, per dataset too) and the pairs whose outcome differs from ``base``.
 
     .venv/bin/python benchmarks/config_variants.py --tuning --seed 5002 --pairs 4 \\
         --variant fps8=patch.fps_candidates:8,bootstrapping.radius_fps_candidates:8
@@ -87,6 +87,8 @@ def main() -> None:
                         "rte": s.rte,
                         "rre": s.rre,
                         "total": sum(r.timings.values()),
+                        "dataset": dataset.name,
+                        "keypoints": sum(r.keypoints_used.values()),
                     }
                     | r.timings
                 )
@@ -96,12 +98,15 @@ def main() -> None:
                 flush=True,
             )
     base = float(np.median([r["total"] for r in rows["base"]]))
-    stages = [k for k in rows["base"][0] if k not in ("pair", "ok", "rte", "rre", "total")]
+    stages = [k for k in rows["base"][0] if k not in ("pair", "ok", "rte", "rre", "total", "dataset", "keypoints")]
     print()
     print(f"Preset {args.preset}, seed {seed}, {len(rows['base'])} pairs, one thread, bundled weights.")
     print()
-    print("| variant | overrides | success | median RTE / RRE | median time / pair | x base | by stage (median) |")
-    print("|---|---|---:|---:|---:|---:|---|")
+    print(
+        "| variant | overrides | success | median RTE / RRE | median time / pair | x base | keypoints / pair "
+        "(mean) | by stage (median) |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---|")
     for (name, _), spec in zip(variants, ["-"] + [v.partition("=")[2] for v in args.variant]):
         rs = rows[name]
         ok = [r for r in rs if r["ok"]]
@@ -112,7 +117,17 @@ def main() -> None:
             else "-"
         )
         by = ", ".join(f"{k} {np.median([r[k] for r in rs]):.2f}" for k in stages)
-        print(f"| {name} | `{spec}` | {len(ok)} / {len(rs)} | {err} | {med:.2f} s | {med / base:.2f} | {by} |")
+        kp = np.mean([r["keypoints"] for r in rs])
+        print(
+            f"| {name} | `{spec}` | {len(ok)} / {len(rs)} | {err} | {med:.2f} s | {med / base:.2f} | {kp:.0f} | {by} |"
+        )
+    datasets = list(dict.fromkeys(r["dataset"] for r in rows["base"]))
+    print("\nSource keypoints described per pair (all scales; mean over the dataset's pairs):\n")
+    print("| variant | " + " | ".join(datasets) + " |")
+    print("|---|" + "---:|" * len(datasets))
+    for name, rs in rows.items():
+        means = [np.mean([r["keypoints"] for r in rs if r["dataset"] == d]) for d in datasets]
+        print(f"| {name} | " + " | ".join(f"{m:.0f}" for m in means) + " |")
     for name in list(rows)[1:]:
         changed = [(a["pair"], a["ok"], b["ok"]) for a, b in zip(rows["base"], rows[name]) if a["ok"] != b["ok"]]
         if changed:

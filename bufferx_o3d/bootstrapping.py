@@ -93,7 +93,7 @@ def density_aware_radii(points: np.ndarray, cfg: BootstrappingConfig, rng: np.ra
     support = random_subset(points, cfg.max_radius_support, rng)
     q = torch.from_numpy(queries).float()
     s = torch.from_numpy(support).float()
-    d = torch.cat([torch.cdist(chunk, s).flatten() for chunk in torch.split(q, 256)]).numpy()
+    d = torch.cdist(q, s).flatten().numpy()  # N_r x support (10 M) float32 distances
     ks = [min(max(int(round(tau * (len(d) - 1))), 0), len(d) - 1) for tau in cfg.tau_radius]
     # O(n) selection of the tau-quantiles: the largest rank over all distances, then the smaller ranks among the
     # (at most tau_max share of) distances below it.

@@ -93,6 +93,24 @@ class PatchConfig(_Section):
     chunk_size: int = Field(128, ge=1, description="patches per network forward (bounds memory)")
 
 
+class KeypointBudgetConfig(_Section):
+    """Coarse-to-fine keypoints inside a scale (:mod:`bufferx_o3d.keypoint_budget`): a scale starts with the first
+    ``initial`` of its N_FPS keypoints (a prefix of the farthest point sample is one) and takes ``growth`` times as
+    many while the cross-scale consensus holds fewer than ``decisive_inliers`` inliers, up to all N_FPS."""
+
+    initial: Optional[int] = Field(
+        200,
+        ge=4,
+        description="keypoints per scale and cloud to start with; None: all N_FPS at once (the reference path, "
+        "the pipeline before the budget; preset 'paper'). 200 with decisive_inliers 40 took 0.34x the time of the "
+        "reference at the same success on tuning seed 5002 (20 of 22 pairs; docs/results/keypoint-budget.md)",
+    )
+    growth: float = Field(2.0, gt=1, description="each step multiplies the keypoints by this (the last takes all)")
+    decisive_inliers: int = Field(
+        40, ge=3, description="a scale takes no more keypoints once the consensus holds this many inliers"
+    )
+
+
 class MatchingConfig(_Section):
     """Sec. 4.3 hierarchical inlier search and the final solver."""
 
@@ -181,6 +199,7 @@ class BufferXConfig(_Section):
         description="local refinement after the solver; a bare method name is "
         "accepted too: BufferXConfig(refinement='none')",
     )
+    keypoint_budget: KeypointBudgetConfig = Field(default_factory=KeypointBudgetConfig)
     scales: tuple[Literal["global", "middle", "local"], ...] = ("global", "middle", "local")
     early_exit_inliers: Optional[int] = Field(
         None, description="BUFFER-X++: stop after a scale once the consensus has this many inliers"
@@ -259,11 +278,11 @@ class BufferXConfig(_Section):
     def preset(cls, name: str) -> "BufferXConfig":
         """Named presets (README "Presets" has their measured success and time):
 
-        - ``'accurate'``: the default, ``BufferXConfig()``: the paper's three scales with N_FPS 1250 and the local
-          refinement.
-        - ``'paper'``: exactly the paper's Table A1 (N_FPS 1500) and its output, without the local refinement
-          (FPS and the radius queries on 16 candidates per point, as this package did before; the paper samples
-          the whole cloud).
+        - ``'accurate'``: the default, ``BufferXConfig()``: the paper's three scales with N_FPS 1250, the
+          coarse-to-fine keypoint budget (:class:`KeypointBudgetConfig`) and the local refinement.
+        - ``'paper'``: exactly the paper's Table A1 (N_FPS 1500, every keypoint at once) and its output, without the
+          local refinement (FPS and the radius queries on 16 candidates per point, as this package did before; the
+          paper samples the whole cloud).
         - ``'balanced'``: BUFFER-X++'s incremental scales with the middle one first (the strongest single scale
           in our benchmark runs and the paper's ablation), stopping once the consensus holds 50 inliers; hard
           pairs go on to the global and local scales.
@@ -276,6 +295,7 @@ class BufferXConfig(_Section):
                 bootstrapping=BootstrappingConfig(radius_fps_candidates=16),
                 patch=PatchConfig(num_keypoints=1500, fps_candidates=16),
                 refinement=RefinementConfig(method="none"),
+                keypoint_budget=KeypointBudgetConfig(initial=None),
             )
         if name == "balanced":
             return cls(scales=("middle", "global", "local"), early_exit_inliers=50)

@@ -103,6 +103,11 @@ class MiniSpinNet(nn.Module):
         self.attention = nn.Sequential(nn.Conv2d(cfg.descriptor_dim, 16, 1), nn.ReLU(), nn.Conv2d(16, 1, 1))
 
     def forward(self, patch_points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.attention_pool(self.cyl_convs(self.radial_features(self.spherical_grid(patch_points))))
+
+    def spherical_grid(self, patch_points: torch.Tensor) -> torch.Tensor:
+        """Patches -> the point layer's max-pooled features per spherical cell, as a channels-last (B, R*C, H, W + 2)
+        image, wrapped along azimuth (the input of :meth:`radial_features`)."""
         cfg = self.cfg
         B = patch_points.shape[0]
         R, H, W = cfg.radial, cfg.height, cfg.sectors
@@ -120,11 +125,13 @@ class MiniSpinNet(nn.Module):
         # Gather the azimuth-wrapped (B, H, W + 2, R, C) layout: a channels-last 2-D image with R*C channels (no
         # copy), on which the (R, 3, 3) radial conv, spanning all radial shells, is a 3x3 conv2d.
         grid = grid.view(B, R * H * W, C).index_select(1, self._wrapped_cells(grid.device))
-        grid = grid.view(B, H, W + 2, R * C).permute(0, 3, 1, 2)
+        return grid.view(B, H, W + 2, R * C).permute(0, 3, 1, 2)
+
+    def radial_features(self, grid: torch.Tensor) -> torch.Tensor:
+        """The (R, 3, 3) radial conv over all radial shells, as a 3x3 conv2d of the wrapped grid: (B, C1, H, W)."""
         weight = self.radial_conv.weight.transpose(1, 2).flatten(1, 2)  # (C1, C, R, 3, 3) -> (C1, R*C, 3, 3)
         x = F.conv2d(grid, weight, self.radial_conv.bias, padding=(1, 0))
-        x = self.radial_bn(x) if self.radial_bn is not None else x  # (B, C1, H, W), ReLU in cyl_convs[0]
-        return self.attention_pool(self.cyl_convs(x))
+        return self.radial_bn(x) if self.radial_bn is not None else x  # ReLU in cyl_convs[0]
 
     def attention_pool(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, D, H, W) last conv output -> (descriptor (B, D), map (B, D, H, W), both float32).

@@ -25,6 +25,7 @@ from .inlier_search import (
     pairwise_transforms,
 )
 from .io import as_points
+from .keypoint_budget import coarse_to_fine_search
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
 from .refinement import refine_pose
@@ -87,6 +88,12 @@ class BufferXResult:
     """the precision the networks ran in: 'bf16' or 'fp32' (``BufferXConfig.precision`` resolved for the device)"""
     hardware: str = ""
     """where it ran: the CPU model and capability (``'AMD EPYC (AVX2)'``) or the CUDA device, and the threads"""
+
+    @property
+    def keypoints_used(self) -> dict[str, int]:
+        """Keypoints described per scale and cloud (the source's; the target's are as many unless it has fewer
+        points): N_FPS per scale on the reference path, fewer where the keypoint budget stopped early."""
+        return dict(self.inlier_search.keypoints) if self.inlier_search is not None else {}
 
 
 def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -328,9 +335,12 @@ class BufferX:
         """Sec. 4.2-4.3 over the scales: features, mutual matches and pairwise poses per scale, then the
         cross-scale consensus; stops after a scale once ``early_exit_inliers`` consensus inliers are found."""
         cfg = self.config
+        if cfg.keypoint_budget.initial is not None:
+            return coarse_to_fine_search(self, src_v, tgt_v, vp_s, vp_t, boot, rng, timings)
         matches: list[ScaleMatches] = []
         spacing = None
         search = None
+        used: dict[str, int] = {}
         with timed(timings, "sampling"):
             largest = max(boot.radii[s] for s in cfg.scales)
             src_index, tgt_index = RadiusIndex(src_v, largest), RadiusIndex(tgt_v, largest)
@@ -341,17 +351,26 @@ class BufferX:
             if spacing is None:
                 spacing = keypoint_spacing(fp.keypoints)
             matches.append(self.match_scale(fp, fq, timings))
-            distance = self.solver_distance(boot.voxel_size, spacing)
-            with timed(timings, "consensus"):
-                src_all, tgt_all, mask = consensus_maximization(
-                    matches,
-                    cfg.matching.inlier_factor * distance,
-                    cfg.matching.range_factor * np.pi / cfg.patch.sectors,
-                )
-            search = InlierSearch(src_all, tgt_all, mask, distance, tuple(m.scale for m in matches))
+            search = self.cross_scale_consensus(matches, boot.voxel_size, spacing, timings)
+            used[scale] = len(fp.keypoints)
+            search.keypoints = dict(used)
             if cfg.early_exit_inliers is not None and search.num_inliers >= cfg.early_exit_inliers:
                 break
         return search
+
+    def cross_scale_consensus(
+        self, matches: list[ScaleMatches], voxel_size: float, spacing: float, timings: dict[str, float]
+    ) -> InlierSearch:
+        """Eq. 10 over the matches of the scales so far, at the solver's distance for this voxel and spacing."""
+        cfg = self.config
+        distance = self.solver_distance(voxel_size, spacing)
+        with timed(timings, "consensus"):
+            src_all, tgt_all, mask = consensus_maximization(
+                matches,
+                cfg.matching.inlier_factor * distance,
+                cfg.matching.range_factor * np.pi / cfg.patch.sectors,
+            )
+        return InlierSearch(src_all, tgt_all, mask, distance, tuple(m.scale for m in matches))
 
     def solver_distance(self, voxel_size: float, spacing: float) -> float:
         """RANSAC / consensus inlier distance from the voxel size and the keypoint spacing."""
@@ -394,6 +413,8 @@ class InlierSearch:
     mask: np.ndarray
     distance: float
     scales_used: tuple[str, ...]
+    keypoints: dict[str, int] = field(default_factory=dict)
+    """source keypoints described per scale (:attr:`BufferXResult.keypoints_used`)"""
 
     @property
     def num_matches(self) -> int:
@@ -411,7 +432,12 @@ class InlierSearch:
         """The same search with the source keypoints shifted by ``source_offset`` and the target ones by
         ``target_offset`` (from the centred frames back to the caller's)."""
         return InlierSearch(
-            self.source + source_offset, self.target + target_offset, self.mask, self.distance, self.scales_used
+            self.source + source_offset,
+            self.target + target_offset,
+            self.mask,
+            self.distance,
+            self.scales_used,
+            dict(self.keypoints),
         )
 
 

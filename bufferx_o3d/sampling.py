@@ -69,6 +69,45 @@ def farthest_point_sampling(
     return np.asarray(sampled.points)
 
 
+class FarthestPointSampler:
+    """Farthest point sampling that resumes: :meth:`take` returns the first ``n`` picks in the order they were made,
+    so that every prefix is a farthest point sample of its own size and a larger ``n`` costs only the new picks.
+
+    Candidates and start as :func:`farthest_point_sampling` for ``max_keypoints`` (a random subset of at most
+    ``candidates_per_point * max_keypoints`` points, a random start); the same picks as Open3D's FPS on them up to
+    near-ties (distances in float32). One pick costs one pass over the candidates: a vector-matrix product on their
+    centred coordinates, stored (3, N).
+    """
+
+    def __init__(self, points: np.ndarray, max_keypoints: int, rng: np.random.Generator, candidates_per_point: int = 0):
+        if candidates_per_point > 0 and len(points) > max_keypoints:
+            points = random_subset(points, max(max_keypoints + 1, candidates_per_point * max_keypoints), rng)
+        self.points = points
+        centred = (np.asarray(points, dtype=np.float64) - np.mean(points, axis=0)).astype(np.float32)
+        self._norms = np.einsum("ij,ij->i", centred, centred)
+        self._coords = np.ascontiguousarray(centred.T)  # (3, N): the product below reads it row by row
+        start = int(rng.integers(len(points))) if len(points) > max_keypoints else 0
+        self._picks = [start]
+        self._dist = self._squared_distances(start)
+
+    def _squared_distances(self, i: int) -> np.ndarray:
+        d = (-2.0 * self._coords[:, i]) @ self._coords
+        d += self._norms
+        d += self._norms[i]
+        return d
+
+    def take(self, n: int) -> np.ndarray:
+        """The first ``n`` keypoints; every candidate, the picks first, when there are at most ``n``."""
+        if n >= len(self.points):
+            rest = np.setdiff1d(np.arange(len(self.points)), self._picks)
+            return self.points[np.concatenate((np.asarray(self._picks), rest))]
+        while len(self._picks) < n:
+            i = int(self._dist.argmax())
+            self._picks.append(i)
+            np.minimum(self._dist, self._squared_distances(i), out=self._dist)
+        return self.points[np.asarray(self._picks[:n])]
+
+
 class BallQuery(NamedTuple):
     """The result of :meth:`RadiusIndex.ball_query`."""
 

@@ -35,9 +35,13 @@ BUFFERX_PRESETS = (
     "bufferx-bf16",
     "bufferx-fast-fp32",
     "bufferx-fast-bf16",
+    "bufferx-full",
+    "bufferx-fast-full",
 )
 """the presets of :meth:`BufferXConfig.preset` ('bufferx' is 'accurate'); a '-fp32' / '-bf16' suffix forces that
-precision instead of ``precision='auto'`` (bf16 on a CPU without AVX512-BF16 / AMX is emulated: slow, but measurable)"""
+precision instead of ``precision='auto'`` (bf16 on a CPU without AVX512-BF16 / AMX is emulated: slow, but
+measurable); a '-full' suffix switches the coarse-to-fine keypoint budget off (every N_FPS keypoint at once, the
+reference path: the pipeline before the budget)"""
 BUFFERX_METHODS = BUFFERX_VARIANTS + BUFFERX_PRESETS
 BASELINES = ("fpfh-ransac", "fpfh-fgr", "kiss-matcher")
 ORACLE_SUFFIX = "+oracle"
@@ -58,6 +62,8 @@ LABELS = {
     "bufferx-bf16": "BUFFER-X bf16",
     "bufferx-fast-fp32": "BUFFER-X fast fp32",
     "bufferx-fast-bf16": "BUFFER-X fast bf16",
+    "bufferx-full": "BUFFER-X, all keypoints (reference)",
+    "bufferx-fast-full": "BUFFER-X fast, all keypoints (reference)",
     "fpfh-ransac": "FPFH + RANSAC",
     "fpfh-fgr": "FPFH + FGR",
     "kiss-matcher": "KISS-Matcher",
@@ -356,11 +362,13 @@ def bufferx_config(base: str, options: MethodOptions) -> Any:
     """The :class:`~bufferx_o3d.config.BufferXConfig` of a BUFFER-X variant under ``options``."""
     from bufferx_o3d.config import BufferXConfig
 
-    name, _, precision = base.rpartition("-") if base.endswith(("-fp32", "-bf16")) else (base, "", "")
+    name, _, suffix = base.rpartition("-") if base.endswith(("-fp32", "-bf16", "-full")) else (base, "", "")
     preset = {"bufferx-paper": "paper", "bufferx-balanced": "balanced", "bufferx-fast": "fast"}.get(name, "accurate")
     cfg = BufferXConfig.preset(preset).with_overrides(options.bufferx_overrides).model_dump()
-    if precision:
-        cfg["precision"] = precision
+    if suffix == "full":
+        cfg["keypoint_budget"]["initial"] = None
+    elif suffix:
+        cfg["precision"] = suffix
     cfg["matching"]["ransac_iterations"] = options.ransac_iterations
     cfg["seed"] = options.seed
     if base == "bufferx-raw":

@@ -28,6 +28,7 @@ METHOD_ORDER = (
     "kiss-matcher+oracle",
     "bufferx-km",
     "bufferx-rm",
+    "bufferx-fast-full",
     "bufferx-fast",
     "bufferx-balanced",
     "bufferx-fast-fp32",
@@ -35,6 +36,7 @@ METHOD_ORDER = (
     "bufferx-fp32",
     "bufferx-bf16",
     "bufferx-paper",
+    "bufferx-full",
     "bufferx-raw",
     "bufferx",
 )

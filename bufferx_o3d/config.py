@@ -102,8 +102,9 @@ class KeypointBudgetConfig(_Section):
         200,
         ge=4,
         description="keypoints per scale and cloud to start with; None: all N_FPS at once (the reference path, "
-        "the pipeline before the budget; preset 'paper'). 200 with decisive_inliers 40 took 0.34x the time of the "
-        "reference at the same success on tuning seed 5002 (20 of 22 pairs; docs/results/keypoint-budget.md)",
+        "the pipeline before the budget; preset 'paper'). 200 with decisive_inliers 40 took 0.31-0.34x the time "
+        "of the reference at the same success on tuning seeds 5002 and 5003 (41 of 44 pairs either way; "
+        "docs/results/keypoint-budget.md)",
     )
     growth: float = Field(2.0, gt=1, description="each step multiplies the keypoints by this (the last takes all)")
     decisive_inliers: int = Field(
@@ -286,7 +287,9 @@ class BufferXConfig(_Section):
         - ``'balanced'``: BUFFER-X++'s incremental scales with the middle one first (the strongest single scale
           in our benchmark runs and the paper's ablation), stopping once the consensus holds 50 inliers; hard
           pairs go on to the global and local scales.
-        - ``'fast'``: the middle scale only, N_FPS 1000.
+        - ``'fast'``: the middle scale only, N_FPS 1000, its keypoint budget decisive at 30 consensus inliers (one
+          scale's consensus): 0.64x / 0.71x the time of all 1,000 keypoints (0.88x / 0.82x at 40) at the same success on
+          tuning seeds 5002 / 5003 (docs/results/keypoint-budget.md).
         """
         if name == "accurate":
             return cls()
@@ -300,5 +303,9 @@ class BufferXConfig(_Section):
         if name == "balanced":
             return cls(scales=("middle", "global", "local"), early_exit_inliers=50)
         if name == "fast":
-            return cls(scales=("middle",), patch=PatchConfig(num_keypoints=1000))
+            return cls(
+                scales=("middle",),
+                patch=PatchConfig(num_keypoints=1000),
+                keypoint_budget=KeypointBudgetConfig(decisive_inliers=30),
+            )
         raise ValueError(f"unknown preset {name!r}; choose accurate, paper, balanced or fast")

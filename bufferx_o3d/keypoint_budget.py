@@ -13,7 +13,7 @@ once per keypoint; a hard pair ends where the reference path does, with all N_FP
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -49,18 +49,16 @@ class GrowingFeatures:
     def __init__(
         self,
         engine: "BufferX",
-        points: np.ndarray,
+        cloud: "VoxelizedCloud",
         radius: float,
         scale: str,
         rng: np.random.Generator,
         gravity_aligned: bool,
-        viewpoint: np.ndarray,
-        index: RadiusIndex,
     ):
-        self.engine, self.points, self.radius, self.scale = engine, points, radius, scale
-        self.rng, self.gravity_aligned, self.viewpoint, self.index = rng, gravity_aligned, viewpoint, index
+        self.engine, self.cloud, self.radius, self.scale = engine, cloud, radius, scale
+        self.rng, self.gravity_aligned = rng, gravity_aligned
         p = engine.config.patch
-        self.sampler = FarthestPointSampler(points, p.num_keypoints, rng, p.fps_candidates)
+        self.sampler = FarthestPointSampler(cloud.points, p.num_keypoints, rng, p.fps_candidates)
         self.total = min(p.num_keypoints, len(self.sampler.points))
         self.features: "ScaleFeatures | None" = None
 
@@ -79,15 +77,9 @@ class GrowingFeatures:
         cfg = self.engine.config.patch
         with timed(timings, "sampling"):
             keypoints = self.sampler.take(n)
+            c = self.cloud
             patches = extract_patches(
-                self.points,
-                keypoints[done:n],
-                self.radius,
-                cfg,
-                self.rng,
-                self.gravity_aligned,
-                self.viewpoint,
-                self.index,
+                c.points, keypoints[done:n], self.radius, cfg, self.rng, self.gravity_aligned, c.viewpoint, c.index
             )
         with timed(timings, "descriptor"):
             desc, maps = self.engine.describe(patches)
@@ -111,12 +103,18 @@ def _concatenate(a: "ScaleFeatures", b: "ScaleFeatures") -> "ScaleFeatures":
     )
 
 
+class VoxelizedCloud(NamedTuple):
+    """One voxelized, centred cloud of the pair, its radius index (all scales) and the sensor position."""
+
+    points: np.ndarray
+    index: RadiusIndex
+    viewpoint: np.ndarray
+
+
 def coarse_to_fine_search(
     engine: "BufferX",
-    src_v: np.ndarray,
-    tgt_v: np.ndarray,
-    vp_s: np.ndarray,
-    vp_t: np.ndarray,
+    source: VoxelizedCloud,
+    target: VoxelizedCloud,
     boot: Bootstrap,
     rng: np.random.Generator,
     timings: dict[str, float],
@@ -127,15 +125,13 @@ def coarse_to_fine_search(
     spacing at its current size (sparser keypoints: true matches lie farther apart)."""
     cfg = engine.config
     levels = budget_levels(cfg.patch.num_keypoints, cfg.keypoint_budget)
-    with timed(timings, "sampling"):
-        largest = max(boot.radii[s] for s in cfg.scales)
-        src_index, tgt_index = RadiusIndex(src_v, largest), RadiusIndex(tgt_v, largest)
     matches, spacing, search, used = [], None, None, {}
     for k, scale in enumerate(cfg.scales):
         radius = boot.radii[scale]
         with timed(timings, "sampling"):
-            grow_p = GrowingFeatures(engine, src_v, radius, scale, rng, boot.gravity_aligned, vp_s, src_index)
-            grow_q = GrowingFeatures(engine, tgt_v, radius, scale, rng, boot.gravity_aligned, vp_t, tgt_index)
+            grow_p, grow_q = (
+                GrowingFeatures(engine, c, radius, scale, rng, boot.gravity_aligned) for c in (source, target)
+            )
         for n in levels:
             fp, fq = grow_p.grow(n, timings), grow_q.grow(n, timings)
             if k == 0:

@@ -25,7 +25,7 @@ from .inlier_search import (
     pairwise_transforms,
 )
 from .io import as_points
-from .keypoint_budget import coarse_to_fine_search
+from .keypoint_budget import VoxelizedCloud, coarse_to_fine_search
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
 from .refinement import refine_pose
@@ -335,8 +335,6 @@ class BufferX:
         """Sec. 4.2-4.3 over the scales: features, mutual matches and pairwise poses per scale, then the
         cross-scale consensus; stops after a scale once ``early_exit_inliers`` consensus inliers are found."""
         cfg = self.config
-        if cfg.keypoint_budget.initial is not None:
-            return coarse_to_fine_search(self, src_v, tgt_v, vp_s, vp_t, boot, rng, timings)
         matches: list[ScaleMatches] = []
         spacing = None
         search = None
@@ -344,6 +342,9 @@ class BufferX:
         with timed(timings, "sampling"):
             largest = max(boot.radii[s] for s in cfg.scales)
             src_index, tgt_index = RadiusIndex(src_v, largest), RadiusIndex(tgt_v, largest)
+        if cfg.keypoint_budget.initial is not None:
+            source, target = VoxelizedCloud(src_v, src_index, vp_s), VoxelizedCloud(tgt_v, tgt_index, vp_t)
+            return coarse_to_fine_search(self, source, target, boot, rng, timings)
         for scale in cfg.scales:
             radius = boot.radii[scale]
             fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, vp_s, timings, src_index)

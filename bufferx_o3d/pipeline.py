@@ -26,6 +26,7 @@ from .inlier_search import (
     pairwise_transforms,
 )
 from .io import as_points
+from .keypoint_budget import VoxelizedCloud, coarse_to_fine_search
 from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
 from .refinement import refine_pose
@@ -107,6 +108,12 @@ class BufferXResult:
     """the best pose far from the winner (pose, consensus inliers, fitness; the caller's frames), None when none"""
     rivalry: Optional[Rivalry] = None
     """the winner (its pose also when refused as ambiguous), the runner-up, the identity's fitness and the margins"""
+
+    @property
+    def keypoints_used(self) -> dict[str, int]:
+        """Keypoints described per scale and cloud (the source's; the target's are as many unless it has fewer
+        points): N_FPS per scale on the reference path, fewer where the keypoint budget stopped early."""
+        return dict(self.inlier_search.keypoints) if self.inlier_search is not None else {}
 
 
 def resolve_device(device: Union[str, torch.device, None]) -> torch.device:
@@ -400,9 +407,13 @@ class BufferX:
         matches: list[ScaleMatches] = []
         spacing = None
         search = None
+        used: dict[str, int] = {}
         with timed(timings, "sampling"):
             largest = max(boot.radii[s] for s in cfg.scales)
             src_index, tgt_index = RadiusIndex(src_v, largest), RadiusIndex(tgt_v, largest)
+        if cfg.keypoint_budget.initial is not None:
+            source, target = VoxelizedCloud(src_v, src_index, vp_s), VoxelizedCloud(tgt_v, tgt_index, vp_t)
+            return coarse_to_fine_search(self, source, target, boot, rng, timings)
         for scale in cfg.scales:
             radius = boot.radii[scale]
             fp = self.compute_features(src_v, radius, scale, rng, boot.gravity_aligned, vp_s, timings, src_index)
@@ -410,19 +421,26 @@ class BufferX:
             if spacing is None:
                 spacing = keypoint_spacing(fp.keypoints)
             matches.append(self.match_scale(fp, fq, timings))
-            distance = self.solver_distance(boot.voxel_size, spacing)
-            with timed(timings, "consensus"):
-                src_all, tgt_all, mask = consensus_maximization(
-                    matches,
-                    cfg.matching.inlier_factor * distance,
-                    cfg.matching.range_factor * np.pi / cfg.patch.sectors,
-                )
-            search = InlierSearch(
-                src_all, tgt_all, mask, distance, tuple(m.scale for m in matches), *hypotheses(matches)
-            )
+            search = self.cross_scale_consensus(matches, boot.voxel_size, spacing, timings)
+            used[scale] = len(fp.keypoints)
+            search.keypoints = dict(used)
             if cfg.early_exit_inliers is not None and search.num_inliers >= cfg.early_exit_inliers:
                 break
         return search
+
+    def cross_scale_consensus(
+        self, matches: list[ScaleMatches], voxel_size: float, spacing: float, timings: dict[str, float]
+    ) -> InlierSearch:
+        """Eq. 10 over the matches of the scales so far, at the solver's distance for this voxel and spacing."""
+        cfg = self.config
+        distance = self.solver_distance(voxel_size, spacing)
+        with timed(timings, "consensus"):
+            src_all, tgt_all, mask = consensus_maximization(
+                matches,
+                cfg.matching.inlier_factor * distance,
+                cfg.matching.range_factor * np.pi / cfg.patch.sectors,
+            )
+        return InlierSearch(src_all, tgt_all, mask, distance, tuple(m.scale for m in matches), *hypotheses(matches))
 
     def solver_distance(self, voxel_size: float, spacing: float) -> float:
         """RANSAC / consensus inlier distance from the voxel size and the keypoint spacing."""
@@ -469,6 +487,8 @@ class InlierSearch:
     """(N, 3, 3): the pose hypothesis of each match (Eq. 9), mapping the source frame into the target's"""
     translations: Optional[np.ndarray] = None
     """(N, 3)"""
+    keypoints: dict[str, int] = field(default_factory=dict)
+    """source keypoints described per scale (:attr:`BufferXResult.keypoints_used`)"""
 
     @property
     def num_matches(self) -> int:
@@ -496,6 +516,7 @@ class InlierSearch:
             self.scales_used,
             self.rotations,
             t,
+            dict(self.keypoints),
         )
 
 

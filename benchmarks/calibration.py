@@ -34,6 +34,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from bufferx_o3d.benchmark.fooling import FOOLING, fooling_pair
 from bufferx_o3d.benchmark.methods import FpfhRansac, KissMatcher, MethodUnavailable
 from bufferx_o3d.config import BufferXConfig
 from bufferx_o3d.datasets.base import RegistrationPair
@@ -42,7 +43,6 @@ from bufferx_o3d.datasets.samples import SAMPLE_MIRRORS, load_shared_samples
 from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipeline import BufferX
 from bufferx_o3d.seeds import add_benchmark_seed_arguments, seed_from_args
-from bufferx_o3d.sim.fooling import FOOLING, fooling_pair
 
 METHODS = ("accurate", "fast", "fpfh-ransac", "kiss-matcher")
 MIRRORS = tuple(sim_preset(n) for n in PAPER_DATASETS) + ("objects-like",)

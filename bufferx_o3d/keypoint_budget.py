@@ -13,7 +13,7 @@ once per keypoint; a hard pair ends where the reference path does, with all N_FP
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -22,10 +22,8 @@ from .bootstrapping import Bootstrap
 from .config import KeypointBudgetConfig
 from .patch_embedder import extract_patches
 from .sampling import FarthestPointSampler, RadiusIndex, keypoint_spacing
+from .scale_features import ScaleFeatures
 from .timing import timed
-
-if TYPE_CHECKING:
-    from .pipeline import BufferX, InlierSearch, ScaleFeatures
 
 
 def budget_levels(total: int, budget: KeypointBudgetConfig) -> list[int]:
@@ -48,7 +46,7 @@ class GrowingFeatures:
 
     def __init__(
         self,
-        engine: "BufferX",
+        engine: Any,
         cloud: "VoxelizedCloud",
         radius: float,
         scale: str,
@@ -60,15 +58,14 @@ class GrowingFeatures:
         p = engine.config.patch
         self.sampler = FarthestPointSampler(cloud.points, p.num_keypoints, rng, p.fps_candidates)
         self.total = min(p.num_keypoints, len(self.sampler.points))
-        self.features: "ScaleFeatures | None" = None
+        self.features: ScaleFeatures | None = None
 
     @property
     def complete(self) -> bool:
         return self.features is not None and len(self.features.keypoints) >= self.total
 
-    def grow(self, n: int, timings: dict[str, float]) -> "ScaleFeatures":
+    def grow(self, n: int, timings: dict[str, float]) -> Any:
         """The features of the first ``n`` keypoints; only those not described yet go through the networks."""
-        from .pipeline import ScaleFeatures
 
         done = 0 if self.features is None else len(self.features.keypoints)
         n = min(n, self.total)
@@ -88,9 +85,8 @@ class GrowingFeatures:
         return self.features
 
 
-def _concatenate(a: "ScaleFeatures", b: "ScaleFeatures") -> "ScaleFeatures":
+def _concatenate(a: Any, b: Any) -> Any:
     """``a``'s keypoints followed by ``b``'s; the maps stay channels-last (what :func:`select_maps` reads)."""
-    from .pipeline import ScaleFeatures
 
     maps = torch.cat((a.maps.permute(0, 2, 3, 1), b.maps.permute(0, 2, 3, 1))).permute(0, 3, 1, 2)
     return ScaleFeatures(
@@ -112,13 +108,13 @@ class VoxelizedCloud(NamedTuple):
 
 
 def coarse_to_fine_search(
-    engine: "BufferX",
+    engine: Any,
     source: VoxelizedCloud,
     target: VoxelizedCloud,
     boot: Bootstrap,
     rng: np.random.Generator,
     timings: dict[str, float],
-) -> "InlierSearch":
+) -> Any:
     """:meth:`BufferX.hierarchical_inlier_search` under ``config.keypoint_budget``: the scales in order, each
     growing through :func:`budget_levels` until the consensus over all scales so far is decisive; the early exit
     after a scale (``early_exit_inliers``) as there. The solver's distance follows the first scale's keypoint

@@ -31,6 +31,7 @@ from .networks import BufferXNet, fuse_for_inference
 from .patch_embedder import Patches, extract_patches
 from .refinement import refine_pose
 from .sampling import RadiusIndex, farthest_point_sampling, keypoint_spacing, random_subset
+from .scale_features import ScaleFeatures
 from .solvers import get_solver
 from .timing import timed
 from .validation import MIN_POINTS, Refusal
@@ -47,18 +48,6 @@ STAGES = (
     "refinement",
     "ambiguity",
 )
-
-
-@dataclass
-class ScaleFeatures:
-    """Keypoints, descriptors and cylindrical maps of one cloud at one scale."""
-
-    scale: str
-    radius: float
-    keypoints: np.ndarray  # (K, 3), in the caller's frame
-    descriptors: torch.Tensor  # (K, D)
-    maps: torch.Tensor  # (K, D, H, W), bfloat16 when the networks run in bf16
-    rotations: torch.Tensor  # (K, 3, 3)
 
 
 @dataclass

@@ -9,7 +9,7 @@ place, possibly with different sensors.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -236,14 +236,13 @@ def simulate_handheld(
 ) -> SimulatedDrive:
     """A handheld LiDAR recording through one floor of a building (the TIERS-like interior): walked out at 1.2 m/s
     and back to the start, ``period`` seconds between scans, turns on the spot and look-arounds at up to
-    ``max_yaw_rate_deg`` (:func:`bufferx_o3d.sim.trajectories.handheld_lidar_trajectory`). The last scans revisit
+    ``max_yaw_rate_deg`` (:func:`handheld_lidar_trajectory`). The last scans revisit
     the first ones facing the same way, so a solid-state sensor has a loop to close too."""
     from bufferx_o3d.sim.generate import scene_rng
     from bufferx_o3d.sim.raycast import RayCaster
     from bufferx_o3d.sim.scenes.base import PlacementError
     from bufferx_o3d.sim.scenes.interiors import build_interior
     from bufferx_o3d.sim.sensors import get_sensor
-    from bufferx_o3d.sim.trajectories import handheld_lidar_trajectory
 
     model = get_sensor(sensor)
     for index in range(20):
@@ -256,3 +255,69 @@ def simulate_handheld(
         caster = RayCaster(scene.mesh)
         return SimulatedDrive([model.scan(caster, T, rng) for T in poses], poses, sensor)
     raise ValueError(f"no interior of seed {seed} hosts a handheld walk of {frames} frames")
+
+
+def handheld_lidar_trajectory(
+    scene: Any,
+    n_frames: int,
+    rng: np.random.Generator,
+    step: float = 0.6,
+    max_turn_deg: float = 50.0,
+    glances: int = 3,
+    height: tuple[float, float] = (1.2, 1.5),
+) -> list[np.ndarray]:
+    """A person carrying a LiDAR out along a walk through ``scene.free`` and back, with fast turns.
+
+    ``step`` metres between scans (0.6 m: 1.2 m/s at 2 Hz); the person faces the way they walk, turns round on the
+    spot at the far end, and again at the start, so the last scans revisit the first ones facing the same way. On
+    the way ``glances`` look-arounds turn the sensor 60-150 deg aside and back. No turn exceeds ``max_turn_deg``
+    between consecutive scans (50 deg: 100 deg/s at 2 Hz), but look-arounds and turns on the spot reach it.
+    """
+    from bufferx_o3d.sim.trajectories import (
+        _densify,
+        _smooth_polyline,
+        pose_from_ypr,
+        random_walk,
+        resample_by_arc_length,
+        smooth_noise,
+    )
+
+    if n_frames < 12:
+        raise ValueError(f"a handheld walk out and back needs >= 12 frames, got {n_frames}")
+    rate = np.radians(max_turn_deg)
+    turn = int(np.ceil(np.pi / rate))  # frames of a half turn on the spot
+    n_out = (n_frames - 2 * turn) // 2 + 1
+    if n_out < 3:
+        raise ValueError(f"{n_frames} frames are too few for a walk with two half turns of {turn} frames")
+    way = random_walk(rng, scene, step * (n_out + 2) + 5.0, (3.0, 10.0))
+    out = resample_by_arc_length(_smooth_polyline(_densify(way, 0.25), 9), step, n_out)
+    d = np.gradient(out, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    # the heading of a walk can bend faster than the sensor may turn: the sensor follows it at most at that rate
+    for k in range(1, n_out):
+        heading[k] = heading[k - 1] + np.clip(heading[k] - heading[k - 1], -rate, rate)
+    xy = [out, np.repeat(out[-1:], turn, 0), out[::-1][1:], np.repeat(out[:1], turn, 0)]
+    yaw = [
+        heading,
+        heading[-1] + np.pi * np.arange(1, turn + 1) / turn,
+        heading[::-1][1:] + np.pi,
+        heading[0] + np.pi + np.pi * np.arange(1, turn + 1) / turn,
+    ]
+    xy, yaw = np.concatenate(xy)[:n_frames], np.concatenate(yaw)[:n_frames]
+    n = len(xy)
+    # look-arounds: aside at the full rate, a pause, and back, on the walking legs only
+    walking = np.concatenate([np.arange(2, n_out - 4), np.arange(n_out + turn + 1, n - turn - 5)])
+    for k in rng.choice(walking, size=min(glances, len(walking)), replace=False) if len(walking) else []:
+        angle = np.radians(rng.uniform(60.0, 150.0)) * rng.choice([-1.0, 1.0])
+        steps = int(np.ceil(abs(angle) / rate))
+        profile = np.concatenate([np.arange(1, steps + 1) / steps, [1.0], np.arange(steps - 1, -1, -1) / steps])
+        end = min(n, k + len(profile))
+        yaw[k:end] += angle * profile[: end - k]
+    for k in range(1, n):  # where look-arounds overlap a bend or each other, the sensor still turns at most the rate
+        yaw[k] = yaw[k - 1] + np.clip(yaw[k] - yaw[k - 1], -rate, rate)
+    s = np.arange(n) * step
+    pitch = np.radians(2.0) * smooth_noise(rng, s, (4.0, 12.0), 1.0)  # a hand's tilt: a few degrees, slowly
+    roll = np.radians(2.0) * smooth_noise(rng, s, (4.0, 12.0), 1.0)
+    h = np.clip((height[0] + height[1]) / 2 + smooth_noise(rng, s, (2.0, 8.0), (height[1] - height[0]) / 3), *height)
+    z = scene.ground_height(xy) + h
+    return [pose_from_ypr(np.array([xy[k, 0], xy[k, 1], z[k]]), yaw[k], pitch[k], roll[k]) for k in range(n)]

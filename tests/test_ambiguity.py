@@ -15,10 +15,10 @@ import pytest
 
 from bufferx_o3d import BufferX, BufferXConfig
 from bufferx_o3d.api import to_registration_result
+from bufferx_o3d.benchmark.fooling import fooling_pair, uniform_cubes
 from bufferx_o3d.datasets.registry import get_suite
 from bufferx_o3d.metrics import score_registration
 from bufferx_o3d.pipelines.global_registration import make_global_registration
-from bufferx_o3d.sim.fooling import fooling_pair, uniform_cubes
 
 TEST_SEED = 777001  # outside the seed plan's splits, as the other fixtures
 

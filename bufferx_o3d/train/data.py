@@ -33,7 +33,6 @@ from ..io import as_points
 from ..patch_embedder import extract_patches
 from ..sampling import farthest_point_sampling, nearest_neighbours, voxel_down
 from ..transforms import transform_points
-from ..validation import MIN_POINTS
 
 
 class GroundTruthPair(Protocol):
@@ -123,8 +122,8 @@ def extract_patch_pairs(
     ``radius_groups`` radii are drawn per pair, each shared by a slice of the keypoints. Returns
     an empty :class:`PatchPairs` when the clouds have no overlap at ``match_voxels``.
     """
-    source = as_points(source, "source", min_points=MIN_POINTS)
-    target = as_points(target, "target", min_points=MIN_POINTS)
+    source = as_points(source, "source", min_points=16)
+    target = as_points(target, "target", min_points=16)
     T_gt = np.asarray(T_gt, dtype=np.float64)
     if T_gt.shape != (4, 4):
         raise ValueError(f"T_gt must be a 4x4 matrix, got shape {T_gt.shape}")

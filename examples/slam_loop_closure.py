@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from bufferx_o3d.metrics import registration_error
+from bufferx_o3d.metrics import closure_is_right, registration_error
 from bufferx_o3d.pipelines import (
     LoopClosingSLAM,
     PoseGraphConfig,
@@ -37,7 +37,6 @@ from bufferx_o3d.transforms import relative_pose
 from bufferx_o3d.weights import WeightsError
 
 REVISIT = 8  # scans past one lap: the drive is back at its start and sees it again
-RIGHT_M = 1.0  # a closure within this many metres of ground truth counts as right
 
 
 def load_sequence(args) -> tuple[list[np.ndarray], Optional[list[np.ndarray]]]:
@@ -114,7 +113,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     print(f"{closure_summary(slam.closures, len(scans))}, {seconds:.1f} s ({seconds / len(scans):.2f} s per scan)")
     if gt is not None and slam.closures:
         kept = [c for c in slam.closures if c.accepted]
-        right = sum(registration_error(c.T_i_j, relative_pose(gt[c.j], gt[c.i])).rte < RIGHT_M for c in kept)
+        right = sum(closure_is_right(c.T_i_j, relative_pose(gt[c.j], gt[c.i])) for c in kept)
         print(
             f"closures in the graph at the end: {len(kept)}, {right} right and {len(kept) - right} wrong (ground truth)"
         )

@@ -76,7 +76,10 @@ def main(argv=None) -> None:
     closures = verified + wrong
     right = {(c.i, c.j) for c in verified}
     gate = LoopClosureConfig(
-        consistency_translation=0.5, consistency_rotation_deg=5.0, drift_per_metre=0.02, drift_deg_per_metre=0.1
+        drift_bound_translation=0.5,
+        drift_bound_rotation_deg=5.0,
+        drift_bound_per_metre=0.02,
+        drift_bound_deg_per_metre=0.1,
     )
     print(
         "\n| drift | end-point error | rule | accepted of 9 | right (of {n}) | wrong | largest weight of a wrong "

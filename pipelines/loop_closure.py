@@ -7,7 +7,7 @@ drifted odometry does not matter), refines the pose, and rejects the closure whe
 * the global registration found no pose (identity with fitness 0, BUFFER-X's failure signal),
 * the refinement's fitness (share of source points with a target point within 1.5 voxels) is low,
 * too few points correspond, or
-* the pose is further from odometry than any odometry drifts (``consistency_*`` and ``drift_*_per_metre``: a
+* the pose is further from odometry than any odometry drifts (``drift_bound_*``: a
   loose sanity bound of 5 m plus 30 % of the path between the two scans; skipped between sessions).
 
 Which of the verified closures to believe is then decided by their mutual consistency through odometry, not by
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Optional, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
@@ -47,17 +47,17 @@ class LoopClosureConfig(BaseModel):
     )
     min_fitness: float = Field(0.3, ge=0, le=1)
     min_correspondences: int = Field(100, ge=3)
-    consistency_translation: float = Field(
+    drift_bound_translation: float = Field(
         5.0,
         ge=0,
         description="sanity bound: metres a closure may disagree with odometry on top of the drift share (a closure "
         "further off than any odometry drifts is wrong; which closures to believe is decided by 'consistency')",
     )
-    consistency_rotation_deg: float = Field(30.0, ge=0, description="sanity bound: degrees on top of the drift share")
-    drift_per_metre: float = Field(
+    drift_bound_rotation_deg: float = Field(30.0, ge=0, description="sanity bound: degrees on top of the drift share")
+    drift_bound_per_metre: float = Field(
         0.3, ge=0, description="sanity bound: translation drift (m) allowed per metre travelled between the two scans"
     )
-    drift_deg_per_metre: float = Field(
+    drift_bound_deg_per_metre: float = Field(
         0.5, ge=0, description="sanity bound: rotation drift (deg) allowed per metre travelled"
     )
     consistency: ClosureConsistencyConfig = Field(
@@ -65,6 +65,27 @@ class LoopClosureConfig(BaseModel):
         description="which verified closures to accept: the largest mutually consistent set (PCM)",
     )
     refinement: PipelineRefinementConfig = Field(default_factory=PipelineRefinementConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_names(cls, data: Any) -> Any:
+        """Settings files written before the sanity bound's fields were named ``drift_bound_*`` still load (its
+        old ``consistency_*`` names looked like the PCM rule's, ``consistency``)."""
+        if isinstance(data, dict):
+            data = dict(data)
+            for old, new in RENAMED.items():
+                if old in data and new not in data:
+                    data[new] = data.pop(old)
+        return data
+
+
+RENAMED = {
+    "consistency_translation": "drift_bound_translation",
+    "consistency_rotation_deg": "drift_bound_rotation_deg",
+    "drift_per_metre": "drift_bound_per_metre",
+    "drift_deg_per_metre": "drift_bound_deg_per_metre",
+}
+"""old LoopClosureConfig field names -> new"""
 
 
 @dataclass(frozen=True)
@@ -174,11 +195,11 @@ def odometry_inconsistency(
     T_i_j: np.ndarray, odometry_T_i_j: np.ndarray, distance_travelled: float, config: LoopClosureConfig
 ) -> str:
     """Why a closure's pose disagrees with odometry by more than any drift over ``distance_travelled`` metres
-    (the sanity bound ``consistency_*`` plus ``drift_*_per_metre``); an empty string when it is within it."""
+    (the sanity bound ``drift_bound_*``); an empty string when it is within it."""
     dt = translation_error(T_i_j, odometry_T_i_j)
     dr = rotation_error(T_i_j, odometry_T_i_j)
-    t_tol = config.consistency_translation + config.drift_per_metre * distance_travelled
-    r_tol = config.consistency_rotation_deg + config.drift_deg_per_metre * distance_travelled
+    t_tol = config.drift_bound_translation + config.drift_bound_per_metre * distance_travelled
+    r_tol = config.drift_bound_rotation_deg + config.drift_bound_deg_per_metre * distance_travelled
     if dt > t_tol or dr > r_tol:
         return (
             f"further from odometry than any drift: {dt:.2f} m / {dr:.1f} deg off "

@@ -87,7 +87,7 @@ def test_no_drift_bound_judges_a_closure_across_a_flagged_step(walk, fast) -> No
     failure = make_transform(_yaw(40.0), [3.0, -2.0, 0.0])
     failed = truth[:6] + [truth[5] @ failure @ relative_pose(T, truth[5]) for T in truth[6:]]
     config = _config(query_spacing=0, query_every=3)
-    config.loop_closure.consistency_translation = 1.0  # a tight sanity bound, so that the failure exceeds it
+    config.loop_closure.drift_bound_translation = 1.0  # a tight sanity bound, so that the failure exceeds it
     trusted = _run(walk, Replayed(failed), config, fast)
     flagged = _run(walk, Replayed(failed, suspects=(6,)), config, fast)
     bound = [c for c in trusted.closures if c.reason.startswith("further from odometry")]

@@ -140,7 +140,7 @@ def test_the_sanity_bound_is_far_from_the_tested_drift(lap) -> None:
     lengths = path_lengths(odometry)
     cfg = LoopClosureConfig()
     for c in true:
-        bound = cfg.consistency_translation + cfg.drift_per_metre * (lengths[c.j] - lengths[c.i])
+        bound = cfg.drift_bound_translation + cfg.drift_bound_per_metre * (lengths[c.j] - lengths[c.i])
         off = translation_error(c.T_i_j, relative_pose(odometry[c.j], odometry[c.i]))
         assert off < 0.65 * bound, (c.i, c.j, off, bound)
 

@@ -114,3 +114,11 @@ def test_closure_further_from_odometry_than_any_drift_is_rejected(room_setup) ->
         0, 1, target, source, scale, _fixed_pose_registration(T_gt), cfg, odometry_T_i_j=far, distance_travelled=150.0
     )
     assert ok.accepted, ok.reason
+
+
+def test_the_drift_bound_has_one_name_and_old_settings_files_still_load() -> None:
+    old = LoopClosureConfig.model_validate({"consistency_translation": 2.0, "drift_per_metre": 0.1, "min_fitness": 0.4})
+    assert (old.drift_bound_translation, old.drift_bound_per_metre, old.min_fitness) == (2.0, 0.1, 0.4)
+    assert not any(name.startswith("consistency_") for name in LoopClosureConfig.model_fields)
+    with pytest.raises(ValueError, match="extra"):
+        LoopClosureConfig.model_validate({"drift_bound_speed": 1.0})

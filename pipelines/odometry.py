@@ -34,7 +34,7 @@ class OdometryConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     max_range: Optional[float] = Field(
-        None, gt=0, description="metres; default: the first scan's 99.5th-percentile range, capped at 100 m"
+        None, gt=0, description="metres; default: the first scan's farthest return, capped at KISS-ICP's 100 m"
     )
     min_range: float = Field(0.0, ge=0, description="metres; returns closer than this are dropped (KISS-ICP's 0)")
     voxel_size: Optional[float] = Field(None, gt=0, description="metres; default: max_range / 100 (KISS-ICP's rule)")
@@ -65,12 +65,12 @@ class OdometryConfig(BaseModel):
 
     def resolve(self, first_scan: Any) -> "OdometryConfig":
         """A copy with ``max_range`` and ``voxel_size`` set: given values kept, the others derived from
-        ``first_scan`` (a far outlier return does not set the range; KISS-ICP's 100 m cap, its voxel rule)."""
+        ``first_scan`` (its farthest return, KISS-ICP's 100 m cap, its voxel rule)."""
         max_range = self.max_range
         if max_range is None:
             pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
             ranges = np.linalg.norm(pts, axis=1)
-            max_range = min(float(np.percentile(ranges, 99.5)), KISS_MAX_RANGE)
+            max_range = min(float(ranges.max()), KISS_MAX_RANGE)
             if max_range <= 0:
                 raise ValueError("first scan: all points are at the sensor origin")
         voxel = self.voxel_size if self.voxel_size is not None else max_range / 100.0

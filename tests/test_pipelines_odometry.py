@@ -60,7 +60,7 @@ def test_map_fit_separates_a_placed_scan_from_a_turned_one(handheld) -> None:
 def test_settings_resolve_on_the_first_scan(handheld) -> None:
     settings = OdometryConfig().resolve(handheld.scans[0])
     ranges = np.linalg.norm(handheld.scans[0], axis=1)
-    assert settings.max_range == pytest.approx(np.percentile(ranges, 99.5))
+    assert settings.max_range == pytest.approx(ranges.max())
     assert settings.voxel_size == pytest.approx(settings.max_range / 100)
     given = OdometryConfig(max_range=50.0, voxel_size=0.5, min_range=1.0).resolve(handheld.scans[0])
     kiss = given.kiss_config()

@@ -32,6 +32,7 @@ from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
     LoopClosureConfig,
+    median_range,
     odometry_inconsistency,
     path_lengths,
     verify_loop_closure,
@@ -118,6 +119,13 @@ class MultiSessionConfig(BaseModel):
         "asked as the place separation (a 12 m session cannot show places 30 m apart; its closures must then lie "
         "3 m apart)",
     )
+    consensus_place_range_factor: float = Field(
+        1.0,
+        ge=0,
+        description="at most this many times the session's median scan range is asked as the place separation "
+        "(two places one scan radius apart see different geometry: indoors, where scans reach 6 m, two places "
+        "6 m apart count as two)",
+    )
     anchor_closure: bool = Field(
         True,
         description="retrieval: also verify the map's first scan (its frame is the map frame) against the most "
@@ -159,10 +167,21 @@ class MultiSessionConfig(BaseModel):
         data["consensus"] = nested
         return data
 
-    def place_separation(self, path_length: float) -> float:
+    def place_separation(self, path_length: float, scene_range: float = float("inf")) -> float:
         """How far apart two closures' places must lie to count as two: ``consensus_place_separation``, or
-        ``consensus_place_fraction`` of ``path_length`` (the path of the session being aligned) when that is less."""
-        return min(self.consensus_place_separation, self.consensus_place_fraction * path_length)
+        ``consensus_place_fraction`` of ``path_length`` (the path of the session being aligned), or
+        ``consensus_place_range_factor`` times ``scene_range`` (its scans' median range,
+        :func:`scene_range`), whichever is least."""
+        return min(
+            self.consensus_place_separation,
+            self.consensus_place_fraction * path_length,
+            self.consensus_place_range_factor * scene_range,
+        )
+
+
+def scene_range(scans: Sequence[np.ndarray], samples: int = 8) -> float:
+    """The median over ``samples`` evenly spaced scans of their median range: how far the sensor sees there."""
+    return float(np.median([median_range(scans[k]) for k in keyframes_of(len(scans), samples)]))
 
 
 @dataclass
@@ -213,7 +232,7 @@ def align_sessions(
     at = [(a.poses[c.i][:3, 3], b.poses[c.j][:3, 3]) for c in accepted]
     # both sides must show the places apart, so the shorter session sets the fraction
     shorter = min(float(lengths_a[-1]), float(lengths_b[-1]))
-    sep = cfg.place_separation(shorter)
+    sep = cfg.place_separation(shorter, min(scene_range(a.scans), scene_range(b.scans)))
     group, found = place_consensus(accepted, implied, places, at, cfg.consensus, sep)
     if found < cfg.min_consensus:
         reasons = "; ".join(f"A{c.i}-B{c.j}: {c.reason}" for c in closures)
@@ -410,7 +429,7 @@ def map_sessions(
             implied = [map_poses[c.i] @ c.T_i_j @ inverse(session.poses[c.j]) for c in accepted]
             places = [(keyframes[c.i][0], map_lengths[c.i], lengths[s][c.j]) for c in accepted]
             at = [(map_poses[c.i][:3, 3], session.poses[c.j][:3, 3]) for c in accepted]
-            sep = cfg.place_separation(float(lengths[s][-1]))
+            sep = cfg.place_separation(float(lengths[s][-1]), scene_range(session.scans))
             group, found = place_consensus(accepted, implied, places, at, cfg.consensus, sep)
             if found < cfg.min_consensus:
                 unaligned[s] = (

@@ -25,6 +25,10 @@ from bufferx_o3d.transforms import as_transform, inverse
 from bufferx_o3d.validation import MIN_POINTS
 
 KISS_MAX_RANGE = 100.0
+MEDIAN_RANGE_VOXELS = 10.0
+"""the default voxel is at least the first scan's median range over this"""
+MAX_VOXEL = 1.0
+"""the default voxel is at most this (KISS-ICP's voxel at its 100 m range), metres"""
 
 
 class OdometryConfig(BaseModel):
@@ -37,7 +41,14 @@ class OdometryConfig(BaseModel):
         None, gt=0, description="metres; default: the first scan's farthest return, capped at KISS-ICP's 100 m"
     )
     min_range: float = Field(0.0, ge=0, description="metres; returns closer than this are dropped (KISS-ICP's 0)")
-    voxel_size: Optional[float] = Field(None, gt=0, description="metres; default: max_range / 100 (KISS-ICP's rule)")
+    voxel_size: Optional[float] = Field(
+        None,
+        gt=0,
+        description="metres; default: KISS-ICP's max_range / 100, but at least a tenth of the first scan's median "
+        "range and at most 1 m (indoors, where the farthest return is 20 m and the median 6 m, 0.6 m rather "
+        "than 0.2 m: ICP's cost falls with the voxel's square, and the step check tells failed steps from right "
+        "ones as well there)",
+    )
     deskew: bool = Field(
         True, description="motion-compensate each scan with its per-point times, where the recording has them"
     )
@@ -45,12 +56,12 @@ class OdometryConfig(BaseModel):
     max_iterations: int = Field(500, ge=1, description="KISS-ICP's ICP iterations at most per scan")
     safety_net: bool = Field(True, description="check every step and re-register a suspect one by BUFFER-X")
     suspect_fit_ratio: float = Field(
-        0.6,
+        0.8,
         gt=0,
         le=1,
         description="a step is suspect when its map fit falls below this share of the median fit of the recent "
-        "steps (chosen on the tuning seed 0 of the simulated handheld recording: failed steps fit at most 0.4 of "
-        "the median, right ones at least 0.55)",
+        "steps (chosen on the tuning seed 0 of the simulated handheld recording, VLP-16 and OS0-128 at voxels of "
+        "0.3-0.6 m: failed steps fit 0.30-0.68 of the median, right ones at least 0.99)",
     )
     recent_steps: int = Field(10, ge=1, description="the steps whose median map fit a new step is compared with")
     suspect_deviation_voxels: float = Field(
@@ -61,7 +72,7 @@ class OdometryConfig(BaseModel):
         "right steps of the handheld recording deviate at most 3.2 voxels, slides 4-27)",
     )
     rescue_preset: str = Field("fast", description="BUFFER-X preset that re-registers a suspect step")
-    threads: int = Field(1, ge=1, description="KISS-ICP's registration threads")
+    threads: int = Field(0, ge=0, description="KISS-ICP's registration threads (0: all cores, KISS-ICP's default)")
 
     def resolve(self, first_scan: Any) -> "OdometryConfig":
         """A copy with ``max_range`` and ``voxel_size`` set: given values kept, the others derived from
@@ -73,7 +84,11 @@ class OdometryConfig(BaseModel):
             max_range = min(float(ranges.max()), KISS_MAX_RANGE)
             if max_range <= 0:
                 raise ValueError("first scan: all points are at the sensor origin")
-        voxel = self.voxel_size if self.voxel_size is not None else max_range / 100.0
+        voxel = self.voxel_size
+        if voxel is None:
+            pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
+            median = float(np.median(np.linalg.norm(pts, axis=1)))
+            voxel = min(max(max_range / 100.0, median / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
         return self.model_copy(update={"max_range": max_range, "voxel_size": voxel})
 
     def kiss_config(self) -> Any:
@@ -92,7 +107,7 @@ class OdometryConfig(BaseModel):
         return config
 
 
-def default_kiss_config(first_scan: Any, num_threads: int = 1):
+def default_kiss_config(first_scan: Any, num_threads: int = 0):
     """KISS-ICP's ``KISSConfig`` with :class:`OdometryConfig`'s defaults resolved on ``first_scan``."""
     return OdometryConfig(threads=num_threads).resolve(first_scan).kiss_config()
 

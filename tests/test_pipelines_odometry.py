@@ -61,7 +61,10 @@ def test_settings_resolve_on_the_first_scan(handheld) -> None:
     settings = OdometryConfig().resolve(handheld.scans[0])
     ranges = np.linalg.norm(handheld.scans[0], axis=1)
     assert settings.max_range == pytest.approx(ranges.max())
-    assert settings.voxel_size == pytest.approx(settings.max_range / 100)
+    # indoors KISS-ICP's max_range / 100 (0.2 m here) gives way to a tenth of the median range
+    assert settings.max_range / 100 < 0.25 < settings.voxel_size == pytest.approx(np.median(ranges) / 10)
+    outdoors = handheld.scans[0] * 20.0  # a scene 20 times larger: KISS-ICP's own rule, 1 m at 100 m
+    assert OdometryConfig().resolve(outdoors).voxel_size == pytest.approx(1.0)
     given = OdometryConfig(max_range=50.0, voxel_size=0.5, min_range=1.0).resolve(handheld.scans[0])
     kiss = given.kiss_config()
     assert (kiss.data.max_range, kiss.mapping.voxel_size, kiss.data.min_range) == (50.0, 0.5, 1.0)

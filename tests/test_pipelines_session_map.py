@@ -118,7 +118,12 @@ def test_agreeing_closures_closer_than_the_place_separation_count_as_one_place(
     descriptor_cache, sessions, register
 ) -> None:
     # S1 shares 8 m of street with S0: its closures agree, but no two lie 20 m apart, so they back one place.
-    cfg = MultiSessionConfig(max_verifications=5, consensus_place_separation=20.0, consensus_place_fraction=10.0)
+    cfg = MultiSessionConfig(
+        max_verifications=5,
+        consensus_place_separation=20.0,
+        consensus_place_fraction=10.0,
+        consensus_place_range_factor=10.0,
+    )
     describer = BufferXPlaceDescriptor(BufferXPlaceConfig(num_keypoints=96))
     result = map_sessions(sessions[:2], register, cfg, describer=describer, cache=descriptor_cache)
     assert result.aligned() == [0]
@@ -159,6 +164,7 @@ def test_the_session_consensus_reads_a_nested_closure_consistency_config_and_the
     with pytest.raises(ValueError, match="both given"):
         MultiSessionConfig.model_validate({"consensus_translation": 2.0, "consensus": {"translation": 3.0}})
     assert (cfg.place_separation(1000.0), cfg.place_separation(40.0)) == (30.0, 10.0)
+    assert cfg.place_separation(1000.0, scene_range=6.0) == 6.0  # indoors: one scan radius
 
 
 def test_the_consensus_prefers_the_group_backed_by_more_places_over_the_larger_group() -> None:

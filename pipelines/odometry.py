@@ -120,10 +120,16 @@ def _voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
 
 def map_fit(points: np.ndarray, T_world_sensor: np.ndarray, map_points: np.ndarray, voxel_size: float) -> float:
     """Share of ``points`` (sensor frame) that, placed at ``T_world_sensor``, fall in a voxel holding map points."""
-    if len(points) == 0 or len(map_points) == 0:
+    return _fit(points, T_world_sensor, np.unique(_voxel_keys(map_points, voxel_size)), voxel_size)
+
+
+def _fit(points: np.ndarray, T_world_sensor: np.ndarray, occupied: np.ndarray, voxel_size: float) -> float:
+    """:func:`map_fit` against the map's ``occupied`` voxel keys (sorted, unique)."""
+    if len(points) == 0 or len(occupied) == 0:
         return 0.0
-    world = points @ T_world_sensor[:3, :3].T + T_world_sensor[:3, 3]
-    return float(np.isin(_voxel_keys(world, voxel_size), np.unique(_voxel_keys(map_points, voxel_size))).mean())
+    keys = _voxel_keys(points @ T_world_sensor[:3, :3].T + T_world_sensor[:3, 3], voxel_size)
+    at = np.minimum(np.searchsorted(occupied, keys), len(occupied) - 1)
+    return float((occupied[at] == keys).mean())
 
 
 GlobalRegistration = Callable[[np.ndarray, np.ndarray], Any]
@@ -215,6 +221,7 @@ class KissOdometry:
         return as_transform(pose, name="odometry pose")
 
     def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        """KISS-ICP's point-to-map ICP from ``guess`` with its adaptive kernel."""
         sigma = self._parts["threshold"].get_threshold()
         return np.asarray(
             self._parts["registration"].align_points_to_map(
@@ -234,7 +241,8 @@ class KissOdometry:
             return pose
         map_points = self._parts["map"].point_cloud()
         voxel = self._kiss_config.mapping.voxel_size
-        fit = map_fit(source, pose, map_points, voxel)
+        occupied = np.unique(_voxel_keys(map_points, voxel))  # once a step, for both poses' fits
+        fit = _fit(source, pose, occupied, voxel)
         recent = [f for f in self.fits[-self.settings.recent_steps :] if np.isfinite(f)]
         low_fit = bool(recent) and fit < self.settings.suspect_fit_ratio * float(np.median(recent))
         slid = np.linalg.norm((inverse(guess) @ pose)[:3, 3]) > self.settings.suspect_deviation_voxels * voxel
@@ -242,7 +250,7 @@ class KissOdometry:
             self.suspects.append(k)
             rescued = self._rescued_pose(pts, source)
             if rescued is not None:
-                rescued_fit = map_fit(source, rescued, map_points, voxel)
+                rescued_fit = _fit(source, rescued, occupied, voxel)
                 if rescued_fit > fit:
                     self.rescued.append(k)
                     pose, fit = rescued, rescued_fit

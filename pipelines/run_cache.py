@@ -7,7 +7,8 @@ of them on (a fresh odometry from its factory, its local map rebuilt from that s
 wraps the global registration and keeps each result in a file named by the two scans' bytes and the registration's
 settings. Both caches belong to one input and one set of settings (``key``: the commands put the package version,
 the resolved settings, the precision and the weights' digest in it): a cache made for other ones is started afresh.
-A cached odometry row is replayed only whole: 13 finite numbers and its newline.
+A cached odometry row is replayed only whole: the scan index, 12 finite numbers, whether the odometry's step check
+flagged the step, and its newline.
 """
 
 from __future__ import annotations
@@ -36,15 +37,17 @@ def digest(*parts: bytes) -> str:
 
 
 class OdometryCache:
-    """Odometry rows ``(scan index, pose)`` of one input, appended to ``path`` one line at a time; the file's first
-    line holds ``key`` (JSON). An existing file with the same key is read back up to its first row that is not
-    whole (a last line cut short by an interruption has no newline; a damaged one not 13 finite numbers); any
-    other is replaced."""
+    """Odometry rows ``(scan index, pose)`` of one input, appended to ``path`` one line at a time, with
+    :attr:`flagged` (whether the odometry's step check flagged each row's step, so that a resumed run knows the
+    steps it did not trust); the file's first line holds ``key`` (JSON). An existing file with the same key is read
+    back up to its first row that is not whole (a last line cut short by an interruption has no newline; a damaged
+    one not an index, 12 finite numbers and a 0/1 flag); any other is replaced."""
 
     def __init__(self, path: Path, key: dict, resume: bool = True) -> None:
         self.path = Path(path)
         self.key = json.dumps(key, sort_keys=True)
         self.rows: list[tuple[int, np.ndarray]] = []
+        self.flagged: list[bool] = []
         if resume and self.path.is_file():
             lines = self.path.read_text().split("\n")[:-1]  # the part after the last newline is no whole row
             if lines and lines[0] == "# " + self.key:
@@ -52,45 +55,48 @@ class OdometryCache:
                     row = self._parse(line)
                     if row is None:
                         break  # damaged: this row and what follows are computed again
-                    self.rows.append(row)
+                    self.rows.append(row[:2])
+                    self.flagged.append(row[2])
         self.resumed = len(self.rows)
         self._rewrite()
 
     @staticmethod
-    def _parse(line: str) -> Optional[tuple[int, np.ndarray]]:
-        """``(index, pose)`` of a whole row (an integer and 12 finite numbers), else ``None``."""
+    def _parse(line: str) -> Optional[tuple[int, np.ndarray, bool]]:
+        """``(index, pose, flagged)`` of a whole row (an integer, 12 finite numbers and 0 or 1), else ``None``."""
         vals = line.split()
-        if len(vals) != 13 or not vals[0].isdigit():
+        if len(vals) != 14 or not vals[0].isdigit() or vals[13] not in ("0", "1"):
             return None
         try:
-            numbers = np.array([float(v) for v in vals[1:]])
+            numbers = np.array([float(v) for v in vals[1:13]])
         except ValueError:
             return None
         if not np.isfinite(numbers).all():
             return None
         T = np.eye(4)
         T[:3] = numbers.reshape(3, 4)
-        return int(vals[0]), T
+        return int(vals[0]), T, vals[13] == "1"
 
     def _rewrite(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_suffix(".tmp")
-        tmp.write_text("".join([f"# {self.key}\n"] + [self._line(i, T) for i, T in self.rows]))
+        rows = [self._line(i, T, f) for (i, T), f in zip(self.rows, self.flagged)]
+        tmp.write_text("".join([f"# {self.key}\n"] + rows))
         os.replace(tmp, self.path)
 
     @staticmethod
-    def _line(index: int, T: np.ndarray) -> str:
-        return f"{index} " + " ".join(f"{v:.12e}" for v in np.asarray(T)[:3].ravel()) + "\n"
+    def _line(index: int, T: np.ndarray, flagged: bool) -> str:
+        return f"{index} " + " ".join(f"{v:.12e}" for v in np.asarray(T)[:3].ravel()) + f" {int(flagged)}\n"
 
     def truncate(self, n: int) -> None:
         """Keep only the first ``n`` rows (the input changed after them)."""
-        self.rows = self.rows[:n]
+        self.rows, self.flagged = self.rows[:n], self.flagged[:n]
         self._rewrite()
 
-    def append(self, index: int, T: np.ndarray) -> None:
+    def append(self, index: int, T: np.ndarray, flagged: bool = False) -> None:
         self.rows.append((int(index), np.asarray(T, dtype=np.float64)))
+        self.flagged.append(bool(flagged))
         with self.path.open("a") as f:
-            f.write(self._line(index, T))
+            f.write(self._line(index, T, flagged))
 
 
 class ReplayOdometry:
@@ -111,7 +117,7 @@ class ReplayOdometry:
         self._last: Optional[tuple[np.ndarray, np.ndarray]] = None  # previous (scan, pose)
         self.replayed = 0
         self.seconds = 0.0
-        self._started, self._rebuilt = 0, False  # the scan the live odometry started at; on a rebuilt map
+        self._suspects: list[int] = []
 
     def next_frame(self, index: int) -> None:
         self._index = int(index)
@@ -123,12 +129,15 @@ class ReplayOdometry:
         rows = self.cache.rows
         if self._kiss is None and self._k < len(rows) and rows[self._k][0] == self._index:
             T = rows[self._k][1]
+            flagged = self.cache.flagged[self._k]
             self.replayed += 1
         else:
             if self._k < len(rows):
                 self.cache.truncate(self._k)
-            T = self._live(scan, times)
-            self.cache.append(self._index, T)
+            T, flagged = self._live(scan, times)
+            self.cache.append(self._index, T, flagged)
+        if flagged:
+            self._suspects.append(self._k)
         self._k += 1
         self._index = None
         self._last = (scan, T)
@@ -142,23 +151,20 @@ class ReplayOdometry:
 
     @property
     def suspects(self) -> list[int]:
-        """The scans (counted from the first registered here) whose step the live odometry's own check flagged
-        (:attr:`.odometry.KissOdometry.suspects`); none among replayed poses."""
-        flagged = getattr(self._kiss, "suspects", None)
-        if not flagged:
-            return []
-        offset = self._started - (1 if self._rebuilt else 0)
-        return [k + offset for k in flagged]
+        """The scans (counted from the first registered here) whose step the odometry's own check flagged
+        (:attr:`.odometry.KissOdometry.suspects`), replayed ones included: the cache keeps the flag."""
+        return list(self._suspects)
 
-    def _live(self, scan: np.ndarray, times: Optional[np.ndarray]) -> np.ndarray:
+    def _live(self, scan: np.ndarray, times: Optional[np.ndarray]) -> tuple[np.ndarray, bool]:
+        """The live odometry's pose of ``scan`` and whether its step check flagged the step."""
         if self._kiss is None:
             self._kiss = self._make()
-            self._started, self._rebuilt = self._k, self._last is not None
             if self._last is not None:  # after replayed poses: the odometry's map rebuilt from the last of them
                 last_scan, self._anchor = self._last
                 self._kiss.register(last_scan)
+        before = len(getattr(self._kiss, "suspects", ()))
         live = self._kiss.register(scan) if times is None else self._kiss.register(scan, times)
-        return self._anchor @ live
+        return self._anchor @ live, len(getattr(self._kiss, "suspects", ())) > before
 
 
 class CachedRegistration:

@@ -123,15 +123,16 @@ class LoopClosingSLAM:
             self.scale = compute_registration_scale(pts, self.keyframes[0])
         changed = False
         found: list[LoopClosure] = []
-        if k % self.config.query_every == 0 and self.scale is not None and self._query_due(k, pts):
+        if k % self.config.query_every == 0 and self.scale is not None and self._query_due(pts):
             found, changed = self._close_loops(k, self.keyframes[k] if k in self.keyframes else pts.astype(np.float32))
         if self.config.pose_graph.optimizer == "isam2" or changed:
             self.graph.optimize()
         return found
 
-    def _query_due(self, k: int, pts: np.ndarray) -> bool:
-        """Whether scan ``k`` searches for closures: ``query_spacing`` metres of path since the last search that
-        verified a candidate (a search that finds none costs nothing and does not count)."""
+    def _query_due(self, pts: np.ndarray) -> bool:
+        """Whether the newest scan (its points ``pts``) searches for closures: ``query_spacing`` metres of path
+        since the last search that verified a candidate (a search that finds none costs nothing and does not
+        count)."""
         spacing = self.config.query_spacing
         if spacing is None:
             radius = self.config.loop_closure.search_radius or median_range(pts)

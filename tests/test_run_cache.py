@@ -35,7 +35,8 @@ def cache_of(path: Path, rows: int) -> Path:
     [
         (lambda text: text, 3),
         (lambda text: text[:-1], 2),  # the newline of the last row missing: the write was stopped
-        (lambda text: text[:-6], 2),  # cut inside the last number: still 13 fields, but no whole row
+        (lambda text: text[:-6], 2),  # cut inside the last number: no newline, no whole row
+        (lambda text: text.replace(" 0\n", "\n", 1), 0),  # the step-check flag missing: not a whole row
         (lambda text: text.replace(text.split("\n")[2].split()[5], "nan"), 1),  # row 1 damaged: it and later rows
         (lambda text: text.replace(text.split("\n")[2].split()[5], "1.0e+0x"), 1),
         (lambda text: text.replace("\n1 ", "\n1.5 "), 1),  # not a scan index
@@ -85,6 +86,35 @@ def test_a_resumed_odometry_is_built_by_its_factory_once_and_continues_from_the_
     assert replay.replayed == 2 and CountingOdometry.built == 1
     assert built[0].seen == [1.0, 2.0, 3.0]  # its map rebuilt from scan 1, the last replayed, then scans 2 and 3
     np.testing.assert_allclose(poses[3], pose(1) @ make_transform(np.eye(3), [2.0, 0, 0]), atol=1e-9)
+
+
+class FlaggingOdometry(CountingOdometry):
+    """A :class:`CountingOdometry` whose step check flags the scans whose first coordinate is odd."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.suspects: list[int] = []
+
+    def register(self, scan: np.ndarray) -> np.ndarray:
+        if int(scan[0, 0]) % 2:
+            self.suspects.append(len(self.seen))
+        return super().register(scan)
+
+
+def test_a_resumed_run_knows_the_steps_flagged_before_it_stopped(tmp_path) -> None:
+    scans = [np.full((20, 3), float(k)) for k in range(6)]
+
+    def run(stop: int) -> ReplayOdometry:
+        replay = ReplayOdometry(OdometryCache(tmp_path / "odometry.txt", KEY), FlaggingOdometry)
+        for k, scan in enumerate(scans[:stop]):
+            replay.next_frame(k)
+            replay.register(scan)
+        return replay
+
+    assert run(4).suspects == [1, 3]
+    resumed = run(6)
+    assert resumed.replayed == 4
+    assert resumed.suspects == [1, 3, 5]  # 1 and 3 from the cache, 5 from the live odometry
 
 
 def test_the_registration_key_holds_precision_weights_content_settings_and_version(tmp_path, monkeypatch) -> None:

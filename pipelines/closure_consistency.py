@@ -150,11 +150,16 @@ def select_consistent(
     poses: Sequence[np.ndarray],
     lengths: Sequence[float],
     config: Optional[ClosureConsistencyConfig] = None,
+    untrusted: Sequence[int] = (),
 ) -> list[Any]:
     """The closures of one trajectory (``i`` and ``j`` index ``poses``, its odometry, and ``lengths``, the path
     length at each pose) with the decision of this module: those already rejected stay rejected; of the
     others (verified), the largest mutually consistent set is accepted, or, when no two agree, the most
-    confident closure alone if it is confident enough. The rest are returned rejected, with the reason."""
+    confident closure alone if it is confident enough. The rest are returned rejected, with the reason.
+
+    ``untrusted``: odometry steps (step ``k`` from pose ``k - 1`` to pose ``k``) that are not to be believed (the
+    odometry's own check flagged them and could not repair them). Two closures whose cycle runs through such a
+    step cannot vouch for each other: their agreement would rest on odometry known to be wrong."""
     cfg = config or ClosureConsistencyConfig()
     verified = [k for k, c in enumerate(closures) if c.accepted]
     out = list(closures)
@@ -167,10 +172,31 @@ def select_consistent(
         path_between([lengths[c.i] for c in chosen], [lengths[c.j] for c in chosen]),
         cfg,
     )
+    consistent &= ~crosses(chosen, untrusted)
     keep, reasons = choose(chosen, consistent, cfg)
     for idx, k in enumerate(verified):
         if idx not in keep:
             out[k] = replace(closures[k], accepted=False, reason=reasons[idx])
+    return out
+
+
+def crosses(closures: Sequence[Any], steps: Sequence[int]) -> np.ndarray:
+    """``(n, n)`` booleans: whether the cycle of two closures (odometry from scan ``i`` to ``k`` and from ``j`` to
+    ``l``) runs through one of the odometry ``steps`` (step ``s`` joins poses ``s - 1`` and ``s``)."""
+    n = len(closures)
+    steps = np.asarray(sorted(steps), dtype=np.int64)
+    out = np.zeros((n, n), dtype=bool)
+    if not len(steps):
+        return out
+
+    def any_in(lo: int, hi: int) -> bool:  # a step s with lo < s <= hi
+        return bool(np.searchsorted(steps, hi, side="right") > np.searchsorted(steps, lo, side="right"))
+
+    for a in range(n):
+        for b in range(a + 1, n):
+            ca, cb = closures[a], closures[b]
+            hit = any_in(min(ca.i, cb.i), max(ca.i, cb.i)) or any_in(min(ca.j, cb.j), max(ca.j, cb.j))
+            out[a, b] = out[b, a] = hit
     return out
 
 

@@ -169,6 +169,12 @@ class KissOdometry:
         self.rescue_seconds = 0.0
 
     @property
+    def unrepaired(self) -> list[int]:
+        """The flagged steps whose pose stayed ICP's (the re-registration fitted the map no better): not trusted."""
+        rescued = set(self.rescued)
+        return [k for k in self.suspects if k not in rescued]
+
+    @property
     def kiss_config(self) -> Any:
         """The KISS-ICP config in use (``None`` before the first scan)."""
         return self._kiss_config

@@ -7,8 +7,8 @@ of them on (a fresh odometry from its factory, its local map rebuilt from that s
 wraps the global registration and keeps each result in a file named by the two scans' bytes and the registration's
 settings. Both caches belong to one input and one set of settings (``key``: the commands put the package version,
 the resolved settings, the precision and the weights' digest in it): a cache made for other ones is started afresh.
-A cached odometry row is replayed only whole: the scan index, 12 finite numbers, whether the odometry's step check
-flagged the step, and its newline.
+A cached odometry row is replayed only whole: the scan index, 12 finite numbers, what the odometry's step check
+said of the step (0 quiet, 1 flagged and re-registered, 2 flagged and kept), and its newline.
 """
 
 from __future__ import annotations
@@ -28,6 +28,11 @@ from bufferx_o3d.transforms import as_transform
 from .global_registration import GlobalRegistration
 
 
+QUIET, RESCUED, KEPT = 0, 1, 2
+"""what an odometry row's flag says of its step: the check passed it; flagged and re-registered; flagged and
+kept as ICP had it"""
+
+
 def digest(*parts: bytes) -> str:
     """A short hex digest of some bytes (cache file names)."""
     h = hashlib.sha1()
@@ -38,16 +43,17 @@ def digest(*parts: bytes) -> str:
 
 class OdometryCache:
     """Odometry rows ``(scan index, pose)`` of one input, appended to ``path`` one line at a time, with
-    :attr:`flagged` (whether the odometry's step check flagged each row's step, so that a resumed run knows the
-    steps it did not trust); the file's first line holds ``key`` (JSON). An existing file with the same key is read
+    :attr:`flagged` (what the odometry's step check said of each row's step: :data:`QUIET`, :data:`RESCUED` or
+    :data:`KEPT`, so that a resumed run knows the steps it did not trust); the file's first line holds ``key``
+    (JSON). An existing file with the same key is read
     back up to its first row that is not whole (a last line cut short by an interruption has no newline; a damaged
-    one not an index, 12 finite numbers and a 0/1 flag); any other is replaced."""
+    one not an index, 12 finite numbers and a flag 0, 1 or 2); any other is replaced."""
 
     def __init__(self, path: Path, key: dict, resume: bool = True) -> None:
         self.path = Path(path)
         self.key = json.dumps(key, sort_keys=True)
         self.rows: list[tuple[int, np.ndarray]] = []
-        self.flagged: list[bool] = []
+        self.flagged: list[int] = []
         if resume and self.path.is_file():
             lines = self.path.read_text().split("\n")[:-1]  # the part after the last newline is no whole row
             if lines and lines[0] == "# " + self.key:
@@ -62,9 +68,9 @@ class OdometryCache:
 
     @staticmethod
     def _parse(line: str) -> Optional[tuple[int, np.ndarray, bool]]:
-        """``(index, pose, flagged)`` of a whole row (an integer, 12 finite numbers and 0 or 1), else ``None``."""
+        """``(index, pose, flag)`` of a whole row (an integer, 12 finite numbers and 0, 1 or 2), else ``None``."""
         vals = line.split()
-        if len(vals) != 14 or not vals[0].isdigit() or vals[13] not in ("0", "1"):
+        if len(vals) != 14 or not vals[0].isdigit() or vals[13] not in ("0", "1", "2"):
             return None
         try:
             numbers = np.array([float(v) for v in vals[1:13]])
@@ -74,7 +80,7 @@ class OdometryCache:
             return None
         T = np.eye(4)
         T[:3] = numbers.reshape(3, 4)
-        return int(vals[0]), T, vals[13] == "1"
+        return int(vals[0]), T, int(vals[13])
 
     def _rewrite(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -84,7 +90,7 @@ class OdometryCache:
         os.replace(tmp, self.path)
 
     @staticmethod
-    def _line(index: int, T: np.ndarray, flagged: bool) -> str:
+    def _line(index: int, T: np.ndarray, flagged: int) -> str:
         return f"{index} " + " ".join(f"{v:.12e}" for v in np.asarray(T)[:3].ravel()) + f" {int(flagged)}\n"
 
     def truncate(self, n: int) -> None:
@@ -92,9 +98,9 @@ class OdometryCache:
         self.rows, self.flagged = self.rows[:n], self.flagged[:n]
         self._rewrite()
 
-    def append(self, index: int, T: np.ndarray, flagged: bool = False) -> None:
+    def append(self, index: int, T: np.ndarray, flagged: int = 0) -> None:
         self.rows.append((int(index), np.asarray(T, dtype=np.float64)))
-        self.flagged.append(bool(flagged))
+        self.flagged.append(int(flagged))
         with self.path.open("a") as f:
             f.write(self._line(index, T, flagged))
 
@@ -118,6 +124,7 @@ class ReplayOdometry:
         self.replayed = 0
         self.seconds = 0.0
         self._suspects: list[int] = []
+        self._unrepaired: list[int] = []
 
     def next_frame(self, index: int) -> None:
         self._index = int(index)
@@ -138,6 +145,8 @@ class ReplayOdometry:
             self.cache.append(self._index, T, flagged)
         if flagged:
             self._suspects.append(self._k)
+        if flagged == KEPT:
+            self._unrepaired.append(self._k)
         self._k += 1
         self._index = None
         self._last = (scan, T)
@@ -155,16 +164,23 @@ class ReplayOdometry:
         (:attr:`.odometry.KissOdometry.suspects`), replayed ones included: the cache keeps the flag."""
         return list(self._suspects)
 
-    def _live(self, scan: np.ndarray, times: Optional[np.ndarray]) -> tuple[np.ndarray, bool]:
-        """The live odometry's pose of ``scan`` and whether its step check flagged the step."""
+    @property
+    def unrepaired(self) -> list[int]:
+        """The flagged scans whose pose stayed ICP's (:attr:`.odometry.KissOdometry.unrepaired`), replayed ones
+        included."""
+        return list(self._unrepaired)
+
+    def _live(self, scan: np.ndarray, times: Optional[np.ndarray]) -> tuple[np.ndarray, int]:
+        """The live odometry's pose of ``scan`` and what its step check said of the step."""
         if self._kiss is None:
             self._kiss = self._make()
             if self._last is not None:  # after replayed poses: the odometry's map rebuilt from the last of them
                 last_scan, self._anchor = self._last
                 self._kiss.register(last_scan)
-        before = len(getattr(self._kiss, "suspects", ()))
+        before = [len(getattr(self._kiss, name, ())) for name in ("suspects", "rescued")]
         live = self._kiss.register(scan) if times is None else self._kiss.register(scan, times)
-        return self._anchor @ live, len(getattr(self._kiss, "suspects", ())) > before
+        flagged, rescued = (len(getattr(self._kiss, name, ())) > n for name, n in zip(("suspects", "rescued"), before))
+        return self._anchor @ live, (RESCUED if rescued else KEPT) if flagged else QUIET
 
 
 class CachedRegistration:

@@ -172,7 +172,10 @@ class LoopClosingSLAM:
             return False
         self._verified += verified
         rule = self.config.loop_closure.consistency
-        decided = select_consistent(self._verified, self.odometry_poses, path_lengths(self.odometry_poses), rule)
+        untrusted = getattr(self._odometry, "unrepaired", ())  # flagged by the odometry's check, and kept as it was
+        decided = select_consistent(
+            self._verified, self.odometry_poses, path_lengths(self.odometry_poses), rule, untrusted
+        )
         keep = {(c.i, c.j): c for c in decided if c.accepted}
         changed = False
         for key in [key for key in self._loop_edges if key not in keep]:

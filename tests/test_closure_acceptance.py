@@ -13,7 +13,7 @@ from bufferx_o3d.pipelines.global_registration import make_global_registration  
 from bufferx_o3d.pipelines.loop_closure import LoopClosure, LoopClosureConfig, path_lengths  # noqa: E402
 from bufferx_o3d.pipelines.simulation import simulate_handheld  # noqa: E402
 from bufferx_o3d.pipelines.slam import LoopClosingSLAM, SLAMConfig  # noqa: E402
-from bufferx_o3d.transforms import inverse, make_transform, relative_pose  # noqa: E402
+from bufferx_o3d.transforms import inverse, make_transform, relative_pose, rotation_error  # noqa: E402
 
 
 def _yaw(deg: float) -> np.ndarray:
@@ -113,3 +113,25 @@ def test_a_consistent_set_from_one_place_loses_to_one_from_two_places() -> None:
     assert [c.accepted for c in decided] == [True, True, False, False, False]
     alone = select_consistent(look_alike, poses, lengths, ClosureConsistencyConfig(single_min_fitness=0.8))
     assert not any(c.accepted for c in alone)  # one place is one closure: not confident enough alone
+
+
+def test_closures_do_not_vouch_for_each_other_through_odometry_the_check_could_not_repair() -> None:
+    """A right closure and a wrong one that agree through odometry which failed between the wrong one's scans
+    (turned 90 deg there without noticing, as a narrow field of view's odometry can): through a step the odometry's
+    check flagged and could not repair, agreement proves nothing, and each closure stands alone."""
+    truth = [make_transform(np.eye(3), [float(k), 0.0, 0.0]) for k in range(90)]
+    failure = make_transform(_yaw(90.0), [0.0, 0.0, 0.0])
+    odometry = truth[:70] + [truth[69] @ failure @ relative_pose(T, truth[69]) for T in truth[70:]]
+    lengths = path_lengths(odometry)
+    right = _closure(13, 31, relative_pose(truth[31], truth[13]), fitness=0.58)
+    # scan 80 taken for scan 62 turned by the odometry's own failure: 90 deg off the truth, yet odometry agrees
+    wrong = _closure(62, 80, relative_pose(odometry[80], odometry[62]), fitness=0.53)
+    assert rotation_error(wrong.T_i_j, relative_pose(truth[80], truth[62])) > 80
+    through = select_consistent([right, wrong], odometry, lengths, ClosureConsistencyConfig())
+    assert [c.accepted for c in through] == [True, True], [c.reason for c in through]
+    untrusted = select_consistent([right, wrong], odometry, lengths, ClosureConsistencyConfig(), untrusted=[70])
+    assert [c.accepted for c in untrusted] == [True, False]  # the more confident one alone
+    assert "alone" in untrusted[1].reason
+    # a flagged step outside both closures' cycle changes nothing
+    outside = select_consistent([right, wrong], odometry, lengths, ClosureConsistencyConfig(), untrusted=[85])
+    assert [c.accepted for c in outside] == [True, True]

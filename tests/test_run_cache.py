@@ -89,15 +89,19 @@ def test_a_resumed_odometry_is_built_by_its_factory_once_and_continues_from_the_
 
 
 class FlaggingOdometry(CountingOdometry):
-    """A :class:`CountingOdometry` whose step check flags the scans whose first coordinate is odd."""
+    """A :class:`CountingOdometry` whose step check flags the scans whose first coordinate is odd, and re-registers
+    scan 3."""
 
     def __init__(self) -> None:
         super().__init__()
         self.suspects: list[int] = []
+        self.rescued: list[int] = []
 
     def register(self, scan: np.ndarray) -> np.ndarray:
         if int(scan[0, 0]) % 2:
             self.suspects.append(len(self.seen))
+            if int(scan[0, 0]) == 3:
+                self.rescued.append(len(self.seen))
         return super().register(scan)
 
 
@@ -111,10 +115,12 @@ def test_a_resumed_run_knows_the_steps_flagged_before_it_stopped(tmp_path) -> No
             replay.register(scan)
         return replay
 
-    assert run(4).suspects == [1, 3]
+    first = run(4)
+    assert (first.suspects, first.unrepaired) == ([1, 3], [1])
     resumed = run(6)
     assert resumed.replayed == 4
     assert resumed.suspects == [1, 3, 5]  # 1 and 3 from the cache, 5 from the live odometry
+    assert resumed.unrepaired == [1, 5]  # scan 3 was re-registered
 
 
 def test_the_registration_key_holds_precision_weights_content_settings_and_version(tmp_path, monkeypatch) -> None:

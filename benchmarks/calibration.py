@@ -91,7 +91,15 @@ class Runner:
         self.bufferx = {}
         for m in methods:
             if m in ("accurate", "fast"):
-                cfg = BufferXConfig.preset(m).with_overrides([("ambiguity", "min_margin", 0.0)])
+                shipped = BufferXConfig.preset(m)
+                # the support check off, so that each row holds the winner and its margin; the keypoint budget still
+                # stops on the shipped margin, and the repetition check runs (its refusals keep their winner)
+                cfg = shipped.with_overrides(
+                    [
+                        ("ambiguity", "min_margin", 0.0),
+                        ("keypoint_budget", "decisive_margin", shipped.ambiguity.min_margin),
+                    ]
+                )
                 cfg.threads = 1
                 self.bufferx[m] = BufferX(cfg, device="cpu")
         self.methods = methods
@@ -104,8 +112,13 @@ class Runner:
             r = self.bufferx[method].register(pair.source, pair.target)
             riv = r.rivalry
             T, found = r.transformation, bool(r.success)
+            if r.cause == "ambiguous":  # refused by the repetition check: the winner is what 'before' reports
+                T, found = riv.winner.transformation, True
+            rep = riv.repetition if riv else None
             row.update(
                 cause=r.cause,
+                repetition_margin=_num(rep.margin) if rep else None,
+                repetition_shift=float(np.linalg.norm(rep.shift)) if rep and rep.shift is not None else None,
                 margin=_num(r.margin),
                 support_margin=_num(riv.support_margin) if riv else None,
                 fitness_margin=_num(riv.fitness_margin) if riv else None,
@@ -146,10 +159,17 @@ def margin_of(row: dict) -> float:
     return math.inf if m == "inf" else (math.nan if m is None else float(m))
 
 
+def repetition_margin_of(row: dict) -> float:
+    """The repetition check's margin of a BUFFER-X row (inf for rows made before it existed, or without a shift)."""
+    m = row.get("repetition_margin")
+    return math.inf if m in ("inf", None) else float(m)
+
+
 def success_after(row: dict, min_margin: float) -> bool:
     if "margin" not in row:
         return bool(row["found"])
-    return bool(row["found"]) and margin_of(row) >= min_margin
+    rep = BufferXConfig().ambiguity.min_repetition_margin
+    return bool(row["found"]) and margin_of(row) >= min_margin and repetition_margin_of(row) >= rep
 
 
 def table(rows: list[dict], min_margin: float) -> str:
@@ -161,7 +181,12 @@ def table(rows: list[dict], min_margin: float) -> str:
     for method in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == method]
         answerable = sum(r["answerable"] for r in mine)
-        flags = [("before", lambda r: bool(r["found"])), (f"margin >= {min_margin:g}", None)]
+        rep = BufferXConfig().ambiguity.min_repetition_margin
+        flags = [
+            ("before", lambda r: bool(r["found"])),
+            (f"margin >= {min_margin:g}", lambda r: bool(r["found"]) and margin_of(r) >= min_margin),
+            (f"... and repetition >= {rep:g}", None),
+        ]
         for label, flag in flags if "margin" in mine[0] else [("its own", lambda r: bool(r["found"]))]:
             ok = [flag(r) if flag else success_after(r, min_margin) for r in mine]
             right = sum(o and r["right"] for o, r in zip(ok, mine))

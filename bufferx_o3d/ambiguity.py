@@ -36,8 +36,8 @@ import numpy as np
 from .config import BufferXConfig
 from .inlier_search import ScaleMatches, consensus_maximization
 from .refinement import Surface, refine_pose
-from .sampling import random_subset
-from .solvers import solve_consensus
+from .sampling import nearest_neighbours, random_subset, voxel_down
+from .solvers import kabsch, solve_consensus
 from .transforms import make_transform, rotation_angle, transform_points
 
 
@@ -64,6 +64,9 @@ class Rivalry:
     support_margin: float
     fitness_margin: float
     min_margin: float
+    repetition: Optional[Repetition] = None
+    """the winner against its own far translations (None when ``ambiguity.min_repetition_margin`` is 0)"""
+    min_repetition_margin: float = 0.0
 
     @property
     def margin(self) -> float:
@@ -71,8 +74,23 @@ class Rivalry:
         return self.support_margin
 
     @property
-    def decisive(self) -> bool:
+    def repetition_margin(self) -> float:
+        """:attr:`Repetition.margin`; inf without the check."""
+        return self.repetition.margin if self.repetition is not None else float("inf")
+
+    @property
+    def supported(self) -> bool:
+        """The support margin is decisive."""
         return self.min_margin == 0 or self.margin >= self.min_margin
+
+    @property
+    def unrepeated(self) -> bool:
+        """No far translation of the winner fits the structure nearly as well."""
+        return self.min_repetition_margin == 0 or self.repetition_margin >= self.min_repetition_margin
+
+    @property
+    def decisive(self) -> bool:
+        return self.supported and self.unrepeated
 
     def describe(self) -> str:
         """'margin 1.2 (support 7 vs 6 inliers, fitness 0.80 vs 0.79 of the runner-up, 0.81 of the identity)'"""
@@ -82,7 +100,35 @@ class Rivalry:
         if self.identity_fitness is not None:
             fits.append(f"{self.identity_fitness:.3f} of the identity")
         fit = f", fitness {self.winner.fitness:.3f} vs " + " and ".join(fits) if fits else ""
-        return f"margin {self.margin:.3g} ({rival}; fitness margin {self.fitness_margin:.3g}{fit})"
+        text = f"margin {self.margin:.3g} ({rival}; fitness margin {self.fitness_margin:.3g}{fit})"
+        rep = self.repetition
+        if rep is not None and rep.shift is not None:
+            text += (
+                f"; repetition margin {rep.margin:.3g} (the placement shifted by {np.linalg.norm(rep.shift):.3g} "
+                f"fits {rep.shifted_fitness:.3f} of the structure, the winner {rep.winner_fitness:.3f})"
+            )
+        return text
+
+
+@dataclass
+class Repetition:
+    """The winner against its own translations (:func:`translated_rivals`): how well the winner's placement of the
+    source fits the target's structure, and how well the best far *translated* placement does."""
+
+    shift: Optional[np.ndarray]
+    """the best far translation (3,), in the target's frame, applied after the winner; None when none was found"""
+    winner_fitness: float
+    """share of the source's structure points (coarse voxels off a plane) within 1.5 coarse voxels of a target
+    structure point under the winner"""
+    shifted_fitness: float
+    """the same under the shifted placement (0 without one)"""
+    voxel: float
+    """the coarse voxel the structure is taken at"""
+
+    @property
+    def margin(self) -> float:
+        """winner's structure fitness / the shifted placement's: 1 is a tie, inf when no shift fits anything."""
+        return _ratio(self.winner_fitness, self.shifted_fitness)
 
 
 def pose_gap(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> tuple[float, float]:
@@ -155,11 +201,13 @@ def weigh_rivals(
     identity: np.ndarray,
     config: BufferXConfig,
     rng: np.random.Generator,
+    radius: Optional[float] = None,
 ) -> tuple[Rivalry, Optional[np.ndarray]]:
     """The winner ``T_winner`` (its final pose) against the runner-up and the ``identity`` (the caller's identity
     in these frames). All inputs are in the pipeline's centred frames: the voxelized clouds, the search's matches
     with their hypotheses and the consensus ``winner_mask``. Returns the :class:`Rivalry` (poses still centred)
-    and the runner-up's inlier mask (None without a runner-up)."""
+    and the runner-up's inlier mask (None without a runner-up). ``radius`` (the smallest patch radius) sets the scale
+    of :func:`translated_rivals`, run when ``ambiguity.min_repetition_margin`` > 0."""
     anchors = search_source[winner_mask]
     rival_mask = runner_up_support(
         search_source, search_target, rotations, translations, winner_mask, T_winner, distance, config
@@ -192,8 +240,110 @@ def weigh_rivals(
         support_margin=n_win / n_rival if n_rival else float("inf"),
         fitness_margin=_ratio(f_win, max(others)) if others else float("inf"),
         min_margin=config.ambiguity.min_margin,
+        min_repetition_margin=config.ambiguity.min_repetition_margin,
     )
+    if config.ambiguity.min_repetition_margin > 0 and radius is not None:
+        rivalry.repetition = translated_rivals(source_voxels, target_voxels, T_winner, radius, config, rng)
     return rivalry, (rival_mask if T_rival is not None else None)
+
+
+def structure_mask(points: np.ndarray, k: int, max_planarity: float) -> np.ndarray:
+    """Points whose ``k`` nearest neighbours are not a plane (planarity (l2 - l3) / l1 below ``max_planarity``):
+    edges, corners, clutter. A translation along a floor or a long wall keeps plane points on their plane, so only
+    these points can tell one placement from its translations."""
+    if len(points) < k:
+        return np.zeros(len(points), dtype=bool)
+    nb, _ = nearest_neighbours(points, points, k)
+    hood = points[nb] - points[nb].mean(axis=1, keepdims=True)
+    vals = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", hood, hood))  # ascending
+    return (vals[:, 1] - vals[:, 0]) < max_planarity * np.maximum(vals[:, 2], 1e-300)
+
+
+def translated_rivals(
+    source: np.ndarray,
+    target: np.ndarray,
+    T_winner: np.ndarray,
+    radius: float,
+    config: BufferXConfig,
+    rng: np.random.Generator,
+) -> Repetition:
+    """A check the descriptors cannot fake: does a far *translation* of the winner's placement fit the target's
+    structure about as well as the winner? In a corridor of identical doors or a street of identical buildings the
+    scan at one door (building) and the scan one door further look alike, so the descriptors agree on the "same
+    place" pose, by a wide support margin, and the runner-up search sees no rival: the hypotheses one period off
+    are few. The geometry shows the repetition all the same: the whole placement shifted by one period lands
+    edges on edges again.
+
+    Both clouds are taken at a coarse voxel (``repetition_voxel_factor`` x ``radius``, the smallest patch radius,
+    so that a LiDAR's dense rings near the sensor weigh no more than a far wall) and reduced to their structure
+    points (:func:`structure_mask`). Candidate shifts are the peaks of the histogram of differences between the
+    moved source's structure points and the target's (their cross-correlation over translations, bins of 2 coarse
+    voxels), at least ``repetition_min_shift`` x ``radius`` from the winner; each is refined by a few steps of
+    translation-only ICP and scored by its structure fitness (within 1.5 coarse voxels). All inputs in one frame
+    (``T_winner`` maps ``source`` into ``target``'s)."""
+    a = config.ambiguity
+    voxel = a.repetition_voxel_factor * radius
+    src, tgt = voxel_down(source, voxel), voxel_down(target, voxel)
+    k = a.repetition_neighbors
+    none = Repetition(None, 0.0, 0.0, voxel)
+    if len(src) < k or len(tgt) < k:
+        return none
+    S = transform_points(T_winner, src[structure_mask(src, k, a.repetition_max_planarity)])
+    Q = tgt[structure_mask(tgt, k, a.repetition_max_planarity)]
+    if len(S) < k or len(Q) < k:
+        return none
+    reach = 1.5 * voxel
+    if a.repetition_overlap_only:
+        S = S[Surface(tgt, 1, 0.0).nearest(S)[1] < reach]  # the part of the source the winner overlaps
+        if len(S) < k:
+            return none
+    index = Surface(Q, 1, 0.0)
+
+    def settle(G: np.ndarray) -> tuple[np.ndarray, float]:
+        """A few steps of rigid point-to-point ICP of the structure points onto the target's from ``G``, then their
+        fitness: a placement one period off is not an exact translation of the winner (the platform tilts), and
+        the winner gets the same steps so that neither is favoured."""
+        for _ in range(a.repetition_icp_steps):
+            moved = transform_points(G, S)
+            idx, d = index.nearest(moved)
+            near = d < 2 * reach
+            if near.sum() < 3:
+                break
+            G = kabsch(moved[near], Q[idx[near]]) @ G
+        return G, float((index.nearest(transform_points(G, S))[1] < reach).mean())
+
+    n = a.repetition_points
+    ds, dq = random_subset(S, n, rng), random_subset(Q, n, rng)
+    diff = (dq[None, :, :] - ds[:, None, :]).reshape(-1, 3)
+    min_shift = a.repetition_min_shift * radius
+    diff = diff[np.einsum("ij,ij->i", diff, diff) > min_shift**2]
+    _, winner = settle(np.eye(4))
+    if len(diff) == 0:
+        return Repetition(None, winner, 0.0, voxel)
+    bin_ = 2.0 * voxel
+    cells = np.floor(diff / bin_).astype(np.int64)
+    lo = cells.min(axis=0)
+    cells -= lo
+    span = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    uniq, counts = np.unique(keys, return_counts=True)
+    tried: list[np.ndarray] = []
+    best, best_shift = 0.0, None
+    for key in uniq[np.argsort(-counts, kind="stable")]:
+        if len(tried) >= a.repetition_candidates:
+            break
+        cell = np.array([key // (span[1] * span[2]), (key // span[2]) % span[1], key % span[2]]) + lo
+        D = (cell + 0.5) * bin_
+        if any(np.linalg.norm(D - t) < 2 * bin_ for t in tried):
+            continue  # the same peak, one bin over
+        tried.append(D)
+        G, f = settle(make_transform(None, D))
+        shift = np.median(transform_points(G, S) - S, axis=0)
+        if np.linalg.norm(shift) <= min_shift:
+            continue  # ICP slid back onto the winner
+        if f > best:
+            best, best_shift = f, shift
+    return Repetition(best_shift, winner, best, voxel)
 
 
 def _ratio(a: float, b: float) -> float:

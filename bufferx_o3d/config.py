@@ -96,7 +96,8 @@ class PatchConfig(_Section):
 class KeypointBudgetConfig(_Section):
     """Coarse-to-fine keypoints inside a scale (:mod:`bufferx_o3d.keypoint_budget`): a scale starts with the first
     ``initial`` of its N_FPS keypoints (a prefix of the farthest point sample is one) and takes ``growth`` times as
-    many while the cross-scale consensus holds fewer than ``decisive_inliers`` inliers, up to all N_FPS."""
+    many while the cross-scale consensus is not decisive (fewer than ``decisive_inliers`` inliers, or a support
+    margin over the best far hypothesis below ``decisive_margin``), up to all N_FPS."""
 
     initial: Optional[int] = Field(
         200,
@@ -108,7 +109,14 @@ class KeypointBudgetConfig(_Section):
     )
     growth: float = Field(2.0, gt=1, description="each step multiplies the keypoints by this (the last takes all)")
     decisive_inliers: int = Field(
-        40, ge=3, description="a scale takes no more keypoints once the consensus holds this many inliers"
+        40, ge=3, description="a scale takes no more keypoints once the consensus holds this many inliers ..."
+    )
+    decisive_margin: Optional[float] = Field(
+        None,
+        ge=0,
+        description="... and its winner leads the best far hypothesis by this support margin (the runner-up of "
+        "bufferx_o3d.ambiguity on the consensus's Kabsch pose); None: ambiguity.min_margin, so that the budget "
+        "stops early only on a consensus the success flag would accept; 0: inliers alone (the rule before)",
     )
 
 
@@ -208,6 +216,32 @@ class AmbiguityConfig(_Section):
         description="... or moves the winner's consensus inliers by a median of more than this x the solver's "
         "inlier distance (the refinement's motion bound: closer poses are the same pose)",
     )
+    min_repetition_margin: float = Field(
+        1.6,
+        ge=0,
+        description="success needs the winner's structure fitness at least this many times that of its best far "
+        "translation (ambiguity.translated_rivals: a corridor of identical doors, a street of identical buildings); "
+        "0 turns the check off (and skips it). Chosen on tuning seeds 5007 and 6001 (docs/success-flag.md): the "
+        "fooling corridor and street winners 1.37-1.58, right poses 1.62 and more",
+    )
+    repetition_voxel_factor: float = Field(
+        0.25, gt=0, description="the repetition check's coarse voxel, in units of the smallest patch radius"
+    )
+    repetition_min_shift: float = Field(
+        6.0, gt=0, description="the shortest translation it weighs, in units of the smallest patch radius"
+    )
+    repetition_max_planarity: float = Field(
+        0.5, gt=0, le=1, description="structure points: planarity of their neighbourhood below this"
+    )
+    repetition_overlap_only: bool = Field(
+        True, description="weigh only the source's structure points that the winner lays onto the target"
+    )
+    repetition_icp_steps: int = Field(
+        5, ge=0, description="rigid ICP steps on the structure points for the winner and each shifted placement"
+    )
+    repetition_neighbors: int = Field(16, ge=4, description="neighbours of a point for its planarity")
+    repetition_points: int = Field(1500, ge=10, description="structure points per cloud voting for the shifts")
+    repetition_candidates: int = Field(10, ge=1, description="histogram peaks refined and scored")
 
 
 class BufferXConfig(_Section):

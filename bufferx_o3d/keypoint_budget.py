@@ -6,8 +6,12 @@ The descriptor network takes about 95% of a registration's arithmetic, in propor
 therefore runs one farthest point sampling that resumes (:class:`~bufferx_o3d.sampling.FarthestPointSampler`:
 every prefix of its picks is a farthest point sample of its own size) and describes a growing prefix of them: ``initial``, ``growth`` times as
 many, ..., all N_FPS. After each step the scale's mutual matches and the consensus over all scales so far are
-recomputed; once the consensus holds ``decisive_inliers`` inliers the scale stops growing. Descriptors are computed
-once per keypoint; a hard pair ends where the reference path does, with all N_FPS keypoints of every scale.
+recomputed; once the consensus is decisive the scale stops growing. Decisive means two things: the consensus holds
+``decisive_inliers`` inliers, and its winner leads the best far hypothesis by the support margin the success flag
+asks for (``decisive_margin``, by default ``ambiguity.min_margin``; :func:`consensus_margin`). Inliers alone are not
+enough: in a scene that repeats itself (a corridor of identical doors) a few hundred keypoints can give 30 inliers
+to a pose one door off while its rival one door further is still nearly as strong. Descriptors are computed once per
+keypoint; a hard pair ends where the reference path does, with all N_FPS keypoints of every scale.
 """
 
 from __future__ import annotations
@@ -18,11 +22,13 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from .ambiguity import runner_up_support
 from .bootstrapping import Bootstrap
-from .config import KeypointBudgetConfig
+from .config import BufferXConfig, KeypointBudgetConfig
 from .patch_embedder import extract_patches
 from .sampling import FarthestPointSampler, RadiusIndex, keypoint_spacing
 from .scale_features import ScaleFeatures
+from .solvers import solve_consensus
 from .timing import timed
 
 
@@ -107,6 +113,31 @@ class VoxelizedCloud(NamedTuple):
     viewpoint: np.ndarray
 
 
+def consensus_margin(search: Any, config: BufferXConfig) -> float:
+    """The support margin of an inlier search's consensus, as :mod:`bufferx_o3d.ambiguity` measures the final
+    pose's: the consensus inliers over those of the best far hypothesis among the other matches, far from the
+    consensus's Kabsch pose (before RANSAC and refinement, which the budget does not wait for). inf when no far
+    hypothesis has support."""
+    n = search.num_inliers
+    if n < 3:
+        return 0.0
+    T, _ = solve_consensus(*search.inliers, search.distance)
+    rival = runner_up_support(
+        search.source, search.target, search.rotations, search.translations, search.mask, T, search.distance, config
+    )
+    k = int(rival.sum())
+    return n / k if k else float("inf")
+
+
+def is_decisive(search: Any, config: BufferXConfig) -> bool:
+    """The budget's stop rule: ``decisive_inliers`` consensus inliers and a support margin of ``decisive_margin``."""
+    budget = config.keypoint_budget
+    if search.num_inliers < budget.decisive_inliers:
+        return False
+    need = config.ambiguity.min_margin if budget.decisive_margin is None else budget.decisive_margin
+    return need == 0 or consensus_margin(search, config) >= need
+
+
 def coarse_to_fine_search(
     engine: Any,
     source: VoxelizedCloud,
@@ -116,7 +147,8 @@ def coarse_to_fine_search(
     timings: dict[str, float],
 ) -> Any:
     """:meth:`BufferX.hierarchical_inlier_search` under ``config.keypoint_budget``: the scales in order, each
-    growing through :func:`budget_levels` until the consensus over all scales so far is decisive; the early exit
+    growing through :func:`budget_levels` until the consensus over all scales so far is decisive
+    (:func:`is_decisive`); the early exit
     after a scale (``early_exit_inliers``) as there. The solver's distance follows the first scale's keypoint
     spacing at its current size (sparser keypoints: true matches lie farther apart)."""
     cfg = engine.config
@@ -135,7 +167,7 @@ def coarse_to_fine_search(
             scale_matches = engine.match_scale(fp, fq, timings)
             search = engine.cross_scale_consensus(matches + [scale_matches], boot.voxel_size, spacing, timings)
             search.keypoints = {**used, scale: len(fp.keypoints)}
-            if (grow_p.complete and grow_q.complete) or search.num_inliers >= cfg.keypoint_budget.decisive_inliers:
+            if (grow_p.complete and grow_q.complete) or is_decisive(search, cfg):
                 break
         matches.append(scale_matches)
         used[scale] = len(fp.keypoints)

@@ -374,6 +374,7 @@ class BufferX:
             identity_in_centred_frames(mu_s, mu_t),
             self.config,
             rng,
+            min(boot.radii.values()),
         )
         for h in (rivalry.winner, rivalry.runner_up):
             if h is not None:

@@ -28,12 +28,21 @@ def fast():
     return BufferX(BufferXConfig.preset("fast"), device="cpu")
 
 
-def _refused_as_ambiguous(result) -> None:
+def _refused_as_ambiguous(result, by: str = "support") -> None:
+    """``by`` 'support': the runner-up's support is too close; 'repetition': a far translation of the winner fits
+    the structure nearly as well (the support margin may be decisive)."""
+    amb = BufferXConfig().ambiguity
     assert not result.success and result.cause == "ambiguous", (result.cause, result.message)
     assert np.array_equal(result.transformation, np.eye(4)) and result.fitness == 0.0
-    assert result.rivalry is not None and result.margin < BufferXConfig().ambiguity.min_margin
-    assert result.runner_up is not None and result.runner_up.num_inliers > 0
-    assert "ambiguous" in result.message and "runner-up" in result.message
+    assert result.rivalry is not None and not result.rivalry.decisive
+    if by == "support":
+        assert result.margin < amb.min_margin
+        assert result.runner_up is not None and result.runner_up.num_inliers > 0
+        assert "ambiguous" in result.message and "runner-up" in result.message
+    else:
+        rep = result.rivalry.repetition
+        assert rep is not None and rep.shift is not None and rep.margin < amb.min_repetition_margin
+        assert "repetition margin" in result.message
 
 
 @pytest.mark.parametrize("name", ["turned-room-90", "turned-room-180"])
@@ -47,25 +56,46 @@ def test_a_corridor_of_identical_doors_is_refused_as_ambiguous():
     _refused_as_ambiguous(BufferX(BufferXConfig.preset("accurate"), device="cpu").register(pair.source, pair.target))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limit (docs/success-flag.md): with the keypoint budget, `fast` stops at 400 keypoints once 30 "
-    "inliers agree, and on this corridor a pose one door off then wins by a margin of 1.77 (the threshold, 1.66, was "
-    "calibrated without the budget); `accurate` refuses it",
-)
 def test_the_fast_preset_refuses_a_corridor_of_identical_doors(fast):
+    """With the keypoint budget, 'fast' stops at 400 keypoints on this corridor with a pose one door pair (6 m) off
+    and a support margin of 1.77 (1.94 with all 1000): the descriptors cannot tell the doors apart. A placement
+    shifted by one door (3 m) lays the door frames onto door frames again, and the repetition check refuses it."""
     pair = fooling_pair("door-corridor", TEST_SEED)
-    _refused_as_ambiguous(fast.register(pair.source, pair.target))
+    result = fast.register(pair.source, pair.target)
+    _refused_as_ambiguous(result, by="repetition")
+    assert result.margin >= BufferXConfig().ambiguity.min_margin  # the support check alone would pass it
+    assert not score_registration(result.rivalry.winner.transformation, pair.T_gt, pair.criteria).success
+    unchecked = BufferX(
+        BufferXConfig.preset("fast").with_overrides([("ambiguity", "min_repetition_margin", 0.0)]), device="cpu"
+    ).register(pair.source, pair.target)
+    assert unchecked.success  # without the check: a silent wrong pose
+    assert not score_registration(unchecked.transformation, pair.T_gt, pair.criteria).success
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limit (docs/success-flag.md): scans one building apart look the same, and the same-place pose "
-    "wins by a wide margin; the true shift is not even the runner-up",
-)
 def test_a_street_of_identical_buildings_is_refused_as_ambiguous(fast):
+    """Scans one building (15 m) apart look alike: the 'same place' pose wins by a support margin of 3, and the true
+    shift is not even its runner-up. The whole placement shifted by one building fits the facades' edges nearly as
+    well as the winner, and the repetition check refuses it."""
     pair = fooling_pair("building-street", TEST_SEED)
-    _refused_as_ambiguous(fast.register(pair.source, pair.target))
+    result = fast.register(pair.source, pair.target)
+    _refused_as_ambiguous(result, by="repetition")
+    assert result.margin >= BufferXConfig().ambiguity.min_margin
+    assert np.linalg.norm(result.rivalry.repetition.shift) == pytest.approx(15.0, abs=1.0)  # one building
+
+
+def test_the_budget_grows_past_a_consensus_whose_margin_is_not_decisive():
+    """The budget's stop rule asks for the support margin as well as for inliers. On the corridor the first 200
+    keypoints give 23 consensus inliers led by a margin of 1.35 over a pose one door further: enough inliers at
+    decisive_inliers 20, not a decisive margin, so the scale grows; by inliers alone it would stop at 200."""
+    pair = fooling_pair("door-corridor", TEST_SEED)
+    over = [("keypoint_budget", "decisive_inliers", 20)]
+    cfg = BufferXConfig.preset("fast").with_overrides(over)
+    by_margin = BufferX(cfg, device="cpu").register(pair.source, pair.target)
+    by_inliers = BufferX(cfg.with_overrides([("keypoint_budget", "decisive_margin", 0.0)]), device="cpu").register(
+        pair.source, pair.target
+    )
+    assert by_inliers.keypoints_used == {"middle": 200}
+    assert by_margin.keypoints_used["middle"] > 200
 
 
 def test_uniform_random_cubes_are_refused_and_open3d_sees_no_pose():

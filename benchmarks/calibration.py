@@ -91,15 +91,10 @@ class Runner:
         self.bufferx = {}
         for m in methods:
             if m in ("accurate", "fast"):
-                shipped = BufferXConfig.preset(m)
-                # the support check off, so that each row holds the winner and its margin; the keypoint budget still
-                # stops on the shipped margin, and the repetition check runs (its refusals keep their winner)
-                cfg = shipped.with_overrides(
-                    [
-                        ("ambiguity", "min_margin", 0.0),
-                        ("keypoint_budget", "decisive_margin", shipped.ambiguity.min_margin),
-                    ]
-                )
+                # the support check off, so that each row holds the winner and its margin (the keypoint budget's
+                # stop rule has its own margin, keypoint_budget.decisive_margin); the repetition check runs, and
+                # its refusals keep their winner (Runner.run)
+                cfg = BufferXConfig.preset(m).with_overrides([("ambiguity", "min_margin", 0.0)])
                 cfg.threads = 1
                 self.bufferx[m] = BufferX(cfg, device="cpu")
         self.methods = methods

@@ -140,6 +140,18 @@ def _hypothesis(h) -> Optional[dict]:
     }
 
 
+def _repetition(rep) -> Optional[dict]:
+    """The repetition check (bufferx_o3d.ambiguity.Repetition): its margin, the best far shift and both fitnesses."""
+    if rep is None:
+        return None
+    return {
+        "margin": _margin(rep.margin),
+        "shift": None if rep.shift is None else [float(x) for x in rep.shift],
+        "winner_fitness": float(rep.winner_fitness),
+        "shifted_fitness": float(rep.shifted_fitness),
+    }
+
+
 def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[dict] = None) -> None:
     import numpy as np
 
@@ -162,6 +174,7 @@ def _report(result, transformation: np.ndarray, as_json: bool, extra: Optional[d
         "cause": result.cause,
         "margin": _margin(result.margin),
         "runner_up": _hypothesis(result.runner_up),
+        "repetition": _repetition(result.rivalry.repetition if result.rivalry is not None else None),
         **(extra or {}),
     }
     if as_json:

@@ -111,12 +111,13 @@ class KeypointBudgetConfig(_Section):
     decisive_inliers: int = Field(
         40, ge=3, description="a scale takes no more keypoints once the consensus holds this many inliers ..."
     )
-    decisive_margin: Optional[float] = Field(
-        None,
+    decisive_margin: float = Field(
+        1.66,
         ge=0,
         description="... and its winner leads the best far hypothesis by this support margin (the runner-up of "
-        "bufferx_o3d.ambiguity on the consensus's Kabsch pose); None: ambiguity.min_margin, so that the budget "
-        "stops early only on a consensus the success flag would accept; 0: inliers alone (the rule before)",
+        "bufferx_o3d.ambiguity on the consensus's Kabsch pose): by default ambiguity.min_margin's value, so that the "
+        "budget stops early only on a consensus the success flag would accept; a number of its own, so that turning "
+        "the flag's check off (min_margin 0) does not change the winner; 0: inliers alone (the rule before)",
     )
 
 

@@ -8,7 +8,7 @@ every prefix of its picks is a farthest point sample of its own size) and descri
 many, ..., all N_FPS. After each step the scale's mutual matches and the consensus over all scales so far are
 recomputed; once the consensus is decisive the scale stops growing. Decisive means two things: the consensus holds
 ``decisive_inliers`` inliers, and its winner leads the best far hypothesis by the support margin the success flag
-asks for (``decisive_margin``, by default ``ambiguity.min_margin``; :func:`consensus_margin`). Inliers alone are not
+asks for (``decisive_margin``, by default the value of ``ambiguity.min_margin``; :func:`consensus_margin`). Inliers alone are not
 enough: in a scene that repeats itself (a corridor of identical doors) a few hundred keypoints can give 30 inliers
 to a pose one door off while its rival one door further is still nearly as strong. Descriptors are computed once per
 keypoint; a hard pair ends where the reference path does, with all N_FPS keypoints of every scale.
@@ -134,8 +134,7 @@ def is_decisive(search: Any, config: BufferXConfig) -> bool:
     budget = config.keypoint_budget
     if search.num_inliers < budget.decisive_inliers:
         return False
-    need = config.ambiguity.min_margin if budget.decisive_margin is None else budget.decisive_margin
-    return need == 0 or consensus_margin(search, config) >= need
+    return budget.decisive_margin == 0 or consensus_margin(search, config) >= budget.decisive_margin
 
 
 def coarse_to_fine_search(

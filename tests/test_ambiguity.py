@@ -1,8 +1,10 @@
 """No silent wrong pose: pairs built to fool a registration are refused as ambiguous (bundled weights, preset
 'fast' unless said), the runner-up stays on the result, and every consumer sees the refusal as one.
 
-Each refusal test fails with the margin check removed (``ambiguity.min_margin = 0``): the winner then passes as a
-success, as ``test_without_the_check_the_same_winner_is_a_success`` shows for the corridor."""
+Each refusal test fails with its check removed: the support margin's (``ambiguity.min_margin = 0``; the winner then
+passes as a success, as ``test_without_the_check_the_same_winner_is_a_success`` shows for the turned room) or the
+repetition check's (``ambiguity.min_repetition_margin = 0``: the corridor with 'fast' and the street, whose support
+margins pass)."""
 
 from __future__ import annotations
 
@@ -81,6 +83,11 @@ def test_a_street_of_identical_buildings_is_refused_as_ambiguous(fast):
     _refused_as_ambiguous(result, by="repetition")
     assert result.margin >= BufferXConfig().ambiguity.min_margin
     assert np.linalg.norm(result.rivalry.repetition.shift) == pytest.approx(15.0, abs=1.0)  # one building
+
+
+def test_the_budget_stops_on_the_margin_the_success_flag_asks_for():
+    cfg = BufferXConfig()
+    assert cfg.keypoint_budget.decisive_margin == cfg.ambiguity.min_margin > 0
 
 
 def test_the_budget_grows_past_a_consensus_whose_margin_is_not_decisive():

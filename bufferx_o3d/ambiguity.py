@@ -127,7 +127,10 @@ class Repetition:
 
     @property
     def margin(self) -> float:
-        """winner's structure fitness / the shifted placement's: 1 is a tie, inf when no shift fits anything."""
+        """winner's structure fitness / the shifted placement's: 1 is a tie; inf when no far shift was found (too few
+        structure points to tell: no evidence of a repetition) or none fits anything."""
+        if self.shift is None:
+            return float("inf")
         return _ratio(self.winner_fitness, self.shifted_fitness)
 
 
@@ -278,9 +281,11 @@ def translated_rivals(
     so that a LiDAR's dense rings near the sensor weigh no more than a far wall) and reduced to their structure
     points (:func:`structure_mask`). Candidate shifts are the peaks of the histogram of differences between the
     moved source's structure points and the target's (their cross-correlation over translations, bins of 2 coarse
-    voxels), at least ``repetition_min_shift`` x ``radius`` from the winner; each is refined by a few steps of
-    translation-only ICP and scored by its structure fitness (within 1.5 coarse voxels). All inputs in one frame
-    (``T_winner`` maps ``source`` into ``target``'s)."""
+    voxels), at least ``repetition_min_shift`` x ``radius`` from the winner; each is settled by a few steps of
+    rigid ICP of the structure points and scored by its structure fitness (within 1.5 coarse voxels). Only the
+    source's structure points that the winner lays onto the target count (``repetition_overlap_only``): a partial
+    overlap is no repetition. All inputs in one frame (``T_winner`` maps ``source`` into ``target``'s); no shift
+    (margin inf) when either cloud has fewer structure points than ``repetition_neighbors``."""
     a = config.ambiguity
     voxel = a.repetition_voxel_factor * radius
     src, tgt = voxel_down(source, voxel), voxel_down(target, voxel)

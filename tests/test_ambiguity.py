@@ -105,6 +105,40 @@ def test_the_budget_grows_past_a_consensus_whose_margin_is_not_decisive():
     assert by_margin.keypoints_used["middle"] > 200
 
 
+def _posts(xs, ys, sizes, heights, rng):
+    """Box-shaped posts at (``xs``, ``ys``) (``sizes``: their widths, ``heights``): 4,000 points on the sides of
+    each."""
+    parts = []
+    for x, y, w, h in zip(xs, ys, sizes, heights):
+        u = rng.uniform(-0.5, 0.5, (4000, 3)) * (w, w, h)
+        face = rng.integers(0, 2, 4000)  # snap one coordinate (x or y) onto a side of the box
+        rows = np.arange(4000)
+        u[rows, face] = np.sign(u[rows, face]) * w / 2
+        parts.append(u + (x, y, h / 2))
+    return np.concatenate(parts)
+
+
+def test_the_repetition_check_sees_a_row_of_identical_posts_and_not_a_row_of_distinct_ones():
+    """No networks: the winner is the identity (the cloud against itself). Identical posts every 4 m fit themselves
+    shifted by one post; posts of different sizes at irregular places do not."""
+    from bufferx_o3d.ambiguity import translated_rivals
+
+    rng = np.random.default_rng(0)
+    cfg = BufferXConfig()
+    n = 20
+    same = _posts(np.arange(n) * 4.0, np.zeros(n), [0.6] * n, [2.0] * n, rng)
+    other = _posts(
+        np.cumsum(rng.uniform(3.0, 6.0, n)), rng.uniform(-2, 2, n), rng.uniform(0.3, 1.0, n), rng.uniform(1, 3, n), rng
+    )
+    periodic = translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    distinct = translated_rivals(other, other, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    assert periodic.margin < cfg.ambiguity.min_repetition_margin
+    assert np.linalg.norm(periodic.shift) == pytest.approx(4.0, abs=0.3)  # one post
+    assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin
+    tiny = translated_rivals(same[:10], same[:10], np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    assert tiny.shift is None and tiny.margin == float("inf")  # too few points to tell: no evidence of a repetition
+
+
 def test_uniform_random_cubes_are_refused_and_open3d_sees_no_pose():
     """10^5 random points in a 1 m cube against another such cube: every placement fits alike. The 'fast' preset's
     solver keeps too few inliers here (no_overlap); 'accurate' finds a winner, and the margin check refuses it."""

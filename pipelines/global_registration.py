@@ -15,11 +15,14 @@ def make_global_registration(
     preset: str = "accurate",
     weights: Optional[str] = None,
     device: Optional[str] = None,
+    repetition_check: bool = True,
 ) -> GlobalRegistration:
     """BUFFER-X (a :class:`bufferx_o3d.BufferXConfig` preset, bundled or given weights) or FPFH + RANSAC.
 
     For BUFFER-X the weights are loaded here, so a missing checkpoint fails at once with
-    :class:`bufferx_o3d.weights.WeightsError` rather than at the first registration.
+    :class:`bufferx_o3d.weights.WeightsError` rather than at the first registration. ``repetition_check=False``
+    turns off the success flag's repetition check (``ambiguity.min_repetition_margin`` 0), for a caller that
+    judges the pose by other means (the odometry's rescue keeps it only where it fits the map better).
     """
     if method == "fpfh":
         from .baseline import registration_fpfh_ransac
@@ -30,11 +33,16 @@ def make_global_registration(
     from bufferx_o3d import BufferX, BufferXConfig
     from bufferx_o3d.api import to_registration_result
 
-    registrar = BufferX(BufferXConfig.preset(preset), device=device, weights=weights)
+    config = BufferXConfig.preset(preset)
+    if not repetition_check:
+        ambiguity = config.ambiguity.model_copy(update={"min_repetition_margin": 0.0})
+        config = config.model_copy(update={"ambiguity": ambiguity})
+    registrar = BufferX(config, device=device, weights=weights)
 
     def registration_bufferx(source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
         return to_registration_result(registrar.register(source, target), source, target)
 
+    registration_bufferx.registrar = registrar  # type: ignore[attr-defined]  # its settings, for callers and tests
     return registration_bufferx
 
 

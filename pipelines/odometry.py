@@ -272,7 +272,8 @@ class KissOdometry:
         if self._rescue is None:
             from .global_registration import make_global_registration
 
-            self._rescue = make_global_registration("bufferx", self.settings.rescue_preset)
+            # no repetition check (0.7 s of a 1.75 s registration of a VLP-16 scan): the map fit below arbitrates
+            self._rescue = make_global_registration("bufferx", self.settings.rescue_preset, repetition_check=False)
         result = self._rescue(pts, self._previous)
         self.rescue_seconds += time.perf_counter() - t0
         if result.fitness == 0 and len(result.correspondence_set) == 0:

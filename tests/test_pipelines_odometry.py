@@ -76,3 +76,15 @@ def test_point_times_of_another_length_are_refused(handheld) -> None:
     odometry = KissOdometry(OdometryConfig(safety_net=False))
     with pytest.raises(ValueError, match="point times"):
         odometry.register(handheld.scans[0], times=np.zeros(5))
+
+
+def test_the_rescue_registers_without_the_repetition_check() -> None:
+    """The rescue's pose is kept only where it fits the map better, so the success flag's repetition check (0.7 s
+    of a 1.75 s registration of a VLP-16 scan) is left out there; loop closures keep it."""
+    from bufferx_o3d.pipelines.global_registration import make_global_registration
+
+    closures = make_global_registration("bufferx", "fast")
+    rescue = make_global_registration("bufferx", "fast", repetition_check=False)
+    assert closures.registrar.config.ambiguity.min_repetition_margin > 0
+    assert rescue.registrar.config.ambiguity.min_repetition_margin == 0
+    assert rescue.registrar.config.ambiguity.min_margin == closures.registrar.config.ambiguity.min_margin

@@ -31,6 +31,7 @@ from bufferx_o3d.pipelines import (
     global_registration_for_example,
 )
 from bufferx_o3d.pipelines.loop_closure import closure_summary
+from bufferx_o3d.pipelines.odometry import OdometryConfig
 from bufferx_o3d.pipelines.sequence import read_poses, read_scan_folder, write_poses
 from bufferx_o3d.pipelines.simulation import lap_frames, simulate_drives
 from bufferx_o3d.transforms import relative_pose
@@ -92,6 +93,11 @@ def main(argv: Optional[list[str]] = None) -> None:
     parser.add_argument("--weights", help="BUFFER-X checkpoint (default: the bundled weights)")
     parser.add_argument("--optimizer", choices=["lm", "gnc", "isam2"], default="lm")
     parser.add_argument("--inject-wrong-closure", action="store_true")
+    parser.add_argument(
+        "--no-safety-net",
+        action="store_true",
+        help="plain KISS-ICP odometry: no step check, no BUFFER-X re-registration of a failed step",
+    )
     parser.add_argument("--out", default="out/slam", help="output folder")
     parser.add_argument("--quick", action="store_true", help="fewer scans and BUFFER-X's 'fast' preset")
     args = parser.parse_args(argv)
@@ -102,7 +108,11 @@ def main(argv: Optional[list[str]] = None) -> None:
         register = global_registration_for_example(args.method, args.quick, args.weights)
     except WeightsError as exc:
         raise SystemExit(str(exc)) from None
-    config = SLAMConfig(pose_graph=PoseGraphConfig(optimizer=args.optimizer), query_every=query_every)
+    config = SLAMConfig(
+        pose_graph=PoseGraphConfig(optimizer=args.optimizer),
+        query_every=query_every,
+        odometry=OdometryConfig(safety_net=not args.no_safety_net),
+    )
     slam = LoopClosingSLAM(register, config)
     start = time.perf_counter()
     for k, scan in enumerate(scans):

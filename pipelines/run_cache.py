@@ -27,7 +27,6 @@ from bufferx_o3d.transforms import as_transform
 
 from .global_registration import GlobalRegistration
 
-
 QUIET, RESCUED, KEPT = 0, 1, 2
 """what an odometry row's flag says of its step: the check passed it; flagged and re-registered; flagged and
 kept as ICP had it"""

@@ -48,7 +48,9 @@ def test_multiway_registration(tmp_path, capsys) -> None:
 
 
 def test_slam_loop_closure(tmp_path, capsys) -> None:
-    _run("slam_loop_closure", f"--method={METHOD}", "--inject-wrong-closure", f"--out={tmp_path}")
+    # plain KISS-ICP odometry, which drifts on this drive (0.87 m; with the odometry's safety net 0.11 m, and little
+    # is left for the closures to repair)
+    _run("slam_loop_closure", f"--method={METHOD}", "--inject-wrong-closure", "--no-safety-net", f"--out={tmp_path}")
     out = capsys.readouterr().out
     accepted, verified = _numbers(r"(\d+) of (\d+) closures accepted", out)
     assert accepted >= 1, out  # the revisit closes the loop, however far the odometry drifted (seed 0: 2.3 %)

@@ -36,7 +36,7 @@ import numpy as np
 from .config import BufferXConfig
 from .inlier_search import ScaleMatches, consensus_maximization
 from .refinement import Surface, refine_pose
-from .sampling import nearest_neighbours, random_subset, voxel_down
+from .sampling import neighbourhood_eigenvalues, random_subset, voxel_down
 from .solvers import kabsch, solve_consensus
 from .transforms import make_transform, rotation_angle, transform_points
 
@@ -256,10 +256,49 @@ def structure_mask(points: np.ndarray, k: int, max_planarity: float) -> np.ndarr
     these points can tell one placement from its translations."""
     if len(points) < k:
         return np.zeros(len(points), dtype=bool)
-    nb, _ = nearest_neighbours(points, points, k)
-    hood = points[nb] - points[nb].mean(axis=1, keepdims=True)
-    vals = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", hood, hood))  # ascending
+    vals = neighbourhood_eigenvalues(points, k)  # ascending
     return (vals[:, 1] - vals[:, 0]) < max_planarity * np.maximum(vals[:, 2], 1e-300)
+
+
+DENSE_HISTOGRAM_CELLS = 4_000_000
+"""the largest grid :func:`shift_histogram` counts into (32 MB of counts); larger ones sort their keys"""
+
+
+def shift_histogram(
+    source: np.ndarray, target: np.ndarray, bin_size: float, min_shift: float, chunk: int = 200_000
+) -> tuple[np.ndarray, np.ndarray]:
+    """The histogram of the differences ``target[j] - source[i]`` (all pairs) longer than ``min_shift``, in cubic
+    bins of ``bin_size``: ``(cells (M, 3) int64, counts (M,))`` of the occupied bins, most votes first, ties in
+    lexicographic cell order. Counted in chunks of about ``chunk`` differences into a dense grid spanning every
+    possible difference (the cross-correlation of the two point sets over translations), so that the full
+    ``len(source) x len(target)`` table is never held; a sort of all keys only where that grid would be large."""
+    if len(source) == 0 or len(target) == 0:
+        return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    lo = np.floor((target.min(axis=0) - source.max(axis=0)) / bin_size).astype(np.int64) - 1
+    span = np.floor((target.max(axis=0) - source.min(axis=0)) / bin_size).astype(np.int64) + 2 - lo
+    cells_total = int(np.prod(span))
+    dense = cells_total <= DENSE_HISTOGRAM_CELLS
+    counts = np.zeros(cells_total if dense else 0, dtype=np.int64)
+    parts: list[np.ndarray] = []
+    rows = max(1, chunk // len(target))
+    for i in range(0, len(source), rows):
+        d = (target[None, :, :] - source[i : i + rows, None, :]).reshape(-1, 3)
+        d = d[np.einsum("ij,ij->i", d, d) > min_shift**2]
+        c = np.floor(d / bin_size).astype(np.int64) - lo
+        keys = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+        if dense:
+            counts += np.bincount(keys, minlength=cells_total)
+        else:
+            parts.append(keys)
+    if dense:
+        keys = np.flatnonzero(counts)
+        counts = counts[keys]
+    else:
+        keys, counts = np.unique(np.concatenate(parts), return_counts=True)
+    order = np.argsort(-counts, kind="stable")
+    keys, counts = keys[order], counts[order]
+    cells = np.stack([keys // (span[1] * span[2]), (keys // span[2]) % span[1], keys % span[2]], axis=1) + lo
+    return cells, counts
 
 
 def translated_rivals(
@@ -319,25 +358,17 @@ def translated_rivals(
 
     n = a.repetition_points
     ds, dq = random_subset(S, n, rng), random_subset(Q, n, rng)
-    diff = (dq[None, :, :] - ds[:, None, :]).reshape(-1, 3)
     min_shift = a.repetition_min_shift * radius
-    diff = diff[np.einsum("ij,ij->i", diff, diff) > min_shift**2]
     _, winner = settle(np.eye(4))
-    if len(diff) == 0:
-        return Repetition(None, winner, 0.0, voxel)
     bin_ = 2.0 * voxel
-    cells = np.floor(diff / bin_).astype(np.int64)
-    lo = cells.min(axis=0)
-    cells -= lo
-    span = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
-    uniq, counts = np.unique(keys, return_counts=True)
+    cells, _ = shift_histogram(ds, dq, bin_, min_shift)
+    if len(cells) == 0:
+        return Repetition(None, winner, 0.0, voxel)
     tried: list[np.ndarray] = []
     best, best_shift = 0.0, None
-    for key in uniq[np.argsort(-counts, kind="stable")]:
+    for cell in cells:
         if len(tried) >= a.repetition_candidates:
             break
-        cell = np.array([key // (span[1] * span[2]), (key // span[2]) % span[1], key % span[2]]) + lo
         D = (cell + 0.5) * bin_
         if any(np.linalg.norm(D - t) < 2 * bin_ for t in tried):
             continue  # the same peak, one bin over

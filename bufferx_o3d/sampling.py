@@ -34,6 +34,27 @@ def nearest_neighbours(
     return idx.numpy().astype(np.int64), d2 if squared else np.sqrt(d2.astype(np.float64))
 
 
+def neighbourhood_eigenvalues(points: np.ndarray, k: int) -> np.ndarray:
+    """Eigenvalues ``(N, 3)``, ascending, of each point's ``k``-nearest-neighbour covariance (the point itself
+    included): Open3D's ``estimate_point_covariances`` (exact k-NN in float64, in C++), then the closed-form
+    eigenvalues of a symmetric 3x3 matrix (Smith's trigonometric method), instead of a batched LAPACK call per point."""
+    C = np.asarray(
+        o3d.geometry.PointCloud.estimate_point_covariances(to_open3d(points), o3d.geometry.KDTreeSearchParamKNN(k))
+    )
+    a, b, c = C[:, 0, 0], C[:, 1, 1], C[:, 2, 2]
+    d, e, f = C[:, 0, 1], C[:, 1, 2], C[:, 0, 2]
+    q = (a + b + c) / 3.0
+    p = np.sqrt(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2.0 * (d * d + e * e + f * f)) / 6.0)
+    s = np.where(p > 0, p, 1.0)
+    A, B, D = (a - q) / s, (b - q) / s, (c - q) / s  # (C - q I) / p: its determinant / 2 is cos(3 phi)
+    E, F, G = d / s, e / s, f / s
+    r = np.clip((A * (B * D - F * F) - E * (E * D - F * G) + G * (E * F - B * G)) / 2.0, -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    largest = q + 2.0 * p * np.cos(phi)
+    smallest = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return np.stack([smallest, 3.0 * q - largest - smallest, largest], axis=1)
+
+
 def keypoint_spacing(keypoints: np.ndarray) -> float:
     """Median distance from a keypoint to its nearest other keypoint (FPS spacing)."""
     if len(keypoints) < 2:

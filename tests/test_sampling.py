@@ -102,3 +102,41 @@ def test_radius_index_built_once_serves_every_smaller_radius_exactly():
         assert np.array_equal(counts, ball_query(pts, q, r, 32, np.random.default_rng(0))[1])
     with pytest.raises(ValueError, match="radius must be in"):
         index.ball_query(q, 0.7, 32, np.random.default_rng(0))
+
+
+def test_neighbourhood_eigenvalues_match_lapack_on_lines_planes_and_blobs():
+    from bufferx_o3d.sampling import nearest_neighbours, neighbourhood_eigenvalues
+
+    rng = np.random.default_rng(3)
+    t = rng.random(300)
+    line = np.stack([t, 0.001 * rng.random(300), 0.001 * rng.random(300)], 1)
+    plane = np.stack([rng.random(300), rng.random(300), 1e-4 * rng.random(300)], 1) + 5.0
+    blob = rng.normal(size=(300, 3)) - 5.0
+    points = np.vstack([line, plane, blob])
+    vals = neighbourhood_eigenvalues(points, 16)
+    nb, _ = nearest_neighbours(points, points, 16)
+    hood = points[nb] - points[nb].mean(axis=1, keepdims=True)
+    ref = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", hood, hood) / 16)
+    assert vals.shape == (900, 3)
+    assert np.all(np.diff(vals, axis=1) >= -1e-12)  # ascending
+    assert np.allclose(vals, ref, rtol=1e-6, atol=1e-9 * ref[:, 2:].max())
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_shift_histogram_counts_every_long_difference_once(dense, monkeypatch):
+    import bufferx_o3d.ambiguity as ambiguity
+
+    rng = np.random.default_rng(4)
+    src, tgt = rng.random((120, 3)) * 10, rng.random((90, 3)) * 10 + 3
+    if not dense:  # the sorted path, taken where the dense grid of every possible difference would be too large
+        monkeypatch.setattr(ambiguity, "DENSE_HISTOGRAM_CELLS", 0)
+    cells, counts = ambiguity.shift_histogram(src, tgt, 0.7, 2.0, chunk=1000)
+    diff = (tgt[None] - src[:, None]).reshape(-1, 3)
+    diff = diff[np.linalg.norm(diff, axis=1) > 2.0]
+    ref_cells, ref_counts = np.unique(np.floor(diff / 0.7).astype(np.int64), axis=0, return_counts=True)
+    assert counts.sum() == len(diff)
+    assert np.all(np.diff(counts) <= 0)  # most votes first
+    assert dict(zip(map(tuple, cells), counts)) == dict(zip(map(tuple, ref_cells), ref_counts))
+    order = np.lexsort(ref_cells.T[::-1])  # ties in lexicographic cell order, as np.unique sorts keys
+    top = ref_cells[order][np.argsort(-ref_counts[order], kind="stable")]
+    assert np.array_equal(cells, top)

@@ -261,42 +261,46 @@ def structure_mask(points: np.ndarray, k: int, max_planarity: float) -> np.ndarr
 
 
 DENSE_HISTOGRAM_CELLS = 4_000_000
-"""the largest grid :func:`shift_histogram` counts into (32 MB of counts); larger ones sort their keys"""
+"""the largest grid :func:`shift_histogram` counts into (16 MB of int32 counts); larger ones sort their keys"""
 
 
 def shift_histogram(
-    source: np.ndarray, target: np.ndarray, bin_size: float, min_shift: float, chunk: int = 200_000
+    source: np.ndarray, target: np.ndarray, bin_size: float, min_shift: float, chunk: int = 100_000
 ) -> tuple[np.ndarray, np.ndarray]:
     """The histogram of the differences ``target[j] - source[i]`` (all pairs) longer than ``min_shift``, in cubic
     bins of ``bin_size``: ``(cells (M, 3) int64, counts (M,))`` of the occupied bins, most votes first, ties in
-    lexicographic cell order. Counted in chunks of about ``chunk`` differences into a dense grid spanning every
-    possible difference (the cross-correlation of the two point sets over translations), so that the full
-    ``len(source) x len(target)`` table is never held; a sort of all keys only where that grid would be large."""
+    lexicographic cell order (the cross-correlation of the two point sets over translations).
+
+    The differences are taken about ``chunk`` at a time and only their bins' keys are kept (one int per pair, in a
+    grid spanning every possible difference, whose corner is found from the clouds' extents before any pair): the
+    full ``len(source) x len(target)`` table of differences, their bins and copies took 170 MB for 1,500 x 1,500
+    points. The keys are counted into that grid where it has at most :data:`DENSE_HISTOGRAM_CELLS` cells, and
+    sorted otherwise."""
     if len(source) == 0 or len(target) == 0:
         return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
     lo = np.floor((target.min(axis=0) - source.max(axis=0)) / bin_size).astype(np.int64) - 1
     span = np.floor((target.max(axis=0) - source.min(axis=0)) / bin_size).astype(np.int64) + 2 - lo
-    cells_total = int(np.prod(span))
-    dense = cells_total <= DENSE_HISTOGRAM_CELLS
-    counts = np.zeros(cells_total if dense else 0, dtype=np.int64)
-    parts: list[np.ndarray] = []
-    rows = max(1, chunk // len(target))
+    total = float(np.prod(span.astype(np.float64)))
+    if total >= 2.0**62:
+        raise ValueError(f"shift_histogram: {span.tolist()} bins of {bin_size:g} do not fit 64-bit keys")
+    dtype = np.int32 if total < 2**31 else np.int64
+    keys = np.empty(len(source) * len(target), dtype=dtype)
+    n, rows = 0, max(1, chunk // len(target))
     for i in range(0, len(source), rows):
         d = (target[None, :, :] - source[i : i + rows, None, :]).reshape(-1, 3)
         d = d[np.einsum("ij,ij->i", d, d) > min_shift**2]
         c = np.floor(d / bin_size).astype(np.int64) - lo
-        keys = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
-        if dense:
-            counts += np.bincount(keys, minlength=cells_total)
-        else:
-            parts.append(keys)
-    if dense:
+        keys[n : n + len(c)] = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+        n += len(c)
+    keys = keys[:n]
+    if total <= DENSE_HISTOGRAM_CELLS:
+        counts = np.bincount(keys, minlength=int(total)).astype(np.int32, copy=False)
         keys = np.flatnonzero(counts)
-        counts = counts[keys]
+        counts = counts[keys].astype(np.int64)
     else:
-        keys, counts = np.unique(np.concatenate(parts), return_counts=True)
+        keys, counts = np.unique(keys, return_counts=True)
     order = np.argsort(-counts, kind="stable")
-    keys, counts = keys[order], counts[order]
+    keys, counts = keys[order].astype(np.int64), counts[order]
     cells = np.stack([keys // (span[1] * span[2]), (keys // span[2]) % span[1], keys % span[2]], axis=1) + lo
     return cells, counts
 

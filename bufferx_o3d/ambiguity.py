@@ -319,22 +319,16 @@ def translated_rivals(
 
     n = a.repetition_points
     ds, dq = random_subset(S, n, rng), random_subset(Q, n, rng)
-    diff = (dq[None, :, :] - ds[:, None, :]).reshape(-1, 3)
     min_shift = a.repetition_min_shift * radius
-    diff = diff[np.einsum("ij,ij->i", diff, diff) > min_shift**2]
-    _, winner = settle(np.eye(4))
-    if len(diff) == 0:
-        return Repetition(None, winner, 0.0, voxel)
     bin_ = 2.0 * voxel
-    cells = np.floor(diff / bin_).astype(np.int64)
-    lo = cells.min(axis=0)
-    cells -= lo
-    span = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
-    uniq, counts = np.unique(keys, return_counts=True)
+    histogram = shift_histogram(ds, dq, min_shift, bin_)
+    _, winner = settle(np.eye(4))
+    if histogram is None:
+        return Repetition(None, winner, 0.0, voxel)
+    keys, counts, lo, span = histogram
     tried: list[np.ndarray] = []
     best, best_shift = 0.0, None
-    for key in uniq[np.argsort(-counts, kind="stable")]:
+    for key in keys[np.argsort(-counts, kind="stable")]:
         if len(tried) >= a.repetition_candidates:
             break
         cell = np.array([key // (span[1] * span[2]), (key // span[2]) % span[1], key % span[2]]) + lo
@@ -349,6 +343,45 @@ def translated_rivals(
         if f > best:
             best, best_shift = f, shift
     return Repetition(best_shift, winner, best, voxel)
+
+
+SHIFT_ROWS = 64
+"""source points per block of :func:`shift_histogram`: 64 x 1,500 differences, 2.3 MB of float64, at a time"""
+
+
+def shift_histogram(
+    ds: np.ndarray, dq: np.ndarray, min_shift: float, bin_: float, rows: int = SHIFT_ROWS
+) -> Optional[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The histogram of the differences ``dq[j] - ds[i]`` of all pairs longer than ``min_shift``, in cubic bins of
+    edge ``bin_``: ``(keys, counts, lo, span)``, the occupied bins' keys (sorted) and their counts, or ``None`` when
+    no pair is that long. Key ``k`` is bin ``c = lo + (k // (span[1] * span[2]), k // span[2] % span[1],
+    k % span[2])``, from ``c * bin_`` to ``(c + 1) * bin_``; the keys' order is the bins' lexicographic order.
+
+    The pairs are taken ``rows`` source points at a time and only their bins' keys, 8 bytes a pair, are kept (the
+    differences of all pairs at once, with their bins and copies, took 170 MB for 1,500 x 1,500 points); ``lo``
+    is a corner below every difference, found from the clouds' extents before any pair."""
+    lo = np.floor((dq.min(axis=0) - ds.max(axis=0)) / bin_).astype(np.int64) - 1
+    span = np.floor((dq.max(axis=0) - ds.min(axis=0)) / bin_).astype(np.int64) - lo + 2
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
+        raise ValueError(f"shift_histogram: {span.tolist()} bins of {bin_} do not fit 64-bit keys")
+    keys = np.empty(len(ds) * len(dq), dtype=np.int64)
+    n = 0
+    for start in range(0, len(ds), rows):
+        diff = (dq[None, :, :] - ds[start : start + rows, None, :]).reshape(-1, 3)
+        diff = diff[np.einsum("ij,ij->i", diff, diff) > min_shift**2]
+        c = np.floor(diff / bin_).astype(np.int64) - lo
+        keys[n : n + len(c)] = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
+        n += len(c)
+    if n == 0:
+        return None
+    keys = keys[:n]
+    keys.sort()
+    first = np.empty(n, dtype=bool)
+    first[0] = True
+    np.not_equal(keys[1:], keys[:-1], out=first[1:])
+    at = np.flatnonzero(first)
+    counts = np.diff(np.append(at, n))
+    return keys[at], counts, lo, span
 
 
 def _ratio(a: float, b: float) -> float:

@@ -97,10 +97,14 @@ def density_aware_radii(points: np.ndarray, cfg: BootstrappingConfig, rng: np.ra
     ks = [min(max(int(round(tau * (len(d) - 1))), 0), len(d) - 1) for tau in cfg.tau_radius]
     # O(n) selection of the tau-quantiles: the largest rank over all distances, then the smaller ranks among the
     # (at most tau_max share of) distances below it.
+    # In place (d is this function's own): np.partition is a copy partitioned in place, 40 MB more for 10 M distances.
     top = max(ks)
-    smallest = np.partition(d, top)[: top + 1]  # smallest[top] has rank top; the ranks below it come before, unordered
+    d.partition(top)
+    smallest = d[: top + 1]  # smallest[top] has rank top; the ranks below it come before, unordered
     lower = sorted({k for k in ks if k < top})
-    below = np.partition(smallest[:top], lower) if lower else smallest[:top]
+    below = smallest[:top]
+    if lower:
+        below.partition(lower)
     r = [float(smallest[top] if k == top else below[k]) for k in ks]
     return {name: float(min(max(val, 1e-6), cfg.r_max)) for name, val in zip(SCALE_NAMES, r)}
 

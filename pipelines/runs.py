@@ -5,6 +5,7 @@ each stage took."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -26,6 +27,29 @@ LOCK = "lock"
 REGISTRATION_METHODS = ("bufferx", "fpfh")
 PRESETS = ("accurate", "balanced", "fast", "paper")
 DEVICES = ("auto", "cpu", "cuda")
+
+
+@functools.lru_cache(maxsize=1)
+def _malloc_trim() -> Any:
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None).malloc_trim  # glibc's; other C libraries have none
+    except (OSError, AttributeError, TypeError):
+        return None
+
+
+def release_freed_memory() -> bool:
+    """Hand the pages of the C heap that hold nothing any more back to the system (glibc's ``malloc_trim``);
+    whether the C library could. A BUFFER-X registration frees its hundreds of megabytes of temporaries into
+    the heap, where they stay the process's (resident) between uses, scattered among the few allocations that
+    live on; after each one, the heap of ``bufferx slam`` on a 120-scan walk grew to 330 MB free beside 180 MB
+    in use. The pages come back zeroed when next touched; nothing computed changes."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
 
 
 class BadInput(ValueError):

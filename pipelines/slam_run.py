@@ -11,7 +11,7 @@ from typing import Optional
 import numpy as np
 
 from .results import Results
-from .runs import EXIT_OK, BadInput, Run, ground_truth
+from .runs import EXIT_OK, BadInput, Run, ground_truth, release_freed_memory
 from .sequence import Track
 from .writers import write_closures, write_frames, write_graph, write_pose_files
 
@@ -77,8 +77,11 @@ class SlamRun(Run):
             task = bar.add_task("odometry + loop closures", total=self.total)
             for frame in frames:
                 self.odometry_run.next_frame(frame.index)
+                registrations = self._registrations()
                 self.slam.add_scan(frame.points, frame.times)
                 self.track.add(frame, self.slam.odometry_poses[-1])
+                if self._registrations() != registrations:  # its temporaries are free now: give their pages back
+                    release_freed_memory()
                 bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
         self.skipped = len(self.notes)  # the scans skipped with a warning each
         if len(self.track.indices) < 2:
@@ -88,6 +91,10 @@ class SlamRun(Run):
         self.timings["odometry"] = odometry
         self.timings["closure registration"] = register
         self.timings["closure refinement + pose graph"] = max(loop - odometry - register, 0.0)
+
+    def _registrations(self) -> tuple[int, int]:
+        """How many closure registrations and odometry re-registrations (steps the check flagged) have run."""
+        return self.register.computed, len(self.odometry_run.suspects)
 
     def _odometry(self, first_scan: np.ndarray) -> None:
         """The odometry: its settings (``self.config.odometry`` resolved on the first scan, and the KISS-ICP config
@@ -105,13 +112,16 @@ class SlamRun(Run):
         from .mapping import MapBuilder
 
         t0 = time.perf_counter()
+        release_freed_memory()  # the loop's last temporaries, before the map's
         self.poses = self.slam.poses
         voxel = self.options.map_voxel or self.slam.scale.voxel_size / 4
         self.builder = MapBuilder(voxel, self.options.map_points)
+        keyframes = self.slam.keyframes  # the map is their last reader: each scan is let go once it is in the map
+        self.keyframe_count = len(keyframes)
         with self.progress() as bar:
-            task = bar.add_task("map", total=len(self.slam.keyframes))
-            for k, scan in self.slam.keyframes.items():
-                self.builder.add(scan, self.poses[k])
+            task = bar.add_task("map", total=self.keyframe_count)
+            for k in list(keyframes):
+                self.builder.add(keyframes.pop(k), self.poses[k])
                 bar.advance(task)
         self.map_points = self.builder.points()
         self.timings["map"] = time.perf_counter() - t0
@@ -183,7 +193,7 @@ class SlamRun(Run):
             )
         summary += [
             f"map: {len(self.map_points)} points, voxel {self.builder.voxel_size:.3f} m, "
-            f"from {len(slam.keyframes)} keyframes",
+            f"from {self.keyframe_count} keyframes",
             f"cache: odometry of {odometry.replayed} scans and {register.reused} registrations reused"
             if odometry.replayed or register.reused
             else f"cache: {self.cache}",

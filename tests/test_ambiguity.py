@@ -193,3 +193,36 @@ def test_the_cli_json_says_ambiguous_and_exits_1(tmp_path):
     assert out.returncode == 1 and not info["success"] and info["cause"] == "ambiguous"
     assert np.array_equal(info["transformation"], np.eye(4)) and info["runner_up"]["num_inliers"] > 0
     assert info["margin"] < BufferXConfig().ambiguity.min_margin
+
+
+def test_the_shift_histogram_counts_every_pair_and_holds_only_their_keys():
+    """The histogram of the repetition check's differences, block by block, is the one of all pairs at once (the
+    same bins, counts and order), and what it holds at a time is a fraction of the pairs' differences."""
+    import tracemalloc
+
+    from bufferx_o3d.ambiguity import shift_histogram
+
+    def all_at_once(ds, dq, min_shift, bin_):
+        diff = (dq[None, :, :] - ds[:, None, :]).reshape(-1, 3)
+        diff = diff[np.einsum("ij,ij->i", diff, diff) > min_shift**2]
+        cells = np.floor(diff / bin_).astype(np.int64)
+        bins, counts = np.unique(cells, axis=0, return_counts=True)  # lexicographic order
+        return bins, counts
+
+    rng = np.random.default_rng(0)
+    for n, m, rows in ((300, 200, 64), (7, 90, 3), (50, 50, 1000)):
+        ds = np.round(rng.normal(size=(n, 3)) * 4)  # whole metres: many equal differences, peaks and ties
+        dq = np.round(rng.normal(size=(m, 3)) * 4) + [3.0, -1.0, 0.0]
+        keys, counts, lo, span = shift_histogram(ds, dq, 2.0, 0.4, rows=rows)
+        cells = lo + np.stack([keys // (span[1] * span[2]), keys // span[2] % span[1], keys % span[2]], axis=1)
+        bins, expected = all_at_once(ds, dq, 2.0, 0.4)
+        assert np.array_equal(cells, bins) and np.array_equal(counts, expected)
+    assert shift_histogram(ds, dq, 1e6, 0.4) is None  # no pair that long
+    ds, dq = rng.normal(size=(1500, 3)) * 10, rng.normal(size=(1500, 3)) * 10  # the presets' 1,500 points a cloud
+    tracemalloc.start()
+    try:
+        shift_histogram(ds, dq, 2.0, 1.0)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1500 * 1500 * 8 * 2  # the keys and as much again; the differences of all pairs alone are 54 MB

@@ -120,3 +120,20 @@ def test_estimate_is_fast_on_a_million_points():
     boot = estimate(big - big.mean(0), big[:500_000] - big.mean(0), BootstrappingConfig())
     assert time.perf_counter() - t0 < 30  # a loose bound: seconds, not minutes
     assert 0 < boot.voxel_size < 1 and boot.radii["global"] > boot.radii["local"]
+
+
+def test_radii_select_the_quantiles_in_the_distances_own_buffer():
+    """The selection partitions the distances where torch wrote them: no copy of the N_r x support distances
+    (40 MB for the presets' 10 M) is made beside them (numpy's allocations are what tracemalloc sees; torch's
+    buffer is not among them)."""
+    import tracemalloc
+
+    pts = room_like(np.random.default_rng(5), n=5000)
+    cfg = BootstrappingConfig(num_radius_points=300, max_radius_support=2000)  # 600,000 distances, 2.4 MB
+    tracemalloc.start()
+    try:
+        density_aware_radii(pts, cfg, np.random.default_rng(6))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 300 * 2000 * 4 / 4

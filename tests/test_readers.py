@@ -313,3 +313,72 @@ def test_a_bag_with_per_point_times_gives_each_scan_its_times() -> None:
         assert 0.04 < frame.times.max() - frame.times.min() < 0.1
     planar = next(iter(open_recording(shared_data("bags", "sick_lms1xx_radar_bz2.bag"), topic="/cloud").frames()))
     assert planar.times is None
+
+
+def test_the_map_merges_its_scans_as_one_downsampling_with_one_copy_of_the_points() -> None:
+    """MapBuilder's merge gives the points of one voxel downsampling of all its (downsampled, moved) scans, in the
+    same order, while allocating one copy of them beside the parts it holds (numpy's allocations, which
+    tracemalloc sees: their concatenation, shifted in place; it was the concatenation and a shifted copy), so that
+    at most two are alive at a time."""
+    import tracemalloc
+
+    from bufferx_o3d.sampling import voxel_down
+    from bufferx_o3d.transforms import transform_points
+
+    rng = np.random.default_rng(3)
+    scans = [rng.uniform(-10, 10, size=(40_000, 3)) for _ in range(4)]
+    poses = [make_transform(t=[3.0 * k, 0, 0]) for k in range(4)]
+    voxel = 0.05  # finer than the points' spacing: the map keeps most of them
+    builder = MapBuilder(voxel)
+    for s, T in zip(scans, poses):
+        builder.add(s, T)  # 160,000 points: under the 200,000 that start a merge
+    held = builder._size * 3 * 8
+    tracemalloc.start()
+    try:
+        points = builder.points()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    expected = voxel_down(np.concatenate([transform_points(T, voxel_down(s, voxel)) for s, T in zip(scans, poses)]), voxel)
+    assert np.array_equal(points, expected)
+    assert peak < 1.5 * held
+    again = builder.points()  # merging the merged map again leaves the array it gave out as it was
+    assert np.array_equal(points, expected) and len(again) == len(points)
+
+
+def test_slam_lets_each_keyframe_go_once_it_is_in_the_map(tmp_path: Path) -> None:
+    """The map is the keyframes' last reader: SlamRun's map step empties LoopClosingSLAM.keyframes as it adds them
+    (the scans were 180 MB of an OS0-128 walk's peak) and builds the same map as from all of them at once."""
+    from bufferx_o3d.pipelines.slam import LoopClosingSLAM, SLAMConfig
+    from bufferx_o3d.pipelines.slam_run import SlamRun
+
+    class Straight:
+        """Odometry of a sensor moving 0.5 m a scan along x."""
+
+        def __init__(self) -> None:
+            self.k = 0
+
+        def register(self, scan):
+            self.k += 1
+            return make_transform(t=[0.5 * (self.k - 1), 0, 0])
+
+    rng = np.random.default_rng(4)
+    scans = [rng.uniform(-8, 8, size=(3000, 3)) for _ in range(5)]
+    config = SLAMConfig(query_every=1000)  # no closure search: no registration
+    slam = LoopClosingSLAM(lambda s, t: None, config, odometry=Straight())
+    for s in scans:
+        slam.add_scan(s)
+    run = SlamRun(SimpleNamespace(out=tmp_path, progress=False, map_voxel=None, map_points=2_000_000), None, [])
+    run.slam = slam
+    run._build_map()
+    assert slam.keyframes == {} and run.keyframe_count == 5
+    expected = merge_scans([s.astype(np.float32) for s in scans], slam.poses, slam.scale.voxel_size / 4)
+    assert np.array_equal(run.map_points, expected)
+
+
+def test_freed_memory_goes_back_to_the_system_where_the_c_library_can() -> None:
+    import platform
+
+    from bufferx_o3d.pipelines.runs import release_freed_memory
+
+    assert release_freed_memory() is (platform.libc_ver()[0] == "glibc")

@@ -260,8 +260,8 @@ def structure_mask(points: np.ndarray, k: int, max_planarity: float) -> np.ndarr
     return (vals[:, 1] - vals[:, 0]) < max_planarity * np.maximum(vals[:, 2], 1e-300)
 
 
-DENSE_HISTOGRAM_CELLS = 4_000_000
-"""the largest grid :func:`shift_histogram` counts into (16 MB of int32 counts); larger ones sort their keys"""
+DENSE_HISTOGRAM_CELLS = 2_000_000
+"""the largest grid :func:`shift_histogram` counts into (16 MB of counts); larger ones sort their keys"""
 
 
 def shift_histogram(
@@ -294,9 +294,9 @@ def shift_histogram(
         n += len(c)
     keys = keys[:n]
     if total <= DENSE_HISTOGRAM_CELLS:
-        counts = np.bincount(keys, minlength=int(total)).astype(np.int32, copy=False)
+        counts = np.bincount(keys, minlength=int(total))
         keys = np.flatnonzero(counts)
-        counts = counts[keys].astype(np.int64)
+        counts = counts[keys]
     else:
         keys, counts = np.unique(keys, return_counts=True)
     order = np.argsort(-counts, kind="stable")

@@ -114,6 +114,7 @@ class Runner:
                 cause=r.cause,
                 repetition_margin=_num(rep.margin) if rep else None,
                 repetition_shift=float(np.linalg.norm(rep.shift)) if rep and rep.shift is not None else None,
+                repetition_turn=float(rep.turn_deg) if rep else None,
                 margin=_num(r.margin),
                 support_margin=_num(riv.support_margin) if riv else None,
                 fitness_margin=_num(riv.fitness_margin) if riv else None,

@@ -103,8 +103,11 @@ class Rivalry:
         text = f"margin {self.margin:.3g} ({rival}; fitness margin {self.fitness_margin:.3g}{fit})"
         rep = self.repetition
         if rep is not None and rep.shift is not None:
+            moved = (
+                f"turned by {rep.turn_deg:.0f} deg" if rep.turn_deg else f"shifted by {np.linalg.norm(rep.shift):.3g}"
+            )
             text += (
-                f"; repetition margin {rep.margin:.3g} (the placement shifted by {np.linalg.norm(rep.shift):.3g} "
+                f"; repetition margin {rep.margin:.3g} (the placement {moved} "
                 f"fits {rep.shifted_fitness:.3f} of the structure, the winner {rep.winner_fitness:.3f})"
             )
         return text
@@ -124,6 +127,9 @@ class Repetition:
     """the same under the shifted placement (0 without one)"""
     voxel: float
     """the coarse voxel the structure is taken at"""
+    turn_deg: float = 0.0
+    """the best far placement's turn from the winner's in degrees: 0 for a translation, 90 / 180 / 270 for the
+    winner turned about the target's z axis (``ambiguity.repetition_turns``)"""
 
     @property
     def margin(self) -> float:
@@ -366,10 +372,8 @@ def translated_rivals(
     _, winner = settle(np.eye(4))
     bin_ = 2.0 * voxel
     cells, _ = shift_histogram(ds, dq, bin_, min_shift)
-    if len(cells) == 0:
-        return Repetition(None, winner, 0.0, voxel)
     tried: list[np.ndarray] = []
-    best, best_shift = 0.0, None
+    best, best_shift, best_turn = 0.0, None, 0.0
     for cell in cells:
         if len(tried) >= a.repetition_candidates:
             break
@@ -382,8 +386,27 @@ def translated_rivals(
         if np.linalg.norm(shift) <= min_shift:
             continue  # ICP slid back onto the winner
         if f > best:
-            best, best_shift = f, shift
-    return Repetition(best_shift, winner, best, voxel)
+            best, best_shift, best_turn = f, shift, 0.0
+    if a.repetition_turns:
+        # the winner turned about the vertical through the overlap's centre, then shifted to its best overlap: the
+        # peak of the same histogram for the turned points (all shifts), settled like the translations
+        centre = S.mean(axis=0)
+        few_s, few_q = (
+            random_subset(ds, a.repetition_turn_points, rng),
+            random_subset(dq, a.repetition_turn_points, rng),
+        )
+        for deg in (90.0, 180.0, 270.0):
+            c, s_ = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+            R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            turn = make_transform(R, centre - R @ centre)
+            peaks, _ = shift_histogram(transform_points(turn, few_s), few_q, bin_, 0.0)
+            for cell in peaks[: a.repetition_turn_candidates]:
+                G, f = settle(make_transform(None, (cell + 0.5) * bin_) @ turn)
+                if rotation_angle(G[:3, :3]) <= a.far_angle_deg:
+                    continue  # ICP turned back onto the winner
+                if f > best:
+                    best, best_shift, best_turn = f, np.median(transform_points(G, S) - S, axis=0), deg
+    return Repetition(best_shift, winner, best, voxel, best_turn)
 
 
 def _ratio(a: float, b: float) -> float:

@@ -149,6 +149,7 @@ def _repetition(rep) -> Optional[dict]:
         "shift": None if rep.shift is None else [float(x) for x in rep.shift],
         "winner_fitness": float(rep.winner_fitness),
         "shifted_fitness": float(rep.shifted_fitness),
+        "turn_deg": float(rep.turn_deg),
     }
 
 

@@ -240,6 +240,13 @@ class AmbiguityConfig(_Section):
     repetition_icp_steps: int = Field(
         5, ge=0, description="rigid ICP steps on the structure points for the winner and each shifted placement"
     )
+    repetition_turns: bool = Field(
+        True,
+        description="also weigh the winner turned by 90, 180 and 270 deg about the target's z axis (a LiDAR's "
+        "vertical: a rectangular room, a square hall), each shifted to its best overlap, in the repetition check",
+    )
+    repetition_turn_points: int = Field(500, ge=10, description="structure points per cloud voting for a turn's shift")
+    repetition_turn_candidates: int = Field(2, ge=1, description="histogram peaks refined and scored per turn")
     repetition_neighbors: int = Field(16, ge=4, description="neighbours of a point for its planarity")
     repetition_points: int = Field(1500, ge=10, description="structure points per cloud voting for the shifts")
     repetition_candidates: int = Field(10, ge=1, description="histogram peaks refined and scored")

@@ -130,10 +130,13 @@ def test_the_repetition_check_sees_a_row_of_identical_posts_and_not_a_row_of_dis
     other = _posts(
         np.cumsum(rng.uniform(3.0, 6.0, n)), rng.uniform(-2, 2, n), rng.uniform(0.3, 1.0, n), rng.uniform(1, 3, n), rng
     )
-    periodic = translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    shifts = cfg.model_copy(update={"ambiguity": cfg.ambiguity.model_copy(update={"repetition_turns": False})})
+    periodic = translated_rivals(same, same, np.eye(4), 0.4, shifts, np.random.default_rng(1))
     distinct = translated_rivals(other, other, np.eye(4), 0.4, cfg, np.random.default_rng(1))
     assert periodic.margin < cfg.ambiguity.min_repetition_margin
     assert np.linalg.norm(periodic.shift) == pytest.approx(4.0, abs=0.3)  # one post
+    # the row is its own half turn too: with the turns weighed that rival is found as well
+    assert translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1)).margin < 1.1
     assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin
     tiny = translated_rivals(same[:10], same[:10], np.eye(4), 0.4, cfg, np.random.default_rng(1))
     assert tiny.shift is None and tiny.margin == float("inf")  # too few points to tell: no evidence of a repetition
@@ -193,3 +196,26 @@ def test_the_cli_json_says_ambiguous_and_exits_1(tmp_path):
     assert out.returncode == 1 and not info["success"] and info["cause"] == "ambiguous"
     assert np.array_equal(info["transformation"], np.eye(4)) and info["runner_up"]["num_inliers"] > 0
     assert info["margin"] < BufferXConfig().ambiguity.min_margin
+
+
+def test_the_repetition_check_sees_a_square_of_identical_posts_under_a_quarter_turn_and_not_an_irregular_one():
+    """No networks: the winner is the identity. Four identical posts at the corners of a square fit themselves turned
+    by 90 deg about the vertical (no translation does: the square's side is inside the shortest shift weighed), and
+    with the turns off the check sees no rival; posts of different sizes at irregular places fit no turn."""
+    from bufferx_o3d.ambiguity import translated_rivals
+
+    rng = np.random.default_rng(0)
+    cfg = BufferXConfig()
+    corners = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * 1.1
+    square = _posts(corners[:, 0], corners[:, 1], [0.6] * 4, [2.0] * 4, rng)
+    irregular = _posts(
+        rng.uniform(-4, 4, 8), rng.uniform(-4, 4, 8), rng.uniform(0.3, 1.0, 8), rng.uniform(1, 3, 8), rng
+    )
+    turned = translated_rivals(square, square, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    assert turned.margin < cfg.ambiguity.min_repetition_margin
+    assert turned.turn_deg in (90.0, 180.0, 270.0)
+    off = cfg.model_copy(update={"ambiguity": cfg.ambiguity.model_copy(update={"repetition_turns": False})})
+    unturned = translated_rivals(square, square, np.eye(4), 0.4, off, np.random.default_rng(1))
+    assert unturned.margin >= 2 * cfg.ambiguity.min_repetition_margin
+    distinct = translated_rivals(irregular, irregular, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin

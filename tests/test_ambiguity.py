@@ -82,7 +82,12 @@ def test_a_street_of_identical_buildings_is_refused_as_ambiguous(fast):
     result = fast.register(pair.source, pair.target)
     _refused_as_ambiguous(result, by="repetition")
     assert result.margin >= BufferXConfig().ambiguity.min_margin
-    assert np.linalg.norm(result.rivalry.repetition.shift) == pytest.approx(15.0, abs=1.0)  # one building
+    # the street is its own half turn too (its best rival now); by translations alone, one building
+    shifts = BufferXConfig.preset("fast").with_overrides([("ambiguity", "repetition_turns", False)])
+    by_shifts = BufferX(shifts, device="cpu").register(pair.source, pair.target)
+    _refused_as_ambiguous(by_shifts, by="repetition")
+    assert by_shifts.rivalry.repetition.turn_deg == 0.0
+    assert np.linalg.norm(by_shifts.rivalry.repetition.shift) == pytest.approx(15.0, abs=1.0)  # one building
 
 
 def test_the_budget_stops_on_the_margin_the_success_flag_asks_for():
@@ -130,10 +135,13 @@ def test_the_repetition_check_sees_a_row_of_identical_posts_and_not_a_row_of_dis
     other = _posts(
         np.cumsum(rng.uniform(3.0, 6.0, n)), rng.uniform(-2, 2, n), rng.uniform(0.3, 1.0, n), rng.uniform(1, 3, n), rng
     )
-    periodic = translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    shifts = cfg.model_copy(update={"ambiguity": cfg.ambiguity.model_copy(update={"repetition_turns": False})})
+    periodic = translated_rivals(same, same, np.eye(4), 0.4, shifts, np.random.default_rng(1))
     distinct = translated_rivals(other, other, np.eye(4), 0.4, cfg, np.random.default_rng(1))
     assert periodic.margin < cfg.ambiguity.min_repetition_margin
     assert np.linalg.norm(periodic.shift) == pytest.approx(4.0, abs=0.3)  # one post
+    # the row is its own half turn too: with the turns weighed that rival is found as well
+    assert translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1)).margin < 1.1
     assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin
     tiny = translated_rivals(same[:10], same[:10], np.eye(4), 0.4, cfg, np.random.default_rng(1))
     assert tiny.shift is None and tiny.margin == float("inf")  # too few points to tell: no evidence of a repetition
@@ -151,7 +159,8 @@ def test_uniform_random_cubes_are_refused_and_open3d_sees_no_pose():
 
 
 def test_without_the_check_the_same_winner_is_a_success(fast):
-    unchecked = BufferX(BufferXConfig.preset("fast").with_overrides([("ambiguity", "min_margin", 0.0)]), device="cpu")
+    off = [("ambiguity", "min_margin", 0.0), ("ambiguity", "min_repetition_margin", 0.0)]
+    unchecked = BufferX(BufferXConfig.preset("fast").with_overrides(off), device="cpu")
     pair = fooling_pair("turned-room-90", TEST_SEED)
     refused, bare = fast.register(pair.source, pair.target), unchecked.register(pair.source, pair.target)
     assert not refused.success and bare.success and bare.cause == ""
@@ -226,3 +235,26 @@ def test_the_shift_histogram_counts_every_pair_and_holds_only_their_keys():
     finally:
         tracemalloc.stop()
     assert peak < 1500 * 1500 * 8 * 2  # the keys and as much again; the differences of all pairs alone are 54 MB
+
+
+def test_the_repetition_check_sees_a_square_of_identical_posts_under_a_quarter_turn_and_not_an_irregular_one():
+    """No networks: the winner is the identity. Four identical posts at the corners of a square fit themselves turned
+    by 90 deg about the vertical (no translation does: the square's side is inside the shortest shift weighed), and
+    with the turns off the check sees no rival; posts of different sizes at irregular places fit no turn."""
+    from bufferx_o3d.ambiguity import translated_rivals
+
+    rng = np.random.default_rng(0)
+    cfg = BufferXConfig()
+    corners = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * 1.1
+    square = _posts(corners[:, 0], corners[:, 1], [0.6] * 4, [2.0] * 4, rng)
+    irregular = _posts(
+        rng.uniform(-4, 4, 8), rng.uniform(-4, 4, 8), rng.uniform(0.3, 1.0, 8), rng.uniform(1, 3, 8), rng
+    )
+    turned = translated_rivals(square, square, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    assert turned.margin < cfg.ambiguity.min_repetition_margin
+    assert turned.turn_deg in (90.0, 180.0, 270.0)
+    off = cfg.model_copy(update={"ambiguity": cfg.ambiguity.model_copy(update={"repetition_turns": False})})
+    unturned = translated_rivals(square, square, np.eye(4), 0.4, off, np.random.default_rng(1))
+    assert unturned.margin >= 2 * cfg.ambiguity.min_repetition_margin
+    distinct = translated_rivals(irregular, irregular, np.eye(4), 0.4, cfg, np.random.default_rng(1))
+    assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin

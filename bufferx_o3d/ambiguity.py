@@ -85,7 +85,7 @@ class Rivalry:
 
     @property
     def unrepeated(self) -> bool:
-        """No far translation of the winner fits the structure nearly as well."""
+        """No far translation or turn of the winner fits the structure nearly as well."""
         return self.min_repetition_margin == 0 or self.repetition_margin >= self.min_repetition_margin
 
     @property

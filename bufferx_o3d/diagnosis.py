@@ -309,7 +309,7 @@ def ambiguous(rivalry: str) -> Refusal:
     :meth:`bufferx_o3d.ambiguity.Rivalry.describe`."""
     return Refusal(
         "ambiguous",
-        f"ambiguous: a far pose is nearly as well supported as the best one, or the best one shifted far fits the "
+        f"ambiguous: a far pose is nearly as well supported as the best one, or the best one shifted or turned far fits the "
         f"scene's edges nearly as well, {rivalry}; the scene repeats "
         "itself (a symmetric room, identical doors or buildings, random points), so either pose could be the true "
         "one (the runner-up is on the result)",

@@ -389,8 +389,10 @@ def translated_rivals(
             best, best_shift, best_turn = f, shift, 0.0
     if a.repetition_turns:
         # the winner turned about the vertical through the overlap's centre, then shifted to its best overlap: the
-        # peak of the same histogram for the turned points (all shifts), settled like the translations
+        # peaks of the same histogram for the turned points (all shifts), settled like the translations where enough
+        # of the turned points are within ICP's reach of the target's structure to matter
         centre = S.mean(axis=0)
+        bar = winner / a.min_repetition_margin  # the structure fitness a rival needs to refuse the winner
         few_s, few_q = (
             random_subset(ds, a.repetition_turn_points, rng),
             random_subset(dq, a.repetition_turn_points, rng),
@@ -401,7 +403,10 @@ def translated_rivals(
             turn = make_transform(R, centre - R @ centre)
             peaks, _ = shift_histogram(transform_points(turn, few_s), few_q, bin_, 0.0)
             for cell in peaks[: a.repetition_turn_candidates]:
-                G, f = settle(make_transform(None, (cell + 0.5) * bin_) @ turn)
+                G0 = make_transform(None, (cell + 0.5) * bin_) @ turn
+                if np.mean(index.nearest(transform_points(G0, few_s))[1] < 2 * reach) < bar:
+                    continue  # too little of it within ICP's reach to come near the winner's fit: not settled
+                G, f = settle(G0)
                 if rotation_angle(G[:3, :3]) <= a.far_angle_deg:
                     continue  # ICP turned back onto the winner
                 if f > best:

@@ -243,7 +243,9 @@ class AmbiguityConfig(_Section):
     repetition_turns: bool = Field(
         True,
         description="also weigh the winner turned by 90, 180 and 270 deg about the target's z axis (a LiDAR's "
-        "vertical: a rectangular room, a square hall), each shifted to its best overlap, in the repetition check",
+        "vertical: a rectangular room, a square hall), each shifted to its best overlap, in the repetition check; "
+        "a turned placement with less than 1/min_repetition_margin of the winner's fit within ICP's reach is not "
+        "settled",
     )
     repetition_turn_points: int = Field(500, ge=10, description="structure points per cloud voting for a turn's shift")
     repetition_turn_candidates: int = Field(2, ge=1, description="histogram peaks refined and scored per turn")

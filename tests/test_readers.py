@@ -339,7 +339,9 @@ def test_the_map_merges_its_scans_as_one_downsampling_with_one_copy_of_the_point
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    expected = voxel_down(np.concatenate([transform_points(T, voxel_down(s, voxel)) for s, T in zip(scans, poses)]), voxel)
+    expected = voxel_down(
+        np.concatenate([transform_points(T, voxel_down(s, voxel)) for s, T in zip(scans, poses)]), voxel
+    )
     assert np.array_equal(points, expected)
     assert peak < 1.5 * held
     again = builder.points()  # merging the merged map again leaves the array it gave out as it was

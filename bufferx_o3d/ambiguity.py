@@ -38,7 +38,7 @@ from .inlier_search import ScaleMatches, consensus_maximization
 from .refinement import Surface, refine_pose
 from .sampling import neighbourhood_eigenvalues, random_subset, voxel_down
 from .solvers import kabsch, solve_consensus
-from .transforms import make_transform, rotation_angle, transform_points
+from .transforms import make_transform, rotation_angle, rotation_z, transform_points
 
 
 @dataclass
@@ -386,7 +386,7 @@ def translated_rivals(
         if np.linalg.norm(shift) <= min_shift:
             continue  # ICP slid back onto the winner
         if f > best:
-            best, best_shift, best_turn = f, shift, 0.0
+            best, best_shift = f, shift
     if a.repetition_turns:
         # the winner turned about the vertical through the overlap's centre, then shifted to its best overlap: the
         # peaks of the same histogram for the turned points (all shifts), settled like the translations where enough
@@ -398,8 +398,7 @@ def translated_rivals(
             random_subset(dq, a.repetition_turn_points, rng),
         )
         for deg in (90.0, 180.0, 270.0):
-            c, s_ = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-            R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            R = rotation_z(np.radians(deg))
             turn = make_transform(R, centre - R @ centre)
             peaks, _ = shift_histogram(transform_points(turn, few_s), few_q, bin_, 0.0)
             for cell in peaks[: a.repetition_turn_candidates]:

@@ -11,14 +11,24 @@ import open3d as o3d
 from .io import to_open3d
 
 
-def voxel_down(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Centroid-per-voxel downsampling (Open3D's ``voxel_down_sample``), the paper's f_v."""
+def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False) -> np.ndarray:
+    """Centroid-per-voxel downsampling (Open3D's ``voxel_down_sample``), the paper's f_v.
+
+    ``overwrite``: ``points`` (a float64 array nobody else reads, e.g. a fresh concatenation passed straight in) is
+    the scratch space for its shift to the minimum corner, and is let go before Open3D downsamples: one copy of
+    the points alive then instead of three (a map of millions of points)."""
     if voxel_size <= 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size}")
     # Voxelize relative to the minimum corner, in float64, so huge offsets do not alias voxels.
     lo = points.min(axis=0)
-    down = np.asarray(to_open3d(points - lo).voxel_down_sample(voxel_size).points)
-    return down + lo
+    own = overwrite and points.dtype == np.float64 and points.flags.c_contiguous and points.flags.writeable
+    shifted = np.subtract(points, lo, out=points) if own else points - lo
+    del points
+    cloud = to_open3d(shifted)
+    del shifted
+    down = cloud.voxel_down_sample(voxel_size)
+    del cloud
+    return np.asarray(down.points) + lo
 
 
 def nearest_neighbours(

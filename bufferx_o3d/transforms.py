@@ -98,6 +98,12 @@ def perturb(T: Any, translation: float, degrees: float, rng: np.random.Generator
     return D @ np.asarray(T, dtype=np.float64)
 
 
+def rotation_z(yaw: float) -> np.ndarray:
+    """The rotation by ``yaw`` radians about the z axis."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def rotation_angle(R: Any) -> float:
     """The angle of a rotation matrix in degrees, ``arccos((tr(R) - 1) / 2)`` with the cosine clipped to [-1, 1]."""
     cos = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0

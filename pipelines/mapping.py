@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-import open3d as o3d
 
 from bufferx_o3d.io import as_points, write_point_cloud
 from bufferx_o3d.sampling import voxel_down
@@ -43,7 +42,7 @@ class MapBuilder:
             self._merge()
 
     def _merge(self) -> None:
-        merged = voxel_down_parts(self._parts, self.voxel_size)
+        merged = voxel_down(_take_all(self._parts), self.voxel_size, overwrite=True)  # one copy of the points alive
         while len(merged) > self.max_points:
             self.voxel_size *= 2
             merged = voxel_down(merged, self.voxel_size)
@@ -57,27 +56,14 @@ class MapBuilder:
         return self._parts[0]
 
 
-def voxel_down_parts(parts: list[np.ndarray], voxel_size: float) -> np.ndarray:
-    """``voxel_down(np.concatenate(parts), voxel_size)``, the same points in the same order, with less memory: the
-    list ``parts`` is emptied, and each copy of the points (the parts, their concatenation shifted to the minimum
-    corner, Open3D's) is dropped as soon as the next one exists, so that at most two are alive at a time, and only
-    Open3D's while it downsamples (:func:`voxel_down` on the concatenation keeps four alive then: the parts, the
-    concatenation, the shifted copy and Open3D's)."""
-    if voxel_size <= 0:
-        raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+def _take_all(parts: list[np.ndarray]) -> np.ndarray:
+    """The concatenation of ``parts`` (always a new array, so the merged map a caller holds stays as it is), with
+    the list emptied so that the parts can go before the concatenation is downsampled."""
     if not parts:
         raise ValueError("no points to downsample")
-    # a new array even from one part, which a caller may still hold (points() returns the merged map)
     points = np.concatenate([np.asarray(part, dtype=np.float64).reshape(-1, 3) for part in parts])
     parts.clear()
-    lo = points.min(axis=0)
-    np.subtract(points, lo, out=points)  # voxel_down's ``points - lo``, in place
-    cloud = o3d.geometry.PointCloud()
-    cloud.points = o3d.utility.Vector3dVector(points)
-    del points
-    down = cloud.voxel_down_sample(voxel_size)
-    del cloud
-    return np.asarray(down.points) + lo
+    return points
 
 
 def merge_scans(scans: Sequence[Any], poses: Sequence[np.ndarray], voxel_size: float) -> np.ndarray:

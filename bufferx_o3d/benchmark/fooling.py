@@ -18,12 +18,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..datasets.base import RegistrationPair, as_criteria
-from ..sim.mesh import MeshBuilder, rotation_xyz, rotation_z
+from ..sim.mesh import MeshBuilder, rotation_xyz
 from ..sim.raycast import RayCaster
 from ..sim.scenes.buildings import building
 from ..sim.scenes.furniture import cabinet, table
 from ..sim.sensors import get_sensor
-from ..transforms import inverse, make_transform
+from ..transforms import inverse, make_transform, rotation_z
 
 INDOOR = {"rte": 0.3, "rre": 15.0}
 OUTDOOR = {"rte": 2.0, "rre": 5.0}

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..mesh import MeshBuilder, rotation_z
+from ...transforms import rotation_z
+from ..mesh import MeshBuilder
 from . import props
 from .base import FreeSpace, RoadGraph, Scene
 from .buildings import building

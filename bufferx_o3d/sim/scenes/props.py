@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..mesh import MeshBuilder, rotation_xyz, rotation_z
+from ...transforms import rotation_z
+from ..mesh import MeshBuilder, rotation_xyz
 
 
 def _at(p, yaw: float, local) -> np.ndarray:

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..mesh import MeshBuilder, rotation_z
+from ...transforms import rotation_z
+from ..mesh import MeshBuilder
 from .base import FreeSpace, Scene
 from .furniture import FREE_PIECES, WALL_PIECES, Piece, clutter_item, scatter_clutter
 

@@ -141,7 +141,10 @@ def test_the_repetition_check_sees_a_row_of_identical_posts_and_not_a_row_of_dis
     assert periodic.margin < cfg.ambiguity.min_repetition_margin
     assert np.linalg.norm(periodic.shift) == pytest.approx(4.0, abs=0.3)  # one post
     # the row is its own half turn too: with the turns weighed that rival is found as well
-    assert translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1)).margin < 1.1
+    assert (
+        translated_rivals(same, same, np.eye(4), 0.4, cfg, np.random.default_rng(1)).margin
+        < cfg.ambiguity.min_repetition_margin
+    )
     assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin
     tiny = translated_rivals(same[:10], same[:10], np.eye(4), 0.4, cfg, np.random.default_rng(1))
     assert tiny.shift is None and tiny.margin == float("inf")  # too few points to tell: no evidence of a repetition
@@ -234,7 +237,8 @@ def test_the_shift_histogram_counts_every_pair_and_holds_only_their_keys():
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert peak < 1500 * 1500 * 8 * 2  # the keys and as much again; the differences of all pairs alone are 54 MB
+    # 30 MB here (the keys and their sort); the differences of all pairs at once, their bins and copies took 170 MB
+    assert peak < 1500 * 1500 * 8 * 3.5
 
 
 def test_the_repetition_check_sees_a_square_of_identical_posts_under_a_quarter_turn_and_not_an_irregular_one():

@@ -8,8 +8,6 @@ from functools import lru_cache
 import numpy as np
 import open3d as o3d
 
-from ..transforms import rotation_z
-
 
 @dataclass(frozen=True)
 class SceneMesh:
@@ -30,6 +28,11 @@ class SceneMesh:
         mesh.vertices = o3d.utility.Vector3dVector(self.vertices.astype(np.float64))
         mesh.triangles = o3d.utility.Vector3iVector(self.triangles.astype(np.int32))
         return mesh
+
+
+def rotation_z(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotation_xyz(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...transforms import rotation_z
-from ..mesh import MeshBuilder
+from ..mesh import MeshBuilder, rotation_z
 from . import props
 from .base import FreeSpace, RoadGraph, Scene
 from .buildings import building

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...transforms import rotation_z
-from ..mesh import MeshBuilder, rotation_xyz
+from ..mesh import MeshBuilder, rotation_xyz, rotation_z
 
 
 def _at(p, yaw: float, local) -> np.ndarray:

@@ -11,8 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...transforms import rotation_z
-from ..mesh import MeshBuilder
+from ..mesh import MeshBuilder, rotation_z
 from .base import FreeSpace, Scene
 from .furniture import FREE_PIECES, WALL_PIECES, Piece, clutter_item, scatter_clutter
 

@@ -11,16 +11,25 @@ import open3d as o3d
 from .io import to_open3d
 
 
-def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False) -> np.ndarray:
+def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False, voxel_order: bool = False) -> np.ndarray:
     """Centroid-per-voxel downsampling (Open3D's ``voxel_down_sample``), the paper's f_v.
 
     ``overwrite``: ``points`` (a float64 array nobody else reads, e.g. a fresh concatenation passed straight in) is
     the scratch space for its shift to the minimum corner, and is let go before Open3D downsamples: one copy of
-    the points alive then instead of three (a map of millions of points)."""
+    the points alive then instead of three (a map of millions of points).
+
+    ``voxel_order``: the same voxels and centroids (to the last bits of their sums), computed in numpy from the
+    points sorted by voxel and returned in that order, not in Open3D's hash order: about 30 bytes a point beside
+    the points instead of Open3D's ~240, and ~5x faster (a map of millions of points; 1.6M points: 81 MB and
+    0.56 s against 381 MB and 3.1 s). The registration keeps Open3D's order, which its samplers depend on."""
     if voxel_size <= 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size}")
     # Voxelize relative to the minimum corner, in float64, so huge offsets do not alias voxels.
     lo = points.min(axis=0)
+    if voxel_order:
+        down = _voxel_centroids(points, lo, voxel_size)
+        if down is not None:
+            return down
     own = overwrite and points.dtype == np.float64 and points.flags.c_contiguous and points.flags.writeable
     shifted = np.subtract(points, lo, out=points) if own else points - lo
     del points
@@ -29,6 +38,29 @@ def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False) -
     down = cloud.voxel_down_sample(voxel_size)
     del cloud
     return np.asarray(down.points) + lo
+
+
+def _voxel_centroids(points: np.ndarray, lo: np.ndarray, voxel_size: float) -> "np.ndarray | None":
+    """:func:`voxel_down`'s ``voxel_order`` path: Open3D's voxel of each point (``floor((p - lo + v/2) / v)``, its
+    grid about the minimum corner), one int64 key a point, a stable sort by key and the per-voxel sums in that
+    order; ``None`` where the grid's keys would not fit 64 bits (Open3D's path then)."""
+    half = 0.5 * voxel_size
+    span = np.floor((points.max(axis=0) - lo + half) / voxel_size).astype(np.int64) + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
+        return None
+    keys = np.zeros(len(points), dtype=np.int64)
+    for c in range(3):  # one axis at a time: one int64 a point at once
+        keys *= span[c]
+        keys += np.floor((points[:, c] - lo[c] + half) / voxel_size).astype(np.int64)
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    del keys
+    counts = np.diff(np.r_[starts, len(order)])
+    down = np.empty((len(starts), 3))
+    for c in range(3):
+        down[:, c] = np.add.reduceat(points[order, c] - lo[c], starts) / counts + lo[c]
+    return down
 
 
 def nearest_neighbours(

@@ -71,7 +71,9 @@ def render_top_view(
     ax.set_ylabel("y [m]")
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.legend(loc="best", fontsize=8)
+    # below the axes, never over the map: matplotlib's "best" place scans every map point for each spot it tries
+    # (2.5 s and 33 MB for a map of 200,000 points)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2, fontsize=8, frameon=False)
     if title:
         ax.set_title(title, fontsize=10)
     return save_figure(fig, path)

@@ -34,7 +34,7 @@ class MapBuilder:
         self._merged = 0
 
     def add(self, scan: Any, pose: np.ndarray) -> None:
-        pts = voxel_down(as_points(scan, f"scan {self.scans}"), self.voxel_size)
+        pts = voxel_down(as_points(scan, f"scan {self.scans}"), self.voxel_size, voxel_order=True)
         self._parts.append(transform_points(as_transform(pose, f"pose {self.scans}"), pts))
         self._size += len(pts)
         self.scans += 1
@@ -42,10 +42,11 @@ class MapBuilder:
             self._merge()
 
     def _merge(self) -> None:
-        merged = voxel_down(_take_all(self._parts), self.voxel_size, overwrite=True)  # one copy of the points alive
+        # one copy of the points alive, and the voxels summed in numpy (Open3D's hash map takes ~240 bytes a point)
+        merged = voxel_down(_take_all(self._parts), self.voxel_size, overwrite=True, voxel_order=True)
         while len(merged) > self.max_points:
             self.voxel_size *= 2
-            merged = voxel_down(merged, self.voxel_size)
+            merged = voxel_down(merged, self.voxel_size, voxel_order=True)
         self._parts, self._size, self._merged = [merged], len(merged), len(merged)
 
     def points(self) -> np.ndarray:

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
+from bufferx_o3d.sampling import voxel_down
 from bufferx_o3d.transforms import as_transform, inverse
 from bufferx_o3d.validation import MIN_POINTS
 
@@ -29,6 +30,9 @@ MEDIAN_RANGE_VOXELS = 10.0
 """the default voxel is at least the first scan's median range over this"""
 MAX_VOXEL = 1.0
 """the default voxel is at most this (KISS-ICP's voxel at its 100 m range), metres"""
+KISS_SOURCE_POINTS = 2500
+"""about the registration points a scan has at KISS-ICP's design point: its defaults (a 1 m voxel at 100 m range)
+leave 2,359 of the shared real KITTI scan's 124k points (a 64-beam sensor outdoors)"""
 
 
 class OdometryConfig(BaseModel):
@@ -51,6 +55,13 @@ class OdometryConfig(BaseModel):
     )
     deskew: bool = Field(
         True, description="motion-compensate each scan with its per-point times, where the recording has them"
+    )
+    max_source_points: int = Field(
+        KISS_SOURCE_POINTS,
+        ge=100,
+        description="the default voxel is coarsened until the first scan has at most this many registration points "
+        "(KISS-ICP's source: the scan voxelized at 1.5 voxels), KISS-ICP's design point: a dense sensor indoors "
+        "(a 128-beam scan at a 0.29 m voxel has 3,500) pays for ICP like a 64-beam scan outdoors, not 2-3x more",
     )
     max_points_per_voxel: int = Field(20, ge=1, description="KISS-ICP's local map density")
     max_iterations: int = Field(500, ge=1, description="KISS-ICP's ICP iterations at most per scan")
@@ -89,6 +100,7 @@ class OdometryConfig(BaseModel):
             pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
             median = float(np.median(np.linalg.norm(pts, axis=1)))
             voxel = min(max(max_range / 100.0, median / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
+            voxel = budget_voxel(pts[np.linalg.norm(pts, axis=1) <= max_range], voxel, self.max_source_points)
         return self.model_copy(update={"max_range": max_range, "voxel_size": voxel})
 
     def kiss_config(self) -> Any:
@@ -105,6 +117,25 @@ class OdometryConfig(BaseModel):
         config.registration.max_num_threads = self.threads
         config.registration.max_num_iterations = self.max_iterations
         return config
+
+
+def source_points(points: np.ndarray, voxel_size: float) -> int:
+    """How many registration points KISS-ICP keeps of a scan at ``voxel_size``: its source, the scan voxelized at
+    half a voxel and then at 1.5 voxels (Open3D's voxel grid here; KISS-ICP's own differs by its grid origin)."""
+    return len(voxel_down(voxel_down(points, 0.5 * voxel_size), 1.5 * voxel_size))
+
+
+def budget_voxel(points: np.ndarray, voxel_size: float, budget: int) -> float:
+    """``voxel_size``, coarsened (by at least 5% a step, at most to :data:`MAX_VOXEL`) until ``points`` (a scan)
+    have at most ``budget`` registration points (:func:`source_points`); ``voxel_size`` where they already do."""
+    if len(points) == 0:
+        return voxel_size
+    count = source_points(points, voxel_size)
+    while count > budget and voxel_size < MAX_VOXEL:
+        # the count falls about as the voxel's square (a surface), so one step lands near the budget
+        voxel_size = min(voxel_size * max(1.05, float(np.sqrt(count / budget))), MAX_VOXEL)
+        count = source_points(points, voxel_size)
+    return voxel_size
 
 
 def default_kiss_config(first_scan: Any, num_threads: int = 0):

@@ -72,6 +72,17 @@ def test_settings_resolve_on_the_first_scan(handheld) -> None:
         OdometryConfig().kiss_config()
 
 
+def test_a_dense_sensor_gets_a_voxel_with_kiss_icps_registration_points() -> None:
+    from bufferx_o3d.pipelines.odometry import KISS_SOURCE_POINTS, source_points
+
+    scan = simulate_handheld("os0_128", frames=12, seed=0).scans[0]  # 128 beams indoors: 127k points
+    tenth = float(np.median(np.linalg.norm(scan, axis=1))) / 10
+    assert source_points(scan, tenth) > 1.05 * KISS_SOURCE_POINTS  # the median-range rule alone: 2,681 points
+    voxel = OdometryConfig().resolve(scan).voxel_size
+    assert voxel > tenth and source_points(scan, voxel) <= KISS_SOURCE_POINTS
+    assert OdometryConfig(max_source_points=10**6).resolve(scan).voxel_size == pytest.approx(tenth)
+
+
 def test_point_times_of_another_length_are_refused(handheld) -> None:
     odometry = KissOdometry(OdometryConfig(safety_net=False))
     with pytest.raises(ValueError, match="point times"):

@@ -317,9 +317,9 @@ def test_a_bag_with_per_point_times_gives_each_scan_its_times() -> None:
 
 def test_the_map_merges_its_scans_as_one_downsampling_with_one_copy_of_the_points() -> None:
     """MapBuilder's merge gives the points of one voxel downsampling of all its (downsampled, moved) scans, in the
-    same order, while allocating one copy of them beside the parts it holds (numpy's allocations, which
-    tracemalloc sees: their concatenation, shifted in place; it was the concatenation and a shifted copy), so that
-    at most two are alive at a time."""
+    same order, summed in numpy by voxel (``voxel_down(..., voxel_order=True)``), so that tracemalloc sees all it
+    allocates: one copy of the points beside the parts it holds (their concatenation), the voxel keys, their order
+    and the centroids, 3.7x the parts here (88 bytes a point, where Open3D's hash map took ~240 unseen)."""
     import tracemalloc
 
     from bufferx_o3d.sampling import voxel_down
@@ -339,11 +339,10 @@ def test_the_map_merges_its_scans_as_one_downsampling_with_one_copy_of_the_point
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    expected = voxel_down(
-        np.concatenate([transform_points(T, voxel_down(s, voxel)) for s, T in zip(scans, poses)]), voxel
-    )
+    parts = [transform_points(T, voxel_down(s, voxel, voxel_order=True)) for s, T in zip(scans, poses)]
+    expected = voxel_down(np.concatenate(parts), voxel, voxel_order=True)
     assert np.array_equal(points, expected)
-    assert peak < 1.5 * held
+    assert peak < 7.5 * held
     again = builder.points()  # merging the merged map again leaves the array it gave out as it was
     assert np.array_equal(points, expected) and len(again) == len(points)
 

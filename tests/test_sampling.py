@@ -140,3 +140,25 @@ def test_shift_histogram_counts_every_long_difference_once(dense, monkeypatch):
     order = np.lexsort(ref_cells.T[::-1])  # ties in lexicographic cell order, as np.unique sorts keys
     top = ref_cells[order][np.argsort(-ref_counts[order], kind="stable")]
     assert np.array_equal(cells, top)
+
+
+def test_voxel_down_in_voxel_order_gives_open3ds_voxels_in_a_sixth_of_the_memory():
+    import tracemalloc
+
+    rng = np.random.default_rng(4)
+    for scale, offset in ((1.0, 0.0), (50.0, 1e3), (10.0, 4.5e6)):
+        pts = rng.normal(0, scale, (200_000, 3)) + offset
+        a, b = voxel_down(pts, scale / 20), voxel_down(pts, scale / 20, voxel_order=True)
+        assert len(a) == len(b)
+        a, b = a[np.lexsort(a.T)], b[np.lexsort(b.T)]
+        assert np.abs(a - b).max() < 1e-9 * max(offset, scale)  # the same centroids, to the sums' last bits
+    # sorted by voxel: numpy's arrays only, traced, ~39 bytes a point beside the output (Open3D's hash map: ~240)
+    pts = rng.uniform(0, 100, (1_000_000, 3))
+    tracemalloc.start()
+    down = voxel_down(pts, 0.5, voxel_order=True)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert (peak - down.nbytes) / len(pts) < 80
+    # a grid too fine for 64-bit keys takes Open3D's path, with the same answer
+    wide = np.array([[0.0, 0.0, 0.0], [1e6, 1e6, 1e6], [1e6, 1e6, 1e6 + 1e-4]])
+    assert len(voxel_down(wide, 1e-3, voxel_order=True)) == len(voxel_down(wide, 1e-3)) == 2

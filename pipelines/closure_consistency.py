@@ -108,6 +108,65 @@ def consistency_matrix(
     return ok
 
 
+class ConsistencyMatrix:
+    """The pairwise cycle test of closures verified one after another along one trajectory, each pair tested
+    once: a closure added is tested against those before it only, so deciding again after every new closure
+    costs O(n) tests instead of the O(n^2) of :func:`consistency_matrix` (a one-hour recording with 1,000
+    closures: 500,000 tests in all instead of ~170 million). Exact: the odometry poses, path lengths and flagged
+    steps of scans already passed do not change, and a step flagged later lies after every closure's scans (the
+    odometry checks a scan before its closures are verified); a flagged step that does not recomputes the
+    crossings. :attr:`consistent` is ``consistency_matrix(...) & ~crosses(...)`` of the closures added, in order."""
+
+    def __init__(self, config: Optional[ClosureConsistencyConfig] = None) -> None:
+        self.config = config or ClosureConsistencyConfig()
+        self.closures: list[Any] = []
+        self._corrections: list[np.ndarray] = []
+        self._positions: list[np.ndarray] = []
+        self._lengths: list[tuple[float, float]] = []
+        self._steps: set[int] = set()
+        self._cycles = np.eye(0, dtype=bool)  # the cycle test alone
+        self._crossed = np.zeros((0, 0), dtype=bool)
+
+    @property
+    def consistent(self) -> np.ndarray:
+        return self._cycles & ~self._crossed
+
+    def add(
+        self, closures: Sequence[Any], poses: Sequence[np.ndarray], lengths: Sequence[float], untrusted: Sequence[int] = ()
+    ) -> None:
+        """Append ``closures`` (``i``, ``j`` index ``poses``, the odometry, and ``lengths``, its path length at
+        each pose), tested against every closure added before and each other; ``untrusted``: the odometry steps
+        not to be believed so far (:func:`select_consistent`)."""
+        n0 = len(self.closures)
+        for c in closures:
+            self.closures.append(c)
+            self._corrections.append(correction(c.T_i_j, poses[c.i], poses[c.j]))
+            self._positions.append(np.asarray(poses[c.j][:3, 3], dtype=np.float64))
+            self._lengths.append((float(lengths[c.i]), float(lengths[c.j])))
+        n = len(self.closures)
+        cycles = np.eye(n, dtype=bool)
+        cycles[:n0, :n0] = self._cycles
+        for b in range(n0, n):
+            for a in range(b):
+                t, r = disagreement(self._corrections[a], self._corrections[b], self._positions[a], self._positions[b])
+                (ia, ja), (ib, jb) = self._lengths[a], self._lengths[b]
+                t_tol, r_tol = tolerance(abs(ia - ib) + abs(ja - jb), self.config)
+                cycles[a, b] = cycles[b, a] = t <= t_tol and r <= r_tol
+        self._cycles = cycles
+        new_steps = set(int(s) for s in untrusted) - self._steps
+        self._steps |= new_steps
+        last = max((max(c.i, c.j) for c in self.closures[:n0]), default=-1)
+        if any(s <= last for s in new_steps):  # a step inside the earlier closures' cycles: test every pair again
+            self._crossed = crosses(self.closures, sorted(self._steps))
+        else:
+            crossed = np.zeros((n, n), dtype=bool)
+            crossed[:n0, :n0] = self._crossed
+            both = crosses(self.closures, sorted(self._steps), since=n0)
+            crossed[n0:, :] = both[n0:, :]
+            crossed[:, n0:] = both[:, n0:]
+            self._crossed = crossed
+
+
 def maximal_cliques(consistent: np.ndarray) -> list[list[int]]:
     """Every maximal set of mutually consistent closures (Bron-Kerbosch with pivoting), each sorted."""
     n = len(consistent)
@@ -151,6 +210,7 @@ def select_consistent(
     lengths: Sequence[float],
     config: Optional[ClosureConsistencyConfig] = None,
     untrusted: Sequence[int] = (),
+    matrix: Optional["ConsistencyMatrix"] = None,
 ) -> list[Any]:
     """The closures of one trajectory (``i`` and ``j`` index ``poses``, its odometry, and ``lengths``, the path
     length at each pose) with the decision of this module: those already rejected stay rejected; of the
@@ -159,20 +219,29 @@ def select_consistent(
 
     ``untrusted``: odometry steps (step ``k`` from pose ``k - 1`` to pose ``k``) that are not to be believed (the
     odometry's own check flagged them and could not repair them). Two closures whose cycle runs through such a
-    step cannot vouch for each other: their agreement would rest on odometry known to be wrong."""
+    step cannot vouch for each other: their agreement would rest on odometry known to be wrong.
+
+    ``matrix``: a :class:`ConsistencyMatrix` that holds ``closures`` in this order, already tested (the
+    incremental use: :class:`~bufferx_o3d.pipelines.slam.LoopClosingSLAM` decides again after every closure);
+    without it every pair is tested here."""
     cfg = config or ClosureConsistencyConfig()
     verified = [k for k, c in enumerate(closures) if c.accepted]
     out = list(closures)
     if not verified:
         return out
     chosen = [closures[k] for k in verified]
-    consistent = consistency_matrix(
-        [correction(c.T_i_j, poses[c.i], poses[c.j]) for c in chosen],
-        [poses[c.j][:3, 3] for c in chosen],
-        path_between([lengths[c.i] for c in chosen], [lengths[c.j] for c in chosen]),
-        cfg,
-    )
-    consistent &= ~crosses(chosen, untrusted)
+    if matrix is not None:
+        if len(matrix.closures) != len(closures) or any(a is not b for a, b in zip(matrix.closures, closures)):
+            raise ValueError("select_consistent: the matrix holds other closures than those given")
+        consistent = matrix.consistent[np.ix_(verified, verified)]
+    else:
+        consistent = consistency_matrix(
+            [correction(c.T_i_j, poses[c.i], poses[c.j]) for c in chosen],
+            [poses[c.j][:3, 3] for c in chosen],
+            path_between([lengths[c.i] for c in chosen], [lengths[c.j] for c in chosen]),
+            cfg,
+        )
+        consistent &= ~crosses(chosen, untrusted)
     keep, reasons = choose(chosen, consistent, cfg)
     for idx, k in enumerate(verified):
         if idx not in keep:
@@ -180,9 +249,10 @@ def select_consistent(
     return out
 
 
-def crosses(closures: Sequence[Any], steps: Sequence[int]) -> np.ndarray:
+def crosses(closures: Sequence[Any], steps: Sequence[int], since: int = 0) -> np.ndarray:
     """``(n, n)`` booleans: whether the cycle of two closures (odometry from scan ``i`` to ``k`` and from ``j`` to
-    ``l``) runs through one of the odometry ``steps`` (step ``s`` joins poses ``s - 1`` and ``s``)."""
+    ``l``) runs through one of the odometry ``steps`` (step ``s`` joins poses ``s - 1`` and ``s``); ``since``: only
+    the pairs with a closure from that index on are tested (the others left False)."""
     n = len(closures)
     steps = np.asarray(sorted(steps), dtype=np.int64)
     out = np.zeros((n, n), dtype=bool)
@@ -192,8 +262,8 @@ def crosses(closures: Sequence[Any], steps: Sequence[int]) -> np.ndarray:
     def any_in(lo: int, hi: int) -> bool:  # a step s with lo < s <= hi
         return bool(np.searchsorted(steps, hi, side="right") > np.searchsorted(steps, lo, side="right"))
 
-    for a in range(n):
-        for b in range(a + 1, n):
+    for b in range(max(since, 1), n):
+        for a in range(b):
             ca, cb = closures[a], closures[b]
             hit = any_in(min(ca.i, cb.i), max(ca.i, cb.i)) or any_in(min(ca.j, cb.j), max(ca.j, cb.j))
             out[a, b] = out[b, a] = hit

@@ -21,14 +21,13 @@ from bufferx_o3d.io import as_points
 from bufferx_o3d.transforms import relative_pose
 from bufferx_o3d.validation import MIN_POINTS
 
-from .closure_consistency import select_consistent
+from .closure_consistency import ConsistencyMatrix, select_consistent
 from .global_registration import GlobalRegistration, default_global_registration
 from .loop_closure import (
     LoopClosure,
     LoopClosureConfig,
     median_range,
     odometry_consistency_inputs,
-    path_lengths,
     propose_candidates,
     verify_loop_closure,
 )
@@ -92,6 +91,8 @@ class LoopClosingSLAM:
         self.odometry_poses: list[np.ndarray] = []
         self.closures: list[LoopClosure] = []
         self._verified: list[LoopClosure] = []  # passed verification: the candidates of the consistency test
+        self._consistency = ConsistencyMatrix(self.config.loop_closure.consistency)  # their pairs, each tested once
+        self._path: list[float] = [0.0]  # odometry path length up to each pose (path_lengths, kept up to date)
         self._loop_edges: dict[tuple[int, int], Edge] = {}
         self.scale: Optional[RegistrationScale] = None
         self._travelled = 0.0  # odometry path length up to the newest scan
@@ -164,6 +165,13 @@ class LoopClosingSLAM:
         now = {(c.i, c.j): c for c in self.closures}
         return [now[(c.i, c.j)] for c in found], changed
 
+    def _lengths(self) -> np.ndarray:
+        """:func:`.loop_closure.path_lengths` of the odometry, extended by the poses added since the last call."""
+        poses = self.odometry_poses
+        for k in range(len(self._path), len(poses)):
+            self._path.append(self._path[-1] + float(np.linalg.norm(poses[k][:3, 3] - poses[k - 1][:3, 3])))
+        return np.asarray(self._path)
+
     def _decide(self, verified: list[LoopClosure]) -> bool:
         """Add newly ``verified`` closures to the candidates, decide again which of all candidates the graph
         holds (:func:`.closure_consistency.select_consistent` on the odometry) and update the graph and
@@ -173,8 +181,10 @@ class LoopClosingSLAM:
         self._verified += verified
         rule = self.config.loop_closure.consistency
         untrusted = getattr(self._odometry, "unrepaired", ())  # flagged by the odometry's check, and kept as it was
+        lengths = self._lengths()
+        self._consistency.add(verified, self.odometry_poses, lengths, untrusted)
         decided = select_consistent(
-            self._verified, self.odometry_poses, path_lengths(self.odometry_poses), rule, untrusted
+            self._verified, self.odometry_poses, lengths, rule, untrusted, matrix=self._consistency
         )
         keep = {(c.i, c.j): c for c in decided if c.accepted}
         changed = False

@@ -135,3 +135,66 @@ def test_closures_do_not_vouch_for_each_other_through_odometry_the_check_could_n
     # a flagged step outside both closures' cycle changes nothing
     outside = select_consistent([right, wrong], odometry, lengths, ClosureConsistencyConfig(), untrusted=[85])
     assert [c.accepted for c in outside] == [True, True]
+
+
+def test_the_consistency_matrix_tests_each_pair_once_and_agrees_with_testing_all() -> None:
+    """Closures verified one after another along a drifting trajectory (right ones and 90-deg look-alikes, flagged
+    odometry steps arriving as the walk goes on): after each new closure the incremental matrix is the full test of
+    every pair, and over the whole run each pair was tested once (n(n-1)/2 cycle tests, not ~n^3/6)."""
+    import bufferx_o3d.pipelines.closure_consistency as cc
+
+    rng = np.random.default_rng(7)
+    truth = [make_transform(_yaw(3.0 * k), [float(k), 0.1 * k, 0.0]) for k in range(200)]
+    drift = make_transform(_yaw(0.05), [0.01, 0.0, 0.0])
+    odometry = [truth[0]]
+    for k in range(1, 200):
+        odometry.append(odometry[-1] @ drift @ relative_pose(truth[k], truth[k - 1]))
+    lengths = path_lengths(odometry)
+    config = ClosureConsistencyConfig()
+    matrix = cc.ConsistencyMatrix(config)
+    calls = {"n": 0}
+    original = cc.disagreement
+
+    def counted(*args):
+        calls["n"] += 1
+        return original(*args)
+
+    closures: list[LoopClosure] = []
+    steps: list[int] = []
+    try:
+        cc.disagreement = counted
+        for j in range(40, 200, 4):
+            i = int(rng.integers(0, j - 30))
+            T = relative_pose(truth[j], truth[i])
+            if rng.random() < 0.3:
+                T = make_transform(_yaw(90.0), [0.0, 4.0, 0.0]) @ T
+            new = [_closure(i, j, T, fitness=float(rng.uniform(0.4, 0.8)))]
+            if rng.random() < 0.2:
+                steps.append(j)  # flagged at scan j, before its closures are verified
+            before = calls["n"]
+            matrix.add(new, odometry, lengths, steps)
+            assert calls["n"] - before == len(closures)  # the new closure against each earlier one, no more
+            closures += new
+            full = cc.consistency_matrix(
+                [cc.correction(c.T_i_j, odometry[c.i], odometry[c.j]) for c in closures],
+                [odometry[c.j][:3, 3] for c in closures],
+                cc.path_between([lengths[c.i] for c in closures], [lengths[c.j] for c in closures]),
+                config,
+            ) & ~cc.crosses(closures, steps)
+            assert np.array_equal(matrix.consistent, full)
+    finally:
+        cc.disagreement = original
+    n = len(closures)
+    assert n == 40 and 0 < matrix.consistent.sum() < n * n
+    decided = select_consistent(closures, odometry, lengths, config, steps, matrix=matrix)
+    assert [c.accepted for c in decided] == [c.accepted for c in select_consistent(closures, odometry, lengths, config, steps)]
+    # a step flagged inside earlier cycles (not how the odometry flags them) makes every pair be tested again
+    matrix.add([], odometry, lengths, steps + [45])
+    assert np.array_equal(matrix.consistent[:n, :n], cc.consistency_matrix(
+        [cc.correction(c.T_i_j, odometry[c.i], odometry[c.j]) for c in closures],
+        [odometry[c.j][:3, 3] for c in closures],
+        cc.path_between([lengths[c.i] for c in closures], [lengths[c.j] for c in closures]),
+        config,
+    ) & ~cc.crosses(closures, steps + [45]))
+    with pytest.raises(ValueError, match="other closures"):
+        select_consistent(closures[:-1], odometry, lengths, config, steps, matrix=matrix)

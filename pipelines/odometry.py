@@ -65,6 +65,13 @@ class OdometryConfig(BaseModel):
     )
     max_points_per_voxel: int = Field(20, ge=1, description="KISS-ICP's local map density")
     max_iterations: int = Field(500, ge=1, description="KISS-ICP's ICP iterations at most per scan")
+    coarse_points: int = Field(
+        600,
+        ge=0,
+        description="ICP runs first on about this many of the registration points (every k-th), then on all of "
+        "them from there: where the prediction is far off (fast turns at 2 Hz) most iterations are spent getting "
+        "near, and those cost a fraction on a subset; 0: one ICP on all points, as KISS-ICP",
+    )
     safety_net: bool = Field(True, description="check every step and re-register a suspect one by BUFFER-X")
     suspect_fit_ratio: float = Field(
         0.8,
@@ -258,17 +265,25 @@ class KissOdometry:
         return as_transform(pose, name="odometry pose")
 
     def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
-        """KISS-ICP's point-to-map ICP from ``guess`` with its adaptive kernel."""
+        """KISS-ICP's point-to-map ICP from ``guess`` with its adaptive kernel: on every k-th point first (about
+        ``coarse_points`` of them), then on all from where that one stopped."""
         sigma = self._parts["threshold"].get_threshold()
-        return np.asarray(
-            self._parts["registration"].align_points_to_map(
-                points=source,
-                voxel_map=self._parts["map"],
-                initial_guess=guess,
-                max_correspondance_distance=3 * sigma,
-                kernel=sigma,
+
+        def icp(points: np.ndarray, start: np.ndarray) -> np.ndarray:
+            return np.asarray(
+                self._parts["registration"].align_points_to_map(
+                    points=points,
+                    voxel_map=self._parts["map"],
+                    initial_guess=start,
+                    max_correspondance_distance=3 * sigma,
+                    kernel=sigma,
+                )
             )
-        )
+
+        n = self.settings.coarse_points
+        if n and len(source) >= 2 * n:
+            guess = icp(np.ascontiguousarray(source[:: len(source) // n]), guess)
+        return icp(source, guess)
 
     def _check(self, k: int, pts: np.ndarray, source: np.ndarray, guess: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """The step check of scan ``k``: ``pose`` (ICP's from the prediction ``guess``) kept, or the rescued pose

@@ -83,6 +83,30 @@ def test_a_dense_sensor_gets_a_voxel_with_kiss_icps_registration_points() -> Non
     assert OdometryConfig(max_source_points=10**6).resolve(scan).voxel_size == pytest.approx(tenth)
 
 
+def test_icp_gets_near_on_a_subset_first_and_ends_where_icp_on_all_points_ends(handheld) -> None:
+    """The coarse stage: every k-th registration point (about coarse_points) first, then all of them from there;
+    the poses are those of one ICP on all points, to within ICP's own noise."""
+    sizes: list[int] = []
+    coarse = KissOdometry(OdometryConfig(coarse_points=300))
+    coarse.register(handheld.scans[0])
+    icp = coarse._parts["registration"]
+
+    class Spy:
+        def align_points_to_map(self, points, **kw):
+            sizes.append(len(points))
+            return icp.align_points_to_map(points=points, **kw)
+
+    coarse._parts["registration"] = Spy()
+    poses = [np.eye(4)] + [coarse.register(scan) for scan in handheld.scans[1:12]]
+    full_odometry = KissOdometry(OdometryConfig(coarse_points=0))
+    full = [full_odometry.register(scan) for scan in handheld.scans[:12]]
+    pairs = list(zip(sizes[:-1], sizes[1:]))
+    assert any(300 <= a <= 600 and b >= 2 * a for a, b in pairs), sizes  # a subset, then all points
+    for k in range(1, 12):
+        step, ref = relative_pose(poses[k], poses[k - 1]), relative_pose(full[k], full[k - 1])
+        assert np.linalg.norm(step[:3, 3] - ref[:3, 3]) < 0.02 and rotation_error(step, ref) < 0.3, f"step {k}"
+
+
 def test_point_times_of_another_length_are_refused(handheld) -> None:
     odometry = KissOdometry(OdometryConfig(safety_net=False))
     with pytest.raises(ValueError, match="point times"):

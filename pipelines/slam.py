@@ -55,6 +55,14 @@ class SLAMConfig(BaseModel):
         "(the query scan's median range), so a walk and a drive search as often per place, not per scan; 0: at "
         "every query_every-th scan",
     )
+    max_query_backoff: int = Field(
+        8,
+        ge=1,
+        description="after a closure search whose candidates all failed verification (no pose, low fitness, few "
+        "correspondences) the next one waits twice the spacing, then four times, ... at most this many times "
+        "(reset by a verified closure): where registrations keep failing (no overlap with the candidates, an "
+        "odometry that is lost) the searches thin out instead of costing a registration at every scan; 1: off",
+    )
     keyframe_every: int = Field(
         1,
         ge=1,
@@ -97,6 +105,7 @@ class LoopClosingSLAM:
         self.scale: Optional[RegistrationScale] = None
         self._travelled = 0.0  # odometry path length up to the newest scan
         self._last_query: Optional[float] = None  # path length at the last closure search
+        self._failed_searches = 0  # closure searches in a row whose candidates all failed verification
 
     @property
     def poses(self) -> list[np.ndarray]:
@@ -133,11 +142,13 @@ class LoopClosingSLAM:
     def _query_due(self, pts: np.ndarray) -> bool:
         """Whether the newest scan (its points ``pts``) searches for closures: ``query_spacing`` metres of path
         since the last search that verified a candidate (a search that finds none costs nothing and does not
-        count)."""
+        count), times 2 for each search in a row whose candidates all failed verification (at most
+        ``max_query_backoff`` times)."""
         spacing = self.config.query_spacing
         if spacing is None:
             radius = self.config.loop_closure.search_radius or median_range(pts)
             spacing = radius / 2
+        spacing *= min(2**self._failed_searches, self.config.max_query_backoff)
         return self._last_query is None or self._travelled - self._last_query >= spacing
 
     def _close_loops(self, j: int, scan: np.ndarray) -> tuple[list[LoopClosure], bool]:
@@ -160,6 +171,7 @@ class LoopClosingSLAM:
             )
         if found:
             self._last_query = self._travelled
+            self._failed_searches = 0 if any(c.accepted for c in found) else self._failed_searches + 1
         self.closures.extend(found)
         changed = self._decide([c for c in found if c.accepted])
         now = {(c.i, c.j): c for c in self.closures}

@@ -198,3 +198,50 @@ def test_the_consistency_matrix_tests_each_pair_once_and_agrees_with_testing_all
     ) & ~cc.crosses(closures, steps + [45]))
     with pytest.raises(ValueError, match="other closures"):
         select_consistent(closures[:-1], odometry, lengths, config, steps, matrix=matrix)
+
+
+def test_closure_searches_thin_out_where_every_registration_fails() -> None:
+    """A walk out and back whose every closure registration finds no pose (a lost odometry, or a narrow view that
+    never sees the same walls twice): after each failed search the next waits twice the spacing, up to
+    max_query_backoff times; with the backoff off, a registration every spacing of the way back."""
+    import open3d as o3d
+
+    from bufferx_o3d.pipelines.loop_closure import median_range
+
+    class OutAndBack:
+        """Odometry of a sensor walking 1 m a scan along x for 100 scans, then back."""
+
+        def __init__(self) -> None:
+            self.k = 0
+
+        def register(self, scan):
+            x = self.k if self.k < 100 else 200 - self.k
+            self.k += 1
+            return make_transform(t=[float(x), 0, 0])
+
+    rng = np.random.default_rng(5)
+    scans = [rng.uniform(-6, 6, size=(1500, 3)) for _ in range(200)]
+    spacing = median_range(scans[0]) / 2  # the default: half the search radius, ~3 m
+
+    def run(backoff: int) -> list[float]:
+        slam = LoopClosingSLAM(None, SLAMConfig(max_query_backoff=backoff), odometry=OutAndBack())
+        at: list[float] = []
+
+        def fails(source, target):
+            at.append(slam._travelled)
+            return o3d.pipelines.registration.RegistrationResult()  # identity, fitness 0: no pose
+
+        slam._register = fails
+        for s in scans:
+            slam.add_scan(s)
+        assert not any(c.accepted for c in slam.closures)
+        return at
+
+    every, thinned = run(1), run(8)
+    assert np.all(np.diff(every) < spacing + 1.1)  # a search every spacing (to the next whole metre walked)
+    gaps = np.diff(thinned)
+    assert len(every) > 3 * len(thinned) and len(thinned) >= 5
+    # twice the wait after each failed search, then 8x; to within the 1 m a scan walks and the 5 % by which the
+    # query scans' median ranges differ
+    expected = spacing * np.array([2, 4, 8, 8])
+    assert np.all(np.abs(gaps[:4] - expected) <= 1.0 + 0.05 * expected), gaps / spacing

@@ -132,7 +132,11 @@ class ConsistencyMatrix:
         return self._cycles & ~self._crossed
 
     def add(
-        self, closures: Sequence[Any], poses: Sequence[np.ndarray], lengths: Sequence[float], untrusted: Sequence[int] = ()
+        self,
+        closures: Sequence[Any],
+        poses: Sequence[np.ndarray],
+        lengths: Sequence[float],
+        untrusted: Sequence[int] = (),
     ) -> None:
         """Append ``closures`` (``i``, ``j`` index ``poses``, the odometry, and ``lengths``, its path length at
         each pose), tested against every closure added before and each other; ``untrusted``: the odometry steps

@@ -187,15 +187,21 @@ def test_the_consistency_matrix_tests_each_pair_once_and_agrees_with_testing_all
     n = len(closures)
     assert n == 40 and 0 < matrix.consistent.sum() < n * n
     decided = select_consistent(closures, odometry, lengths, config, steps, matrix=matrix)
-    assert [c.accepted for c in decided] == [c.accepted for c in select_consistent(closures, odometry, lengths, config, steps)]
+    assert [c.accepted for c in decided] == [
+        c.accepted for c in select_consistent(closures, odometry, lengths, config, steps)
+    ]
     # a step flagged inside earlier cycles (not how the odometry flags them) makes every pair be tested again
     matrix.add([], odometry, lengths, steps + [45])
-    assert np.array_equal(matrix.consistent[:n, :n], cc.consistency_matrix(
-        [cc.correction(c.T_i_j, odometry[c.i], odometry[c.j]) for c in closures],
-        [odometry[c.j][:3, 3] for c in closures],
-        cc.path_between([lengths[c.i] for c in closures], [lengths[c.j] for c in closures]),
-        config,
-    ) & ~cc.crosses(closures, steps + [45]))
+    assert np.array_equal(
+        matrix.consistent[:n, :n],
+        cc.consistency_matrix(
+            [cc.correction(c.T_i_j, odometry[c.i], odometry[c.j]) for c in closures],
+            [odometry[c.j][:3, 3] for c in closures],
+            cc.path_between([lengths[c.i] for c in closures], [lengths[c.j] for c in closures]),
+            config,
+        )
+        & ~cc.crosses(closures, steps + [45]),
+    )
     with pytest.raises(ValueError, match="other closures"):
         select_consistent(closures[:-1], odometry, lengths, config, steps, matrix=matrix)
 

@@ -36,7 +36,7 @@ import numpy as np
 from .config import BufferXConfig
 from .inlier_search import ScaleMatches, consensus_maximization
 from .refinement import Surface, refine_pose
-from .sampling import neighbourhood_eigenvalues, random_subset, voxel_down
+from .sampling import extent, neighbourhood_eigenvalues, random_subset, voxel_down
 from .solvers import kabsch, solve_consensus
 from .transforms import make_transform, rotation_angle, rotation_z, transform_points
 
@@ -284,8 +284,9 @@ def shift_histogram(
     sorted otherwise."""
     if len(source) == 0 or len(target) == 0:
         return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    lo = np.floor((target.min(axis=0) - source.max(axis=0)) / bin_size).astype(np.int64) - 1
-    span = np.floor((target.max(axis=0) - source.min(axis=0)) / bin_size).astype(np.int64) + 2 - lo
+    (s_lo, s_hi), (t_lo, t_hi) = extent(source), extent(target)
+    lo = np.floor((t_lo - s_hi) / bin_size).astype(np.int64) - 1
+    span = np.floor((t_hi - s_lo) / bin_size).astype(np.int64) + 2 - lo
     total = float(np.prod(span.astype(np.float64)))
     if total >= 2.0**62:
         raise ValueError(f"shift_histogram: {span.tolist()} bins of {bin_size:g} do not fit 64-bit keys")

@@ -33,7 +33,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .config import BufferXConfig
-from .sampling import nearest_neighbours
+from .sampling import extent, nearest_neighbours
 from .validation import MIN_POINTS, Refusal, refuse
 
 LINEAR_RATIO = 1e-8
@@ -99,7 +99,8 @@ class CloudGeometry:
         w, v = np.linalg.eigh(centred.T @ centred / max(len(pts) - 1, 1))
         self.eigenvalues = np.maximum(w[::-1], 0.0)
         proj = (self.points - pts.mean(axis=0)) @ v[:, ::-1]
-        self.sizes = proj.max(axis=0) - proj.min(axis=0)
+        lo, hi = extent(proj)
+        self.sizes = hi - lo
 
     @property
     def coincident(self) -> bool:

@@ -11,6 +11,18 @@ import open3d as o3d
 from .io import to_open3d
 
 
+def extent(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The per-axis minimum and maximum of ``(N, D)`` points, a column at a time: numpy reduces a C-ordered
+    ``(N, 3)`` array along axis 0 about 7x slower than each of its columns alone (2M points: 67 ms against 10 ms),
+    with the same values."""
+    points = np.asarray(points)
+    if points.ndim != 2 or len(points) == 0:
+        raise ValueError(f"extent: expected a non-empty (N, D) array, got shape {points.shape}")
+    lo = np.array([points[:, c].min() for c in range(points.shape[1])])
+    hi = np.array([points[:, c].max() for c in range(points.shape[1])])
+    return lo, hi
+
+
 def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False, voxel_order: bool = False) -> np.ndarray:
     """Centroid-per-voxel downsampling (Open3D's ``voxel_down_sample``), the paper's f_v.
 
@@ -19,15 +31,15 @@ def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False, v
     the points alive then instead of three (a map of millions of points).
 
     ``voxel_order``: the same voxels and centroids (to the last bits of their sums), computed in numpy from the
-    points sorted by voxel and returned in that order, not in Open3D's hash order: about 30 bytes a point beside
+    points sorted by voxel and returned in that order, not in Open3D's hash order: about 40 bytes a point beside
     the points instead of Open3D's ~240, and ~5x faster (a map of millions of points; 1.6M points: 81 MB and
     0.56 s against 381 MB and 3.1 s). The registration keeps Open3D's order, which its samplers depend on."""
     if voxel_size <= 0:
         raise ValueError(f"voxel_size must be positive, got {voxel_size}")
     # Voxelize relative to the minimum corner, in float64, so huge offsets do not alias voxels.
-    lo = points.min(axis=0)
+    lo, hi = extent(points)
     if voxel_order:
-        down = _voxel_centroids(points, lo, voxel_size)
+        down = _voxel_centroids(points, lo, hi, voxel_size)
         if down is not None:
             return down
     own = overwrite and points.dtype == np.float64 and points.flags.c_contiguous and points.flags.writeable
@@ -40,12 +52,12 @@ def voxel_down(points: np.ndarray, voxel_size: float, overwrite: bool = False, v
     return np.asarray(down.points) + lo
 
 
-def _voxel_centroids(points: np.ndarray, lo: np.ndarray, voxel_size: float) -> "np.ndarray | None":
+def _voxel_centroids(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, voxel_size: float) -> "np.ndarray | None":
     """:func:`voxel_down`'s ``voxel_order`` path: Open3D's voxel of each point (``floor((p - lo + v/2) / v)``, its
-    grid about the minimum corner), one int64 key a point, a stable sort by key and the per-voxel sums in that
-    order; ``None`` where the grid's keys would not fit 64 bits (Open3D's path then)."""
+    grid about the minimum corner ``lo``; ``hi``: the points' maximum), one int64 key a point, a stable sort by
+    key and the per-voxel sums in that order; ``None`` where the grid's keys would not fit 64 bits (Open3D's path then)."""
     half = 0.5 * voxel_size
-    span = np.floor((points.max(axis=0) - lo + half) / voxel_size).astype(np.int64) + 1
+    span = np.floor((hi - lo + half) / voxel_size).astype(np.int64) + 1
     if float(np.prod(span.astype(np.float64))) >= 2.0**62:
         return None
     keys = np.zeros(len(points), dtype=np.int64)

@@ -162,3 +162,14 @@ def test_voxel_down_in_voxel_order_gives_open3ds_voxels_in_a_sixth_of_the_memory
     # a grid too fine for 64-bit keys takes Open3D's path, with the same answer
     wide = np.array([[0.0, 0.0, 0.0], [1e6, 1e6, 1e6], [1e6, 1e6, 1e6 + 1e-4]])
     assert len(voxel_down(wide, 1e-3, voxel_order=True)) == len(voxel_down(wide, 1e-3)) == 2
+
+
+def test_extent_is_numpys_axis_minimum_and_maximum():
+    from bufferx_o3d.sampling import extent
+
+    pts = np.random.default_rng(6).normal(0, 50, (10_000, 3)) + [4.5e6, 0.0, -3.0]
+    lo, hi = extent(pts)
+    assert np.array_equal(lo, pts.min(axis=0)) and np.array_equal(hi, pts.max(axis=0))
+    assert extent(pts.astype(np.float32))[0].dtype == np.float32
+    with pytest.raises(ValueError, match="non-empty"):
+        extent(np.zeros((0, 3)))

@@ -51,7 +51,8 @@ class OdometryConfig(BaseModel):
         description="metres; default: KISS-ICP's max_range / 100, but at least a tenth of the first scan's median "
         "range and at most 1 m (indoors, where the farthest return is 20 m and the median 6 m, 0.6 m rather "
         "than 0.2 m: ICP's cost falls with the voxel's square, and the step check tells failed steps from right "
-        "ones as well there)",
+        "ones as well there), coarser where the first scan would keep more than max_source_points registration "
+        "points",
     )
     deskew: bool = Field(
         True, description="motion-compensate each scan with its per-point times, where the recording has them"

@@ -102,10 +102,20 @@ def consistency_matrix(
     ok = np.eye(n, dtype=bool)
     for a in range(n):
         for b in range(a + 1, n):
-            t, r = disagreement(corrections[a], corrections[b], np.asarray(positions[a]), np.asarray(positions[b]))
-            t_tol, r_tol = tolerance(float(path[a, b]), config)
-            ok[a, b] = ok[b, a] = t <= t_tol and r <= r_tol
+            ok[a, b] = ok[b, a] = pair_consistent(
+                corrections[a], corrections[b], positions[a], positions[b], float(path[a, b]), config
+            )
     return ok
+
+
+def pair_consistent(
+    C_a: np.ndarray, C_b: np.ndarray, p_a: np.ndarray, p_b: np.ndarray, path: float, config: ClosureConsistencyConfig
+) -> bool:
+    """The cycle test of two closures: their :func:`disagreement` within the :func:`tolerance` of ``path`` metres
+    of odometry in their cycle."""
+    t, r = disagreement(C_a, C_b, np.asarray(p_a), np.asarray(p_b))
+    t_tol, r_tol = tolerance(path, config)
+    return t <= t_tol and r <= r_tol
 
 
 class ConsistencyMatrix:
@@ -152,22 +162,24 @@ class ConsistencyMatrix:
         cycles[:n0, :n0] = self._cycles
         for b in range(n0, n):
             for a in range(b):
-                t, r = disagreement(self._corrections[a], self._corrections[b], self._positions[a], self._positions[b])
-                (ia, ja), (ib, jb) = self._lengths[a], self._lengths[b]
-                t_tol, r_tol = tolerance(abs(ia - ib) + abs(ja - jb), self.config)
-                cycles[a, b] = cycles[b, a] = t <= t_tol and r <= r_tol
+                (ia, ja), (ib, jb) = self._lengths[a], self._lengths[b]  # path_between's two sides
+                cycles[a, b] = cycles[b, a] = pair_consistent(
+                    self._corrections[a],
+                    self._corrections[b],
+                    self._positions[a],
+                    self._positions[b],
+                    abs(ia - ib) + abs(ja - jb),
+                    self.config,
+                )
         self._cycles = cycles
         new_steps = set(int(s) for s in untrusted) - self._steps
         self._steps |= new_steps
         last = max((max(c.i, c.j) for c in self.closures[:n0]), default=-1)
         if any(s <= last for s in new_steps):  # a step inside the earlier closures' cycles: test every pair again
             self._crossed = crosses(self.closures, sorted(self._steps))
-        else:
-            crossed = np.zeros((n, n), dtype=bool)
+        else:  # the new closures' pairs only, beside the earlier pairs' as they were
+            crossed = crosses(self.closures, sorted(self._steps), since=n0)
             crossed[:n0, :n0] = self._crossed
-            both = crosses(self.closures, sorted(self._steps), since=n0)
-            crossed[n0:, :] = both[n0:, :]
-            crossed[:, n0:] = both[:, n0:]
             self._crossed = crossed
 
 

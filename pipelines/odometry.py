@@ -96,19 +96,18 @@ class OdometryConfig(BaseModel):
     def resolve(self, first_scan: Any) -> "OdometryConfig":
         """A copy with ``max_range`` and ``voxel_size`` set: given values kept, the others derived from
         ``first_scan`` (its farthest return, KISS-ICP's 100 m cap, its voxel rule)."""
-        max_range = self.max_range
+        max_range, voxel = self.max_range, self.voxel_size
+        if max_range is not None and voxel is not None:
+            return self.model_copy()
+        pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
+        ranges = np.linalg.norm(pts, axis=1)
         if max_range is None:
-            pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
-            ranges = np.linalg.norm(pts, axis=1)
             max_range = min(float(ranges.max()), KISS_MAX_RANGE)
             if max_range <= 0:
                 raise ValueError("first scan: all points are at the sensor origin")
-        voxel = self.voxel_size
         if voxel is None:
-            pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
-            median = float(np.median(np.linalg.norm(pts, axis=1)))
-            voxel = min(max(max_range / 100.0, median / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
-            voxel = budget_voxel(pts[np.linalg.norm(pts, axis=1) <= max_range], voxel, self.max_source_points)
+            voxel = min(max(max_range / 100.0, float(np.median(ranges)) / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
+            voxel = budget_voxel(pts[ranges <= max_range], voxel, self.max_source_points)
         return self.model_copy(update={"max_range": max_range, "voxel_size": voxel})
 
     def kiss_config(self) -> Any:

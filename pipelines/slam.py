@@ -100,7 +100,7 @@ class LoopClosingSLAM:
         self.closures: list[LoopClosure] = []
         self._verified: list[LoopClosure] = []  # passed verification: the candidates of the consistency test
         self._consistency = ConsistencyMatrix(self.config.loop_closure.consistency)  # their pairs, each tested once
-        self._path: list[float] = []  # odometry path length up to each pose (loop_closure.path_lengths)
+        self._path: list[float] = []  # odometry path length up to each pose (_path_lengths)
         self._loop_edges: dict[tuple[int, int], Edge] = {}
         self.scale: Optional[RegistrationScale] = None
         self._last_query: Optional[float] = None  # path length at the last closure search
@@ -123,12 +123,10 @@ class LoopClosingSLAM:
         self.odometry_poses.append(T_odo)
         if k == 0:
             self.graph.add_node(0, T_odo, fixed=True)
-            self._path.append(0.0)
         else:
             delta = relative_pose(T_odo, self.odometry_poses[k - 1])
             self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
             self.graph.add_edge(k - 1, k, delta, kind="odometry")
-            self._path.append(self._path[-1] + float(np.linalg.norm(T_odo[:3, 3] - self.odometry_poses[k - 1][:3, 3])))
         if k == 1:
             self.scale = compute_registration_scale(pts, self.keyframes[0])
         changed = False
@@ -177,10 +175,19 @@ class LoopClosingSLAM:
         now = {(c.i, c.j): c for c in self.closures}
         return [now[(c.i, c.j)] for c in found], changed
 
+    def _path_lengths(self) -> list[float]:
+        """:func:`.loop_closure.path_lengths` of :attr:`odometry_poses`, extended by the poses added since the last
+        call."""
+        poses, path = self.odometry_poses, self._path
+        for k in range(len(path), len(poses)):
+            path.append(path[-1] + float(np.linalg.norm(poses[k][:3, 3] - poses[k - 1][:3, 3])) if k else 0.0)
+        return path
+
     @property
     def _travelled(self) -> float:
         """Odometry path length up to the newest scan."""
-        return self._path[-1] if self._path else 0.0
+        path = self._path_lengths()
+        return path[-1] if path else 0.0
 
     def _decide(self, verified: list[LoopClosure]) -> bool:
         """Add newly ``verified`` closures to the candidates, decide again which of all candidates the graph
@@ -191,7 +198,7 @@ class LoopClosingSLAM:
         self._verified += verified
         rule = self.config.loop_closure.consistency
         untrusted = getattr(self._odometry, "unrepaired", ())  # flagged by the odometry's check, and kept as it was
-        lengths = np.asarray(self._path)
+        lengths = np.asarray(self._path_lengths())
         self._consistency.add(verified, self.odometry_poses, lengths, untrusted)
         decided = select_consistent(
             self._verified, self.odometry_poses, lengths, rule, untrusted, matrix=self._consistency

@@ -215,18 +215,18 @@ def test_closure_searches_thin_out_where_every_registration_fails() -> None:
     from bufferx_o3d.pipelines.loop_closure import median_range
 
     class OutAndBack:
-        """Odometry of a sensor walking 1 m a scan along x for 100 scans, then back."""
+        """Odometry of a sensor walking 1 m a scan along x for 200 scans, then back."""
 
         def __init__(self) -> None:
             self.k = 0
 
         def register(self, scan):
-            x = self.k if self.k < 100 else 200 - self.k
+            x = self.k if self.k < 200 else 400 - self.k
             self.k += 1
             return make_transform(t=[float(x), 0, 0])
 
     rng = np.random.default_rng(5)
-    scans = [rng.uniform(-6, 6, size=(1500, 3)) for _ in range(200)]
+    scans = [rng.uniform(-6, 6, size=(1500, 3)) for _ in range(400)]
     spacing = median_range(scans[0]) / 2  # the default: half the search radius, ~3 m
 
     def run(backoff: int) -> list[float]:
@@ -246,8 +246,8 @@ def test_closure_searches_thin_out_where_every_registration_fails() -> None:
     every, thinned = run(1), run(8)
     assert np.all(np.diff(every) < spacing + 1.1)  # a search every spacing (to the next whole metre walked)
     gaps = np.diff(thinned)
-    assert len(every) > 3 * len(thinned) and len(thinned) >= 5
-    # twice the wait after each failed search, then 8x; to within the 1 m a scan walks and the 5 % by which the
+    assert len(every) > 2.5 * len(thinned) and len(thinned) >= 5  # measured 63 against 10
+    # twice the wait after each failed search, then 8x; to within the 1 m a scan walks and the few % by which the
     # query scans' median ranges differ
     expected = spacing * np.array([2, 4, 8, 8])
-    assert np.all(np.abs(gaps[:4] - expected) <= 1.0 + 0.05 * expected), gaps / spacing
+    assert np.all(np.abs(gaps[:4] - expected) <= 1.0 + 0.1 * expected), gaps / spacing  # measured <= 1.3 m

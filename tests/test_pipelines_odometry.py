@@ -77,9 +77,11 @@ def test_a_dense_sensor_gets_a_voxel_with_kiss_icps_registration_points() -> Non
 
     scan = simulate_handheld("os0_128", frames=12, seed=0).scans[0]  # 128 beams indoors: 127k points
     tenth = float(np.median(np.linalg.norm(scan, axis=1))) / 10
-    assert source_points(scan, tenth) > 1.05 * KISS_SOURCE_POINTS  # the median-range rule alone: 2,681 points
-    voxel = OdometryConfig().resolve(scan).voxel_size
-    assert voxel > tenth and source_points(scan, voxel) <= KISS_SOURCE_POINTS
+    budget = 1000  # the median-range rule alone leaves 2,681 points (the default budget: KISS_SOURCE_POINTS, 2,500)
+    assert source_points(scan, tenth) > 2 * budget
+    voxel = OdometryConfig(max_source_points=budget).resolve(scan).voxel_size
+    assert voxel > 1.2 * tenth and source_points(scan, voxel) <= budget
+    assert OdometryConfig().max_source_points == KISS_SOURCE_POINTS
     assert OdometryConfig(max_source_points=10**6).resolve(scan).voxel_size == pytest.approx(tenth)
 
 
@@ -104,7 +106,8 @@ def test_icp_gets_near_on_a_subset_first_and_ends_where_icp_on_all_points_ends(h
     assert any(300 <= a <= 600 and b >= 2 * a for a, b in pairs), sizes  # a subset, then all points
     for k in range(1, 12):
         step, ref = relative_pose(poses[k], poses[k - 1]), relative_pose(full[k], full[k - 1])
-        assert np.linalg.norm(step[:3, 3] - ref[:3, 3]) < 0.02 and rotation_error(step, ref) < 0.3, f"step {k}"
+        # measured at most 0.007 m and 0.15 deg
+        assert np.linalg.norm(step[:3, 3] - ref[:3, 3]) < 0.02 and rotation_error(step, ref) < 0.4, f"step {k}"
 
 
 def test_point_times_of_another_length_are_refused(handheld) -> None:

@@ -150,6 +150,8 @@ def test_voxel_down_in_voxel_order_gives_open3ds_voxels_in_a_sixth_of_the_memory
         pts = rng.normal(0, scale, (200_000, 3)) + offset
         a, b = voxel_down(pts, scale / 20), voxel_down(pts, scale / 20, voxel_order=True)
         assert len(a) == len(b)
+        q = np.floor((b - pts.min(axis=0) + scale / 40) / (scale / 20)).astype(np.int64)  # Open3D's voxel of each
+        assert np.all(np.diff(q[:, 0]) >= 0) and not np.all(np.diff(a[:, 0]) >= 0)  # voxel order, not Open3D's
         a, b = a[np.lexsort(a.T)], b[np.lexsort(b.T)]
         assert np.abs(a - b).max() < 1e-9 * max(offset, scale)  # the same centroids, to the sums' last bits
     # sorted by voxel: numpy's arrays only, traced, ~39 bytes a point beside the output (Open3D's hash map: ~240)

@@ -6,7 +6,10 @@ drifted odometry does not matter), refines the pose, and rejects the closure whe
 
 * the global registration found no pose (identity with fitness 0, BUFFER-X's failure signal),
 * the refinement's fitness (share of source points with a target point within 1.5 voxels) is low,
-* too few points correspond, or
+* too few points correspond,
+* the pose puts more than ``max_free_space_violation`` of one scan in space the other scan's sensor saw through
+  (:mod:`bufferx_o3d.pipelines.free_space`: a half turn, a wall laid onto another wall, a look-alike one block
+  along; the check registration cannot fake), or
 * the pose is further from odometry than any odometry drifts (``drift_bound_*``: a
   loose sanity bound of 5 m plus 30 % of the path between the two scans; skipped between sessions).
 
@@ -27,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
 from .closure_consistency import ClosureConsistencyConfig, select_consistent
+from .free_space import free_space_violation
 from .global_registration import GlobalRegistration, default_global_registration
 from .refine import PipelineRefinementConfig, refine_registration
 from .scale import RegistrationScale
@@ -47,6 +51,16 @@ class LoopClosureConfig(BaseModel):
     )
     min_fitness: float = Field(0.3, ge=0, le=1)
     min_correspondences: int = Field(100, ge=3)
+    max_free_space_violation: Optional[float] = Field(
+        0.015,
+        ge=0,
+        le=1,
+        description="reject a closure whose pose puts more than this share of either scan in space the other scan's "
+        "sensor saw through (free_space.free_space_violation; scans in their sensor's frame, as LiDAR drivers and "
+        "depth cameras give them). Chosen on the handheld walks and lap of tuning seeds 0 and 1 and the real "
+        "KITTI scans: right poses at most 0.6 %, wrong ones at least 3.9 % (docs/slam-cli.md); None: off, for "
+        "clouds with no single viewpoint (fused fragments)",
+    )
     drift_bound_translation: float = Field(
         5.0,
         ge=0,
@@ -184,6 +198,14 @@ def verify_loop_closure(
         return closure(False, f"fitness {res.fitness:.2f} < {cfg.min_fitness}")
     if n < cfg.min_correspondences:
         return closure(False, f"{n} correspondences < {cfg.min_correspondences}")
+    if cfg.max_free_space_violation is not None:
+        space = free_space_violation(target, source, refined.transformation)
+        if space.violation > cfg.max_free_space_violation:
+            return closure(
+                False,
+                f"free space violated: the pose puts {100 * space.violation:.1f} % of a scan where the other scan's "
+                f"sensor saw through (at most {100 * cfg.max_free_space_violation:.1f} %)",
+            )
     if odometry_T_i_j is not None:
         problem = odometry_inconsistency(refined.transformation, odometry_T_i_j, distance_travelled, cfg)
         if problem:

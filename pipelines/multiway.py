@@ -42,7 +42,8 @@ class MultiwayConfig(BaseModel):
 
     pose_graph: PoseGraphConfig = Field(default_factory=PoseGraphConfig)
     loop_closure: LoopClosureConfig = Field(
-        default_factory=lambda: LoopClosureConfig(min_frame_gap=2, min_travel_factor=0.0)
+        # fragments (Open3D's multiway registration) are fused from many views: no sensor origin for the free-space check
+        default_factory=lambda: LoopClosureConfig(min_frame_gap=2, min_travel_factor=0.0, max_free_space_violation=None)
     )
     edge_noise: Optional[EdgeNoise] = Field(
         None, description="noise of every registration edge; default: one voxel and 1 degree"

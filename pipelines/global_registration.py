@@ -30,14 +30,10 @@ def make_global_registration(
         return registration_fpfh_ransac
     if method != "bufferx":
         raise ValueError(f"unknown global registration {method!r}; choose 'bufferx' or 'fpfh'")
-    from bufferx_o3d import BufferX, BufferXConfig
+    from bufferx_o3d import BufferX
     from bufferx_o3d.api import to_registration_result
 
-    config = BufferXConfig.preset(preset)
-    if not repetition_check:
-        ambiguity = config.ambiguity.model_copy(update={"min_repetition_margin": 0.0})
-        config = config.model_copy(update={"ambiguity": ambiguity})
-    registrar = BufferX(config, device=device, weights=weights)
+    registrar = BufferX(bufferx_config(preset, repetition_check), device=device, weights=weights)
 
     def registration_bufferx(source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
         return to_registration_result(registrar.register(source, target), source, target)
@@ -46,8 +42,24 @@ def make_global_registration(
     return registration_bufferx
 
 
+def bufferx_config(preset: str, repetition_check: bool = True) -> Any:
+    """The :class:`bufferx_o3d.BufferXConfig` preset, with the success flag's repetition check off where
+    ``repetition_check`` is False."""
+    from bufferx_o3d import BufferXConfig
+
+    config = BufferXConfig.preset(preset)
+    if not repetition_check:
+        ambiguity = config.ambiguity.model_copy(update={"min_repetition_margin": 0.0})
+        config = config.model_copy(update={"ambiguity": ambiguity})
+    return config
+
+
 def registration_settings(
-    method: str = "bufferx", preset: str = "accurate", weights: Optional[str] = None, device: Optional[str] = None
+    method: str = "bufferx",
+    preset: str = "accurate",
+    weights: Optional[str] = None,
+    device: Optional[str] = None,
+    repetition_check: bool = True,
 ) -> dict[str, Any]:
     """What the results of :func:`make_global_registration` with these arguments depend on, resolved (a cache of
     them is keyed on it): the package version, and for BUFFER-X the preset's full settings, the device and the
@@ -59,12 +71,11 @@ def registration_settings(
         return {"method": "fpfh", "version": __version__}
     if method != "bufferx":
         raise ValueError(f"unknown global registration {method!r}; choose 'bufferx' or 'fpfh'")
-    from bufferx_o3d import BufferXConfig
     from bufferx_o3d.hardware import choose_precision
     from bufferx_o3d.pipeline import resolve_device
     from bufferx_o3d.weights import weights_digest
 
-    config = BufferXConfig.preset(preset)
+    config = bufferx_config(preset, repetition_check)
     where = resolve_device(device)
     return {
         "method": "bufferx",

@@ -140,7 +140,7 @@ class MapRun(Run):
         from .verification import RegistrationFactory, make_engine
 
         o = self.options
-        factory = RegistrationFactory(o.method, o.preset, o.weights, "cpu")
+        factory = RegistrationFactory(o.method, o.preset, o.weights, "cpu", self.repetition_check)
         verifier = make_engine(o.engine, self.register, factory, o.workers, o.ray_address)
         place = self.settings.bufferx_place
         if o.weights and place.weights is None:

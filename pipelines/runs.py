@@ -175,16 +175,25 @@ class Run:
             else:
                 entry.unlink()
 
+    @property
+    def repetition_check(self) -> bool:
+        """Whether the closures' registration runs BUFFER-X's repetition check: only where the closures do not
+        check free space (``loop_closure.max_free_space_violation`` None). On the tuning pairs the free-space check
+        rejected every wrong pose the repetition check refused (and those it let through), and no right pose
+        depended on it; it costs a quarter of a registration of a spinning LiDAR's scans (docs/slam-cli.md)."""
+        closures = getattr(getattr(self, "config", None), "loop_closure", None)
+        return closures is None or closures.max_free_space_violation is None
+
     def registration(self) -> Any:
         """The global registration of the closures, its results cached in ``OUT/.cache/registrations`` under a
         key of its resolved settings (:func:`.global_registration.registration_settings`)."""
         from .global_registration import make_global_registration, registration_settings
         from .run_cache import CachedRegistration
 
-        o = self.options
-        self.registration_settings = registration_settings(o.method, o.preset, o.weights, o.device)
+        o, rep = self.options, self.repetition_check
+        self.registration_settings = registration_settings(o.method, o.preset, o.weights, o.device, rep)
         key = json.dumps(self.registration_settings, sort_keys=True)
-        register = make_global_registration(o.method, o.preset, o.weights, o.device)
+        register = make_global_registration(o.method, o.preset, o.weights, o.device, repetition_check=rep)
         return CachedRegistration(register, self.cache / "registrations", key)
 
     def odometry_config(self, first_scan: np.ndarray) -> Any:

@@ -42,9 +42,12 @@ class RegistrationFactory:
     preset: str = "accurate"
     weights: Optional[str] = None
     device: Optional[str] = "cpu"
+    repetition_check: bool = True
 
     def __call__(self) -> GlobalRegistration:
-        return make_global_registration(self.method, self.preset, self.weights, self.device)
+        return make_global_registration(
+            self.method, self.preset, self.weights, self.device, repetition_check=self.repetition_check
+        )
 
 
 class InProcessEngine:

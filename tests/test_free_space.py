@@ -132,3 +132,25 @@ def test_verification_rejects_a_turned_closure_by_free_space_and_keeps_the_true_
 
 def test_multiway_registration_of_fused_fragments_skips_the_check() -> None:
     assert MultiwayConfig().loop_closure.max_free_space_violation is None
+
+
+def test_closure_registrations_skip_the_repetition_check_only_where_free_space_is_checked() -> None:
+    from types import SimpleNamespace
+
+    from bufferx_o3d.pipelines.global_registration import registration_settings
+    from bufferx_o3d.pipelines.runs import Run
+    from bufferx_o3d.pipelines.slam import SLAMConfig
+    from bufferx_o3d.pipelines.verification import RegistrationFactory
+
+    def repetition(config) -> bool:
+        return Run.repetition_check.fget(SimpleNamespace(config=config))
+
+    assert repetition(SLAMConfig()) is False
+    assert repetition(SLAMConfig(loop_closure=LoopClosureConfig(max_free_space_violation=None))) is True
+    assert repetition(None) is True
+    off = registration_settings("bufferx", "fast", repetition_check=False)
+    on = registration_settings("bufferx", "fast")
+    assert off["config"]["ambiguity"]["min_repetition_margin"] == 0  # the cache key tells the two apart
+    assert on["config"]["ambiguity"]["min_repetition_margin"] > 0
+    ray_factory = RegistrationFactory("bufferx", "fast", repetition_check=False)
+    assert ray_factory().registrar.config.ambiguity.min_repetition_margin == 0

@@ -120,7 +120,9 @@ def _run(run: type, options: dict) -> None:
     notes: list[str] = []
     try:
         with _warnings_as_lines(console, notes):
-            code = run(SimpleNamespace(**options), console, notes).run()
+            # the command's locals() hold its options and the run class it imported, which is no option
+            given = {name: value for name, value in options.items() if value is not run}
+            code = run(SimpleNamespace(**given), console, notes).run()
     except KeyboardInterrupt:
         _fail("interrupted; the odometry and registrations so far are kept in OUT/.cache: run again to resume", 130)
     except _bad_input() as exc:

@@ -153,6 +153,7 @@ def test_slam_on_a_ros2_bag_writes_what_evo_open3d_and_gtsam_read_and_resumes(da
     assert settings["registration"]["precision"] in ("fp32", "bf16") and len(settings["registration"]["weights"]) == 64
     # the closures check free space, so their registration skips the repetition check (docs/slam-cli.md)
     assert settings["slam"]["loop_closure"]["max_free_space_violation"] == 0.015
+    assert "SlamRun" not in settings["options"] and settings["options"]["preset"] == "fast"
     assert settings["registration"]["config"]["ambiguity"]["min_repetition_margin"] == 0
 
     # Stopped while writing scan 8's odometry, inside its last number: 13 fields, but no whole row. The run replays

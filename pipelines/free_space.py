@@ -8,15 +8,18 @@ sensor saw through. Registration cannot fake this: it scores how well points mee
 between a surface and the sensor.
 
 Each scan's view is binned by azimuth and elevation (``bin_deg``); a bin's nearest return is how far its sensor
-saw clear in that direction. A point of the other scan, moved by the pose, violates free space when it falls in a
-bin with a return and lies nearer than that return by more than the tolerance (the larger of ``tolerance`` metres
-and ``relative_tolerance`` of the range, for the bin's width and range noise). The check runs both ways (source
-in the target's view, target in the source's) and reports the larger share of points that violate.
+saw clear in that direction, judged by the nearest return of the bin's neighbourhood (``NEIGHBOURHOOD``: 2 bins
+above and below, 1 to either side, so that a point between two of a sparse sensor's rings meets the nearer). A point
+of the other scan, moved by the pose, violates free space when it falls in a bin with a return and lies nearer than
+that by more than the tolerance: the larger of ``tolerance`` metres and ``relative_tolerance`` of the range (range
+noise, the bin's width), plus the spread of the nearest returns around the bin (a surface seen at a grazing angle,
+such as the ground far out, changes range quickly from bin to bin). The check runs both ways (source in the
+target's view, target in the source's) and reports the larger share of points that violate.
 
 It needs scans in their sensor's frame (origin at the sensor), as LiDAR drivers and depth cameras give them; fused
-fragments (Open3D's multiway registration) have no single viewpoint and skip it. Moving objects (a car gone between
-two visits) violate free space too, a few percent of a scan at most on the shared real KITTI scans;
-``docs/slam-cli.md`` has the threshold and the measurements it was chosen from.
+fragments (Open3D's multiway registration) have no single viewpoint and skip it. Moving objects violate free space
+too: a 4.5 m car in one real KITTI scan and not the other puts about 3 % of the scan there.
+``docs/slam-cli.md`` has the threshold, the measurements it was chosen from and what moving objects cost.
 """
 
 from __future__ import annotations
@@ -44,10 +47,9 @@ class FreeSpace:
 
 
 class RangeImage:
-    """A scan's nearest return per azimuth-elevation bin, seen from its sensor (the origin), and the nearest
-    return of each bin's 3 x 3 neighbourhood: a surface seen at a grazing angle (the ground far out) has its range
-    change quickly with elevation, and a point of the other scan between two of this sensor's beams is judged
-    against the nearest of them."""
+    """A scan's nearest return per azimuth-elevation bin, seen from its sensor (the origin), and the nearest and
+    farthest of those over each bin's ``NEIGHBOURHOOD`` (5 x 3 bins): a point of the other scan between two of this
+    sensor's beams is judged against the nearer, and the spread tolerates surfaces seen at a grazing angle."""
 
     def __init__(self, points: np.ndarray, bin_deg: float):
         if not bin_deg > 0:

@@ -271,17 +271,26 @@ DENSE_HISTOGRAM_CELLS = 2_000_000
 
 
 def shift_histogram(
-    source: np.ndarray, target: np.ndarray, bin_size: float, min_shift: float, chunk: int = 100_000
+    source: np.ndarray,
+    target: np.ndarray,
+    bin_size: float,
+    min_shift: float,
+    chunk: int = 65_536,
+    top: Optional[int] = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The histogram of the differences ``target[j] - source[i]`` (all pairs) longer than ``min_shift``, in cubic
     bins of ``bin_size``: ``(cells (M, 3) int64, counts (M,))`` of the occupied bins, most votes first, ties in
-    lexicographic cell order (the cross-correlation of the two point sets over translations).
+    lexicographic cell order (the cross-correlation of the two point sets over translations). ``top``: only the
+    first ``top`` of that order (the same cells and counts as the full histogram's first ``top``), without sorting
+    every occupied bin.
 
-    The differences are taken about ``chunk`` at a time and only their bins' keys are kept (one int per pair, in a
-    grid spanning every possible difference, whose corner is found from the clouds' extents before any pair): the
-    full ``len(source) x len(target)`` table of differences, their bins and copies took 170 MB for 1,500 x 1,500
-    points. The keys are counted into that grid where it has at most :data:`DENSE_HISTOGRAM_CELLS` cells, and
-    sorted otherwise."""
+    The pairs are taken about ``chunk`` at a time, one coordinate axis at a time (an outer difference of two
+    columns, its bin and its share of the key in place), and only their bins' keys are kept: one int per pair, in a
+    grid spanning every possible difference, whose corner is found from the clouds' extents before any pair. A pair
+    no longer than ``min_shift`` gets a key past the grid's last cell, so nothing is gathered or compacted. The full
+    ``len(source) x len(target)`` table of differences, their bins and copies took 170 MB for 1,500 x 1,500 points.
+    The keys are counted into that grid where it has at most :data:`DENSE_HISTOGRAM_CELLS` cells, and sorted
+    otherwise."""
     if len(source) == 0 or len(target) == 0:
         return np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
     (s_lo, s_hi), (t_lo, t_hi) = extent(source), extent(target)
@@ -290,26 +299,53 @@ def shift_histogram(
     total = float(np.prod(span.astype(np.float64)))
     if total >= 2.0**62:
         raise ValueError(f"shift_histogram: {span.tolist()} bins of {bin_size:g} do not fit 64-bit keys")
-    dtype = np.int32 if total < 2**31 else np.int64
-    keys = np.empty(len(source) * len(target), dtype=dtype)
-    n, rows = 0, max(1, chunk // len(target))
+    dtype = np.int32 if total < 2**31 - 1 else np.int64
+    stride = (int(span[1] * span[2]), int(span[2]), 1)
+    short = int(total)  # the key of a pair too short to count: one past the grid
+    columns = np.ascontiguousarray(target.T)
+    n_t = len(target)
+    keys = np.empty(len(source) * n_t, dtype=dtype)
+    rows = max(1, chunk // n_t)
     for i in range(0, len(source), rows):
-        d = (target[None, :, :] - source[i : i + rows, None, :]).reshape(-1, 3)
-        d = d[np.einsum("ij,ij->i", d, d) > min_shift**2]
-        c = np.floor(d / bin_size).astype(np.int64) - lo
-        keys[n : n + len(c)] = (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]
-        n += len(c)
-    keys = keys[:n]
+        block = source[i : i + rows]
+        out = keys[i * n_t : (i + len(block)) * n_t].reshape(len(block), n_t)
+        squared = None
+        for axis in range(3):
+            d = columns[axis][None, :] - block[:, axis, None]
+            squared = d * d if squared is None else squared + d * d
+            d /= bin_size
+            np.floor(d, out=d)
+            d -= lo[axis]
+            if stride[axis] != 1:
+                d *= stride[axis]
+            if axis == 0:
+                out[:] = d
+            else:
+                out += d.astype(dtype)
+        out[squared <= min_shift**2] = short
     if total <= DENSE_HISTOGRAM_CELLS:
-        counts = np.bincount(keys, minlength=int(total))
+        counts = np.bincount(keys, minlength=short + 1)[:short]
         keys = np.flatnonzero(counts)
         counts = counts[keys]
     else:
-        keys, counts = np.unique(keys, return_counts=True)
+        keys, counts = np.unique(keys[keys != short], return_counts=True)
+    if top is not None and top < len(keys):
+        # the top counts, and of the bins tied at the last of them the first in key (lexicographic) order
+        last = np.partition(counts, len(counts) - top)[len(counts) - top]
+        above = np.flatnonzero(counts > last)
+        tied = np.flatnonzero(counts == last)[: top - len(above)]
+        keep = np.sort(np.concatenate([above, tied]))
+        keys, counts = keys[keep], counts[keep]
     order = np.argsort(-counts, kind="stable")
     keys, counts = keys[order].astype(np.int64), counts[order]
     cells = np.stack([keys // (span[1] * span[2]), (keys // span[2]) % span[1], keys % span[2]], axis=1) + lo
     return cells, counts
+
+
+CELLS_NEAR_A_PEAK = 33
+"""bins whose centres are less than 2 bins from a bin's centre, itself included (1 + 6 + 12 + 8), and the 6 at
+exactly 2 bins that rounding may put inside: the most peaks :func:`translated_rivals` passes over as "the same
+peak, one bin over" per candidate it tries"""
 
 
 def translated_rivals(
@@ -332,7 +368,10 @@ def translated_rivals(
     points (:func:`structure_mask`). Candidate shifts are the peaks of the histogram of differences between the
     moved source's structure points and the target's (their cross-correlation over translations, bins of 2 coarse
     voxels), at least ``repetition_min_shift`` x ``radius`` from the winner; each is settled by a few steps of
-    rigid ICP of the structure points and scored by its structure fitness (within 1.5 coarse voxels). Only the
+    rigid ICP of the structure points and scored by its structure fitness (within 1.5 coarse voxels). A candidate
+    that places far too few points within ICP's reach to come near the bar (``repetition_settle_factor``) is not
+    settled, so the reported margin is exact where it is near the threshold and may be larger (or inf) where a
+    repetition is out of the question. Only the
     source's structure points that the winner lays onto the target count (``repetition_overlap_only``): a partial
     overlap is no repetition. All inputs in one frame (``T_winner`` maps ``source`` into ``target``'s); no shift
     (margin inf) when either cloud has fewer structure points than ``repetition_neighbors``."""
@@ -372,7 +411,15 @@ def translated_rivals(
     min_shift = a.repetition_min_shift * radius
     _, winner = settle(np.eye(4))
     bin_ = 2.0 * voxel
-    cells, _ = shift_histogram(ds, dq, bin_, min_shift)
+    # every bin the loop below can reach before it has tried repetition_candidates peaks
+    cells, _ = shift_histogram(ds, dq, bin_, min_shift, top=a.repetition_candidates * CELLS_NEAR_A_PEAK)
+    bar = winner / a.min_repetition_margin  # the structure fitness a rival needs to refuse the winner
+    few_s, few_q = random_subset(ds, a.repetition_turn_points, rng), random_subset(dq, a.repetition_turn_points, rng)
+
+    def within_reach(G0: np.ndarray) -> float:
+        """The share of a few structure points that ``G0`` places within ICP's reach of the target's structure."""
+        return float(np.mean(index.nearest(transform_points(G0, few_s))[1] < 2 * reach))
+
     tried: list[np.ndarray] = []
     best, best_shift, best_turn = 0.0, None, 0.0
     for cell in cells:
@@ -382,7 +429,10 @@ def translated_rivals(
         if any(np.linalg.norm(D - t) < 2 * bin_ for t in tried):
             continue  # the same peak, one bin over
         tried.append(D)
-        G, f = settle(make_transform(None, D))
+        G0 = make_transform(None, D)
+        if a.repetition_settle_factor and within_reach(G0) < bar / a.repetition_settle_factor:
+            continue  # far too little of it within ICP's reach to come near the bar: not settled
+        G, f = settle(G0)
         shift = np.median(transform_points(G, S) - S, axis=0)
         if np.linalg.norm(shift) <= min_shift:
             continue  # ICP slid back onto the winner
@@ -393,18 +443,15 @@ def translated_rivals(
         # peaks of the same histogram for the turned points (all shifts), settled like the translations where enough
         # of the turned points are within ICP's reach of the target's structure to matter
         centre = S.mean(axis=0)
-        bar = winner / a.min_repetition_margin  # the structure fitness a rival needs to refuse the winner
-        few_s, few_q = (
-            random_subset(ds, a.repetition_turn_points, rng),
-            random_subset(dq, a.repetition_turn_points, rng),
-        )
         for deg in (90.0, 180.0, 270.0):
             R = rotation_z(np.radians(deg))
             turn = make_transform(R, centre - R @ centre)
-            peaks, _ = shift_histogram(transform_points(turn, few_s), few_q, bin_, 0.0)
-            for cell in peaks[: a.repetition_turn_candidates]:
+            peaks, _ = shift_histogram(
+                transform_points(turn, few_s), few_q, bin_, 0.0, top=a.repetition_turn_candidates
+            )
+            for cell in peaks:
                 G0 = make_transform(None, (cell + 0.5) * bin_) @ turn
-                if np.mean(index.nearest(transform_points(G0, few_s))[1] < 2 * reach) < bar:
+                if within_reach(G0) < bar:
                     continue  # too little of it within ICP's reach to come near the winner's fit: not settled
                 G, f = settle(G0)
                 if rotation_angle(G[:3, :3]) <= a.far_angle_deg:

@@ -240,6 +240,14 @@ class AmbiguityConfig(_Section):
     repetition_icp_steps: int = Field(
         5, ge=0, description="rigid ICP steps on the structure points for the winner and each shifted placement"
     )
+    repetition_settle_factor: float = Field(
+        2.0,
+        ge=0,
+        description="a far translation is settled by ICP and scored only when the share of its structure points "
+        "within ICP's reach (a few hundred of them, before ICP) is at least the bar (the winner's structure fitness "
+        "/ min_repetition_margin) / this factor; 0 settles every candidate. On 48 tuning registrations (seed 5002, "
+        "fast and accurate) the candidates it skips scored at most 0.27 x the winner after ICP, the bar is 0.63 x",
+    )
     repetition_turns: bool = Field(
         True,
         description="also weigh the winner turned by 90, 180 and 270 deg about the target's z axis (a LiDAR's "

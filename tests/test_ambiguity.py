@@ -229,6 +229,9 @@ def test_the_shift_histogram_counts_every_pair_and_holds_only_their_keys():
         cells, counts = shift_histogram(ds, dq, 0.4, 2.0, chunk=chunk)
         bins, expected = all_at_once(ds, dq, 2.0, 0.4)
         assert np.array_equal(cells, bins) and np.array_equal(counts, expected)
+        for top in (1, 5, 33, len(bins) + 10):  # the first `top` of the same order, ties at the cut included
+            head, votes = shift_histogram(ds, dq, 0.4, 2.0, chunk=chunk, top=top)
+            assert np.array_equal(head, bins[:top]) and np.array_equal(votes, expected[:top])
     assert len(shift_histogram(ds, dq, 0.4, 1e6)[0]) == 0  # no pair that long
     ds, dq = rng.normal(size=(1500, 3)) * 10, rng.normal(size=(1500, 3)) * 10  # the presets' 1,500 points a cloud
     tracemalloc.start()
@@ -262,3 +265,31 @@ def test_the_repetition_check_sees_a_square_of_identical_posts_under_a_quarter_t
     assert unturned.margin >= 2 * cfg.ambiguity.min_repetition_margin
     distinct = translated_rivals(irregular, irregular, np.eye(4), 0.4, cfg, np.random.default_rng(1))
     assert distinct.margin >= 2 * cfg.ambiguity.min_repetition_margin
+
+
+def test_the_repetition_check_settles_only_the_placements_that_could_come_near_the_bar(monkeypatch):
+    """No networks: the winner is the identity. Posts of different sizes at irregular places: the far placements
+    the histogram proposes put few points within ICP's reach, and the check leaves them unsettled (fewer ICP steps)
+    with the same verdict as settling every one; a row of identical posts is still seen one post off."""
+    import bufferx_o3d.ambiguity as ambiguity
+
+    steps = []
+    kabsch = ambiguity.kabsch
+    monkeypatch.setattr(ambiguity, "kabsch", lambda *a: steps.append(1) or kabsch(*a))
+    rng = np.random.default_rng(0)
+    cfg = BufferXConfig()
+    every = cfg.model_copy(update={"ambiguity": cfg.ambiguity.model_copy(update={"repetition_settle_factor": 0.0})})
+    n = 20
+    same = _posts(np.arange(n) * 4.0, np.zeros(n), [0.6] * n, [2.0] * n, rng)
+    other = _posts(
+        np.cumsum(rng.uniform(3.0, 6.0, n)), rng.uniform(-2, 2, n), rng.uniform(0.3, 1.0, n), rng.uniform(1, 3, n), rng
+    )
+    counted = {}
+    for name, c in (("gated", cfg), ("every", every)):
+        steps.clear()
+        rep = ambiguity.translated_rivals(other, other, np.eye(4), 0.4, c, np.random.default_rng(1))
+        counted[name] = (len(steps), rep.margin)
+        row = ambiguity.translated_rivals(same, same, np.eye(4), 0.4, c, np.random.default_rng(1))
+        assert row.margin < cfg.ambiguity.min_repetition_margin
+    assert counted["gated"][0] < counted["every"][0]
+    assert min(counted["gated"][1], counted["every"][1]) >= 2 * cfg.ambiguity.min_repetition_margin

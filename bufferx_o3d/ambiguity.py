@@ -22,8 +22,9 @@ more matches agree with the winner than with its best far rival; 1 is a tie. ``s
 ``margin >= ambiguity.min_margin``. The fitness margin is reported beside it and not used: on the tuning pairs
 (``benchmarks/calibration.py``, ``docs/success-flag.md``) LiDAR scans fit the identity and a far rival about as
 well as the truth (the dense rings near the sensor land on the ground under any level placement), so it would
-refuse right outdoor pairs before it refused a symmetric room. The threshold and how it was chosen are in
-``docs/success-flag.md``.
+refuse right outdoor pairs before it refused a symmetric room; ``ambiguity.fit_rivals`` off skips the fits (and
+the runner-up's refinement) for callers that judge the pose by other means. The threshold and how it was chosen
+are in ``docs/success-flag.md``.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ class Hypothesis:
     num_inliers: int
     """consensus inliers (Eq. 10); for a runner-up, among the matches the winner does not explain"""
     fitness: float
-    """share of the voxelized source points within ``refinement.fine_factor`` voxels of a target point"""
+    """share of the voxelized source points within ``refinement.fine_factor`` voxels of a target point (NaN where
+    ``ambiguity.fit_rivals`` is off)"""
 
 
 @dataclass
@@ -96,21 +98,24 @@ class Rivalry:
         """'margin 1.2 (support 7 vs 6 inliers, fitness 0.80 vs 0.79 of the runner-up, 0.81 of the identity)'"""
         r = self.runner_up
         rival = f"support {self.winner.num_inliers} vs {r.num_inliers if r else 0} inliers"
+        if np.isnan(self.fitness_margin):  # the fits were not weighed (ambiguity.fit_rivals off)
+            return f"margin {self.margin:.3g} ({rival} of the runner-up)" + self._describe_repetition()
         fits = [f"{r.fitness:.3f} of the runner-up"] if r else []
         if self.identity_fitness is not None:
             fits.append(f"{self.identity_fitness:.3f} of the identity")
         fit = f", fitness {self.winner.fitness:.3f} vs " + " and ".join(fits) if fits else ""
         text = f"margin {self.margin:.3g} ({rival}; fitness margin {self.fitness_margin:.3g}{fit})"
+        return text + self._describe_repetition()
+
+    def _describe_repetition(self) -> str:
         rep = self.repetition
-        if rep is not None and rep.shift is not None:
-            moved = (
-                f"turned by {rep.turn_deg:.0f} deg" if rep.turn_deg else f"shifted by {np.linalg.norm(rep.shift):.3g}"
-            )
-            text += (
-                f"; repetition margin {rep.margin:.3g} (the placement {moved} "
-                f"fits {rep.shifted_fitness:.3f} of the structure, the winner {rep.winner_fitness:.3f})"
-            )
-        return text
+        if rep is None or rep.shift is None:
+            return ""
+        moved = f"turned by {rep.turn_deg:.0f} deg" if rep.turn_deg else f"shifted by {np.linalg.norm(rep.shift):.3g}"
+        return (
+            f"; repetition margin {rep.margin:.3g} (the placement {moved} "
+            f"fits {rep.shifted_fitness:.3f} of the structure, the winner {rep.winner_fitness:.3f})"
+        )
 
 
 @dataclass
@@ -223,10 +228,11 @@ def weigh_rivals(
     )
     ref = config.refinement
     fine = ref.fine_factor * voxel_size
+    fit = config.ambiguity.fit_rivals
     T_rival = None
     if rival_mask.sum() >= 3:
         T_rival, _ = solve_consensus(search_source[rival_mask], search_target[rival_mask], distance)
-        if ref.method != "none":
+        if fit and ref.method != "none":
             refined = refine_pose(
                 source_voxels, target_voxels, T_rival, voxel_size, distance, search_source[rival_mask], ref, rng
             )
@@ -234,12 +240,14 @@ def weigh_rivals(
                 refined.transformation = T_rival  # ICP slid onto the winner: the rival is its own pose
             T_rival = refined.transformation
     far_identity = is_far(T_winner, identity, anchors, distance, config)
-    # every pose scored on the same random points
-    src = random_subset(source_voxels, ref.source_points, rng)
-    surface = Surface(random_subset(target_voxels, ref.target_points, rng), ref.normal_neighbors, ref.min_planarity)
-    f_win = surface.fit(src, T_winner, fine).fitness
-    f_rival = surface.fit(src, T_rival, fine).fitness if T_rival is not None else None
-    f_id = surface.fit(src, identity, fine).fitness if far_identity else None
+    if fit:  # every pose scored on the same random points
+        src = random_subset(source_voxels, ref.source_points, rng)
+        surface = Surface(random_subset(target_voxels, ref.target_points, rng), ref.normal_neighbors, ref.min_planarity)
+        f_win = surface.fit(src, T_winner, fine).fitness
+        f_rival = surface.fit(src, T_rival, fine).fitness if T_rival is not None else None
+        f_id = surface.fit(src, identity, fine).fitness if far_identity else None
+    else:
+        f_win, f_rival, f_id = float("nan"), float("nan") if T_rival is not None else None, None
     n_win, n_rival = int(winner_mask.sum()), int(rival_mask.sum()) if T_rival is not None else 0
     others = [f for f in (f_rival, f_id) if f is not None]
     rivalry = Rivalry(
@@ -247,7 +255,7 @@ def weigh_rivals(
         runner_up=Hypothesis(T_rival, n_rival, f_rival) if T_rival is not None else None,
         identity_fitness=f_id,
         support_margin=n_win / n_rival if n_rival else float("inf"),
-        fitness_margin=_ratio(f_win, max(others)) if others else float("inf"),
+        fitness_margin=(_ratio(f_win, max(others)) if others else float("inf")) if fit else float("nan"),
         min_margin=config.ambiguity.min_margin,
         min_repetition_margin=config.ambiguity.min_repetition_margin,
     )

@@ -217,6 +217,13 @@ class AmbiguityConfig(_Section):
         description="... or moves the winner's consensus inliers by a median of more than this x the solver's "
         "inlier distance (the refinement's motion bound: closer poses are the same pose)",
     )
+    fit_rivals: bool = Field(
+        True,
+        description="score the runner-up (refined like the winner) and the identity by their fit, for "
+        "fitness_margin and the runner-up's fitness; success does not use them. False skips that work (the "
+        "runner-up's pose is then its consensus pose, its fitness and fitness_margin NaN): for callers that judge "
+        "the pose by other means (the pipelines' map fit, free space and consistency)",
+    )
     min_repetition_margin: float = Field(
         1.6,
         ge=0,

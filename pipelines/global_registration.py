@@ -43,15 +43,15 @@ def make_global_registration(
 
 
 def bufferx_config(preset: str, repetition_check: bool = True) -> Any:
-    """The :class:`bufferx_o3d.BufferXConfig` preset, with the success flag's repetition check off where
-    ``repetition_check`` is False."""
+    """The :class:`bufferx_o3d.BufferXConfig` preset for the pipelines, with the success flag's repetition check off
+    where ``repetition_check`` is False. The runner-up is not scored by its fit (``ambiguity.fit_rivals`` off, the
+    support margin that ``success`` needs is kept): no pipeline reads that fit, they judge a pose by the map fit,
+    free space and mutual consistency, and it is a refinement and three fits per registration."""
     from bufferx_o3d import BufferXConfig
 
     config = BufferXConfig.preset(preset)
-    if not repetition_check:
-        ambiguity = config.ambiguity.model_copy(update={"min_repetition_margin": 0.0})
-        config = config.model_copy(update={"ambiguity": ambiguity})
-    return config
+    update = {"fit_rivals": False} | ({} if repetition_check else {"min_repetition_margin": 0.0})
+    return config.model_copy(update={"ambiguity": config.ambiguity.model_copy(update=update)})
 
 
 def registration_settings(

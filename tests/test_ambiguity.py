@@ -293,3 +293,32 @@ def test_the_repetition_check_settles_only_the_placements_that_could_come_near_t
         assert row.margin < cfg.ambiguity.min_repetition_margin
     assert counted["gated"][0] < counted["every"][0]
     assert min(counted["gated"][1], counted["every"][1]) >= 2 * cfg.ambiguity.min_repetition_margin
+
+
+def test_without_the_rivals_fit_the_verdicts_and_margins_stay_and_the_runner_up_is_not_refined(monkeypatch):
+    """``ambiguity.fit_rivals`` off (the pipelines' registrations): the same pose, success and support margin on a
+    distinct pair, the same refusal of a room against its own quarter turn; the runner-up is not refined (one
+    refinement per registration, the winner's) and its fitness is NaN."""
+    import bufferx_o3d.ambiguity as ambiguity
+    import bufferx_o3d.pipeline as pipeline
+
+    refined = []
+    for module in (ambiguity, pipeline):
+        original = module.refine_pose
+        monkeypatch.setattr(module, "refine_pose", lambda *a, _f=original, **k: refined.append(1) or _f(*a, **k))
+    fast = BufferXConfig.preset("fast")
+    unfit = fast.with_overrides([("ambiguity", "fit_rivals", False)])
+    (ds,) = get_suite("sim", ["3dmatch"], None, 1, TEST_SEED)
+    pair = ds.load(0)
+    turned = fooling_pair("turned-room-90", TEST_SEED)
+    results = {}
+    for name, cfg in (("fit", fast), ("unfit", unfit)):
+        bx = BufferX(cfg, device="cpu")
+        refined.clear()
+        results[name] = bx.register(pair.source, pair.target), len(refined), bx.register(turned.source, turned.target)
+    (a, n_fit, room_a), (b, n_unfit, room_b) = results["fit"], results["unfit"]
+    assert a.success and b.success and np.array_equal(a.transformation, b.transformation) and a.margin == b.margin
+    assert a.runner_up is not None and np.isfinite(a.runner_up.fitness) and np.isnan(b.runner_up.fitness)
+    assert (n_fit, n_unfit) == (2, 1)
+    _refused_as_ambiguous(room_b)
+    assert room_a.margin == room_b.margin

@@ -376,7 +376,8 @@ def translated_rivals(
     points (:func:`structure_mask`). Candidate shifts are the peaks of the histogram of differences between the
     moved source's structure points and the target's (their cross-correlation over translations, bins of 2 coarse
     voxels), at least ``repetition_min_shift`` x ``radius`` from the winner; each is settled by a few steps of
-    rigid ICP of the structure points and scored by its structure fitness (within 1.5 coarse voxels). A candidate
+    rigid ICP of the ``repetition_points`` structure points drawn for the histogram and scored by the structure
+    fitness of all of them (within 1.5 coarse voxels). A candidate
     that places far too few points within ICP's reach to come near the bar (``repetition_settle_factor``) is not
     settled, so the reported margin is exact where it is near the threshold and may be larger (or inf) where a
     repetition is out of the question. Only the
@@ -400,13 +401,16 @@ def translated_rivals(
         if len(S) < k:
             return none
     index = Surface(Q, 1, 0.0)
+    n = a.repetition_points
+    ds, dq = random_subset(S, n, rng), random_subset(Q, n, rng)
 
     def settle(G: np.ndarray) -> tuple[np.ndarray, float]:
-        """A few steps of rigid point-to-point ICP of the structure points onto the target's from ``G``, then their
-        fitness: a placement one period off is not an exact translation of the winner (the platform tilts), and
-        the winner gets the same steps so that neither is favoured."""
+        """A few steps of rigid point-to-point ICP of the structure points (the ``repetition_points`` drawn for the
+        histogram) onto the target's from ``G``, then the fitness of all of them: a placement one period off is
+        not an exact translation of the winner (the platform tilts), and the winner gets the same steps so that
+        neither is favoured."""
         for _ in range(a.repetition_icp_steps):
-            moved = transform_points(G, S)
+            moved = transform_points(G, ds)
             idx, d = index.nearest(moved)
             near = d < 2 * reach
             if near.sum() < 3:
@@ -414,8 +418,6 @@ def translated_rivals(
             G = kabsch(moved[near], Q[idx[near]]) @ G
         return G, float((index.nearest(transform_points(G, S))[1] < reach).mean())
 
-    n = a.repetition_points
-    ds, dq = random_subset(S, n, rng), random_subset(Q, n, rng)
     min_shift = a.repetition_min_shift * radius
     _, winner = settle(np.eye(4))
     bin_ = 2.0 * voxel

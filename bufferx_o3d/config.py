@@ -265,7 +265,9 @@ class AmbiguityConfig(_Section):
     repetition_turn_points: int = Field(500, ge=10, description="structure points per cloud voting for a turn's shift")
     repetition_turn_candidates: int = Field(2, ge=1, description="histogram peaks refined and scored per turn")
     repetition_neighbors: int = Field(16, ge=4, description="neighbours of a point for its planarity")
-    repetition_points: int = Field(1500, ge=10, description="structure points per cloud voting for the shifts")
+    repetition_points: int = Field(
+        1500, ge=10, description="structure points per cloud voting for the shifts (and moved by the ICP steps)"
+    )
     repetition_candidates: int = Field(10, ge=1, description="histogram peaks refined and scored")
 
 

@@ -246,16 +246,21 @@ def weigh_rivals(
         f_win = surface.fit(src, T_winner, fine).fitness
         f_rival = surface.fit(src, T_rival, fine).fitness if T_rival is not None else None
         f_id = surface.fit(src, identity, fine).fitness if far_identity else None
-    else:
-        f_win, f_rival, f_id = float("nan"), float("nan") if T_rival is not None else None, None
+    else:  # not weighed: the fits are NaN, and so is the fitness margin
+        f_win, f_id = float("nan"), None
+        f_rival = float("nan") if T_rival is not None else None
     n_win, n_rival = int(winner_mask.sum()), int(rival_mask.sum()) if T_rival is not None else 0
     others = [f for f in (f_rival, f_id) if f is not None]
+    if not fit:
+        fitness_margin = float("nan")
+    else:
+        fitness_margin = _ratio(f_win, max(others)) if others else float("inf")
     rivalry = Rivalry(
         winner=Hypothesis(T_winner, n_win, f_win),
         runner_up=Hypothesis(T_rival, n_rival, f_rival) if T_rival is not None else None,
         identity_fitness=f_id,
         support_margin=n_win / n_rival if n_rival else float("inf"),
-        fitness_margin=(_ratio(f_win, max(others)) if others else float("inf")) if fit else float("nan"),
+        fitness_margin=fitness_margin,
         min_margin=config.ambiguity.min_margin,
         min_repetition_margin=config.ambiguity.min_repetition_margin,
     )
@@ -377,10 +382,9 @@ def translated_rivals(
     moved source's structure points and the target's (their cross-correlation over translations, bins of 2 coarse
     voxels), at least ``repetition_min_shift`` x ``radius`` from the winner; each is settled by a few steps of
     rigid ICP of the ``repetition_points`` structure points drawn for the histogram and scored by the structure
-    fitness of all of them (within 1.5 coarse voxels). A candidate
-    that places far too few points within ICP's reach to come near the bar (``repetition_settle_factor``) is not
-    settled, so the reported margin is exact where it is near the threshold and may be larger (or inf) where a
-    repetition is out of the question. Only the
+    fitness of all of them (within 1.5 coarse voxels). A candidate that places far too few points within ICP's
+    reach to come near the bar (``repetition_settle_factor``) is not settled, so the reported margin is exact where
+    it is near the threshold and may be larger (or inf) where a repetition is out of the question. Only the
     source's structure points that the winner lays onto the target count (``repetition_overlap_only``): a partial
     overlap is no repetition. All inputs in one frame (``T_winner`` maps ``source`` into ``target``'s); no shift
     (margin inf) when either cloud has fewer structure points than ``repetition_neighbors``."""

@@ -22,7 +22,8 @@ def make_global_registration(
     For BUFFER-X the weights are loaded here, so a missing checkpoint fails at once with
     :class:`bufferx_o3d.weights.WeightsError` rather than at the first registration. ``repetition_check=False``
     turns off the success flag's repetition check (``ambiguity.min_repetition_margin`` 0), for a caller that
-    judges the pose by other means (the odometry's rescue keeps it only where it fits the map better).
+    judges the pose by other means (the odometry's rescue keeps it only where it fits the map better). The
+    runner-up is never scored by its fit here (:func:`bufferx_config`).
     """
     if method == "fpfh":
         from .baseline import registration_fpfh_ransac

@@ -42,7 +42,11 @@ def _registrar(config: Optional[BufferXConfig], device: Any, weights: Optional[s
 
 
 def to_registration_result(
-    result: BufferXResult, source: Any, target: Any, max_correspondence_distance: Optional[float] = None
+    result: BufferXResult,
+    source: Any,
+    target: Any,
+    max_correspondence_distance: Optional[float] = None,
+    measure: bool = True,
 ) -> reg.RegistrationResult:
     """An Open3D ``RegistrationResult`` whose fitness, inlier RMSE and correspondences are measured
     on the caller's clouds under the found (refined) transformation (Open3D's ``evaluate_registration``), within
@@ -50,9 +54,20 @@ def to_registration_result(
 
     A failed registration (``result.success`` False, among them a pose refused as ``'ambiguous'``: a far rival is
     supported and fits about as well) gives identity with fitness 0 and no correspondences.
+
+    ``measure=False``: no pass over the inputs (on 125k-point LiDAR scans about 65 ms); the fitness and inlier RMSE
+    are the ones BUFFER-X measured after refinement (Open3D's definitions, on its voxel grids at
+    ``result.inlier_distance``) and the correspondence set is empty. For callers that read only the pose and
+    whether there is one (the pipelines' odometry rescue and loop closures, which refine and score the pose
+    themselves).
     """
     if not result.success:
         return reg.RegistrationResult()
+    if not measure:
+        out = reg.RegistrationResult()
+        out.transformation = np.asarray(result.transformation, dtype=np.float64)
+        out.fitness, out.inlier_rmse = float(result.fitness), float(result.inlier_rmse)
+        return out
     dist = max_correspondence_distance if max_correspondence_distance is not None else result.inlier_distance
     src = source if isinstance(source, o3d.geometry.PointCloud) else to_open3d(as_points(source, "source"))
     tgt = target if isinstance(target, o3d.geometry.PointCloud) else to_open3d(as_points(target, "target"))

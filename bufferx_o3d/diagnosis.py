@@ -61,7 +61,8 @@ SPACING_SUPPORT = 200_000
 # --------------------------------------------------------------------------------------------- input checks
 def check_cloud(points: np.ndarray, name: str) -> None:
     """Raise for clouds that no registration can use: wider than :data:`MAX_EXTENT`, coincident or collinear."""
-    box = float(np.ptp(points, axis=0).max())
+    lo, hi = extent(points)
+    box = float((hi - lo).max())
     if not box <= MAX_EXTENT:  # before any square of a coordinate overflows, or a 1 mm voxel index does
         raise refuse(
             "too_large",

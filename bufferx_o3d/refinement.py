@@ -31,7 +31,7 @@ import open3d as o3d
 
 from .config import RefinementConfig
 from .io import to_open3d
-from .sampling import random_subset
+from .sampling import eigenvectors_of, random_subset, symmetric_eigenvalues
 from .solvers import single_threaded_open3d
 from .transforms import transform_points
 
@@ -187,8 +187,9 @@ class Surface:
             nb, _ = self._nns.knn_search(o3d.core.Tensor(self.points[todo]), self.k)
             hood = self.points[nb.numpy()]
             hood = hood - hood.mean(axis=1, keepdims=True)
-            vals, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", hood, hood))
-            self._normals[todo] = vecs[:, :, 0]
+            scatter = hood.transpose(0, 2, 1) @ hood
+            vals = symmetric_eigenvalues(scatter)  # closed form, ascending: ~10x faster than a batched eigh
+            self._normals[todo] = eigenvectors_of(scatter, vals[:, 0])
             self._valid[todo] = (vals[:, 1] - vals[:, 0]) > self.min_planarity * np.maximum(vals[:, 2], 1e-300)
             self._known[todo] = True
         return self._normals[idx], self._valid[idx]
@@ -231,9 +232,66 @@ def _is_rigid(T: np.ndarray) -> bool:
     return bool(np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0)
 
 
-def _plane_covariances(normals: np.ndarray, epsilon: float) -> o3d.utility.Matrix3dVector:
-    """Generalized ICP's plane-like covariances: variance 1 in the surface, ``epsilon`` along the normal."""
-    return o3d.utility.Matrix3dVector(np.eye(3) - (1.0 - epsilon) * np.einsum("ni,nj->nij", normals, normals))
+GICP_EPSILON = reg.TransformationEstimationForGeneralizedICP().epsilon
+"""the plane covariances' variance along the normal (Open3D's default, 1e-3)"""
+
+
+def generalized_icp_step(
+    source: np.ndarray,
+    target: np.ndarray,
+    source_normals: np.ndarray,
+    target_normals: np.ndarray,
+    epsilon: float = GICP_EPSILON,
+) -> np.ndarray:
+    """One Gauss-Newton step of generalized ICP for the pairs ``source[k] -> target[k]`` with plane-like covariances
+    (variance 1 in the surface, ``epsilon`` along each point's unit normal; ``source_normals`` in the frame of
+    ``source``): the 4x4 update that Open3D's ``TransformationEstimationForGeneralizedICP.compute_transformation``
+    returns for them (L2 kernel; identity where the system cannot be solved), computed in numpy.
+
+    Open3D weighs each residual ``d = p - q`` by ``W = (C_p + C_q)^(-1/2)`` and sums ``(W J)^T (W J)`` and
+    ``(W J)^T (W d)`` with ``J = [-[p]x, I]``; since ``W^T W = (C_p + C_q)^(-1)``, the same sums come from the closed-form
+    inverse of each symmetric 3x3 ``C_p + C_q``, with no matrix square root and no Open3D matrices to build (on 30k
+    pairs the conversion of the covariances alone took longer than the step)."""
+    ns, nt = np.asarray(source_normals, dtype=np.float64), np.asarray(target_normals, dtype=np.float64)
+    m = (1.0 - float(epsilon)) * (ns[:, :, None] * ns[:, None, :] + nt[:, :, None] * nt[:, None, :])
+    a, b, c = 2.0 - m[:, 0, 0], -m[:, 0, 1], -m[:, 0, 2]
+    d, e, f = 2.0 - m[:, 1, 1], -m[:, 1, 2], 2.0 - m[:, 2, 2]
+    inv = np.empty_like(m)  # adjugate / determinant of the symmetric positive definite [[a b c] [b d e] [c e f]]
+    inv[:, 0, 0], inv[:, 0, 1], inv[:, 0, 2] = d * f - e * e, c * e - b * f, b * e - c * d
+    inv[:, 1, 1], inv[:, 1, 2], inv[:, 2, 2] = a * f - c * c, b * c - a * e, a * d - b * b
+    inv[:, 1, 0], inv[:, 2, 0], inv[:, 2, 1] = inv[:, 0, 1], inv[:, 0, 2], inv[:, 1, 2]
+    inv /= (a * inv[:, 0, 0] + b * inv[:, 0, 1] + c * inv[:, 0, 2])[:, None, None]
+    p = np.asarray(source, dtype=np.float64)
+    jac = np.zeros((len(p), 3, 6))
+    jac[:, 0, 1], jac[:, 0, 2] = p[:, 2], -p[:, 1]  # -[p]x: d(R p)/d(omega) for a small rotation omega
+    jac[:, 1, 0], jac[:, 1, 2] = -p[:, 2], p[:, 0]
+    jac[:, 2, 0], jac[:, 2, 1] = p[:, 1], -p[:, 0]
+    jac[:, 0, 3] = jac[:, 1, 4] = jac[:, 2, 5] = 1.0
+    weighted = np.einsum("nkl,nlj->nkj", inv, jac)
+    jtj = np.einsum("nki,nkj->ij", jac, weighted)
+    jtr = np.einsum("nki,nk->i", weighted, p - np.asarray(target, dtype=np.float64))
+    try:
+        x = np.linalg.solve(jtj, -jtr)
+    except np.linalg.LinAlgError:
+        return np.eye(4)
+    if not np.all(np.isfinite(x)):
+        return np.eye(4)
+    return _vector6_to_transform(x)
+
+
+def _vector6_to_transform(x: np.ndarray) -> np.ndarray:
+    """Open3D's ``TransformVector6dToMatrix4d``: rotation Rz(x2) Ry(x1) Rx(x0), translation x[3:]."""
+    ca, sa, cb, sb, cg, sg = np.cos(x[0]), np.sin(x[0]), np.cos(x[1]), np.sin(x[1]), np.cos(x[2]), np.sin(x[2])
+    T = np.eye(4)
+    T[:3, :3] = np.array(
+        [
+            [cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa],
+            [sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa],
+            [-sb, cb * sa, cb * ca],
+        ]
+    )
+    T[:3, 3] = x[3:6]
+    return T
 
 
 def coarse_to_fine_icp(
@@ -255,7 +313,7 @@ def coarse_to_fine_icp(
     tests of :func:`refine_pose` are not applied here.
     """
     gicp = source_surface is not None
-    estimation = reg.TransformationEstimationForGeneralizedICP() if gicp else reg.TransformationEstimationPointToPlane()
+    estimation = reg.TransformationEstimationPointToPlane()
     if gicp:
         src_normals, src_valid = source_surface.normals(source_surface.nearest(src)[0])
     for distance in distances:
@@ -269,14 +327,16 @@ def coarse_to_fine_icp(
             keep, n_t = near[valid], n_t[valid]
             if len(keep) < 6:
                 return T, (f"fewer than 6 correspondences within {distance:.3g} on surfaces with valid normals")
-            source, target = to_open3d(moved[keep]), to_open3d(tgt.points[idx[keep]])
-            target.normals = o3d.utility.Vector3dVector(n_t)
             if gicp:
-                source.covariances = _plane_covariances(src_normals[keep] @ T[:3, :3].T, estimation.epsilon)
-                target.covariances = _plane_covariances(n_t, estimation.epsilon)
-            pairs = np.repeat(np.arange(len(keep), dtype=np.int32)[:, None], 2, axis=1)
-            with single_threaded_open3d():  # Open3D's multi-threaded sums would make the pose vary in the last bits
-                step = np.asarray(estimation.compute_transformation(source, target, o3d.utility.Vector2iVector(pairs)))
+                step = generalized_icp_step(moved[keep], tgt.points[idx[keep]], src_normals[keep] @ T[:3, :3].T, n_t)
+            else:
+                source, target = to_open3d(moved[keep]), to_open3d(tgt.points[idx[keep]])
+                target.normals = o3d.utility.Vector3dVector(n_t)
+                pairs = np.repeat(np.arange(len(keep), dtype=np.int32)[:, None], 2, axis=1)
+                with single_threaded_open3d():  # Open3D's multi-threaded sums would vary the pose in the last bits
+                    step = np.asarray(
+                        estimation.compute_transformation(source, target, o3d.utility.Vector2iVector(pairs))
+                    )
             T = step @ T
             if _converged(step, convergence * distance, moved[keep]):
                 break

@@ -10,12 +10,25 @@ import open3d as o3d
 GlobalRegistration = Callable[[np.ndarray, np.ndarray], o3d.pipelines.registration.RegistrationResult]
 
 
+SCAN_MAX_POINTS = 40_000
+"""The pipelines' BUFFER-X registrations subsample larger scans to this many points at random first
+(``BufferXConfig.max_points``; the library's default is 2 million). Bootstrapping's voxel size (from the principal
+axes) and radii (quantiles of the distances between points) do not depend on the density, so a random subset
+keeps them; it halves the cost of voxelizing, checking and sampling a dense LiDAR scan. Chosen on the odometry
+rescues of the OS0-128 walk of tuning seed 0 (125k points a scan; 11 of 11 right from 25,000 points up, the
+median error 0.27 -> 0.34 cm, 0.61 -> 0.42 s a rescue) and the real KITTI scans of ``../shared/data`` (124k
+points; all 15 pairs registered at 2 million, 60,000 and 40,000 points, fast 1.06 -> 0.79 s a pair, accurate
+1.48 -> 1.11 s); docs/slam-cli.md."""
+
+
 def make_global_registration(
     method: Literal["bufferx", "fpfh"] = "bufferx",
     preset: str = "accurate",
     weights: Optional[str] = None,
     device: Optional[str] = None,
     repetition_check: bool = True,
+    measure_fit: bool = True,
+    max_points: int = SCAN_MAX_POINTS,
 ) -> GlobalRegistration:
     """BUFFER-X (a :class:`bufferx_o3d.BufferXConfig` preset, bundled or given weights) or FPFH + RANSAC.
 
@@ -23,7 +36,10 @@ def make_global_registration(
     :class:`bufferx_o3d.weights.WeightsError` rather than at the first registration. ``repetition_check=False``
     turns off the success flag's repetition check (``ambiguity.min_repetition_margin`` 0), for a caller that
     judges the pose by other means (the odometry's rescue keeps it only where it fits the map better). The
-    runner-up is never scored by its fit here (:func:`bufferx_config`).
+    runner-up is never scored by its fit here, and scans are subsampled to ``max_points``
+    (:data:`SCAN_MAX_POINTS`; :func:`bufferx_config`). ``measure_fit=False``: BUFFER-X's result is not measured again on the inputs (its own
+    fitness, no correspondence set: :func:`bufferx_o3d.api.to_registration_result`), for callers that refine and
+    score the pose themselves (the odometry rescue, the loop closures).
     """
     if method == "fpfh":
         from .baseline import registration_fpfh_ransac
@@ -34,25 +50,27 @@ def make_global_registration(
     from bufferx_o3d import BufferX
     from bufferx_o3d.api import to_registration_result
 
-    registrar = BufferX(bufferx_config(preset, repetition_check), device=device, weights=weights)
+    registrar = BufferX(bufferx_config(preset, repetition_check, max_points), device=device, weights=weights)
 
     def registration_bufferx(source: np.ndarray, target: np.ndarray) -> o3d.pipelines.registration.RegistrationResult:
-        return to_registration_result(registrar.register(source, target), source, target)
+        return to_registration_result(registrar.register(source, target), source, target, measure=measure_fit)
 
     registration_bufferx.registrar = registrar  # type: ignore[attr-defined]  # its settings, for callers and tests
     return registration_bufferx
 
 
-def bufferx_config(preset: str, repetition_check: bool = True) -> Any:
+def bufferx_config(preset: str, repetition_check: bool = True, max_points: int = SCAN_MAX_POINTS) -> Any:
     """The :class:`bufferx_o3d.BufferXConfig` preset for the pipelines, with the success flag's repetition check off
     where ``repetition_check`` is False. The runner-up is not scored by its fit (``ambiguity.fit_rivals`` off, the
     support margin that ``success`` needs is kept): no pipeline reads that fit, they judge a pose by the map fit,
-    free space and mutual consistency, and it is a refinement and three fits per registration."""
+    free space and mutual consistency, and it is a refinement and three fits per registration. Scans of more
+    than ``max_points`` points (:data:`SCAN_MAX_POINTS`) are subsampled to that many first."""
     from bufferx_o3d import BufferXConfig
 
     config = BufferXConfig.preset(preset)
     update = {"fit_rivals": False} | ({} if repetition_check else {"min_repetition_margin": 0.0})
-    return config.model_copy(update={"ambiguity": config.ambiguity.model_copy(update=update)})
+    ambiguity = config.ambiguity.model_copy(update=update)
+    return config.model_copy(update={"ambiguity": ambiguity, "max_points": min(config.max_points, max_points)})
 
 
 def registration_settings(
@@ -61,11 +79,13 @@ def registration_settings(
     weights: Optional[str] = None,
     device: Optional[str] = None,
     repetition_check: bool = True,
+    measure_fit: bool = True,
+    max_points: int = SCAN_MAX_POINTS,
 ) -> dict[str, Any]:
     """What the results of :func:`make_global_registration` with these arguments depend on, resolved (a cache of
     them is keyed on it): the package version, and for BUFFER-X the preset's full settings, the device and the
     precision the networks run in there (:func:`bufferx_o3d.hardware.choose_precision`, as :class:`BufferX`
-    resolves it) and the SHA-256 of the weights file."""
+    resolves it), the SHA-256 of the weights file, and whether the fit is measured on the inputs."""
     from bufferx_o3d import __version__
 
     if method == "fpfh":
@@ -76,7 +96,7 @@ def registration_settings(
     from bufferx_o3d.pipeline import resolve_device
     from bufferx_o3d.weights import weights_digest
 
-    config = bufferx_config(preset, repetition_check)
+    config = bufferx_config(preset, repetition_check, max_points)
     where = resolve_device(device)
     return {
         "method": "bufferx",
@@ -86,6 +106,7 @@ def registration_settings(
         "precision": choose_precision(config.precision, where),
         "weights": weights_digest(weights),
         "version": __version__,
+        "measure_fit": measure_fit,
     }
 
 

@@ -91,6 +91,14 @@ class OdometryConfig(BaseModel):
         "right steps of the handheld recording deviate at most 3.2 voxels, slides 4-27)",
     )
     rescue_preset: str = Field("fast", description="BUFFER-X preset that re-registers a suspect step")
+    rescue_max_points: int = Field(
+        2_000_000,
+        ge=100,
+        description="the re-registration subsamples larger scans to this many points first (BufferXConfig.max_points; "
+        "every point of a scan by default). Not the loop closures' 40,000 (global_registration.SCAN_MAX_POINTS): on "
+        "the OS0-128 walks of tuning seeds 0 and 1 (125k points a scan) 40,000 points made the odometry's ATE "
+        "0.016 -> 0.037 m and 0.012 -> 0.072 m, where every point kept 0.016 and 0.012 m",
+    )
     threads: int = Field(0, ge=0, description="KISS-ICP's registration threads (0: all cores, KISS-ICP's default)")
 
     def resolve(self, first_scan: Any) -> "OdometryConfig":
@@ -309,18 +317,30 @@ class KissOdometry:
         self.fits.append(fit)
         return pose
 
+    def rescue_registration(self) -> GlobalRegistration:
+        """The re-registration of suspect steps: the one given, else BUFFER-X with ``rescue_preset`` on scans of at
+        most ``rescue_max_points`` points, built at the first call. Without the repetition check (0.7 s of a 1.75 s
+        registration of a VLP-16 scan) and without a fit measured on the inputs: the pose is polished against the
+        map and kept only where it fits the map better (:meth:`_check`)."""
+        if self._rescue is None:
+            from .global_registration import make_global_registration
+
+            self._rescue = make_global_registration(
+                "bufferx",
+                self.settings.rescue_preset,
+                repetition_check=False,
+                measure_fit=False,
+                max_points=self.settings.rescue_max_points,
+            )
+        return self._rescue
+
     def _rescued_pose(self, pts: np.ndarray, source: np.ndarray) -> Optional[np.ndarray]:
         """The pose of the scan by global registration onto the previous scan, polished against the map; ``None``
         where the registration found no pose."""
         import time
 
         t0 = time.perf_counter()
-        if self._rescue is None:
-            from .global_registration import make_global_registration
-
-            # no repetition check (0.7 s of a 1.75 s registration of a VLP-16 scan): the map fit below arbitrates
-            self._rescue = make_global_registration("bufferx", self.settings.rescue_preset, repetition_check=False)
-        result = self._rescue(pts, self._previous)
+        result = self.rescue_registration()(pts, self._previous)
         self.rescue_seconds += time.perf_counter() - t0
         if result.fitness == 0 and len(result.correspondence_set) == 0:
             return None

@@ -191,9 +191,12 @@ class Run:
         from .run_cache import CachedRegistration
 
         o, rep = self.options, self.repetition_check
-        self.registration_settings = registration_settings(o.method, o.preset, o.weights, o.device, rep)
+        # the closures refine the pose and score it themselves (verify_loop_closure): no fit measured here
+        self.registration_settings = registration_settings(o.method, o.preset, o.weights, o.device, rep, False)
         key = json.dumps(self.registration_settings, sort_keys=True)
-        register = make_global_registration(o.method, o.preset, o.weights, o.device, repetition_check=rep)
+        register = make_global_registration(
+            o.method, o.preset, o.weights, o.device, repetition_check=rep, measure_fit=False
+        )
         return CachedRegistration(register, self.cache / "registrations", key)
 
     def odometry_config(self, first_scan: np.ndarray) -> Any:
@@ -214,13 +217,18 @@ class Run:
     def odometry(self, recording: Any, selection: Any, cache_name: str, first_scan: np.ndarray, settings: dict):
         """``(odometry, KISS-ICP config)`` of ``recording``: :meth:`make_odometry` with :meth:`odometry_config` of
         ``first_scan``, its poses cached in ``OUT/.cache/<cache_name>`` and replayed when the recording, the
-        selection, the package version, ``settings`` (what else the odometry depends on) and the KISS-ICP config are
-        the ones the cache was made for."""
+        selection, the package version, ``settings`` (what else the odometry depends on), the KISS-ICP config and
+        the step check's re-registration (:func:`.global_registration.registration_settings`: its preset's settings,
+        precision, weights) are the ones the cache was made for."""
         from bufferx_o3d import __version__
 
+        from .global_registration import registration_settings
         from .run_cache import OdometryCache, ReplayOdometry
 
         kiss = self.odometry_config(first_scan)
+        rescue = registration_settings(
+            "bufferx", kiss.rescue_preset, repetition_check=False, measure_fit=False, max_points=kiss.rescue_max_points
+        )
         key = {
             "input": recording.fingerprint(),
             "selection": [selection.start, selection.stride, selection.count],
@@ -228,6 +236,7 @@ class Run:
             "settings": settings,
             "odometry": kiss.model_dump(mode="json"),
             "kiss_icp": kiss.kiss_config().model_dump(mode="json"),
+            "rescue": rescue if kiss.safety_net else None,
         }
         cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
         return ReplayOdometry(cache, lambda: self.make_odometry(kiss)), kiss

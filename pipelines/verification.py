@@ -45,8 +45,9 @@ class RegistrationFactory:
     repetition_check: bool = True
 
     def __call__(self) -> GlobalRegistration:
+        # verify_loop_closure refines the pose and scores it itself: the fit is not measured twice
         return make_global_registration(
-            self.method, self.preset, self.weights, self.device, repetition_check=self.repetition_check
+            self.method, self.preset, self.weights, self.device, self.repetition_check, measure_fit=False
         )
 
 

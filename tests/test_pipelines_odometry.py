@@ -12,6 +12,8 @@ from bufferx_o3d.pipelines.odometry import KissOdometry, OdometryConfig, map_fit
 from bufferx_o3d.pipelines.simulation import simulate_handheld  # noqa: E402
 from bufferx_o3d.transforms import inverse, relative_pose, rotation_error  # noqa: E402
 
+from conftest import shared_data  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def handheld():
@@ -126,3 +128,36 @@ def test_the_rescue_registers_without_the_repetition_check() -> None:
     assert closures.registrar.config.ambiguity.min_repetition_margin > 0
     assert rescue.registrar.config.ambiguity.min_repetition_margin == 0
     assert rescue.registrar.config.ambiguity.min_margin == closures.registrar.config.ambiguity.min_margin
+
+
+def test_the_pipelines_registrations_cap_the_scans_and_can_skip_the_second_fit() -> None:
+    """Two real 124k-point KITTI scans: the pipelines' registration subsamples them to SCAN_MAX_POINTS, and with
+    ``measure_fit=False`` returns the same pose with BUFFER-X's own fit and no correspondence set instead of Open3D's
+    fit on the inputs; the odometry's re-registration keeps every point, and each setting changes the caches' keys."""
+    from bufferx_o3d.io import read_point_cloud
+    from bufferx_o3d.pipelines.global_registration import (
+        SCAN_MAX_POINTS,
+        make_global_registration,
+        registration_settings,
+    )
+
+    folder = shared_data("kitti00_seq")
+    target, source = (np.asarray(read_point_cloud(folder / f"scan_00000{k}.ply")) for k in (0, 1))
+    assert min(len(target), len(source)) > 3 * SCAN_MAX_POINTS
+    measured = make_global_registration("bufferx", "fast", repetition_check=False)
+    own = make_global_registration("bufferx", "fast", repetition_check=False, measure_fit=False)
+    assert measured.registrar.config.max_points == own.registrar.config.max_points == SCAN_MAX_POINTS
+    a, b = measured(source, target), own(source, target)
+    np.testing.assert_allclose(np.asarray(a.transformation), np.asarray(b.transformation), atol=1e-12)
+    assert len(a.correspondence_set) > 10_000 and len(b.correspondence_set) == 0
+    assert 0 < b.fitness <= 1 and b.fitness != a.fitness
+    assert b.fitness == pytest.approx(own.registrar.register(source, target).fitness)
+
+    odometry = KissOdometry(OdometryConfig())
+    assert odometry.rescue_registration().registrar.config.max_points == OdometryConfig().rescue_max_points
+    assert OdometryConfig().rescue_max_points > len(target)  # every point of a scan
+    small = KissOdometry(OdometryConfig(rescue_max_points=5_000)).rescue_registration()
+    assert small.registrar.config.max_points == 5_000
+    base = registration_settings("bufferx", "fast")
+    assert registration_settings("bufferx", "fast", measure_fit=False) != base
+    assert registration_settings("bufferx", "fast", max_points=5_000) != base

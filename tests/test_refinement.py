@@ -206,3 +206,40 @@ def test_refinement_on_the_real_pairs(name):
     tolerance = {"3dmatch": (0.03, 1.0), "kitti": (0.1, 0.2)}[name]
     assert rte < tolerance[0] and rre < tolerance[1], (rte, rre)
     assert 0 < out.fitness <= 1 and 0 < out.inlier_rmse < out.inlier_distance
+
+
+def test_the_numpy_generalized_icp_step_is_open3d_s(room_pair):
+    """:func:`generalized_icp_step` gives the update Open3D's TransformationEstimationForGeneralizedICP computes for the
+    same pairs and plane covariances, on the simulated room pair's points and normals (a wrong sign of its rotation
+    Jacobian, or a covariance summed the wrong way, would move it by far more than the tolerance)."""
+    import open3d as o3d
+
+    from bufferx_o3d.refinement import GICP_EPSILON, Surface, generalized_icp_step
+
+    source, target, T_gt = room_pair
+    s, t = voxel_down(source, 0.05), voxel_down(target, 0.05)
+    T = perturb(T_gt, 2.0, 0.05)
+    surface_s, surface_t = Surface(s, 16, 0.0), Surface(t, 16, 0.0)
+    moved = transforms.transform_points(T, s)
+    idx, d = surface_t.nearest(moved)
+    keep = np.flatnonzero(d < 0.2)
+    n_s = surface_s.normals(np.arange(len(s)))[0][keep] @ T[:3, :3].T
+    n_t = surface_t.normals(idx[keep])[0]
+    ours = generalized_icp_step(moved[keep], t[idx[keep]], n_s, n_t)
+
+    def cloud(points: np.ndarray, normals: np.ndarray) -> o3d.geometry.PointCloud:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        pcd.covariances = o3d.utility.Matrix3dVector(
+            np.eye(3) - (1.0 - GICP_EPSILON) * np.einsum("ni,nj->nij", normals, normals)
+        )
+        return pcd
+
+    pairs = o3d.utility.Vector2iVector(np.repeat(np.arange(len(keep), dtype=np.int32)[:, None], 2, axis=1))
+    theirs = o3d.pipelines.registration.TransformationEstimationForGeneralizedICP().compute_transformation(
+        cloud(moved[keep], n_s), cloud(t[idx[keep]], n_t), pairs
+    )
+    assert len(keep) > 1000
+    assert rotation_error(ours, np.eye(4)) > 0.1  # a real step, not the identity of a failed solve
+    np.testing.assert_allclose(ours, np.asarray(theirs), atol=1e-9)
+    # the step moves the pose toward the truth
+    assert translation_error(ours @ T, T_gt) < translation_error(T, T_gt)

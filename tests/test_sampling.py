@@ -175,3 +175,31 @@ def test_extent_is_numpys_axis_minimum_and_maximum():
     assert extent(pts.astype(np.float32))[0].dtype == np.float32
     with pytest.raises(ValueError, match="non-empty"):
         extent(np.zeros((0, 3)))
+
+
+def test_closed_form_eigenvalues_and_eigenvectors_match_lapack():
+    """symmetric_eigenvalues / eigenvectors_of against numpy's eigh on the scatter matrices of planar, linear,
+    isotropic and random neighbourhoods: the same eigenvalues, and the smallest one's eigenvector the same up to sign
+    where it is unique (any unit vector of the eigenspace where it is not)."""
+    from bufferx_o3d.sampling import eigenvectors_of, symmetric_eigenvalues
+
+    rng = np.random.default_rng(3)
+    shapes = {"planar": (1.0, 0.6, 0.01), "linear": (1.0, 0.01, 0.01), "isotropic": (1.0, 1.0, 1.0), "random": None}
+    for name, axes in shapes.items():
+        spread = rng.uniform(0.1, 2.0, size=(500, 1, 3)) if axes is None else np.array(axes)
+        hood = rng.normal(size=(500, 16, 3)) * spread
+        hood = hood @ np.linalg.qr(rng.normal(size=(500, 3, 3)))[0]
+        hood -= hood.mean(axis=1, keepdims=True)
+        C = hood.transpose(0, 2, 1) @ hood
+        w, v = np.linalg.eigh(C)
+        ours = symmetric_eigenvalues(C)
+        np.testing.assert_allclose(ours, w, atol=1e-9 * float(np.abs(w).max()), err_msg=name)
+        n = eigenvectors_of(C, ours[:, 0])
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12, err_msg=name)
+        residual = np.linalg.norm(np.einsum("nij,nj->ni", C, n) - ours[:, :1] * n, axis=1)
+        assert residual.max() < 1e-8 * float(np.abs(w).max()), name
+        unique = (w[:, 1] - w[:, 0]) > 1e-3 * w[:, 2]
+        if name in ("planar", "random"):
+            assert unique.mean() > 0.9, name
+            assert np.abs(np.einsum("ni,ni->n", n[unique], v[unique, :, 0])).min() > 1 - 1e-9, name
+    assert np.allclose(eigenvectors_of(np.tile(np.eye(3), (2, 1, 1)), np.ones(2)), [0.0, 0.0, 1.0])

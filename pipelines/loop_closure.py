@@ -44,6 +44,13 @@ class LoopClosureConfig(BaseModel):
     search_radius: Optional[float] = Field(
         None, gt=0, description="metres between estimated positions; default: the query scan's median range"
     )
+    search_radius_per_metre: float = Field(
+        0.02,
+        ge=0,
+        description="the search radius grows by this share of the odometry path between a candidate and the query "
+        "scan: the further apart along the path, the further the revisit may lie from where odometry puts it "
+        "(odometry drifts by about 1-2 % of the path; the consistency tolerance allows 2 %). 0: a fixed radius",
+    )
     min_frame_gap: int = Field(10, ge=1, description="never pair a scan with its last this-many predecessors")
     max_candidates: int = Field(1, ge=1, description="candidates verified per query scan, nearest first")
     min_travel_factor: float = Field(
@@ -135,12 +142,15 @@ def propose_candidates(
     max_candidates: int,
     min_travel: float = 0.0,
     among: Optional[Iterable[int]] = None,
+    radius_per_metre: float = 0.0,
 ) -> list[int]:
     """Earlier scans within ``radius`` of scan ``query``'s position, nearest first.
 
     Scans closer than ``min_frame_gap`` frames, or than ``min_travel`` metres of path, to the query
     are left out: they are already linked by odometry, and a loop closure is a return to a place.
     ``among``: only these scan indices may be candidates (the keyframes kept in memory); default: every scan.
+    ``radius_per_metre``: each candidate's radius grows by this share of the path between it and the query (the
+    position uncertainty odometry's drift adds; :attr:`LoopClosureConfig.search_radius_per_metre`).
     """
     if not 0 <= query < len(poses):
         raise ValueError(f"query {query} is not a pose index (0..{len(poses) - 1})")
@@ -149,15 +159,20 @@ def propose_candidates(
     earlier = np.arange(0, query - min_frame_gap + 1)
     if among is not None:
         earlier = np.intersect1d(earlier, np.fromiter(among, dtype=np.int64))
-    if min_travel > 0 and len(earlier):
+    if radius_per_metre < 0:
+        raise ValueError(f"radius_per_metre must be >= 0, got {radius_per_metre}")
+    apart = np.zeros(len(earlier))  # path between each candidate and the query
+    if (min_travel > 0 or radius_per_metre > 0) and len(earlier):
         lengths = path_lengths(poses[: query + 1])
-        earlier = earlier[lengths[query] - lengths[earlier] >= min_travel]
+        apart = lengths[query] - lengths[earlier]
+        keep = apart >= min_travel
+        earlier, apart = earlier[keep], apart[keep]
     if len(earlier) == 0:
         return []
     here = poses[query][:3, 3]
     dist = np.array([np.linalg.norm(poses[k][:3, 3] - here) for k in earlier])
-    near = earlier[dist < radius]
-    return [int(k) for k in near[np.argsort(dist[dist < radius], kind="stable")][:max_candidates]]
+    within = dist < radius + radius_per_metre * apart  # nearest first: those within the plain radius come first
+    return [int(k) for k in earlier[within][np.argsort(dist[within], kind="stable")][:max_candidates]]
 
 
 def verify_loop_closure(
@@ -257,8 +272,9 @@ def find_loop_closures(
     for j in range(len(scans)) if queries is None else queries:
         radius = cfg.search_radius or median_range(scans[j])
         for i in propose_candidates(
-            poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius
-        ):
+            poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius,
+            radius_per_metre=cfg.search_radius_per_metre,
+        ):  # fmt: skip
             T_odo, travelled = odometry_consistency_inputs(poses, i, j)
             out.append(verify_loop_closure(i, j, scans[i], scans[j], scale, register, cfg, T_odo, travelled))
     return select_consistent(out, poses, path_lengths(poses), cfg.consistency)

@@ -159,7 +159,7 @@ class LoopClosingSLAM:
         suspects = np.asarray(getattr(self._odometry, "suspects", ()), dtype=np.int64)
         for i in propose_candidates(
             self.poses, j, radius, cfg.min_frame_gap, cfg.max_candidates, cfg.min_travel_factor * radius,
-            among=self.keyframes,
+            among=self.keyframes, radius_per_metre=cfg.search_radius_per_metre,
         ):  # fmt: skip
             # odometry across a step its own check flagged is not trusted: no drift bound judges the closure
             trusted = not np.any((suspects > i) & (suspects <= j))

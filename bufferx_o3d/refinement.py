@@ -249,9 +249,9 @@ def generalized_icp_step(
     returns for them (L2 kernel; identity where the system cannot be solved), computed in numpy.
 
     Open3D weighs each residual ``d = p - q`` by ``W = (C_p + C_q)^(-1/2)`` and sums ``(W J)^T (W J)`` and
-    ``(W J)^T (W d)`` with ``J = [-[p]x, I]``; since ``W^T W = (C_p + C_q)^(-1)``, the same sums come from the closed-form
-    inverse of each symmetric 3x3 ``C_p + C_q``, with no matrix square root and no Open3D matrices to build (on 30k
-    pairs the conversion of the covariances alone took longer than the step)."""
+    ``(W J)^T (W d)`` with ``J = [-[p]x, I]``; since ``W^T W = (C_p + C_q)^(-1)``, the same sums come from the
+    closed-form inverse of each symmetric 3x3 ``C_p + C_q``, with no matrix square root and no Open3D matrices to
+    build (on 30k pairs the conversion of the covariances alone took longer than the step)."""
     ns, nt = np.asarray(source_normals, dtype=np.float64), np.asarray(target_normals, dtype=np.float64)
     m = (1.0 - float(epsilon)) * (ns[:, :, None] * ns[:, None, :] + nt[:, :, None] * nt[:, None, :])
     a, b, c = 2.0 - m[:, 0, 0], -m[:, 0, 1], -m[:, 0, 2]

@@ -14,11 +14,12 @@ SCAN_MAX_POINTS = 40_000
 """The pipelines' BUFFER-X registrations subsample larger scans to this many points at random first
 (``BufferXConfig.max_points``; the library's default is 2 million). Bootstrapping's voxel size (from the principal
 axes) and radii (quantiles of the distances between points) do not depend on the density, so a random subset
-keeps them; it halves the cost of voxelizing, checking and sampling a dense LiDAR scan. Chosen on the odometry
-rescues of the OS0-128 walk of tuning seed 0 (125k points a scan; 11 of 11 right from 25,000 points up, the
-median error 0.27 -> 0.34 cm, 0.61 -> 0.42 s a rescue) and the real KITTI scans of ``../shared/data`` (124k
-points; all 15 pairs registered at 2 million, 60,000 and 40,000 points, fast 1.06 -> 0.79 s a pair, accurate
-1.48 -> 1.11 s); docs/slam-cli.md."""
+keeps them; it halves the cost of voxelizing, checking and sampling a dense LiDAR scan. Chosen on the consecutive
+scan pairs the odometry re-registered on the OS0-128 walk of tuning seed 0 (125k points a scan; 11 of 11 right from
+25,000 points up, the median error 0.27 -> 0.34 cm, 0.61 -> 0.42 s a pair) and the real KITTI scans of
+``../shared/data`` (124k points; all 15 pairs registered at 2 million, 60,000 and 40,000 points, fast 1.06 -> 0.79 s
+a pair, accurate 1.48 -> 1.11 s); docs/slam-cli.md. The loop closures and map sessions use it; the odometry's
+re-registration keeps every point (``OdometryConfig.rescue_max_points``)."""
 
 
 def make_global_registration(
@@ -36,8 +37,8 @@ def make_global_registration(
     :class:`bufferx_o3d.weights.WeightsError` rather than at the first registration. ``repetition_check=False``
     turns off the success flag's repetition check (``ambiguity.min_repetition_margin`` 0), for a caller that
     judges the pose by other means (the odometry's rescue keeps it only where it fits the map better). The
-    runner-up is never scored by its fit here, and scans are subsampled to ``max_points``
-    (:data:`SCAN_MAX_POINTS`; :func:`bufferx_config`). ``measure_fit=False``: BUFFER-X's result is not measured again on the inputs (its own
+    runner-up is never scored by its fit here, and scans are subsampled to ``max_points`` (:data:`SCAN_MAX_POINTS`;
+    :func:`bufferx_config`). ``measure_fit=False``: BUFFER-X's result is not measured again on the inputs (its own
     fitness, no correspondence set: :func:`bufferx_o3d.api.to_registration_result`), for callers that refine and
     score the pose themselves (the odometry rescue, the loop closures).
     """

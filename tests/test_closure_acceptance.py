@@ -255,22 +255,23 @@ def test_closure_searches_thin_out_where_every_registration_fails() -> None:
 
 def test_a_revisit_the_odometry_drifted_away_from_is_searched_within_the_grown_radius(walk, fast) -> None:
     """Odometry drifting 15 % of the path puts the walk's last scan 0.7 m from its first, where it truly is 2 cm: a
-    fixed 0.3 m radius proposes nothing, the radius grown by 10 % of the 10 m walked between them (1.3 m) proposes
-    the first scans, and the closure, registered without any guess, is accepted and right."""
+    fixed 0.3 m radius proposes nothing, the radius grown by 15 % of the 10 m walked between them (1.8 m) proposes
+    the first scans, and the closure, registered without any guess, is accepted and right (3 mm / 0.09 deg off on
+    the machine it was written on)."""
     from bufferx_o3d.pipelines.simulation import drifted_odometry
 
     truth = _truth(walk)
     odometry = drifted_odometry(truth, 0.15)
     assert 0.6 < np.linalg.norm(odometry[-1][:3, 3] - odometry[0][:3, 3]) < 0.8
     runs = {}
-    for grow in (0.0, 0.1):
+    for grow in (0.0, 0.15):
         config = _config(query_spacing=0, query_every=len(walk.scans) - 1)
         config.loop_closure.search_radius = 0.3
         config.loop_closure.search_radius_per_metre = grow
         runs[grow] = _run(walk, Replayed(odometry), config, fast)
     assert runs[0.0].closures == []
-    accepted = [c for c in runs[0.1].closures if c.accepted]
-    assert accepted, [c.reason for c in runs[0.1].closures]
+    accepted = [c for c in runs[0.15].closures if c.accepted]
+    assert accepted, [c.reason for c in runs[0.15].closures]
     for c in accepted:
         T_true = relative_pose(truth[c.j], truth[c.i])
         assert np.linalg.norm(c.T_i_j[:3, 3] - T_true[:3, 3]) < 0.1

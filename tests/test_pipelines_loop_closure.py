@@ -46,21 +46,22 @@ def test_candidates_are_nearby_earlier_scans_nearest_first() -> None:
 
 def test_the_search_radius_grows_with_the_path_between_candidate_and_query() -> None:
     """Odometry that drifted 2 m sideways over an 18 m out-and-back drive: scan 19 is estimated 2.0 m from scan 0
-    and 2.1 m from scan 1, where it truly is 0.1 m and 0.9 m. A fixed 1 m radius finds neither; 1 m plus 10 % of
-    the path between them (18.2 m and 17.2 m: 2.8 m and 2.7 m) finds both, nearest first, and the scans of the way
-    back, 3 m of path or more behind and at least 3 m off (reach 1.3 m), stay out."""
+    and 2.1 m from scan 1, where it truly is 0.1 m and 0.9 m. A fixed 0.5 m radius finds neither, nor does it grown
+    by 2 % of the path between them (18.2 m and 17.2 m: 0.86 m and 0.84 m, over 2x short); grown by 25 % (5.1 m and
+    4.8 m, over 2x beyond) it finds both, nearest first, while the scans of the way back, 3 m of path or more behind
+    and at least 3 m off (reach 1.3 m), stay out."""
     poses = _line_then_back()
     drifted = [T.copy() for T in poses]
     for k, T in enumerate(drifted):
         T[1, 3] += 2.0 * k / 19  # the drift grows along the path, 2 m by scan 19
-    assert propose_candidates(drifted, 19, radius=1.0, min_frame_gap=3, max_candidates=3) == []
-    assert propose_candidates(drifted, 19, 1.0, 3, 1, radius_per_metre=0.1) == [0]
-    assert propose_candidates(drifted, 19, 1.0, 3, 2, radius_per_metre=0.1) == [0, 1]
-    assert propose_candidates(drifted, 19, 1.0, 3, 2, radius_per_metre=0.05) == []  # reach 1.9 m and 1.9 m
-    # the path rule still holds: neither is a revisit if 20 m of path are asked for
-    assert propose_candidates(drifted, 19, 1.0, 3, 2, min_travel=20.0, radius_per_metre=0.1) == []
+    assert propose_candidates(drifted, 19, radius=0.5, min_frame_gap=3, max_candidates=3) == []
+    assert propose_candidates(drifted, 19, 0.5, 3, 3, radius_per_metre=0.02) == []
+    assert propose_candidates(drifted, 19, 0.5, 3, 1, radius_per_metre=0.25) == [0]
+    assert propose_candidates(drifted, 19, 0.5, 3, 2, radius_per_metre=0.25) == [0, 1]
+    # the path rule still holds: neither is a revisit if 40 m of path are asked for
+    assert propose_candidates(drifted, 19, 0.5, 3, 2, min_travel=40.0, radius_per_metre=0.25) == []
     with pytest.raises(ValueError, match="radius_per_metre"):
-        propose_candidates(drifted, 19, 1.0, 3, 3, radius_per_metre=-0.1)
+        propose_candidates(drifted, 19, 0.5, 3, 3, radius_per_metre=-0.1)
 
 
 @pytest.fixture(scope="module")

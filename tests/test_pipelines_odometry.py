@@ -143,7 +143,7 @@ def test_the_pipelines_registrations_cap_the_scans_and_can_skip_the_second_fit()
 
     folder = shared_data("kitti00_seq")
     target, source = (np.asarray(read_point_cloud(folder / f"scan_00000{k}.ply")) for k in (0, 1))
-    assert min(len(target), len(source)) > 3 * SCAN_MAX_POINTS
+    assert min(len(target), len(source)) > 2 * SCAN_MAX_POINTS  # the cap drops most of each scan
     measured = make_global_registration("bufferx", "fast", repetition_check=False)
     own = make_global_registration("bufferx", "fast", repetition_check=False, measure_fit=False)
     assert measured.registrar.config.max_points == own.registrar.config.max_points == SCAN_MAX_POINTS

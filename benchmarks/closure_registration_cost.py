@@ -32,6 +32,19 @@ def read_pairs(closures: Path) -> list[tuple[str, str]]:
     return [(row[2], row[3]) for row in rows]
 
 
+class Timed:
+    """A global registration that keeps the wall time of each call (:attr:`seconds`)."""
+
+    def __init__(self, register) -> None:
+        self.register, self.seconds = register, []
+
+    def __call__(self, source: np.ndarray, target: np.ndarray):
+        t0 = time.perf_counter()
+        out = self.register(source, target)
+        self.seconds.append(time.perf_counter() - t0)
+        return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scans", type=Path, required=True, help="the recording's folder of scans")
@@ -45,17 +58,21 @@ def main() -> None:
     if not pairs:
         raise SystemExit(f"{args.run / 'closures.txt'} lists no closures")
     variants = {
-        "every point, fit measured": make_global_registration(
-            "bufferx", args.preset, repetition_check=False, measure_fit=True, max_points=2_000_000
+        "every point, fit measured": Timed(
+            make_global_registration(
+                "bufferx", args.preset, repetition_check=False, measure_fit=True, max_points=2_000_000
+            )
         ),
-        f"{SCAN_MAX_POINTS} points, own fit": make_global_registration(
-            "bufferx", args.preset, repetition_check=False, measure_fit=False, max_points=SCAN_MAX_POINTS
+        f"{SCAN_MAX_POINTS} points, own fit": Timed(
+            make_global_registration(
+                "bufferx", args.preset, repetition_check=False, measure_fit=False, max_points=SCAN_MAX_POINTS
+            )
         ),
     }
     names = list(variants)
-    scans: dict[str, np.ndarray] = {}
-    first = read_point_cloud(args.scans / pairs[0][0])
-    scale = compute_registration_scale(read_point_cloud(args.scans / pairs[0][1]), first)
+    scans = {f: read_point_cloud(args.scans / f) for f in pairs[0]}
+    first = scans[pairs[0][0]]
+    scale = compute_registration_scale(scans[pairs[0][1]], first)
     times = {n: [] for n in names}
     verify = {n: [] for n in names}
     accepted = {n: 0 for n in names}
@@ -69,18 +86,10 @@ def main() -> None:
         target, source = scans[name_i], scans[name_j]
         for n in names if k % 2 == 0 else names[::-1]:
             register = variants[n]
-            timed_calls: list[float] = []
-
-            def timed(src: np.ndarray, tgt: np.ndarray, register=register, timed_calls=timed_calls):
-                t0 = time.perf_counter()
-                out = register(src, tgt)
-                timed_calls.append(time.perf_counter() - t0)
-                return out
-
             t0 = time.perf_counter()
-            closure = verify_loop_closure(0, 1, target, source, scale, timed)
+            closure = verify_loop_closure(0, 1, target, source, scale, register)
             verify[n].append(time.perf_counter() - t0)
-            times[n].append(timed_calls[0])
+            times[n].append(register.seconds[-1])
             accepted[n] += int(closure.accepted)
             poses[n].append(np.asarray(closure.T_i_j))
     print(

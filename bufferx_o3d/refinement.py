@@ -33,7 +33,7 @@ from .config import RefinementConfig
 from .io import to_open3d
 from .sampling import eigenvectors_of, random_subset, symmetric_eigenvalues
 from .solvers import single_threaded_open3d
-from .transforms import transform_points
+from .transforms import make_transform, transform_points
 
 reg = o3d.pipelines.registration
 
@@ -282,16 +282,14 @@ def generalized_icp_step(
 def _vector6_to_transform(x: np.ndarray) -> np.ndarray:
     """Open3D's ``TransformVector6dToMatrix4d``: rotation Rz(x2) Ry(x1) Rx(x0), translation x[3:]."""
     ca, sa, cb, sb, cg, sg = np.cos(x[0]), np.sin(x[0]), np.cos(x[1]), np.sin(x[1]), np.cos(x[2]), np.sin(x[2])
-    T = np.eye(4)
-    T[:3, :3] = np.array(
+    R = np.array(
         [
             [cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa],
             [sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa],
             [-sb, cb * sa, cb * ca],
         ]
     )
-    T[:3, 3] = x[3:6]
-    return T
+    return make_transform(R, x[3:6])
 
 
 def coarse_to_fine_icp(
@@ -313,7 +311,7 @@ def coarse_to_fine_icp(
     tests of :func:`refine_pose` are not applied here.
     """
     gicp = source_surface is not None
-    estimation = reg.TransformationEstimationPointToPlane()
+    point_to_plane = None if gicp else reg.TransformationEstimationPointToPlane()
     if gicp:
         src_normals, src_valid = source_surface.normals(source_surface.nearest(src)[0])
     for distance in distances:
@@ -335,7 +333,7 @@ def coarse_to_fine_icp(
                 pairs = np.repeat(np.arange(len(keep), dtype=np.int32)[:, None], 2, axis=1)
                 with single_threaded_open3d():  # Open3D's multi-threaded sums would vary the pose in the last bits
                     step = np.asarray(
-                        estimation.compute_transformation(source, target, o3d.utility.Vector2iVector(pairs))
+                        point_to_plane.compute_transformation(source, target, o3d.utility.Vector2iVector(pairs))
                     )
             T = step @ T
             if _converged(step, convergence * distance, moved[keep]):

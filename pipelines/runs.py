@@ -226,8 +226,16 @@ class Run:
         from .run_cache import OdometryCache, ReplayOdometry
 
         kiss = self.odometry_config(first_scan)
-        rescue = registration_settings(
-            "bufferx", kiss.rescue_preset, repetition_check=False, measure_fit=False, max_points=kiss.rescue_max_points
+        rescue = (
+            registration_settings(
+                "bufferx",
+                kiss.rescue_preset,
+                repetition_check=False,
+                measure_fit=False,
+                max_points=kiss.rescue_max_points,
+            )
+            if kiss.safety_net
+            else None
         )
         key = {
             "input": recording.fingerprint(),
@@ -236,7 +244,7 @@ class Run:
             "settings": settings,
             "odometry": kiss.model_dump(mode="json"),
             "kiss_icp": kiss.kiss_config().model_dump(mode="json"),
-            "rescue": rescue if kiss.safety_net else None,
+            "rescue": rescue,
         }
         cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
         return ReplayOdometry(cache, lambda: self.make_odometry(kiss)), kiss

@@ -9,7 +9,11 @@ fall in voxels of the map) is suspect: on a fast turn the constant-velocity pred
 ICP settles in a wrong minimum, and once such a scan is in the map every later step is off too. A suspect step is
 re-registered onto the previous scan by global registration (BUFFER-X's fast preset: no initial guess needed), that
 pose is polished by the same point-to-map ICP, and whichever of the two poses fits the map better is kept; the
-constant-velocity prediction is reseeded from it. On a quiet step the check costs one voxel look-up of the scan.
+constant-velocity prediction is reseeded from it. Two more signs make a step suspect: ICP moved it many voxels from
+the prediction (a slide along a corridor, which fits the map as well as the truth), or the step is far longer than
+the recent trusted steps (a jump: once a wrong step is in, the constant-velocity prediction repeats it, and ICP
+settles beside the repeat, fitting a map those scans have just filled). On a quiet step the check costs one voxel
+look-up of the scan.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ from bufferx_o3d.validation import MIN_POINTS
 KISS_MAX_RANGE = 100.0
 MEDIAN_RANGE_VOXELS = 10.0
 """the default voxel is at least the first scan's median range over this"""
+MIN_TRUSTED_STEPS = 3
+"""the jump test waits for this many trusted steps to measure the recent motion by"""
 MAX_VOXEL = 1.0
 """the default voxel is at most this (KISS-ICP's voxel at its 100 m range), metres"""
 KISS_SOURCE_POINTS = 2500
@@ -89,6 +95,19 @@ class OdometryConfig(BaseModel):
         description="a step is suspect too when ICP moved it this many voxels away from the constant-velocity "
         "prediction (a slide along a corridor fits the map as well as the truth; chosen on the tuning seed 0: "
         "right steps of the handheld recording deviate at most 3.2 voxels, slides 4-27)",
+    )
+    suspect_step_factor: float = Field(
+        2.0,
+        ge=0,
+        description="a step is suspect too when its translation exceeds this many times the median translation of "
+        "the recent trusted steps, plus suspect_step_voxels voxels (0: no such test). A walker or a car cannot "
+        "double its speed between two scans; a failed step that the constant-velocity prediction then repeats "
+        "can (the Livox Avia walks of tuning seeds 0 and 1 locked into 6 m, 50 deg steps for 60 scans, each "
+        "fitting the map its predecessors had just filled; with the test their odometry's ATE went 7.37 -> 6.08 m "
+        "and 9.65 -> 6.85 m, and the VLP-16, OS1-64, OS0-128 walks and the kitti-like lap flagged no more steps)",
+    )
+    suspect_step_voxels: float = Field(
+        2.0, ge=0, description="the jump test's allowance beyond suspect_step_factor x the recent median, in voxels"
     )
     rescue_preset: str = Field("fast", description="BUFFER-X preset that re-registers a suspect step")
     rescue_max_points: int = Field(
@@ -210,6 +229,8 @@ class KissOdometry:
         self.last_delta = np.eye(4)
         self._previous: Optional[np.ndarray] = None
         self.fits: list[float] = []
+        self.steps: list[float] = []
+        """the translations of the trusted steps (quiet or re-registered), metres: the jump test's reference"""
         self.suspects: list[int] = []
         self.rescued: list[int] = []
         self.rescue_seconds = 0.0
@@ -303,10 +324,8 @@ class KissOdometry:
         voxel = self._kiss_config.mapping.voxel_size
         occupied = np.unique(_voxel_keys(map_points, voxel))  # once a step, for both poses' fits
         fit = _fit(source, pose, occupied, voxel)
-        recent = [f for f in self.fits[-self.settings.recent_steps :] if np.isfinite(f)]
-        low_fit = bool(recent) and fit < self.settings.suspect_fit_ratio * float(np.median(recent))
-        slid = np.linalg.norm((inverse(guess) @ pose)[:3, 3]) > self.settings.suspect_deviation_voxels * voxel
-        if low_fit or slid:
+        suspect = bool(self.suspicion(fit, guess, pose))
+        if suspect:
             self.suspects.append(k)
             rescued = self._rescued_pose(pts, source)
             if rescued is not None:
@@ -315,7 +334,26 @@ class KissOdometry:
                     self.rescued.append(k)
                     pose, fit = rescued, rescued_fit
         self.fits.append(fit)
+        if not suspect or self.rescued[-1:] == [k]:
+            self.steps.append(float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3])))
         return pose
+
+    def suspicion(self, fit: float, guess: np.ndarray, pose: np.ndarray) -> str:
+        """Why the step to ``pose`` (ICP's, from the prediction ``guess``, fitting the map by ``fit``) is suspect:
+        ``'fit'`` (it fits the map far less than the recent steps), ``'slide'`` (ICP moved it far from the
+        prediction), ``'jump'`` (far longer than the recent trusted steps), or ``''`` when it is not."""
+        cfg, voxel = self.settings, self._kiss_config.mapping.voxel_size
+        recent = [f for f in self.fits[-cfg.recent_steps :] if np.isfinite(f)]
+        if recent and fit < cfg.suspect_fit_ratio * float(np.median(recent)):
+            return "fit"
+        if np.linalg.norm((inverse(guess) @ pose)[:3, 3]) > cfg.suspect_deviation_voxels * voxel:
+            return "slide"
+        trusted = self.steps[-cfg.recent_steps :]
+        if cfg.suspect_step_factor > 0 and len(trusted) >= MIN_TRUSTED_STEPS:
+            step = float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3]))
+            if step > cfg.suspect_step_factor * float(np.median(trusted)) + cfg.suspect_step_voxels * voxel:
+                return "jump"
+        return ""
 
     def rescue_registration(self) -> GlobalRegistration:
         """The re-registration of suspect steps: the one given, else BUFFER-X with ``rescue_preset`` on scans of at

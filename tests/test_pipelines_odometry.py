@@ -50,6 +50,30 @@ def test_the_safety_net_rescues_the_failed_steps(handheld) -> None:
     assert len(odometry.suspects) <= 10
 
 
+def test_a_step_far_longer_than_the_recent_ones_is_suspect(handheld) -> None:
+    odometry = KissOdometry(OdometryConfig())
+    for scan in handheld.scans[:8]:
+        odometry.register(scan)
+    assert len(odometry.steps) >= 5  # the trusted steps the jump test measures the walk's pace by
+    cfg, voxel = odometry.settings, odometry.kiss_config.mapping.voxel_size
+    bar = (
+        cfg.suspect_step_factor * float(np.median(odometry.steps[-cfg.recent_steps :]))
+        + cfg.suspect_step_voxels * voxel
+    )
+    fit = float(np.median(odometry.fits[-cfg.recent_steps :]))  # a jump that fits the map as well as the recent steps
+
+    def step(length: float) -> np.ndarray:  # along the last step's direction, ICP's pose where it was predicted
+        delta = odometry.last_delta.copy()
+        delta[:3, 3] *= length / np.linalg.norm(delta[:3, 3])
+        return odometry.last_pose @ delta
+
+    assert odometry.suspicion(fit, step(2.0 * bar), step(2.0 * bar)) == "jump"
+    assert odometry.suspicion(fit, step(0.5 * bar), step(0.5 * bar)) == ""
+    assert odometry.suspicion(0.4 * fit, step(0.5 * bar), step(0.5 * bar)) == "fit"
+    odometry.settings = cfg.model_copy(update={"suspect_step_factor": 0.0})  # the test off: the jump passes
+    assert odometry.suspicion(fit, step(2.0 * bar), step(2.0 * bar)) == ""
+
+
 def test_map_fit_separates_a_placed_scan_from_a_turned_one(handheld) -> None:
     scan = handheld.scans[0]
     assert map_fit(scan, np.eye(4), scan, 0.2) == 1.0

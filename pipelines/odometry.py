@@ -32,13 +32,13 @@ from bufferx_o3d.validation import MIN_POINTS
 KISS_MAX_RANGE = 100.0
 MEDIAN_RANGE_VOXELS = 10.0
 """the default voxel is at least the first scan's median range over this"""
-MIN_TRUSTED_STEPS = 3
-"""the jump test waits for this many trusted steps to measure the recent motion by"""
 MAX_VOXEL = 1.0
 """the default voxel is at most this (KISS-ICP's voxel at its 100 m range), metres"""
 KISS_SOURCE_POINTS = 2500
 """about the registration points a scan has at KISS-ICP's design point: its defaults (a 1 m voxel at 100 m range)
 leave 2,359 of the shared real KITTI scan's 124k points (a 64-beam sensor outdoors)"""
+MIN_TRUSTED_STEPS = 3
+"""the jump test waits for this many trusted steps to measure the recent motion by"""
 
 
 class OdometryConfig(BaseModel):
@@ -324,19 +324,23 @@ class KissOdometry:
         voxel = self._kiss_config.mapping.voxel_size
         occupied = np.unique(_voxel_keys(map_points, voxel))  # once a step, for both poses' fits
         fit = _fit(source, pose, occupied, voxel)
-        suspect = bool(self.suspicion(fit, guess, pose))
-        if suspect:
+        trusted = not self.suspicion(fit, guess, pose)
+        if not trusted:
             self.suspects.append(k)
             rescued = self._rescued_pose(pts, source)
             if rescued is not None:
                 rescued_fit = _fit(source, rescued, occupied, voxel)
                 if rescued_fit > fit:
                     self.rescued.append(k)
-                    pose, fit = rescued, rescued_fit
+                    pose, fit, trusted = rescued, rescued_fit, True
         self.fits.append(fit)
-        if not suspect or self.rescued[-1:] == [k]:
-            self.steps.append(float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3])))
+        if trusted:  # quiet or re-registered: the jump test's measure of the recent motion
+            self.steps.append(self._step_length(pose))
         return pose
+
+    def _step_length(self, pose: np.ndarray) -> float:
+        """Metres from the last pose to ``pose``."""
+        return float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3]))
 
     def suspicion(self, fit: float, guess: np.ndarray, pose: np.ndarray) -> str:
         """Why the step to ``pose`` (ICP's, from the prediction ``guess``, fitting the map by ``fit``) is suspect:
@@ -350,8 +354,10 @@ class KissOdometry:
             return "slide"
         trusted = self.steps[-cfg.recent_steps :]
         if cfg.suspect_step_factor > 0 and len(trusted) >= MIN_TRUSTED_STEPS:
-            step = float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3]))
-            if step > cfg.suspect_step_factor * float(np.median(trusted)) + cfg.suspect_step_voxels * voxel:
+            if (
+                self._step_length(pose)
+                > cfg.suspect_step_factor * float(np.median(trusted)) + cfg.suspect_step_voxels * voxel
+            ):
                 return "jump"
         return ""
 

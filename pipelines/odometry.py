@@ -37,6 +37,11 @@ MAX_VOXEL = 1.0
 KISS_SOURCE_POINTS = 2500
 """about the registration points a scan has at KISS-ICP's design point: its defaults (a 1 m voxel at 100 m range)
 leave 2,359 of the shared real KITTI scan's 124k points (a 64-beam sensor outdoors)"""
+KISS_MAP_SPACING = 1.0 / np.sqrt(20.0)
+"""metres: how far apart KISS-ICP's map keeps its points at its design point (voxel / sqrt(max_points_per_voxel):
+a 1 m voxel holding at most 20 points)"""
+MIN_POINTS_PER_VOXEL = 5
+"""the default map density's floor, points a voxel"""
 MIN_TRUSTED_STEPS = 3
 """the jump test waits for this many trusted steps to measure the recent motion by"""
 
@@ -70,7 +75,17 @@ class OdometryConfig(BaseModel):
         "(KISS-ICP's source: the scan voxelized at 1.5 voxels), KISS-ICP's design point: a dense sensor indoors "
         "(a 128-beam scan at a 0.29 m voxel has 3,500) pays for ICP like a 64-beam scan outdoors, not 2-3x more",
     )
-    max_points_per_voxel: int = Field(20, ge=1, description="KISS-ICP's local map density")
+    max_points_per_voxel: Optional[int] = Field(
+        None,
+        ge=1,
+        description="KISS-ICP's local map density; default: as many points a voxel as keep KISS-ICP's own map "
+        "spacing (voxel / sqrt(points), 0.22 m at its 1 m voxel and 20 points), at least 5 and at most 20: 20 at a "
+        "1 m voxel, 7 at 0.6 m, 5 at 0.5 m and finer. Every ICP iteration pairs each registration point with up "
+        "to 27 voxels of points, so a map as dense at a 0.32 m voxel as KISS-ICP's at 1 m costs 4x the time for "
+        "the same precision (chosen on tuning seeds 0 and 1 of the simulated handheld walks and the kitti-like lap: "
+        "ICP time 43 -> 20 s on the OS0-128 walk, ATE within 5 mm on every walk; 5 points at the lap's 1 m voxel "
+        "doubled its drift)",
+    )
     max_iterations: int = Field(500, ge=1, description="KISS-ICP's ICP iterations at most per scan")
     coarse_points: int = Field(
         600,
@@ -124,22 +139,22 @@ class OdometryConfig(BaseModel):
         """A copy with ``max_range`` and ``voxel_size`` set: given values kept, the others derived from
         ``first_scan`` (its farthest return, KISS-ICP's 100 m cap, its voxel rule)."""
         max_range, voxel = self.max_range, self.voxel_size
-        if max_range is not None and voxel is not None:
-            return self.model_copy()
-        pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
-        ranges = np.linalg.norm(pts, axis=1)
-        if max_range is None:
-            max_range = min(float(ranges.max()), KISS_MAX_RANGE)
-            if max_range <= 0:
-                raise ValueError("first scan: all points are at the sensor origin")
-        if voxel is None:
-            voxel = min(max(max_range / 100.0, float(np.median(ranges)) / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
-            voxel = budget_voxel(pts[ranges <= max_range], voxel, self.max_source_points)
-        return self.model_copy(update={"max_range": max_range, "voxel_size": voxel})
+        if max_range is None or voxel is None:
+            pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
+            ranges = np.linalg.norm(pts, axis=1)
+            if max_range is None:
+                max_range = min(float(ranges.max()), KISS_MAX_RANGE)
+                if max_range <= 0:
+                    raise ValueError("first scan: all points are at the sensor origin")
+            if voxel is None:
+                voxel = min(max(max_range / 100.0, float(np.median(ranges)) / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
+                voxel = budget_voxel(pts[ranges <= max_range], voxel, self.max_source_points)
+        density = self.max_points_per_voxel or map_points_per_voxel(voxel)
+        return self.model_copy(update={"max_range": max_range, "voxel_size": voxel, "max_points_per_voxel": density})
 
     def kiss_config(self) -> Any:
         """KISS-ICP's ``KISSConfig`` for these (resolved) settings."""
-        if self.max_range is None or self.voxel_size is None:
+        if self.max_range is None or self.voxel_size is None or self.max_points_per_voxel is None:
             raise ValueError("OdometryConfig.kiss_config: resolve() the settings on the first scan first")
         KISSConfig = require("kiss_icp.config", "KISS-ICP odometry").KISSConfig
         config = KISSConfig()
@@ -151,6 +166,12 @@ class OdometryConfig(BaseModel):
         config.registration.max_num_threads = self.threads
         config.registration.max_num_iterations = self.max_iterations
         return config
+
+
+def map_points_per_voxel(voxel_size: float) -> int:
+    """The default map density at ``voxel_size``: the points a voxel that keep KISS-ICP's map spacing
+    (:data:`KISS_MAP_SPACING`), between :data:`MIN_POINTS_PER_VOXEL` and KISS-ICP's 20."""
+    return int(min(20, max(MIN_POINTS_PER_VOXEL, round((voxel_size / KISS_MAP_SPACING) ** 2))))
 
 
 def source_points(points: np.ndarray, voxel_size: float) -> int:

@@ -98,6 +98,31 @@ def test_settings_resolve_on_the_first_scan(handheld) -> None:
         OdometryConfig().kiss_config()
 
 
+def test_the_map_keeps_kiss_icps_point_spacing_at_a_finer_voxel(handheld) -> None:
+    """At KISS-ICP's 1 m voxel its 20 points a voxel; at a finer voxel fewer, so the map's points stay about
+    KISS-ICP's 0.22 m apart instead of crowding a small voxel (every ICP iteration reads 27 voxels of them)."""
+    from bufferx_o3d.pipelines.odometry import KISS_MAP_SPACING, map_points_per_voxel
+
+    assert map_points_per_voxel(1.0) == 20 and map_points_per_voxel(2.0) == 20
+    assert map_points_per_voxel(0.6) == 7 and map_points_per_voxel(0.32) == map_points_per_voxel(0.1) == 5
+    assert 0.6 / np.sqrt(map_points_per_voxel(0.6)) == pytest.approx(KISS_MAP_SPACING, rel=0.05)
+    indoors = OdometryConfig().resolve(handheld.scans[0])
+    assert indoors.voxel_size < 0.5 and indoors.max_points_per_voxel == 5
+    assert indoors.kiss_config().mapping.max_points_per_voxel == 5
+    assert OdometryConfig().resolve(handheld.scans[0] * 20.0).max_points_per_voxel == 20  # outdoors: KISS-ICP's
+    assert OdometryConfig(max_points_per_voxel=12).resolve(handheld.scans[0]).max_points_per_voxel == 12
+    # the map KISS-ICP builds holds that many points a voxel at most (its voxels: floor(coordinates / voxel))
+    most = {}
+    for density in (None, 20):
+        odometry = KissOdometry(OdometryConfig(safety_net=False, max_points_per_voxel=density))
+        for scan in handheld.scans[:3]:
+            odometry.register(scan)
+        voxel = odometry.kiss_config.mapping.voxel_size
+        _, counts = np.unique(np.floor(odometry._parts["map"].point_cloud() / voxel), axis=0, return_counts=True)
+        most[density] = counts.max()
+    assert most[None] <= 5 < 2 * 5 <= most[20]
+
+
 def test_a_dense_sensor_gets_a_voxel_with_kiss_icps_registration_points() -> None:
     from bufferx_o3d.pipelines.odometry import KISS_SOURCE_POINTS, source_points
 

@@ -26,7 +26,7 @@ import threading
 import warnings
 from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Union
+from typing import Any, Iterator, Mapping, Optional, Union
 
 import numpy as np
 import open3d as o3d
@@ -93,6 +93,95 @@ def read_point_cloud(path: PathLike, drop_invalid: bool = True) -> np.ndarray:
     files often contain them), otherwise they raise.
     """
     p = Path(path)
+    arr = _read_rows(p)
+    if drop_invalid and np.issubdtype(arr.dtype, np.number):
+        arr = arr[np.isfinite(arr[:, :3]).all(axis=1)]
+    return as_points(arr, name=str(p))
+
+
+POINT_TIME_FIELDS = (
+    ("t",),
+    ("time",),
+    ("timestamp",),
+    ("timestamps",),
+    ("offset_time",),
+    ("stamps",),
+    ("time_sec", "time_nsec"),
+)
+"""per-point time fields of LiDAR scans, in the order looked for: Ouster ``t`` (ns in the sweep), Velodyne ``time``
+(s), Livox and Hesai ``timestamp``, Livox ``offset_time``, ``time_sec`` + ``time_nsec`` (Luminar and others), and the
+other names KISS-ICP's generic reader knows (``timestamps``, ``stamps``); any unit"""
+
+
+def point_time_field(names: Any) -> tuple[str, ...]:
+    """The first of :data:`POINT_TIME_FIELDS` whose names are all among ``names`` (``()`` when none is)."""
+    present = set(names)
+    return next((field for field in POINT_TIME_FIELDS if all(n in present for n in field)), ())
+
+
+def read_timed_point_cloud(path: PathLike) -> tuple[np.ndarray, Optional[np.ndarray]]:
+    """``(points, times)``: :func:`read_point_cloud`'s points and, for a ``.pcd`` or ``.ply`` scan whose header
+    declares one of :data:`POINT_TIME_FIELDS`, each point's time within the sweep (float64, the field's own unit;
+    ``time_sec`` + ``time_nsec`` in seconds), as KISS-ICP's generic reader deskews with. ``times`` is ``None``
+    for other files, or with a :class:`UserWarning` where the field cannot be used (other length, not finite)."""
+    p = Path(path)
+    field = point_time_field(_header_fields(p)) if p.suffix.lower() in (".pcd", ".ply") and p.is_file() else ()
+    if not field:
+        return read_point_cloud(p), None
+    arr = _read_rows(p)
+    keep = np.isfinite(arr[:, :3]).all(axis=1)
+    points = as_points(arr[keep], name=str(p))
+    with native_output_captured():
+        attributes = o3d.t.io.read_point_cloud(str(p)).point
+    try:
+        times = attributes[field[0]].numpy().ravel().astype(np.float64)
+        if len(field) == 2:  # seconds and nanoseconds
+            times = times + 1e-9 * attributes[field[1]].numpy().ravel().astype(np.float64)
+    except (KeyError, RuntimeError) as exc:
+        warnings.warn(f"{p}: per-point times {'+'.join(field)} not read ({exc}); the scan is not deskewed")
+        return points, None
+    if len(times) != len(arr) or not np.isfinite(times[keep]).all():
+        warnings.warn(
+            f"{p}: per-point times {'+'.join(field)} unusable ({len(times)} values for {len(arr)} points, or not "
+            "finite); the scan is not deskewed"
+        )
+        return points, None
+    return points, times[keep]
+
+
+def _header_fields(p: Path) -> list[str]:
+    """The per-point fields a PCD header (``FIELDS``) or a PLY header (the ``vertex`` element's properties)
+    declares; ``[]`` when the header cannot be read."""
+    try:
+        with open(p, "rb") as f:
+            head = f.read(65536).decode("latin-1")
+    except OSError:
+        return []
+    names: list[str] = []
+    if p.suffix.lower() == ".pcd":
+        for line in head.splitlines():
+            words = line.split()
+            if words and words[0].upper() == "FIELDS":
+                return words[1:]
+            if words and words[0].upper() == "DATA":
+                break
+        return []
+    vertex = False
+    for line in head.splitlines():
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "element":
+            vertex = len(words) > 1 and words[1] == "vertex"
+        elif words[0] == "property" and vertex and len(words) >= 3 and words[1] != "list":
+            names.append(words[2])
+        elif words[0] == "end_header":
+            break
+    return names
+
+
+def _read_rows(p: Path) -> np.ndarray:
+    """The file's rows of numbers, x y z first, before invalid points are dropped (:func:`read_point_cloud`)."""
     if not p.exists():
         raise FileNotFoundError(f"point cloud file not found: {p}")
     if not p.is_file():
@@ -129,9 +218,7 @@ def read_point_cloud(path: PathLike, drop_invalid: bool = True) -> np.ndarray:
     arr = np.asarray(arr)
     if arr.ndim != 2 or arr.shape[1] < 3:
         raise ValueError(f"{p}: expected rows of x y z, got an array of shape {arr.shape}")
-    if drop_invalid and np.issubdtype(arr.dtype, np.number):
-        arr = arr[np.isfinite(arr[:, :3]).all(axis=1)]
-    return as_points(arr, name=str(p))
+    return arr
 
 
 def _read_open3d(p: Path) -> np.ndarray:

@@ -104,6 +104,39 @@ def rotation_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _hat(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _left_jacobian(w: np.ndarray) -> np.ndarray:
+    """SO(3)'s left Jacobian at the rotation vector ``w``: ``exp`` of a twist (w, v) moves by ``J(w) v``."""
+    theta, W = float(np.linalg.norm(w)), _hat(w)
+    if theta < 1e-8:
+        return np.eye(3) + 0.5 * W
+    return np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * W + (theta - np.sin(theta)) / theta**3 * (W @ W)
+
+
+def motion_power(T: Any, fraction: float) -> np.ndarray:
+    """``T`` to the power ``fraction`` on SE(3): ``exp(fraction * log(T))``, the same screw motion a fraction of the
+    way (0: the identity, 1: ``T``, -1: its inverse). For a rigid motion whose rotation is under 180 degrees."""
+    M = as_transform(T, name="motion")
+    R = M[:3, :3]
+    theta = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    if theta < 1e-8:
+        w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    else:
+        w = theta / (2.0 * np.sin(theta)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    v = np.linalg.solve(_left_jacobian(w), M[:3, 3])
+    w, v = fraction * w, fraction * v
+    theta = float(np.linalg.norm(w))
+    W = _hat(w)
+    if theta < 1e-8:
+        Rf = np.eye(3) + W
+    else:
+        Rf = np.eye(3) + np.sin(theta) / theta * W + (1.0 - np.cos(theta)) / theta**2 * (W @ W)
+    return make_transform(Rf, _left_jacobian(w) @ v)
+
+
 def rotation_angle(R: Any) -> float:
     """The angle of a rotation matrix in degrees, ``arccos((tr(R) - 1) / 2)`` with the cosine clipped to [-1, 1]."""
     cos = (np.trace(np.asarray(R, dtype=np.float64)) - 1.0) / 2.0

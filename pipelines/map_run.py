@@ -115,7 +115,7 @@ class MapRun(Run):
                 track, scans, used = Track(), [], 0
                 for frame in frames:
                     odometry.next_frame(frame.index)
-                    T = odometry.register(frame.points, frame.times)
+                    T = odometry.register(frame.points, frame.times, self.scan_time(frame))
                     if used % every == 0:
                         track.add(frame, T)
                         scans.append(frame.points)

@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
 from bufferx_o3d.sampling import voxel_down
-from bufferx_o3d.transforms import as_transform, inverse
+from bufferx_o3d.transforms import as_transform, inverse, motion_power
 from bufferx_o3d.validation import MIN_POINTS
 
 KISS_MAX_RANGE = 100.0
@@ -44,6 +44,12 @@ MIN_POINTS_PER_VOXEL = 5
 """the default map density's floor, points a voxel"""
 MIN_TRUSTED_STEPS = 3
 """the jump test waits for this many trusted steps to measure the recent motion by"""
+DESKEW_RULE = "sweep share"
+"""how scans are deskewed (:meth:`KissOdometry._deskewing`), part of the odometry cache's key: a cache made under
+another rule is not replayed"""
+SWEEP_SECONDS = (0.005, 1.0)
+"""a LiDAR sweep lasts between these many seconds: per-point times are read in the one unit (s, ms, us, ns) that
+puts their span there (the ranges do not overlap)"""
 
 
 class OdometryConfig(BaseModel):
@@ -67,6 +73,13 @@ class OdometryConfig(BaseModel):
     )
     deskew: bool = Field(
         True, description="motion-compensate each scan with its per-point times, where the recording has them"
+    )
+    scan_period: Optional[float] = Field(
+        None,
+        gt=0,
+        description="seconds from one scan of the recording to the next, for a recording without timestamps (a "
+        "folder of full0.pcd, full1.pcd ...): deskewing needs the share of the motion between two scans that a "
+        "sweep spans. Unset, such scans are not deskewed; the recording's own timestamps are used where it has them",
     )
     max_source_points: int = Field(
         KISS_SOURCE_POINTS,
@@ -174,6 +187,16 @@ def map_points_per_voxel(voxel_size: float) -> int:
     return int(min(20, max(MIN_POINTS_PER_VOXEL, round((voxel_size / KISS_MAP_SPACING) ** 2))))
 
 
+def sweep_seconds(times: np.ndarray) -> Optional[float]:
+    """How long the sweep of a scan's per-point ``times`` lasted, in seconds: their span in the one unit (s, ms, us,
+    ns) that makes it a sweep's length (:data:`SWEEP_SECONDS`); ``None`` where no unit does."""
+    span = float(np.ptp(times)) if len(times) else 0.0
+    for unit in (1.0, 1e-3, 1e-6, 1e-9):
+        if SWEEP_SECONDS[0] <= span * unit <= SWEEP_SECONDS[1]:
+            return span * unit
+    return None
+
+
 def source_points(points: np.ndarray, voxel_size: float) -> int:
     """How many registration points KISS-ICP keeps of a scan at ``voxel_size``: its source, the scan voxelized at
     half a voxel and then at 1.5 voxels (Open3D's voxel grid here; KISS-ICP's own differs by its grid origin)."""
@@ -255,6 +278,12 @@ class KissOdometry:
         self.suspects: list[int] = []
         self.rescued: list[int] = []
         self.rescue_seconds = 0.0
+        self.not_deskewed: list[int] = []
+        """scans with per-point times that were not deskewed: the time since the scan before was unknown"""
+        self.sweep_shares: list[float] = []
+        """each deskewed scan's sweep length over the time since the scan before (1: a sweep per scan)"""
+        self._previous_stamp: Optional[float] = None
+        self._previous_start: Optional[float] = None
 
     @property
     def unrepaired(self) -> list[int]:
@@ -282,20 +311,15 @@ class KissOdometry:
             "voxelize": part["voxelization"].voxel_down_sample,
         }
 
-    def register(self, scan: Any, times: Optional[np.ndarray] = None) -> np.ndarray:
-        """Register the next scan (sensor frame; ``times``: its points' times, any unit, for deskewing) and return
-        its pose."""
+    def register(self, scan: Any, times: Optional[np.ndarray] = None, stamp: Optional[float] = None) -> np.ndarray:
+        """Register the next scan (sensor frame; ``times``: its points' times, any unit, for deskewing; ``stamp``:
+        the scan's time in seconds, where known) and return its pose."""
         pts = as_points(scan, name="scan", min_points=MIN_POINTS)
         if self._parts is None:
             self._start(pts)
         p, cfg = self._parts, self._kiss_config
-        stamps = np.empty(0) if times is None else np.asarray(times, dtype=np.float64).ravel()
-        if len(stamps) and len(stamps) != len(pts):
-            raise ValueError(f"scan: {len(stamps)} point times for {len(pts)} points")
-        if len(stamps):  # KISS-ICP deskews with times normalized to the sweep
-            span = stamps.max() - stamps.min()
-            stamps = (stamps - stamps.min()) / span if span > 0 else np.empty(0)
-        frame = p["preprocessor"].preprocess(pts, stamps, self.last_delta)
+        stamps, motion = self._deskewing(pts, times, stamp)
+        frame = p["preprocessor"].preprocess(pts, stamps, motion)
         down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
         source = p["voxelize"](down, cfg.mapping.voxel_size * 1.5)
         guess = self.last_pose @ self.last_delta
@@ -313,6 +337,43 @@ class KissOdometry:
         self.last_pose = pose
         self._previous = pts
         return as_transform(pose, name="odometry pose")
+
+    def _deskewing(
+        self, pts: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """What KISS-ICP deskews the scan with: its point times normalized to the sweep, and the motion over the
+        sweep. KISS-ICP takes the whole motion since the last scan (the constant-velocity prediction) as the
+        sweep's; where scans are further apart than a sweep lasts (a 10 Hz sensor recorded at 2 Hz, ``--stride``)
+        that over-corrects each scan by the ratio, so the prediction is cut to the share of it the sweep spans:
+        its length (:func:`sweep_seconds`) over the time since the last scan (``stamp``s, or per-point times that
+        are absolute). Where that share cannot be known the scan is not deskewed (:attr:`not_deskewed`)."""
+        previous, self._previous_stamp = self._previous_stamp, stamp
+        before, self._previous_start = self._previous_start, None
+        if times is None:
+            return np.empty(0), self.last_delta
+        t = np.asarray(times, dtype=np.float64).ravel()
+        if len(t) != len(pts):
+            raise ValueError(f"scan: {len(t)} point times for {len(pts)} points")
+        if not np.isfinite(t).all():
+            raise ValueError("scan: point times that are not finite")
+        seconds = sweep_seconds(t)
+        if seconds is None:
+            return np.empty(0), self.last_delta
+        unit = seconds / float(np.ptp(t))
+        self._previous_start = float(t.min()) * unit
+        period = None
+        if stamp is not None and previous is not None and stamp > previous:
+            period = stamp - previous
+        elif before is not None and self._previous_start - before > 0.5 * seconds:  # absolute point times
+            period = self._previous_start - before
+        if self._previous is None:  # the first scan: no motion to deskew with
+            return np.empty(0), self.last_delta
+        if period is None or not self._kiss_config.data.deskew:
+            if self._kiss_config.data.deskew:
+                self.not_deskewed.append(len(self.fits) + 1)
+            return np.empty(0), self.last_delta
+        self.sweep_shares.append(min(seconds / period, 1.0))
+        return (t - t.min()) / np.ptp(t), motion_power(self.last_delta, self.sweep_shares[-1])
 
     def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
         """KISS-ICP's point-to-map ICP from ``guess`` with its adaptive kernel: on every k-th point first (about

@@ -128,7 +128,9 @@ class ReplayOdometry:
     def next_frame(self, index: int) -> None:
         self._index = int(index)
 
-    def register(self, scan: np.ndarray, times: Optional[np.ndarray] = None) -> np.ndarray:
+    def register(
+        self, scan: np.ndarray, times: Optional[np.ndarray] = None, stamp: Optional[float] = None
+    ) -> np.ndarray:
         if self._index is None:
             raise RuntimeError("ReplayOdometry.register: call next_frame(index) first")
         t0 = time.perf_counter()
@@ -140,7 +142,7 @@ class ReplayOdometry:
         else:
             if self._k < len(rows):
                 self.cache.truncate(self._k)
-            T, flagged = self._live(scan, times)
+            T, flagged = self._live(scan, times, stamp)
             self.cache.append(self._index, T, flagged)
         if flagged:
             self._suspects.append(self._k)
@@ -169,7 +171,9 @@ class ReplayOdometry:
         included."""
         return list(self._unrepaired)
 
-    def _live(self, scan: np.ndarray, times: Optional[np.ndarray]) -> tuple[np.ndarray, int]:
+    def _live(
+        self, scan: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float] = None
+    ) -> tuple[np.ndarray, int]:
         """The live odometry's pose of ``scan`` and what its step check said of the step."""
         if self._kiss is None:
             self._kiss = self._make()
@@ -177,9 +181,15 @@ class ReplayOdometry:
                 last_scan, self._anchor = self._last
                 self._kiss.register(last_scan)
         before = [len(getattr(self._kiss, name, ())) for name in ("suspects", "rescued")]
-        live = self._kiss.register(scan) if times is None else self._kiss.register(scan, times)
+        live = self._kiss.register(scan, **timing(times, stamp))
         flagged, rescued = (len(getattr(self._kiss, name, ())) > n for name, n in zip(("suspects", "rescued"), before))
         return self._anchor @ live, (RESCUED if rescued else KEPT) if flagged else QUIET
+
+
+def timing(times: Optional[np.ndarray], stamp: Optional[float]) -> dict:
+    """The keyword arguments of an odometry's ``register(scan, ...)`` for a scan's per-point ``times`` and its
+    ``stamp``, only those known: an odometry that takes neither (``register(scan)``) is called as before."""
+    return {k: v for k, v in (("times", times), ("stamp", stamp)) if v is not None}
 
 
 class CachedRegistration:

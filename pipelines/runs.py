@@ -207,6 +207,14 @@ class Run:
         settings = getattr(getattr(self, "config", None), "odometry", None) or OdometryConfig()
         return settings.resolve(first_scan)
 
+    def scan_time(self, frame: Any) -> Optional[float]:
+        """A scan's time in seconds, for the odometry's deskewing: the recording's timestamp, else its index in the
+        recording times the odometry's ``scan_period`` where one is set (``None`` otherwise)."""
+        if frame.timestamp is not None:
+            return frame.timestamp
+        period = getattr(getattr(getattr(self, "config", None), "odometry", None), "scan_period", None)
+        return frame.index * period if period else None
+
     def make_odometry(self, settings: Any) -> Any:
         """A fresh odometry (``register(scan) -> T_world_sensor``) with the resolved ``settings``: at the first scan,
         or after the poses a cache replayed."""
@@ -219,10 +227,11 @@ class Run:
         ``first_scan``, its poses cached in ``OUT/.cache/<cache_name>`` and replayed when the recording, the
         selection, the package version, ``settings`` (what else the odometry depends on), the KISS-ICP config and
         the step check's re-registration (:func:`.global_registration.registration_settings`: its preset's settings,
-        precision, weights) are the ones the cache was made for."""
+        precision, weights) and the deskewing rule are the ones the cache was made for."""
         from bufferx_o3d import __version__
 
         from .global_registration import registration_settings
+        from .odometry import DESKEW_RULE
         from .run_cache import OdometryCache, ReplayOdometry
 
         kiss = self.odometry_config(first_scan)
@@ -245,6 +254,7 @@ class Run:
             "odometry": kiss.model_dump(mode="json"),
             "kiss_icp": kiss.kiss_config().model_dump(mode="json"),
             "rescue": rescue,
+            "deskew": DESKEW_RULE,
         }
         cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
         return ReplayOdometry(cache, lambda: self.make_odometry(kiss)), kiss

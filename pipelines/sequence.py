@@ -103,14 +103,23 @@ def read_scan_folder_named(folder: PathLike, limit: Optional[int] = None) -> lis
 def iter_scan_files(files: Iterable[Path]) -> Iterator[tuple[Path, Optional[np.ndarray]]]:
     """``(file, scan)`` of each file in turn, read only when asked for (a long folder streams); an unreadable file
     gives ``None`` and a :class:`UserWarning` that names it and says why."""
+    for path, scan, _ in iter_timed_scan_files(files):
+        yield path, scan
+
+
+def iter_timed_scan_files(
+    files: Iterable[Path],
+) -> Iterator[tuple[Path, Optional[np.ndarray], Optional[np.ndarray]]]:
+    """:func:`iter_scan_files` with each scan's per-point times (``.pcd`` / ``.ply`` scans that have a time field,
+    :func:`bufferx_o3d.io.read_timed_point_cloud`; ``None`` otherwise): ``(file, scan, times)``."""
     for path in files:
         try:
-            scan = read_point_cloud(path)
+            scan, times = io.read_timed_point_cloud(path)
         except (ValueError, OSError) as exc:
             why = str(exc).removeprefix(f"{path}: ")  # the reader's message names the file too
             warnings.warn(f"skipping unreadable scan {path}: {why}", UserWarning, stacklevel=2)
-            scan = None
-        yield path, scan
+            scan, times = None, None
+        yield path, scan, times
 
 
 def read_poses(path: PathLike) -> list[np.ndarray]:

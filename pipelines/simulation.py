@@ -257,6 +257,29 @@ def simulate_handheld(
     raise ValueError(f"no interior of seed {seed} hosts a handheld walk of {frames} frames")
 
 
+def sweep_skewed(
+    drive: SimulatedDrive, share: float, sweep_ns: int = 100_000_000
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each scan of ``drive`` as a spinning sensor sees it while it moves through its sweep (the simulator's scans are
+    instantaneous): ``(points, times)`` with Ouster-like per-point times (uint32 ns over ``sweep_ns``, by azimuth). The
+    sweep spans ``share`` of the motion since the scan before (1: a sweep per scan; 0.2: a 10 Hz sensor recorded at
+    2 Hz), and the scan's pose is the sensor's at the sweep's end, as KISS-ICP deskews to."""
+    from bufferx_o3d.transforms import inverse, motion_power
+
+    out = []
+    for k, pts in enumerate(drive.scans):
+        delta = inverse(drive.poses[k - 1]) @ drive.poses[k] if k else np.eye(4)
+        tau = (np.arctan2(pts[:, 1], pts[:, 0]) + np.pi) / (2 * np.pi)
+        bins = np.minimum((tau * 64).astype(int), 63)  # the sweep in 64 steps of the motion
+        seen = np.empty_like(pts)
+        for b in np.unique(bins):
+            at = bins == b
+            S = inverse(motion_power(delta, share * ((b + 0.5) / 64 - 1.0)))
+            seen[at] = pts[at] @ S[:3, :3].T + S[:3, 3]
+        out.append((seen, (tau * sweep_ns).astype(np.uint32)))
+    return out
+
+
 def handheld_lidar_trajectory(
     scene: Any,
     n_frames: int,

@@ -33,6 +33,7 @@ from .loop_closure import (
 )
 from .odometry import KissOdometry, OdometryConfig
 from .pose_graph import Edge, PoseGraph, PoseGraphConfig
+from .run_cache import timing
 from .scale import RegistrationScale, compute_registration_scale
 
 
@@ -112,12 +113,14 @@ class LoopClosingSLAM:
         estimate = self.graph.poses
         return [estimate[k] for k in range(len(self.odometry_poses))]
 
-    def add_scan(self, scan: Any, times: Optional[np.ndarray] = None) -> list[LoopClosure]:
-        """Add the next scan (``times``: its points' times, for the odometry's deskewing); returns the loop closures
-        verified for it (accepted and rejected)."""
+    def add_scan(
+        self, scan: Any, times: Optional[np.ndarray] = None, stamp: Optional[float] = None
+    ) -> list[LoopClosure]:
+        """Add the next scan (``times``: its points' times, and ``stamp``: its time in seconds, for the odometry's
+        deskewing); returns the loop closures verified for it (accepted and rejected)."""
         k = len(self.odometry_poses)
         pts = as_points(scan, name=f"scan {k}", min_points=MIN_POINTS)
-        T_odo = self._odometry.register(pts) if times is None else self._odometry.register(pts, times)
+        T_odo = self._odometry.register(pts, **timing(times, stamp))
         if k % self.config.keyframe_every == 0:
             self.keyframes[k] = pts.astype(np.float32)
         self.odometry_poses.append(T_odo)

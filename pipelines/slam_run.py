@@ -78,7 +78,7 @@ class SlamRun(Run):
             for frame in frames:
                 self.odometry_run.next_frame(frame.index)
                 registrations = self._registrations()
-                self.slam.add_scan(frame.points, frame.times)
+                self.slam.add_scan(frame.points, frame.times, self.scan_time(frame))
                 self.track.add(frame, self.slam.odometry_poses[-1])
                 if self._registrations() != registrations:  # its temporaries are free now: give their pages back
                     release_freed_memory()
@@ -191,6 +191,7 @@ class SlamRun(Run):
                 f"{len(live.rescued)} re-registered by BUFFER-X {live.settings.rescue_preset} "
                 f"({live.rescue_seconds:.1f} s)"
             )
+        summary += deskew_summary(live)
         summary += [
             f"map: {len(self.map_points)} points, voxel {self.builder.voxel_size:.3f} m, "
             f"from {self.keyframe_count} keyframes",
@@ -199,6 +200,23 @@ class SlamRun(Run):
             else f"cache: {self.cache}",
         ]
         self.summary = self.results.finish(summary, self.notes, self.timings, self.t_start)
+
+
+def deskew_summary(odometry) -> list[str]:
+    """How the odometry deskewed the scans that have per-point times (no line where none has them)."""
+    shares, skipped = getattr(odometry, "sweep_shares", []), getattr(odometry, "not_deskewed", [])
+    lines = []
+    if shares:
+        lines.append(
+            f"deskew: {len(shares)} scans deskewed with their per-point times, each sweep spanning a median "
+            f"{np.median(shares):.2f} of the time since the scan before"
+        )
+    if skipped:
+        lines.append(
+            f"deskew: {len(skipped)} scans with per-point times not deskewed: the time between scans is unknown "
+            "(no timestamps, and point times relative to their sweep; odometry.scan_period in --config gives it)"
+        )
+    return lines
 
 
 def rejection_reasons(closures: list) -> str:

@@ -339,7 +339,7 @@ def test_ground_truth_is_checked_before_any_work(data, tmp_path) -> None:
 def test_an_internal_error_says_so_with_a_traceback_hint_and_exit_code_3(data, tmp_path, monkeypatch) -> None:
     from bufferx_o3d.pipelines.slam import LoopClosingSLAM
 
-    def broken(self, scan, times=None):
+    def broken(self, scan, times=None, stamp=None):
         raise ValueError("a bug deep inside")  # a ValueError, but not bad input
 
     monkeypatch.setattr(LoopClosingSLAM, "add_scan", broken)
@@ -386,3 +386,36 @@ def test_help_documents_every_option() -> None:
                 assert param.opts[0] in r.stdout, f"{name} --help does not show {param.opts[0]}"
             else:
                 assert param.name in r.stdout and param.help
+
+
+def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_names_give_the_period(tmp_path) -> None:
+    """Ouster-like PCD scans with a per-point ``t`` field (a 0.1 s sweep, scans 0.5 s apart): with file names that
+    are times the summary reports each sweep spanning 0.2 of the time between scans; with counters for names
+    (``full0.pcd`` ...) the time between scans is unknown and the scans are not deskewed, which it says, until the
+    config's ``odometry.scan_period`` gives it."""
+    import open3d as o3d
+
+    from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed
+
+    drive = simulate_handheld("vlp16", frames=12, seed=0)
+    for name, pattern in (("stamped", "{stamp:.6f}.pcd"), ("counted", "full{k}.pcd")):
+        folder = tmp_path / name
+        folder.mkdir()
+        for k, (pts, t) in enumerate(sweep_skewed(drive, 0.2)):
+            cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts.astype(np.float32)))
+            cloud.point["t"] = o3d.core.Tensor(t.reshape(-1, 1))
+            assert o3d.t.io.write_point_cloud(str(folder / pattern.format(stamp=1.7e9 + 0.5 * k, k=k)), cloud)
+        r = run("slam", folder, "--out", tmp_path / f"out-{name}", "--no-progress", "--query-every", "100")
+        assert r.exit_code == 0, r.output
+        if name == "stamped":
+            assert "deskew: 11 scans deskewed with their per-point times" in r.stdout
+            assert "spanning a median 0.20 of the time since the scan before" in r.stdout
+        else:
+            assert "deskew: 11 scans with per-point times not deskewed: the time between scans is unknown" in r.stdout
+            assert "odometry.scan_period" in r.stdout
+            config = tmp_path / "period.json"
+            config.write_text(json.dumps({"odometry": {"scan_period": 0.5}}))
+            r = run("slam", folder, "--out", tmp_path / "out-period", "--no-progress", "--query-every", "100",
+                    "--config", config)  # fmt: skip
+            assert r.exit_code == 0, r.output
+            assert "spanning a median 0.20 of the time since the scan before" in r.stdout

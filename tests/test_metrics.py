@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from bufferx_o3d.metrics import SuccessCriteria, compute_information_matrix, compute_rmse_3dmatch, score_registration
-from bufferx_o3d.transforms import quaternion_from_rotation, rotation_error, transform_points, translation_error
+from bufferx_o3d.transforms import (
+    make_transform,
+    quaternion_from_rotation,
+    rotation_error,
+    transform_points,
+    translation_error,
+)
 
 
 def rot_z(deg: float) -> np.ndarray:
@@ -120,3 +126,21 @@ def test_a_closure_is_right_within_half_a_metre_and_two_degrees():
     assert not closure_is_right(truth @ transform(t=(0.51, 0.0, 0.0)), truth)  # too far
     assert not closure_is_right(truth @ transform(rot_z(2.1)), truth)  # turned too much
     assert closure_is_right(truth @ transform(t=(0.9, 0.0, 0.0)), truth, max_translation=1.0)
+
+
+def test_a_motion_to_a_power_is_the_same_screw_motion_a_share_of_the_way():
+    from bufferx_o3d.transforms import motion_power
+
+    rng = np.random.default_rng(3)
+    for angle in (0.0, 1e-10, 0.3, 2.5):  # radians, up to near a half turn
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+        T = make_transform(R, rng.normal(size=3))
+        half = motion_power(T, 0.5)
+        assert np.allclose(half @ half, T, atol=1e-12)
+        assert np.allclose(motion_power(T, 1.0), T, atol=1e-12)
+        assert np.allclose(motion_power(T, -1.0) @ T, np.eye(4), atol=1e-12)
+        assert np.allclose(motion_power(T, 0.0), np.eye(4))
+        assert rotation_error(motion_power(T, 0.2), np.eye(4)) == pytest.approx(np.degrees(0.2 * angle), abs=1e-6)

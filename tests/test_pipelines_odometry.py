@@ -9,7 +9,7 @@ pytest.importorskip("kiss_icp")
 
 from bufferx_o3d.metrics import absolute_trajectory_error  # noqa: E402
 from bufferx_o3d.pipelines.odometry import KissOdometry, OdometryConfig, map_fit  # noqa: E402
-from bufferx_o3d.pipelines.simulation import simulate_handheld  # noqa: E402
+from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed  # noqa: E402
 from bufferx_o3d.transforms import inverse, relative_pose, rotation_error  # noqa: E402
 
 from conftest import shared_data  # noqa: E402
@@ -210,3 +210,31 @@ def test_the_pipelines_registrations_cap_the_scans_and_can_skip_the_second_fit()
     base = registration_settings("bufferx", "fast")
     assert registration_settings("bufferx", "fast", measure_fit=False) != base
     assert registration_settings("bufferx", "fast", max_points=5_000) != base
+
+
+def test_a_sweep_shorter_than_the_time_between_scans_is_deskewed_by_its_share_of_the_motion(handheld) -> None:
+    """A 10 Hz sensor recorded at 2 Hz: each sweep spans a fifth of the motion since the scan before. KISS-ICP
+    deskews with the whole of it (a 5x over-correction); the odometry cuts it to the sweep's share (0.1 s of ns
+    times over the 0.5 s between stamps), and does not deskew where no stamp says how far apart the scans are."""
+    scans = sweep_skewed(handheld, 0.2)
+    ate = {}
+    for name, period in (("share", 0.5), ("whole motion", 0.1)):  # stamps 0.1 s apart: a sweep per scan
+        odometry = KissOdometry(OdometryConfig())
+        poses = [odometry.register(pts, t, stamp=k * period) for k, (pts, t) in enumerate(scans)]
+        ate[name] = absolute_trajectory_error(poses, list(handheld.poses))
+        assert odometry.not_deskewed == []
+        assert np.allclose(odometry.sweep_shares, 0.2 if name == "share" else 1.0, atol=0.01)
+    assert ate["share"] < 0.5 * ate["whole motion"], ate
+    unstamped = KissOdometry(OdometryConfig())
+    for pts, t in scans:
+        unstamped.register(pts, t)
+    assert unstamped.not_deskewed == list(range(1, len(scans))) and unstamped.sweep_shares == []
+
+
+def test_a_sweeps_length_is_read_in_the_unit_that_makes_it_one():
+    from bufferx_o3d.pipelines.odometry import sweep_seconds
+
+    for scale in (1.0, 1e3, 1e6, 1e9):  # s, ms, us, ns
+        assert sweep_seconds(np.linspace(0.0, 0.1, 50) * scale + 7 * scale) == pytest.approx(0.1)
+    assert sweep_seconds(np.linspace(-0.1, 0.0, 50)) == pytest.approx(0.1)  # Velodyne: seconds before the last point
+    assert sweep_seconds(np.zeros(10)) is None and sweep_seconds(np.array([0.0, 3.0])) is None

@@ -383,3 +383,54 @@ def test_freed_memory_goes_back_to_the_system_where_the_c_library_can() -> None:
     from bufferx_o3d.pipelines.runs import release_freed_memory
 
     assert release_freed_memory() is (platform.libc_ver()[0] == "glibc")
+
+
+def _write_timed_scan(path: Path, points: np.ndarray, fields: dict, ascii: bool = False, compressed: bool = False):
+    import open3d as o3d
+
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(points.astype(np.float32)))
+    for name, values in fields.items():
+        if path.suffix == ".ply" and values.dtype == np.uint32:  # Open3D writes no uint32 PLY property
+            values = values.astype(np.int32)
+        cloud.point[name] = o3d.core.Tensor(values.reshape(-1, 1))
+    assert o3d.t.io.write_point_cloud(str(path), cloud, write_ascii=ascii, compressed=compressed)
+
+
+@pytest.mark.parametrize("suffix, ascii, compressed", [(".pcd", False, False), (".pcd", False, True),
+                                                       (".pcd", True, False), (".ply", False, False)])  # fmt: skip
+def test_a_scan_file_with_per_point_times_gives_each_point_its_time(tmp_path, suffix, ascii, compressed) -> None:
+    """As KISS-ICP's generic reader deskews with: Ouster's t (ns, uint32), Velodyne's time (s), Luminar's
+    time_sec + time_nsec; a point with a NaN coordinate is dropped with its time; a scan without a time field has
+    none, and a folder's frames carry them."""
+    from bufferx_o3d.io import read_point_cloud, read_timed_point_cloud
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-10, 10, (500, 3))
+    pts[7] = np.nan
+    ns = np.arange(500, dtype=np.uint32) * 200_000  # 0.1 s sweep
+    cases = {
+        "ouster": ({"t": ns, "intensity": rng.random(500).astype(np.float32)}, ns.astype(np.float64)),
+        "velodyne": ({"time": (ns * 1e-9).astype(np.float32)}, (ns * 1e-9).astype(np.float32).astype(np.float64)),
+        "luminar": (
+            {"time_sec": np.full(500, 1700, np.uint32), "time_nsec": ns},
+            1700 + 1e-9 * ns.astype(np.float64),
+        ),
+    }
+    keep = np.isfinite(pts).all(axis=1)
+    for name, (fields, expected) in cases.items():
+        path = tmp_path / f"{name}{suffix}"
+        _write_timed_scan(path, pts, fields, ascii, compressed)
+        points, times = read_timed_point_cloud(path)
+        assert np.allclose(points, pts[keep].astype(np.float32), atol=1e-5) and len(points) == 499
+        assert times is not None and np.allclose(times, expected[keep], rtol=1e-6, atol=1e-9), name
+        assert np.array_equal(points, read_point_cloud(path))
+    plain = tmp_path / f"plain{suffix}"
+    _write_timed_scan(plain, pts, {"intensity": rng.random(500).astype(np.float32)}, ascii, compressed)
+    points, times = read_timed_point_cloud(plain)
+    assert times is None and len(points) == 499
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    for k in range(3):
+        _write_timed_scan(folder / f"full{k}{suffix}", pts + k, {"t": ns}, ascii, compressed)
+    frames = list(ScanFolder(folder).frames())
+    assert len(frames) == 3 and all(f.times is not None and np.allclose(f.times, ns[keep]) for f in frames)

@@ -14,7 +14,7 @@ from typing import Iterator, Optional
 
 import numpy as np
 
-from ..sequence import iter_scan_files, list_scan_files, natural_key, stamp_from_name
+from ..sequence import iter_timed_scan_files, list_scan_files, natural_key, stamp_from_name
 from .base import Recording, RecordingError
 
 
@@ -69,10 +69,14 @@ class ScanFolder(Recording):
         """The time of scan ``index`` (seconds) from its file name, ``None`` when the names are no times."""
         return None if self.times is None else self.times[index]
 
-    def _read(self, indices: range) -> Iterator[tuple[int, str, Optional[float], Optional[np.ndarray]]]:
+    def _read(
+        self, indices: range
+    ) -> Iterator[tuple[int, str, Optional[float], Optional[np.ndarray], Optional[np.ndarray]]]:
+        """Each scan with its per-point times where its file has them (``.pcd`` / ``.ply`` with a time field, as
+        KISS-ICP's generic reader deskews with)."""
         files = [self.files[k] for k in indices]
-        for k, (path, scan) in zip(indices, iter_scan_files(files)):
-            yield k, path.name, self.timestamp(k), scan
+        for k, (path, scan, times) in zip(indices, iter_timed_scan_files(files)):
+            yield k, path.name, self.timestamp(k), scan, times
 
     def describe(self) -> str:
         return f"folder of scans {self.files[0].parent}, {len(self)} scans"

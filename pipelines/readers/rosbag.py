@@ -16,6 +16,7 @@ from typing import Any, Iterable, Iterator, Literal, Optional
 
 import numpy as np
 
+from bufferx_o3d.io import point_time_field
 from bufferx_o3d.optional import require
 
 from .base import Recording, RecordingError
@@ -36,11 +37,6 @@ def is_rosbag(path: Path) -> bool:
     return path.is_file() and path.suffix.lower() in (".bag", ".db3", ".mcap")
 
 
-POINT_TIME_FIELDS = (("t",), ("time",), ("timestamp",), ("offset_time",), ("time_sec", "time_nsec"))
-"""per-point time fields, in the order looked for: Ouster ``t`` (ns in the sweep), Velodyne ``time`` (s), Livox and
-Hesai ``timestamp``, Livox ``offset_time``, ``time_sec`` + ``time_nsec`` (Luminar and others); any unit"""
-
-
 def decode_pointcloud2(msg: Any) -> np.ndarray:
     """``(N, 3)`` float64 x, y, z of a ``sensor_msgs/PointCloud2`` message; NaN / inf and all-zero points dropped."""
     return decode_pointcloud2_timed(msg)[0]
@@ -48,13 +44,13 @@ def decode_pointcloud2(msg: Any) -> np.ndarray:
 
 def decode_pointcloud2_timed(msg: Any) -> tuple[np.ndarray, Optional[np.ndarray]]:
     """``(points, times)``: :func:`decode_pointcloud2`'s points and each one's time from the first of
-    :data:`POINT_TIME_FIELDS` the message has (float64, the field's own unit; ``None`` without one)."""
+    :data:`bufferx_o3d.io.POINT_TIME_FIELDS` the message has (float64, the field's own unit; ``None`` without one)."""
     fields = {f.name: f for f in msg.fields}
     missing = [n for n in "xyz" if n not in fields]
     if missing:
         raise ValueError(f"PointCloud2 without field(s) {', '.join(missing)} (fields: {', '.join(fields) or 'none'})")
     order = ">" if msg.is_bigendian else "<"
-    timed = next((names for names in POINT_TIME_FIELDS if all(n in fields for n in names)), ())
+    timed = point_time_field(fields)
     decoded = [*"xyz", *timed]
     types = {}
     for n in decoded:

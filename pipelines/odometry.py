@@ -74,6 +74,14 @@ class OdometryConfig(BaseModel):
     deskew: bool = Field(
         True, description="motion-compensate each scan with its per-point times, where the recording has them"
     )
+    deskew_passes: int = Field(
+        2,
+        ge=1,
+        description="deskewing passes of a scan with per-point times: the first by the predicted motion (KISS-ICP's "
+        "one pass), each further one by the motion the step found, with ICP from there (chosen on tuning seed 0 with "
+        "bent scans: the VLP-16 and OS1-64 walks' odometry 0.092 -> 0.023 m and 0.135 -> 0.023 m, the lap "
+        "0.401 -> 0.265 m)",
+    )
     scan_period: Optional[float] = Field(
         None,
         gt=0,
@@ -329,6 +337,12 @@ class KissOdometry:
         else:
             pose = self._align(source, guess)
             pose = self._check(k, pts, source, guess, pose)
+            for _ in range(self.settings.deskew_passes - 1 if len(stamps) else 0):
+                # deskewed by the predicted motion: again by the motion the step found, and ICP from there
+                step = motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])
+                frame = p["preprocessor"].preprocess(pts, stamps, step)
+                down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
+                pose = self._align(p["voxelize"](down, cfg.mapping.voxel_size * 1.5), pose)
         deviation = inverse(guess) @ pose
         if k not in self.rescued:  # a rescued step's deviation is the prediction's failure, not the sensor's noise
             p["threshold"].update_model_deviation(deviation)

@@ -215,16 +215,19 @@ def test_the_pipelines_registrations_cap_the_scans_and_can_skip_the_second_fit()
 def test_a_sweep_shorter_than_the_time_between_scans_is_deskewed_by_its_share_of_the_motion(handheld) -> None:
     """A 10 Hz sensor recorded at 2 Hz: each sweep spans a fifth of the motion since the scan before. KISS-ICP
     deskews with the whole of it (a 5x over-correction); the odometry cuts it to the sweep's share (0.1 s of ns
-    times over the 0.5 s between stamps), and does not deskew where no stamp says how far apart the scans are."""
+    times over the 0.5 s between stamps), deskews a second time by the motion the step found, and does not deskew
+    where no stamp says how far apart the scans are."""
     scans = sweep_skewed(handheld, 0.2)
     ate = {}
-    for name, period in (("share", 0.5), ("whole motion", 0.1)):  # stamps 0.1 s apart: a sweep per scan
-        odometry = KissOdometry(OdometryConfig())
+    # stamps 0.1 s apart: a sweep per scan, KISS-ICP's assumption; one pass: by the predicted motion only
+    for name, period, passes in (("share", 0.5, 2), ("whole motion", 0.1, 2), ("one pass", 0.5, 1)):
+        odometry = KissOdometry(OdometryConfig(deskew_passes=passes))
         poses = [odometry.register(pts, t, stamp=k * period) for k, (pts, t) in enumerate(scans)]
         ate[name] = absolute_trajectory_error(poses, list(handheld.poses))
         assert odometry.not_deskewed == []
-        assert np.allclose(odometry.sweep_shares, 0.2 if name == "share" else 1.0, atol=0.01)
-    assert ate["share"] < 0.5 * ate["whole motion"], ate
+        assert np.allclose(odometry.sweep_shares, 1.0 if name == "whole motion" else 0.2, atol=0.01)
+    assert OdometryConfig().deskew_passes == 2
+    assert ate["share"] < 0.5 * ate["one pass"] < 0.5 * ate["whole motion"], ate  # 0.026, 0.073, 1.4 m
     unstamped = KissOdometry(OdometryConfig())
     for pts, t in scans:
         unstamped.register(pts, t)

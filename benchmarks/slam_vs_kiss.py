@@ -17,6 +17,9 @@ Recordings (``--recordings``), written once under ``WORK/data`` so every method 
   handheld walk of :func:`~bufferx_o3d.pipelines.simulation.simulate_handheld` (one building floor, out and back,
   0.5 s between scans, turns up to 100 deg/s), ``--frames`` scans, as a folder of numbered KITTI ``.bin`` scans with
   its ground truth as KITTI poses;
+* ``swept-<sensor>``: the same walk as a 10 Hz spinning sensor's scans kept at 2 Hz are shared: each scan bent by
+  its 0.1 s sweep (:func:`~bufferx_o3d.pipelines.simulation.sweep_skewed`, a fifth of the motion between scans), a
+  folder of PCD files with Ouster-like per-point times (``t``, ns) named by their timestamps;
 * ``kitti-lap``: one simulated kitti-like lap with a VLP-16 and 21 scans past its start, the lap of
   ``benchmarks/slam_keyframes.py`` (:func:`~bufferx_o3d.pipelines.simulation.simulate_drives`), 0.1 s a scan;
 * ``bag-luminar``, ``bag-sick``: the real ROS 1 bags in ``--bags`` (no ground truth: run time, closures and whether
@@ -62,6 +65,8 @@ BAGS = {"luminar": ("luminar_truck_lz4.bag", None), "sick": ("sick_lms1xx_radar_
 KISS_SLAM_10M = {"local_mapper": {"splitting_distance": 10.0}, "odometry": {"preprocessing": {"max_range": 50.0}}}
 HANDHELD_PERIOD, KITTI_PERIOD = 0.5, 0.1  # seconds between scans: the handheld walk's, a 10 Hz spinning LiDAR's
 KITTI_LAP_EXTRA = 21  # scans past the lap's start, as in benchmarks/slam_keyframes.py
+SWEEP_SECONDS = 0.1  # a swept-<sensor> recording's sweep: a 10 Hz spinning sensor's
+SWEPT_START = 1_700_000_000.0  # its first scan's time, the file name of each scan (pcl_ros's bag_to_pcd names)
 
 
 @dataclass
@@ -121,30 +126,37 @@ def prepare(name: str, seed: int, frames: int, data: Path, bags: Path) -> Record
     complete one), or found in ``bags``."""
     if name.startswith("bag-"):
         return _bag(name, bags)
-    if name.startswith("handheld-"):
+    if name.startswith(("handheld-", "swept-")):
         folder = data / f"{name}-seed{seed}-{frames}"
     elif name == "kitti-lap":
         folder = data / f"{name}-seed{seed}"
     else:
-        raise ValueError(f"unknown recording {name!r}; known: {', '.join(RECORDINGS)} (handheld-<any sensor>)")
+        raise ValueError(
+            f"unknown recording {name!r}; known: {', '.join(RECORDINGS)} (handheld-<any sensor>, swept-<any sensor>)"
+        )
     marker = folder / "recording.json"
     if marker.is_file():
         return Recording(**json.loads(marker.read_text()))
     from bufferx_o3d.io import write_point_cloud
     from bufferx_o3d.pipelines.sequence import write_poses
-    from bufferx_o3d.pipelines.simulation import lap_frames, simulate_drives, simulate_handheld
+    from bufferx_o3d.pipelines.simulation import lap_frames, simulate_drives, simulate_handheld, sweep_skewed
 
     if name == "kitti-lap":
         lap = lap_frames("kitti-like", seed)
         drive = simulate_drives("kitti-like", [("vlp16", 0, 0, lap + KITTI_LAP_EXTRA)], seed)[0]
         period, about = KITTI_PERIOD, f"kitti-like lap, VLP-16, {lap} scans a lap + {KITTI_LAP_EXTRA}"
     else:
-        sensor = name.removeprefix("handheld-")
+        sensor = name.removeprefix("handheld-").removeprefix("swept-")
         drive = simulate_handheld(sensor, frames, seed, period=HANDHELD_PERIOD, max_yaw_rate_deg=100.0)
         period, about = HANDHELD_PERIOD, f"handheld walk, {sensor}, yaw rate up to 100 deg/s"
     if folder.exists():
         shutil.rmtree(folder)
-    for k, scan in enumerate(drive.scans):
+    if name.startswith("swept-"):  # as a 10 Hz sensor's scans kept at 2 Hz are shared: PCDs with per-point times
+        about += f", each scan bent by its {SWEEP_SECONDS} s sweep ({SWEEP_SECONDS / period:.2f} of the motion between scans)"
+        for k, (scan, t) in enumerate(sweep_skewed(drive, SWEEP_SECONDS / period, int(SWEEP_SECONDS * 1e9))):
+            stamp = SWEPT_START + k * period
+            write_point_cloud(folder / "scans" / f"{stamp:.6f}.pcd", scan, fields={"t": t})
+    for k, scan in enumerate(drive.scans if not name.startswith("swept-") else []):
         write_point_cloud(folder / "scans" / f"{k:06d}.bin", scan)
     write_poses(folder / "gt_kitti.txt", drive.poses)
     points = np.mean([len(s) for s in drive.scans])

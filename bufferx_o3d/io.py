@@ -128,11 +128,16 @@ def read_timed_point_cloud(path: PathLike) -> tuple[np.ndarray, Optional[np.ndar
     field = point_time_field(_header_fields(p)) if p.suffix.lower() in (".pcd", ".ply") and p.is_file() else ()
     if not field:
         return read_point_cloud(p), None
-    arr = _read_rows(p)
-    keep = np.isfinite(arr[:, :3]).all(axis=1)
-    points = as_points(arr[keep], name=str(p))
-    with native_output_captured():
+    _check_ply_header(p) if p.suffix.lower() == ".ply" else _check_pcd_ascii(p)
+    with native_output_captured() as said:
         attributes = o3d.t.io.read_point_cloud(str(p)).point
+    failed = any(re.search(r"fail|error", line, re.IGNORECASE) for line in said)
+    arr = attributes["positions"].numpy().astype(np.float64) if "positions" in attributes else np.empty((0, 3))
+    if arr.size == 0 or failed:
+        why = f"; the reader said: {' / '.join(said)}" if said else ""
+        raise ValueError(f"{p}: no points could be read (corrupt, truncated or empty file){why}")
+    keep = np.isfinite(arr).all(axis=1)
+    points = as_points(arr[keep], name=str(p))
     try:
         times = attributes[field[0]].numpy().ravel().astype(np.float64)
         if len(field) == 2:  # seconds and nanoseconds
@@ -382,16 +387,34 @@ _PLY_SIZES = {
 }
 
 
-def write_point_cloud(path: PathLike, points: Any, float32: bool = False) -> Path:
+def write_point_cloud(
+    path: PathLike, points: Any, float32: bool = False, fields: Optional[Mapping[str, np.ndarray]] = None
+) -> Path:
     """Write ``points`` to ``path``; the format follows the suffix (as in :func:`read_point_cloud`).
 
     ``float32``: store binary float32 coordinates in a ``.ply`` / ``.pcd`` (as 3DMatch ships its fragments) instead
     of Open3D's float64 (``.bin`` is always float32 x y z intensity, KITTI's records, with intensity 0).
+    ``fields``: more per-point values of a binary ``.pcd`` / ``.ply`` by name (e.g. ``{"t": ns}``, the per-point
+    times :func:`read_timed_point_cloud` reads), one per point; float32 coordinates then.
     """
     pts = as_points(points)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     suffix = p.suffix.lower()
+    if fields:
+        if suffix not in (".pcd", ".ply"):
+            raise ValueError(f"{p}: per-point fields go into a .pcd or .ply file, not {suffix!r}")
+        pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts.astype(np.float32)))
+        for name, values in fields.items():
+            values = np.ascontiguousarray(values).reshape(-1, 1)
+            if len(values) != len(pts):
+                raise ValueError(f"{p}: field {name!r} has {len(values)} values for {len(pts)} points")
+            if suffix == ".ply" and values.dtype == np.uint32:  # Open3D writes no uint32 PLY property
+                values = values.astype(np.float64 if values.max(initial=0) >= 2**31 else np.int32)
+            pcd.point[name] = o3d.core.Tensor(values)
+        if not o3d.t.io.write_point_cloud(str(p), pcd, write_ascii=False, compressed=False):
+            raise OSError(f"Open3D could not write {p}")
+        return p
     if suffix == ".bin":
         rec = np.zeros((len(pts), 4), dtype="<f4")
         rec[:, :3] = pts

@@ -116,9 +116,9 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * W + (theta - np.sin(theta)) / theta**3 * (W @ W)
 
 
-def motion_power(T: Any, fraction: float) -> np.ndarray:
-    """``T`` to the power ``fraction`` on SE(3): ``exp(fraction * log(T))``, the same screw motion a fraction of the
-    way (0: the identity, 1: ``T``, -1: its inverse). For a rigid motion whose rotation is under 180 degrees."""
+def motion_twist(T: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``log(T)`` on SE(3) as ``(w, v)``: the rotation vector and the translational part of the twist whose
+    exponential is ``T`` (rotation under 180 degrees)."""
     M = as_transform(T, name="motion")
     R = M[:3, :3]
     theta = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
@@ -126,7 +126,32 @@ def motion_power(T: Any, fraction: float) -> np.ndarray:
         w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
     else:
         w = theta / (2.0 * np.sin(theta)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    v = np.linalg.solve(_left_jacobian(w), M[:3, 3])
+    return w, np.linalg.solve(_left_jacobian(w), M[:3, 3])
+
+
+def move_by_powers(points: Any, T: Any, fractions: np.ndarray) -> np.ndarray:
+    """Each of ``points`` moved by ``T`` to its own power ``fractions[i]`` (:func:`motion_power` per point, in closed
+    form: the points of a sweep each moved by its share of the sweep's motion)."""
+    pts = np.asarray(points, dtype=np.float64)
+    s = np.asarray(fractions, dtype=np.float64).reshape(-1, 1)
+    w, v = motion_twist(T)
+    theta = float(np.linalg.norm(w))
+    W = _hat(w)
+    if theta < 1e-8:  # the series of the coefficients below
+        sin_c, cos_c, rest_c = s, s**2 / 2.0, s**3 / 6.0
+    else:
+        a = s * theta
+        sin_c, cos_c, rest_c = np.sin(a) / theta, (1.0 - np.cos(a)) / theta**2, (a - np.sin(a)) / theta**3
+    Wp = pts @ W.T
+    rotated = pts + sin_c * Wp + cos_c * (Wp @ W.T)
+    Wv = W @ v
+    return rotated + s * v + cos_c * Wv + rest_c * (W @ Wv)
+
+
+def motion_power(T: Any, fraction: float) -> np.ndarray:
+    """``T`` to the power ``fraction`` on SE(3): ``exp(fraction * log(T))``, the same screw motion a fraction of the
+    way (0: the identity, 1: ``T``, -1: its inverse). For a rigid motion whose rotation is under 180 degrees."""
+    w, v = motion_twist(T)
     w, v = fraction * w, fraction * v
     theta = float(np.linalg.norm(w))
     W = _hat(w)

@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
 from bufferx_o3d.sampling import voxel_down
-from bufferx_o3d.transforms import as_transform, inverse, motion_power
+from bufferx_o3d.transforms import as_transform, inverse, motion_power, move_by_powers
 from bufferx_o3d.validation import MIN_POINTS
 
 KISS_MAX_RANGE = 100.0
@@ -249,6 +249,51 @@ def _fit(points: np.ndarray, T_world_sensor: np.ndarray, occupied: np.ndarray, v
     return float((occupied[at] == keys).mean())
 
 
+def normalized_times(times: np.ndarray) -> np.ndarray:
+    """Per-point ``times`` as KISS-ICP deskews with them: 0 at the sweep's first point, 1 at its last."""
+    t = np.asarray(times, dtype=np.float64).ravel()
+    return (t - t.min()) / np.ptp(t)
+
+
+class SweepClock:
+    """The share of the motion between two scans that a scan's sweep spans, scan after scan: the sweep's length
+    (:func:`sweep_seconds`) over the time since the scan before, from the scans' ``stamp``s or from per-point times
+    that are absolute (``None`` where neither tells it, or the scan has no usable times)."""
+
+    def __init__(self) -> None:
+        self._stamp: Optional[float] = None
+        self._start: Optional[float] = None
+        self.timed = False
+        """whether the last scan had per-point times spanning a sweep"""
+
+    def share(self, pts: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float]) -> Optional[float]:
+        previous, self._stamp = self._stamp, stamp
+        before, self._start, self.timed = self._start, None, False
+        if times is None:
+            return None
+        t = np.asarray(times, dtype=np.float64).ravel()
+        if len(t) != len(pts):
+            raise ValueError(f"scan: {len(t)} point times for {len(pts)} points")
+        if not np.isfinite(t).all():
+            raise ValueError("scan: point times that are not finite")
+        seconds = sweep_seconds(t)
+        if seconds is None:
+            return None
+        self.timed = True
+        self._start = float(t.min()) * seconds / float(np.ptp(t))
+        if stamp is not None and previous is not None and stamp > previous:
+            return min(seconds / (stamp - previous), 1.0)
+        if before is not None and self._start - before > 0.5 * seconds:  # absolute point times
+            return min(seconds / (self._start - before), 1.0)
+        return None
+
+
+def deskew_points(points: np.ndarray, times: np.ndarray, sweep_motion: np.ndarray) -> np.ndarray:
+    """``points`` (a scan's, sensor frame at the sweep's end) with the sweep's motion taken out as KISS-ICP does:
+    each point moved by ``sweep_motion`` to the power (its normalized time - 1)."""
+    return move_by_powers(points, sweep_motion, normalized_times(times) - 1.0)
+
+
 GlobalRegistration = Callable[[np.ndarray, np.ndarray], Any]
 
 
@@ -290,8 +335,14 @@ class KissOdometry:
         """scans with per-point times that were not deskewed: the time since the scan before was unknown"""
         self.sweep_shares: list[float] = []
         """each deskewed scan's sweep length over the time since the scan before (1: a sweep per scan)"""
-        self._previous_stamp: Optional[float] = None
-        self._previous_start: Optional[float] = None
+        self.clock = SweepClock()
+        self._sweep: Optional[tuple] = None
+
+    @property
+    def deskewed_scan(self) -> Optional[np.ndarray]:
+        """The last scan deskewed by the share of its step that its sweep spans (:func:`deskew_points`), the keyframe
+        a loop closure or a map should use; ``None`` where it was not deskewed."""
+        return None if self._sweep is None else deskew_points(*self._sweep)
 
     @property
     def unrepaired(self) -> list[int]:
@@ -343,6 +394,9 @@ class KissOdometry:
                 frame = p["preprocessor"].preprocess(pts, stamps, step)
                 down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
                 pose = self._align(p["voxelize"](down, cfg.mapping.voxel_size * 1.5), pose)
+        self._sweep = (
+            (pts, times, motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])) if len(stamps) else None
+        )
         deviation = inverse(guess) @ pose
         if k not in self.rescued:  # a rescued step's deviation is the prediction's failure, not the sensor's noise
             p["threshold"].update_model_deviation(deviation)
@@ -358,36 +412,17 @@ class KissOdometry:
         """What KISS-ICP deskews the scan with: its point times normalized to the sweep, and the motion over the
         sweep. KISS-ICP takes the whole motion since the last scan (the constant-velocity prediction) as the
         sweep's; where scans are further apart than a sweep lasts (a 10 Hz sensor recorded at 2 Hz, ``--stride``)
-        that over-corrects each scan by the ratio, so the prediction is cut to the share of it the sweep spans:
-        its length (:func:`sweep_seconds`) over the time since the last scan (``stamp``s, or per-point times that
-        are absolute). Where that share cannot be known the scan is not deskewed (:attr:`not_deskewed`)."""
-        previous, self._previous_stamp = self._previous_stamp, stamp
-        before, self._previous_start = self._previous_start, None
-        if times is None:
-            return np.empty(0), self.last_delta
-        t = np.asarray(times, dtype=np.float64).ravel()
-        if len(t) != len(pts):
-            raise ValueError(f"scan: {len(t)} point times for {len(pts)} points")
-        if not np.isfinite(t).all():
-            raise ValueError("scan: point times that are not finite")
-        seconds = sweep_seconds(t)
-        if seconds is None:
-            return np.empty(0), self.last_delta
-        unit = seconds / float(np.ptp(t))
-        self._previous_start = float(t.min()) * unit
-        period = None
-        if stamp is not None and previous is not None and stamp > previous:
-            period = stamp - previous
-        elif before is not None and self._previous_start - before > 0.5 * seconds:  # absolute point times
-            period = self._previous_start - before
-        if self._previous is None:  # the first scan: no motion to deskew with
-            return np.empty(0), self.last_delta
-        if period is None or not self._kiss_config.data.deskew:
-            if self._kiss_config.data.deskew:
+        that over-corrects each scan by the ratio, so the prediction is cut to the share of it the sweep spans
+        (:class:`SweepClock`). Where that share cannot be known the scan is not deskewed (:attr:`not_deskewed`)."""
+        share = self.clock.share(pts, times, stamp)
+        if times is None or self._previous is None or not self._kiss_config.data.deskew:
+            return np.empty(0), self.last_delta  # no times, or the first scan: no motion to deskew with
+        if share is None:
+            if self.clock.timed:
                 self.not_deskewed.append(len(self.fits) + 1)
             return np.empty(0), self.last_delta
-        self.sweep_shares.append(min(seconds / period, 1.0))
-        return (t - t.min()) / np.ptp(t), motion_power(self.last_delta, self.sweep_shares[-1])
+        self.sweep_shares.append(share)
+        return normalized_times(times), motion_power(self.last_delta, share)
 
     def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
         """KISS-ICP's point-to-map ICP from ``guess`` with its adaptive kernel: on every k-th point first (about

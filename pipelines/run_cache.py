@@ -23,9 +23,10 @@ from typing import Any, Callable, Optional
 import numpy as np
 import open3d as o3d
 
-from bufferx_o3d.transforms import as_transform
+from bufferx_o3d.transforms import as_transform, inverse, motion_power
 
 from .global_registration import GlobalRegistration
+from .odometry import SweepClock, deskew_points
 
 QUIET, RESCUED, KEPT = 0, 1, 2
 """what an odometry row's flag says of its step: the check passed it; flagged and re-registered; flagged and
@@ -110,11 +111,16 @@ class ReplayOdometry:
     ``make_odometry()`` builds (anything with ``register(scan) -> T_world_sensor``; its settings fixed beforehand, e.g.
     a KISS-ICP config derived once from the recording's first scan and part of the cache's key, never from a later
     scan), appending their poses to the cache. Call :meth:`next_frame` with each scan's index before registering it,
-    so that a cache whose scans differ from the input is not replayed."""
+    so that a cache whose scans differ from the input is not replayed. :attr:`deskewed_scan`: the last scan deskewed
+    by the motion of its step where it has per-point times (``deskew``: the odometry's setting), else ``None``: the
+    keyframe the loop closures and the map use."""
 
-    def __init__(self, cache: OdometryCache, make_odometry: Callable[[], Any]) -> None:
+    def __init__(self, cache: OdometryCache, make_odometry: Callable[[], Any], deskew: bool = True) -> None:
         self.cache = cache
         self._make = make_odometry
+        self.deskew = deskew
+        self._clock = SweepClock()
+        self.deskewed_scan: Optional[np.ndarray] = None
         self._kiss: Optional[Any] = None
         self._anchor = np.eye(4)
         self._k = 0
@@ -148,11 +154,23 @@ class ReplayOdometry:
             self._suspects.append(self._k)
         if flagged == KEPT:
             self._unrepaired.append(self._k)
+        self.deskewed_scan = self._deskewed(scan, times, stamp, T)
         self._k += 1
         self._index = None
         self._last = (scan, T)
         self.seconds += time.perf_counter() - t0
         return as_transform(T, name="odometry pose")
+
+    def _deskewed(
+        self, scan: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float], T: np.ndarray
+    ) -> Optional[np.ndarray]:
+        """``scan`` deskewed by the share of its step (from the pose before to ``T``, replayed or live) that its sweep
+        spans, as the odometry's last pass deskews it (:func:`.odometry.deskew_points`); ``None`` where it is not
+        deskewed. The same for a replayed scan as for a live one, so a resumed run's keyframes are a fresh run's."""
+        share = self._clock.share(scan, times, stamp)
+        if not self.deskew or share is None or self._last is None:
+            return None
+        return deskew_points(scan, times, motion_power(inverse(self._last[1]) @ T, share))
 
     @property
     def live(self) -> Optional[Any]:

@@ -257,7 +257,7 @@ class Run:
             "deskew": DESKEW_RULE,
         }
         cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
-        return ReplayOdometry(cache, lambda: self.make_odometry(kiss)), kiss
+        return ReplayOdometry(cache, lambda: self.make_odometry(kiss), deskew=kiss.deskew), kiss
 
     def write_settings(self, **resolved: Any) -> None:
         """``OUT/settings.json`` (into ``self.results``): the command, its options, the registration's resolved

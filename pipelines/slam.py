@@ -121,6 +121,9 @@ class LoopClosingSLAM:
         k = len(self.odometry_poses)
         pts = as_points(scan, name=f"scan {k}", min_points=MIN_POINTS)
         T_odo = self._odometry.register(pts, **timing(times, stamp))
+        deskewed = getattr(self._odometry, "deskewed_scan", None) if times is not None else None
+        if deskewed is not None:  # the keyframe the closures and the map use: the scan without its sweep's motion
+            pts = deskewed
         if k % self.config.keyframe_every == 0:
             self.keyframes[k] = pts.astype(np.float32)
         self.odometry_poses.append(T_odo)

@@ -393,8 +393,7 @@ def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_nam
     are times the summary reports each sweep spanning 0.2 of the time between scans; with counters for names
     (``full0.pcd`` ...) the time between scans is unknown and the scans are not deskewed, which it says, until the
     config's ``odometry.scan_period`` gives it."""
-    import open3d as o3d
-
+    from bufferx_o3d.io import write_point_cloud
     from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed
 
     drive = simulate_handheld("vlp16", frames=12, seed=0)
@@ -402,9 +401,7 @@ def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_nam
         folder = tmp_path / name
         folder.mkdir()
         for k, (pts, t) in enumerate(sweep_skewed(drive, 0.2)):
-            cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts.astype(np.float32)))
-            cloud.point["t"] = o3d.core.Tensor(t.reshape(-1, 1))
-            assert o3d.t.io.write_point_cloud(str(folder / pattern.format(stamp=1.7e9 + 0.5 * k, k=k)), cloud)
+            write_point_cloud(folder / pattern.format(stamp=1.7e9 + 0.5 * k, k=k), pts, fields={"t": t})
         r = run("slam", folder, "--out", tmp_path / f"out-{name}", "--no-progress", "--query-every", "100")
         assert r.exit_code == 0, r.output
         if name == "stamped":

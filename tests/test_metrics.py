@@ -129,7 +129,7 @@ def test_a_closure_is_right_within_half_a_metre_and_two_degrees():
 
 
 def test_a_motion_to_a_power_is_the_same_screw_motion_a_share_of_the_way():
-    from bufferx_o3d.transforms import motion_power
+    from bufferx_o3d.transforms import motion_power, move_by_powers
 
     rng = np.random.default_rng(3)
     for angle in (0.0, 1e-10, 0.3, 2.5):  # radians, up to near a half turn
@@ -144,3 +144,6 @@ def test_a_motion_to_a_power_is_the_same_screw_motion_a_share_of_the_way():
         assert np.allclose(motion_power(T, -1.0) @ T, np.eye(4), atol=1e-12)
         assert np.allclose(motion_power(T, 0.0), np.eye(4))
         assert rotation_error(motion_power(T, 0.2), np.eye(4)) == pytest.approx(np.degrees(0.2 * angle), abs=1e-6)
+        points, shares = rng.normal(size=(50, 3)), rng.uniform(-1.0, 1.0, 50)  # each point by its own share
+        moved = np.array([motion_power(T, f)[:3, :3] @ p + motion_power(T, f)[:3, 3] for p, f in zip(points, shares)])
+        assert np.allclose(move_by_powers(points, T, shares), moved, atol=1e-12)

@@ -228,6 +228,14 @@ def test_a_sweep_shorter_than_the_time_between_scans_is_deskewed_by_its_share_of
         assert np.allclose(odometry.sweep_shares, 1.0 if name == "whole motion" else 0.2, atol=0.01)
     assert OdometryConfig().deskew_passes == 2
     assert ate["share"] < 0.5 * ate["one pass"] < 0.5 * ate["whole motion"], ate  # 0.026, 0.073, 1.4 m
+    # the keyframe the closures and the map use: the last scan without its sweep's motion, as the simulator saw it
+    odometry = KissOdometry(OdometryConfig())
+    for k, (pts, t) in enumerate(scans):
+        odometry.register(pts, t, stamp=0.5 * k)
+    bent, truth = scans[-1][0], handheld.scans[-1]
+    off = {name: np.linalg.norm(cloud - truth, axis=1).mean() for name, cloud in
+           (("bent", bent), ("deskewed", odometry.deskewed_scan))}  # fmt: skip
+    assert off["deskewed"] < 0.5 * off["bent"], off
     unstamped = KissOdometry(OdometryConfig())
     for pts, t in scans:
         unstamped.register(pts, t)

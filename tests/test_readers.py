@@ -423,7 +423,7 @@ def test_a_scan_file_with_per_point_times_gives_each_point_its_time(tmp_path, su
         points, times = read_timed_point_cloud(path)
         assert np.allclose(points, pts[keep].astype(np.float32), atol=1e-5) and len(points) == 499
         assert times is not None and np.allclose(times, expected[keep], rtol=1e-6, atol=1e-9), name
-        assert np.array_equal(points, read_point_cloud(path))
+        assert np.allclose(points, read_point_cloud(path), atol=1e-5)  # ASCII: float32 here, float64 there
     plain = tmp_path / f"plain{suffix}"
     _write_timed_scan(plain, pts, {"intensity": rng.random(500).astype(np.float32)}, ascii, compressed)
     points, times = read_timed_point_cloud(plain)

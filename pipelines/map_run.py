@@ -118,7 +118,8 @@ class MapRun(Run):
                     T = odometry.register(frame.points, frame.times, self.scan_time(frame))
                     if used % every == 0:
                         track.add(frame, T)
-                        scans.append(frame.points)
+                        deskewed = odometry.deskewed_scan if frame.times is not None else None
+                        scans.append(frame.points if deskewed is None else deskewed)  # without its sweep's motion
                     used += 1
                     bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
                 self.timings["odometry"] = self.timings.get("odometry", 0.0) + odometry.seconds

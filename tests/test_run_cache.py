@@ -173,3 +173,32 @@ def test_the_odometry_key_holds_version_settings_and_the_kiss_icp_config(tmp_pat
     assert resumed(far, {"query_every": 2}) == 0  # another version of the package
     key = json.loads((tmp_path / ".cache" / "odometry.txt").read_text().splitlines()[0][2:])
     assert key["version"] == "99.0" and key["kiss_icp"]["data"]["max_range"] > 20
+
+
+def test_a_replayed_scan_is_deskewed_as_the_live_run_deskewed_it(tmp_path) -> None:
+    """The keyframe the closures and the map use is a scan deskewed by its sweep's share of its step: the same for a
+    scan whose pose a resumed run replays from the cache as for the run that registered it live."""
+    from bufferx_o3d.pipelines.odometry import KissOdometry, OdometryConfig
+    from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed
+
+    drive = simulate_handheld("vlp16", frames=12, seed=0)
+    scans = sweep_skewed(drive, 0.2)[:6]
+    runs = []
+    for _ in range(2):  # live, then resumed from the cache it wrote
+        replay = ReplayOdometry(OdometryCache(tmp_path / "odometry.txt", KEY), lambda: KissOdometry(OdometryConfig()))
+        keyframes = []
+        for k, (pts, t) in enumerate(scans):
+            replay.next_frame(k)
+            replay.register(pts, t, 0.5 * k)
+            keyframes.append(replay.deskewed_scan)
+        runs.append((replay.replayed, keyframes))
+    (live_replayed, live), (replayed, resumed) = runs
+    assert live_replayed == 0 and replayed == len(scans)
+    assert live[0] is None and resumed[0] is None  # the first scan: no step to deskew by
+    for a, b, (bent, _) in zip(live[1:], resumed[1:], scans[1:]):
+        assert np.allclose(a, b, atol=1e-9) and not np.allclose(a, bent, atol=1e-3)
+    never = ReplayOdometry(OdometryCache(tmp_path / "other.txt", KEY), lambda: KissOdometry(OdometryConfig()), False)
+    for k, (pts, t) in enumerate(scans[:3]):
+        never.next_frame(k)
+        never.register(pts, t, 0.5 * k)
+        assert never.deskewed_scan is None  # deskewing off

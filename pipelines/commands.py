@@ -188,6 +188,13 @@ def slam(
     deskew: Optional[bool] = typer.Option(
         None, "--deskew/--no-deskew", help="Odometry: motion-compensate scans that carry per-point times (default: on)."
     ),
+    scan_period: Optional[float] = typer.Option(
+        None,
+        "--scan-period",
+        min=0.0,
+        help="Odometry: seconds from one scan to the next, to deskew a recording without timestamps (a folder of "
+        "full0.pcd ...; default: the recording's timestamps, and no deskewing without them).",
+    ),
     safety_net: Optional[bool] = typer.Option(
         None,
         "--safety-net/--no-safety-net",

@@ -53,9 +53,16 @@ class SlamRun(Run):
         for option in ("query_every", "keyframe_every"):
             if getattr(self.options, option) is not None:
                 cfg = cfg.model_copy(update={option: getattr(self.options, option)})
-        given = {k: getattr(self.options, k) for k in ("max_range", "min_range", "voxel_size", "deskew", "safety_net")}
+        names = ("max_range", "min_range", "voxel_size", "deskew", "scan_period", "safety_net")
+        given = {k: getattr(self.options, k) for k in names}
         odometry = cfg.odometry.model_copy(update={k: v for k, v in given.items() if v is not None})
-        self.config = cfg.model_copy(update={"odometry": type(cfg.odometry).model_validate(odometry.model_dump())})
+        try:
+            odometry = type(cfg.odometry).model_validate(odometry.model_dump())
+        except ValueError as exc:  # pydantic's ValidationError: an option out of its range (--voxel-size 0)
+            errors = getattr(exc, "errors", lambda: [])()
+            what = "; ".join(f"--{'-'.join(map(str, e['loc'])).replace('_', '-')}: {e['msg']}" for e in errors)
+            raise BadInput(f"odometry settings: {what or exc}") from None
+        self.config = cfg.model_copy(update={"odometry": odometry})
 
     def _run_pipeline(self) -> None:
         """Odometry and loop closures, scan by scan as the recording streams."""
@@ -214,7 +221,7 @@ def deskew_summary(odometry) -> list[str]:
     if skipped:
         lines.append(
             f"deskew: {len(skipped)} scans with per-point times not deskewed: the time between scans is unknown "
-            "(no timestamps, and point times relative to their sweep; odometry.scan_period in --config gives it)"
+            "(no timestamps, and point times relative to their sweep; --scan-period gives it)"
         )
     return lines
 

@@ -303,6 +303,11 @@ def test_bad_input_exits_2_with_one_line_and_writes_no_result(data, tmp_path) ->
         (["slam", data["paths"]["folder"], "--topic", "/points"], "--topic /points is for ROS bags"),
         (["slam", data["paths"]["ros2"], "--preset", "quick"], "--preset 'quick': choose accurate, balanced"),
         (["slam", data["paths"]["ros2"], "--config", tmp_path / "nope.json"], "config file not found"),
+        (
+            ["slam", data["paths"]["ros2"], "--voxel-size", "0"],
+            "odometry settings: --voxel-size: Input should be greater",
+        ),
+        (["slam", data["paths"]["ros2"], "--scan-period", "0"], "--scan-period: Input should be greater than 0"),
         (["map", data["paths"]["ros2"]], "needs two or more sessions, got 1"),
         (["map", data["paths"]["ros2"], data["paths"]["mcap"], "--gt", data["root"] / "gt0.txt"], "once per session"),
         (["map", data["paths"]["ros2"], data["paths"]["mcap"], "--engine", "spark"], "--engine 'spark'"),
@@ -391,8 +396,8 @@ def test_help_documents_every_option() -> None:
 def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_names_give_the_period(tmp_path) -> None:
     """Ouster-like PCD scans with a per-point ``t`` field (a 0.1 s sweep, scans 0.5 s apart): with file names that
     are times the summary reports each sweep spanning 0.2 of the time between scans; with counters for names
-    (``full0.pcd`` ...) the time between scans is unknown and the scans are not deskewed, which it says, until the
-    config's ``odometry.scan_period`` gives it."""
+    (``full0.pcd`` ...) the time between scans is unknown and the scans are not deskewed, which it says, until
+    ``--scan-period`` or the config's ``odometry.scan_period`` gives it."""
     from bufferx_o3d.io import write_point_cloud
     from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed
 
@@ -409,7 +414,11 @@ def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_nam
             assert "spanning a median 0.20 of the time since the scan before" in r.stdout
         else:
             assert "deskew: 11 scans with per-point times not deskewed: the time between scans is unknown" in r.stdout
-            assert "odometry.scan_period" in r.stdout
+            assert "--scan-period" in r.stdout
+            r = run("slam", folder, "--out", tmp_path / "out-flag", "--no-progress", "--query-every", "100",
+                    "--scan-period", "0.5")  # fmt: skip
+            assert r.exit_code == 0, r.output
+            assert "spanning a median 0.20 of the time since the scan before" in r.stdout
             config = tmp_path / "period.json"
             config.write_text(json.dumps({"odometry": {"scan_period": 0.5}}))
             r = run("slam", folder, "--out", tmp_path / "out-period", "--no-progress", "--query-every", "100",

@@ -120,7 +120,7 @@ class ReplayOdometry:
         self._make = make_odometry
         self.deskew = deskew
         self._clock = SweepClock()
-        self.deskewed_scan: Optional[np.ndarray] = None
+        self._sweep: Optional[tuple] = None  # the last scan, its times and its sweep's motion, where deskewed
         self._kiss: Optional[Any] = None
         self._anchor = np.eye(4)
         self._k = 0
@@ -154,23 +154,29 @@ class ReplayOdometry:
             self._suspects.append(self._k)
         if flagged == KEPT:
             self._unrepaired.append(self._k)
-        self.deskewed_scan = self._deskewed(scan, times, stamp, T)
+        self._sweep = self._sweep_of(scan, times, stamp, T)
         self._k += 1
         self._index = None
         self._last = (scan, T)
         self.seconds += time.perf_counter() - t0
         return as_transform(T, name="odometry pose")
 
-    def _deskewed(
+    def _sweep_of(
         self, scan: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float], T: np.ndarray
-    ) -> Optional[np.ndarray]:
-        """``scan`` deskewed by the share of its step (from the pose before to ``T``, replayed or live) that its sweep
-        spans, as the odometry's last pass deskews it (:func:`.odometry.deskew_points`); ``None`` where it is not
-        deskewed. The same for a replayed scan as for a live one, so a resumed run's keyframes are a fresh run's."""
+    ) -> Optional[tuple]:
+        """What :attr:`deskewed_scan` deskews ``scan`` by: the share of its step (from the pose before to ``T``,
+        replayed or live) that its sweep spans; ``None`` where it is not deskewed."""
         share = self._clock.share(scan, times, stamp)
         if not self.deskew or share is None or self._last is None:
             return None
-        return deskew_points(scan, times, motion_power(inverse(self._last[1]) @ T, share))
+        return scan, times, motion_power(inverse(self._last[1]) @ T, share)
+
+    @property
+    def deskewed_scan(self) -> Optional[np.ndarray]:
+        """The last scan deskewed as the odometry's last pass deskews it (:func:`.odometry.deskew_points`), computed
+        when asked for (a keyframe's, not every scan's); the same for a replayed scan as for a live one, so a resumed
+        run's keyframes are a fresh run's. ``None`` where it is not deskewed."""
+        return None if self._sweep is None else deskew_points(*self._sweep)
 
     @property
     def live(self) -> Optional[Any]:

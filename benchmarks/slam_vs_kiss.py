@@ -47,6 +47,7 @@ import argparse
 import csv
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -184,11 +185,12 @@ def _bag(name: str, bags: Path) -> Recording:
 
 
 # ---------------------------------------------------------------------------------------------------- methods
-def command(method: str, rec: Recording, work: Path) -> list[str]:
-    """The method's process: the ``bufferx slam`` CLI itself, or this script as a worker around a KISS pipeline."""
+def command(method: str, rec: Recording, work: Path, slam_args: Sequence[str] = ()) -> list[str]:
+    """The method's process: the ``bufferx slam`` CLI itself (with ``slam_args`` added), or this script as a worker
+    around a KISS pipeline."""
     if method == "bufferx-slam":
         cmd = [sys.executable, "-c", "from bufferx_o3d.cli import app; app()", "slam", rec.path, "--out", str(work)]
-        return cmd + ["--no-progress"] + (["--topic", rec.topic] if rec.topic else [])
+        return cmd + ["--no-progress"] + (["--topic", rec.topic] if rec.topic else []) + list(slam_args)
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", method, rec.path, str(work)]
@@ -335,7 +337,9 @@ def evaluate(method: str, rec: Recording, work: Path) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------------- runs
-def run_one(method: str, rec: Recording, runs: Path, timeout: float, threads: int) -> Row:
+def run_one(
+    method: str, rec: Recording, runs: Path, timeout: float, threads: int, slam_args: Sequence[str] = ()
+) -> Row:
     """Run ``method`` on ``rec`` in a fresh folder as a child process; its wall time, CPU time and peak RSS."""
     work = runs / rec.name / method
     if work.exists():
@@ -344,7 +348,7 @@ def run_one(method: str, rec: Recording, runs: Path, timeout: float, threads: in
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     env["OPENBLAS_NUM_THREADS"] = str(threads)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
-    cmd, commit = command(method, rec, work), _commit()  # the code that runs, before anything can change it
+    cmd, commit = command(method, rec, work, slam_args), _commit()  # the code that runs, before anything can change it
     (work / "command.txt").write_text(" ".join(cmd) + "\n")
     with open(work / "stdout.txt", "wb") as out, open(work / "stderr.txt", "wb") as err:
         t0 = time.perf_counter()
@@ -458,6 +462,12 @@ def main(argv=None) -> None:
     ap.add_argument(
         "--reevaluate", action="store_true", help="recompute ATE and closures of finished runs from their outputs"
     )
+    ap.add_argument(
+        "--slam-args",
+        default="",
+        help='more arguments for bufferx slam, one string (e.g. "--config settings.json" for a variant; give the '
+        "variant its own --work and --out)",
+    )
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)  # METHOD PATH WORK: one KISS run (internal)
     ap.add_argument("--topic", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -489,7 +499,7 @@ def main(argv=None) -> None:
                     row = Row(**{**asdict(row), "completed": True, **evaluate(method, rec, runs / rec.name / method)})
                     result.write_text(json.dumps(asdict(row), indent=1))
             else:
-                row = run_one(method, rec, runs, args.timeout, args.threads)
+                row = run_one(method, rec, runs, args.timeout, args.threads, shlex.split(args.slam_args))
                 result.write_text(json.dumps(asdict(row), indent=1))
             rows.append(row)
             print("| " + " | ".join(cells(row)) + " |", flush=True)

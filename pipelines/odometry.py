@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
 from bufferx_o3d.sampling import voxel_down
-from bufferx_o3d.transforms import as_transform, inverse, motion_power, move_by_powers
+from bufferx_o3d.transforms import as_transform, inverse, make_transform, motion_power, move_by_powers, rotation_z
 from bufferx_o3d.validation import MIN_POINTS
 
 KISS_MAX_RANGE = 100.0
@@ -144,6 +144,26 @@ class OdometryConfig(BaseModel):
     )
     suspect_step_voxels: float = Field(
         2.0, ge=0, description="the jump test's allowance beyond suspect_step_factor x the recent median, in voxels"
+    )
+    turn_search_deg: float = Field(
+        60.0,
+        ge=0,
+        le=180,
+        description="a suspect step is first searched for by ICP from the prediction turned about the sensor's z "
+        "axis (a LiDAR's vertical) by up to this many degrees either way, before BUFFER-X; 0: BUFFER-X only. On a "
+        "fast turn at 2 Hz the prediction is tens of degrees off in yaw and ICP settles in a wrong minimum; "
+        "started near the truth it converges (chosen on tuning seed 0 of the simulated handheld walks: the search "
+        "repaired 9 of 10, 9 of 10 and 10 of 11 flagged steps of the VLP-16, OS1-64 and OS0-128 walks, with the "
+        "same ATE, in about a fifth of BUFFER-X's time)",
+    )
+    turn_search_step_deg: float = Field(
+        20.0, gt=0, description="degrees between the turn search's starts (60 and 20: six starts, +-20, 40, 60)"
+    )
+    turn_search_iterations: int = Field(
+        15,
+        ge=1,
+        description="ICP iterations at most from each start of the turn search, on the coarse subset of the "
+        "registration points (coarse_points); the best start by map fit then gets ICP on all points",
     )
     rescue_preset: str = Field("fast", description="BUFFER-X preset that re-registers a suspect step")
     rescue_max_points: int = Field(
@@ -331,6 +351,9 @@ class KissOdometry:
         self.suspects: list[int] = []
         self.rescued: list[int] = []
         self.rescue_seconds = 0.0
+        self.turned: list[int] = []
+        """the flagged steps whose pose came from the turn search (:meth:`_turned_pose`)"""
+        self.turn_seconds = 0.0
         self.not_deskewed: list[int] = []
         """scans with per-point times that were not deskewed: the time since the scan before was unknown"""
         self.sweep_shares: list[float] = []
@@ -346,9 +369,10 @@ class KissOdometry:
 
     @property
     def unrepaired(self) -> list[int]:
-        """The flagged steps whose pose stayed ICP's (the re-registration fitted the map no better): not trusted."""
-        rescued = set(self.rescued)
-        return [k for k in self.suspects if k not in rescued]
+        """The flagged steps whose pose stayed ICP's (neither the turn search nor the re-registration fitted the
+        map better): not trusted."""
+        repaired = set(self.rescued) | set(self.turned)
+        return [k for k in self.suspects if k not in repaired]
 
     @property
     def kiss_config(self) -> Any:
@@ -366,6 +390,15 @@ class KissOdometry:
             "threshold": part["threshold"].get_threshold_estimator(cfg),
             "preprocessor": part["preprocess"].get_preprocessor(cfg),
             "registration": part["registration"].get_registration(cfg),
+            "quick registration": part["registration"].get_registration(
+                cfg.model_copy(
+                    update={
+                        "registration": cfg.registration.model_copy(
+                            update={"max_num_iterations": self.settings.turn_search_iterations}
+                        )
+                    }
+                )
+            ),
             "map": part["mapping"].get_voxel_hash_map(cfg),
             "voxelize": part["voxelization"].voxel_down_sample,
         }
@@ -398,7 +431,8 @@ class KissOdometry:
             (pts, times, motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])) if len(stamps) else None
         )
         deviation = inverse(guess) @ pose
-        if k not in self.rescued:  # a rescued step's deviation is the prediction's failure, not the sensor's noise
+        if k not in self.rescued and k not in self.turned:
+            # a repaired step's deviation is the prediction's failure, not the sensor's noise
             p["threshold"].update_model_deviation(deviation)
         p["map"].update(down, pose)
         self.last_delta = inverse(self.last_pose) @ pose
@@ -427,23 +461,30 @@ class KissOdometry:
     def _align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
         """KISS-ICP's point-to-map ICP from ``guess`` with its adaptive kernel: on every k-th point first (about
         ``coarse_points`` of them), then on all from where that one stopped."""
-        sigma = self._parts["threshold"].get_threshold()
+        coarse = self._coarse(source)
+        if coarse is not source:
+            guess = self._icp(coarse, guess)
+        return self._icp(source, guess)
 
-        def icp(points: np.ndarray, start: np.ndarray) -> np.ndarray:
-            return np.asarray(
-                self._parts["registration"].align_points_to_map(
-                    points=points,
-                    voxel_map=self._parts["map"],
-                    initial_guess=start,
-                    max_correspondance_distance=3 * sigma,
-                    kernel=sigma,
-                )
-            )
-
+    def _coarse(self, source: np.ndarray) -> np.ndarray:
+        """Every k-th registration point, about ``coarse_points`` of them (``source`` itself where it has fewer
+        than twice as many)."""
         n = self.settings.coarse_points
-        if n and len(source) >= 2 * n:
-            guess = icp(np.ascontiguousarray(source[:: len(source) // n]), guess)
-        return icp(source, guess)
+        return np.ascontiguousarray(source[:: len(source) // n]) if n and len(source) >= 2 * n else source
+
+    def _icp(self, points: np.ndarray, start: np.ndarray, registration: str = "registration") -> np.ndarray:
+        """KISS-ICP's point-to-map ICP of ``points`` from ``start`` with its adaptive kernel (``registration``:
+        which of the parts, ``'quick registration'`` for the turn search's few iterations)."""
+        sigma = self._parts["threshold"].get_threshold()
+        return np.asarray(
+            self._parts[registration].align_points_to_map(
+                points=points,
+                voxel_map=self._parts["map"],
+                initial_guess=start,
+                max_correspondance_distance=3 * sigma,
+                kernel=sigma,
+            )
+        )
 
     def _check(self, k: int, pts: np.ndarray, source: np.ndarray, guess: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """The step check of scan ``k``: ``pose`` (ICP's from the prediction ``guess``) kept, or the rescued pose
@@ -458,6 +499,13 @@ class KissOdometry:
         trusted = not self.suspicion(fit, guess, pose)
         if not trusted:
             self.suspects.append(k)
+            turned = self._turned_pose(source, guess, occupied, voxel)
+            if turned is not None:
+                turned_fit = _fit(source, turned, occupied, voxel)
+                if turned_fit > fit and not self.suspicion(turned_fit, guess, turned, slide=False):
+                    self.turned.append(k)
+                    pose, fit, trusted = turned, turned_fit, True
+        if not trusted:
             rescued = self._rescued_pose(pts, source)
             if rescued is not None:
                 rescued_fit = _fit(source, rescued, occupied, voxel)
@@ -473,15 +521,16 @@ class KissOdometry:
         """Metres from the last pose to ``pose``."""
         return float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3]))
 
-    def suspicion(self, fit: float, guess: np.ndarray, pose: np.ndarray) -> str:
+    def suspicion(self, fit: float, guess: np.ndarray, pose: np.ndarray, slide: bool = True) -> str:
         """Why the step to ``pose`` (ICP's, from the prediction ``guess``, fitting the map by ``fit``) is suspect:
         ``'fit'`` (it fits the map far less than the recent steps), ``'slide'`` (ICP moved it far from the
-        prediction), ``'jump'`` (far longer than the recent trusted steps), or ``''`` when it is not."""
+        prediction; not asked with ``slide=False``, for a pose searched away from the prediction on purpose),
+        ``'jump'`` (far longer than the recent trusted steps), or ``''`` when it is not."""
         cfg, voxel = self.settings, self._kiss_config.mapping.voxel_size
         recent = [f for f in self.fits[-cfg.recent_steps :] if np.isfinite(f)]
         if recent and fit < cfg.suspect_fit_ratio * float(np.median(recent)):
             return "fit"
-        if np.linalg.norm((inverse(guess) @ pose)[:3, 3]) > cfg.suspect_deviation_voxels * voxel:
+        if slide and np.linalg.norm((inverse(guess) @ pose)[:3, 3]) > cfg.suspect_deviation_voxels * voxel:
             return "slide"
         trusted = self.steps[-cfg.recent_steps :]
         if cfg.suspect_step_factor > 0 and len(trusted) >= MIN_TRUSTED_STEPS:
@@ -491,6 +540,31 @@ class KissOdometry:
             ):
                 return "jump"
         return ""
+
+    def _turned_pose(
+        self, source: np.ndarray, guess: np.ndarray, occupied: np.ndarray, voxel: float
+    ) -> Optional[np.ndarray]:
+        """The turn search of a suspect step: ICP of the coarse subset from the prediction ``guess`` turned about
+        the sensor's z axis by each of :func:`turn_offsets` (``turn_search_iterations`` iterations each), the
+        placement fitting the map's ``occupied`` voxels best then ICP on all of ``source``; ``None`` when the
+        search is off. A fast turn at 2 Hz leaves the constant-velocity prediction tens of degrees off in yaw,
+        out of ICP's reach from there; one of the turned starts is within it."""
+        import time
+
+        offsets = turn_offsets(self.settings.turn_search_deg, self.settings.turn_search_step_deg)
+        if not offsets:
+            return None
+        t0 = time.perf_counter()
+        coarse = self._coarse(source)
+        best, best_fit = guess, -1.0
+        for degrees in offsets:
+            T = self._icp(coarse, guess @ make_transform(rotation_z(np.radians(degrees))), "quick registration")
+            fit = _fit(coarse, T, occupied, voxel)
+            if fit > best_fit:
+                best, best_fit = T, fit
+        pose = self._icp(source, best)
+        self.turn_seconds += time.perf_counter() - t0
+        return pose
 
     def rescue_registration(self) -> GlobalRegistration:
         """The re-registration of suspect steps: the one given, else BUFFER-X with ``rescue_preset`` on scans of at
@@ -521,6 +595,13 @@ class KissOdometry:
             return None
         guess = self.last_pose @ np.asarray(result.transformation)
         return self._align(source, guess)
+
+
+def turn_offsets(span_deg: float, step_deg: float) -> list[float]:
+    """The turn search's yaw offsets from the prediction, degrees, nearest first: +-step, +-2 step ... up to
+    +-``span_deg`` (none for a span of 0)."""
+    n = int(np.floor(span_deg / step_deg + 1e-9)) if span_deg > 0 else 0
+    return [sign * m * step_deg for m in range(1, n + 1) for sign in (1.0, -1.0)]
 
 
 def compute_odometry(scans: Iterable[Any], config: Optional[Any] = None) -> list[np.ndarray]:

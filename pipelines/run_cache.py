@@ -204,10 +204,11 @@ class ReplayOdometry:
             if self._last is not None:  # after replayed poses: the odometry's map rebuilt from the last of them
                 last_scan, self._anchor = self._last
                 self._kiss.register(last_scan)
-        before = [len(getattr(self._kiss, name, ())) for name in ("suspects", "rescued")]
+        names = ("suspects", "rescued", "turned")  # flagged; repaired by BUFFER-X or by the turn search
+        before = [len(getattr(self._kiss, name, ())) for name in names]
         live = self._kiss.register(scan, **timing(times, stamp))
-        flagged, rescued = (len(getattr(self._kiss, name, ())) > n for name, n in zip(("suspects", "rescued"), before))
-        return self._anchor @ live, (RESCUED if rescued else KEPT) if flagged else QUIET
+        flagged, rescued, turned = (len(getattr(self._kiss, name, ())) > n for name, n in zip(names, before))
+        return self._anchor @ live, (RESCUED if rescued or turned else KEPT) if flagged else QUIET
 
 
 def timing(times: Optional[np.ndarray], stamp: Optional[float]) -> dict:

@@ -195,6 +195,8 @@ class SlamRun(Run):
         if live is not None and getattr(live, "settings", None) is not None and live.settings.safety_net:
             summary.append(
                 f"odometry: {len(live.suspects)} of {max(len(live.fits), 1)} steps flagged by the step check, "
+                f"{len(getattr(live, 'turned', ()))} repaired by the turn search "
+                f"({getattr(live, 'turn_seconds', 0.0):.1f} s), "
                 f"{len(live.rescued)} re-registered by BUFFER-X {live.settings.rescue_preset} "
                 f"({live.rescue_seconds:.1f} s)"
             )

@@ -21,9 +21,22 @@ def handheld():
     return simulate_handheld("vlp16", frames=24, seed=0)
 
 
-def _odometry(drive, safety_net: bool) -> tuple[KissOdometry, list[np.ndarray]]:
-    odometry = KissOdometry(OdometryConfig(safety_net=safety_net))
+def _odometry(drive, safety_net: bool, rescue=None, **settings) -> tuple[KissOdometry, list[np.ndarray]]:
+    odometry = KissOdometry(OdometryConfig(safety_net=safety_net, **settings), rescue=rescue)
     return odometry, [odometry.register(scan) for scan in drive.scans]
+
+
+def _no_pose(source, target):
+    """A global registration that never finds a pose (Open3D's empty result: identity, fitness 0)."""
+    import open3d as o3d
+
+    return o3d.pipelines.registration.RegistrationResult()
+
+
+def _every_step_right(poses, truth, degrees: float = 1.5) -> None:
+    for k in range(1, len(poses)):
+        step, true = relative_pose(poses[k], poses[k - 1]), relative_pose(truth[k], truth[k - 1])
+        assert rotation_error(step, true) < degrees, f"step {k}"
 
 
 def _truth(drive) -> list[np.ndarray]:
@@ -38,16 +51,40 @@ def test_the_recording_turns_faster_than_kiss_icp_follows(handheld) -> None:
 
 
 def test_the_safety_net_rescues_the_failed_steps(handheld) -> None:
-    odometry, poses = _odometry(handheld, safety_net=True)
+    """BUFFER-X's re-registration alone (the turn search off) repairs the fast turns."""
+    odometry, poses = _odometry(handheld, safety_net=True, turn_search_deg=0.0)
     truth = _truth(handheld)
     assert absolute_trajectory_error(poses, truth) < 0.1
     assert odometry.rescued, "no step was re-registered"
-    assert set(odometry.rescued) <= set(odometry.suspects)
-    for k in range(1, len(poses)):  # every step right, the rescued ones included
-        step, true = relative_pose(poses[k], poses[k - 1]), relative_pose(truth[k], truth[k - 1])
-        assert rotation_error(step, true) < 1.5, f"step {k}"
+    assert set(odometry.rescued) <= set(odometry.suspects) and not odometry.turned
+    _every_step_right(poses, truth)  # the rescued ones included
     # quiet steps stay KISS-ICP's: few checks fire on a walk of 24 scans
     assert len(odometry.suspects) <= 10
+
+
+def test_the_turn_search_repairs_fast_turns_without_buffer_x(handheld) -> None:
+    """ICP from the prediction turned by +-20, 40, 60 deg about the sensor's z axis finds the fast turns' steps:
+    with a re-registration that never finds a pose the walk stays right with the search and is lost without it."""
+    truth = _truth(handheld)
+    odometry, poses = _odometry(handheld, safety_net=True, rescue=_no_pose)
+    assert odometry.turned and set(odometry.turned) <= set(odometry.suspects) and not odometry.rescued
+    assert absolute_trajectory_error(poses, truth) < 0.1  # measured 0.020 m; without the search 1.33 m
+    _every_step_right(poses, truth, degrees=2.0)  # measured at most 0.81 deg
+    assert odometry.turn_seconds > 0 and odometry.unrepaired == sorted(set(odometry.suspects) - set(odometry.turned))
+    off, lost = _odometry(handheld, safety_net=True, rescue=_no_pose, turn_search_deg=0.0)
+    assert not off.turned and off.unrepaired == off.suspects
+    assert absolute_trajectory_error(lost, truth) > 0.5
+
+
+def test_the_turn_search_starts_nearest_the_prediction_first() -> None:
+    from bufferx_o3d.pipelines.odometry import turn_offsets
+
+    assert turn_offsets(60.0, 20.0) == [20.0, -20.0, 40.0, -40.0, 60.0, -60.0]
+    assert turn_offsets(50.0, 20.0) == [20.0, -20.0, 40.0, -40.0]
+    assert turn_offsets(0.0, 20.0) == []
+    assert OdometryConfig(turn_search_deg=0.0).turn_search_deg == 0.0
+    with pytest.raises(ValueError):
+        OdometryConfig(turn_search_step_deg=0.0)
 
 
 def test_a_step_far_longer_than_the_recent_ones_is_suspect(handheld) -> None:

@@ -104,6 +104,16 @@ def rotation_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def rotation_about(axis: Any, angle: float) -> np.ndarray:
+    """The rotation by ``angle`` radians about ``axis`` (any length but zero; Rodrigues' formula)."""
+    u = np.asarray(axis, dtype=np.float64).reshape(3)
+    norm = float(np.linalg.norm(u))
+    if not norm > 0:
+        raise ValueError(f"a rotation axis needs a direction, got {u}")
+    W = _hat(u / norm)
+    return np.eye(3) + np.sin(angle) * W + (1.0 - np.cos(angle)) * (W @ W)
+
+
 def _hat(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 

@@ -26,7 +26,15 @@ from pydantic import BaseModel, ConfigDict, Field
 from bufferx_o3d.io import as_points
 from bufferx_o3d.optional import require
 from bufferx_o3d.sampling import voxel_down
-from bufferx_o3d.transforms import as_transform, inverse, make_transform, motion_power, move_by_powers, rotation_z
+from bufferx_o3d.transforms import (
+    as_transform,
+    inverse,
+    make_transform,
+    motion_power,
+    motion_twist,
+    move_by_powers,
+    rotation_about,
+)
 from bufferx_o3d.validation import MIN_POINTS
 
 KISS_MAX_RANGE = 100.0
@@ -44,6 +52,8 @@ MIN_POINTS_PER_VOXEL = 5
 """the default map density's floor, points a voxel"""
 MIN_TRUSTED_STEPS = 3
 """the jump test waits for this many trusted steps to measure the recent motion by"""
+TURN_AXIS_MIN_DEG = 5.0
+"""trusted steps turning more than this many degrees teach the turn search its axis (:attr:`KissOdometry.turn_axis`)"""
 DESKEW_RULE = "sweep share"
 """how scans are deskewed (:meth:`KissOdometry._deskewing`), part of the odometry cache's key: a cache made under
 another rule is not replayed"""
@@ -149,8 +159,9 @@ class OdometryConfig(BaseModel):
         60.0,
         ge=0,
         le=180,
-        description="a suspect step is first searched for by ICP from the prediction turned about the sensor's z "
-        "axis (a LiDAR's vertical) by up to this many degrees either way, before BUFFER-X; 0: BUFFER-X only. On a "
+        description="a suspect step is first searched for by ICP from the prediction turned about the walk's turn "
+        "axis (KissOdometry.turn_axis: learnt from the trusted turns, the sensor's z axis until then) by up to this "
+        "many degrees either way, before BUFFER-X; 0: BUFFER-X only. On a "
         "fast turn at 2 Hz the prediction is tens of degrees off in yaw and ICP settles in a wrong minimum; "
         "started near the truth it converges (chosen on tuning seed 0 of the simulated handheld walks: the search "
         "repaired 9 of 10, 9 of 10 and 10 of 11 flagged steps of the VLP-16, OS1-64 and OS0-128 walks, with the "
@@ -354,6 +365,7 @@ class KissOdometry:
         self.turned: list[int] = []
         """the flagged steps whose pose came from the turn search (:meth:`_turned_pose`)"""
         self.turn_seconds = 0.0
+        self._turns = np.zeros(3)  # the trusted turns' rotation vectors, each signed to agree with the sum
         self.not_deskewed: list[int] = []
         """scans with per-point times that were not deskewed: the time since the scan before was unknown"""
         self.sweep_shares: list[float] = []
@@ -366,6 +378,21 @@ class KissOdometry:
         """The last scan deskewed by the share of its step that its sweep spans (:func:`deskew_points`), the keyframe
         a loop closure or a map should use; ``None`` where it was not deskewed."""
         return None if self._sweep is None else deskew_points(*self._sweep)
+
+    @property
+    def turn_axis(self) -> np.ndarray:
+        """The axis the turn search turns about, in the sensor frame: the direction of the trusted steps' turns of
+        more than :data:`TURN_AXIS_MIN_DEG` degrees (each rotation vector, signed to agree with the others, summed:
+        a walker or a car turns about the vertical, wherever the sensor's mount points it); the sensor's z axis until
+        the first such turn."""
+        norm = float(np.linalg.norm(self._turns))
+        return self._turns / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
+
+    def _learn_turn(self, step: np.ndarray) -> None:
+        """Add a trusted ``step``'s rotation to :attr:`turn_axis` where it turned more than TURN_AXIS_MIN_DEG."""
+        w, _ = motion_twist(step)
+        if np.linalg.norm(w) > np.radians(TURN_AXIS_MIN_DEG):
+            self._turns += w if w @ self.turn_axis >= 0 else -w
 
     @property
     def unrepaired(self) -> list[int]:
@@ -513,8 +540,9 @@ class KissOdometry:
                     self.rescued.append(k)
                     pose, fit, trusted = rescued, rescued_fit, True
         self.fits.append(fit)
-        if trusted:  # quiet or re-registered: the jump test's measure of the recent motion
+        if trusted:  # quiet or repaired: the jump test's measure of the recent motion, the turn search's axis
             self.steps.append(self._step_length(pose))
+            self._learn_turn(inverse(self.last_pose) @ pose)
         return pose
 
     def _step_length(self, pose: np.ndarray) -> float:
@@ -545,20 +573,23 @@ class KissOdometry:
         self, source: np.ndarray, guess: np.ndarray, occupied: np.ndarray, voxel: float
     ) -> Optional[np.ndarray]:
         """The turn search of a suspect step: ICP of the coarse subset from the prediction ``guess`` turned about
-        the sensor's z axis by each of :func:`turn_offsets` (``turn_search_iterations`` iterations each), the
-        placement fitting the map's ``occupied`` voxels best then ICP on all of ``source``; ``None`` when the
-        search is off. A fast turn at 2 Hz leaves the constant-velocity prediction tens of degrees off in yaw,
-        out of ICP's reach from there; one of the turned starts is within it."""
+        :attr:`turn_axis` (the sensor's z axis until the walk has turned) by each of :func:`turn_offsets`
+        (``turn_search_iterations`` iterations each), the placement fitting the map's ``occupied`` voxels best then
+        ICP on all of ``source``; ``None`` when the search is off. A fast turn at 2 Hz leaves the constant-velocity
+        prediction tens of degrees off in yaw, out of ICP's reach from there; one of the turned starts is within
+        it."""
         import time
 
         offsets = turn_offsets(self.settings.turn_search_deg, self.settings.turn_search_step_deg)
         if not offsets:
             return None
         t0 = time.perf_counter()
-        coarse = self._coarse(source)
+        coarse, axis = self._coarse(source), self.turn_axis
         best, best_fit = guess, -1.0
         for degrees in offsets:
-            T = self._icp(coarse, guess @ make_transform(rotation_z(np.radians(degrees))), "quick registration")
+            T = self._icp(
+                coarse, guess @ make_transform(rotation_about(axis, np.radians(degrees))), "quick registration"
+            )
             fit = _fit(coarse, T, occupied, voxel)
             if fit > best_fit:
                 best, best_fit = T, fit

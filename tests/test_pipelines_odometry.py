@@ -76,6 +76,42 @@ def test_the_turn_search_repairs_fast_turns_without_buffer_x(handheld) -> None:
     assert absolute_trajectory_error(lost, truth) > 0.5
 
 
+def test_the_turn_search_learns_the_axis_a_tilted_sensor_turns_about(handheld) -> None:
+    """The same walk with the sensor mounted pitched by 30 deg: the walker still turns about the vertical, which is
+    not the sensor's z axis. The turn search learns it from the trusted turns (measured within 1.1 deg) and repairs
+    the turns (0.021 m); turning about the sensor's z axis instead, the walk is lost (1.49 m)."""
+    from bufferx_o3d.transforms import make_transform
+
+    a = np.radians(30.0)
+    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])  # sensor in body
+    scans, mount = [scan @ R for scan in handheld.scans], make_transform(R)
+    truth = [inverse(handheld.poses[0] @ mount) @ (T @ mount) for T in handheld.poses]
+    vertical = R.T @ np.array([0.0, 0.0, 1.0])
+
+    class SensorZ(KissOdometry):
+        turn_axis = property(lambda self: np.array([0.0, 0.0, 1.0]))
+
+    odometry = KissOdometry(OdometryConfig(), rescue=_no_pose)
+    poses = [odometry.register(scan) for scan in scans]
+    assert np.degrees(np.arccos(abs(odometry.turn_axis @ vertical))) < 3.0
+    assert odometry.turned and absolute_trajectory_error(poses, truth) < 0.1
+    _every_step_right(poses, truth, degrees=2.0)  # measured at most 0.69 deg
+    fixed = SensorZ(OdometryConfig(), rescue=_no_pose)
+    assert absolute_trajectory_error([fixed.register(scan) for scan in scans], truth) > 0.5
+
+
+def test_a_rotation_about_an_axis_is_rodrigues() -> None:
+    from bufferx_o3d.transforms import rotation_about, rotation_angle, rotation_z
+
+    np.testing.assert_allclose(rotation_about([0, 0, 2.0], 0.3), rotation_z(0.3), atol=1e-12)
+    R = rotation_about([1.0, -2.0, 0.5], 0.7)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R @ np.array([1.0, -2.0, 0.5]), [1.0, -2.0, 0.5], atol=1e-12)  # the axis stays
+    assert rotation_angle(R) == pytest.approx(np.degrees(0.7))
+    with pytest.raises(ValueError, match="direction"):
+        rotation_about([0.0, 0.0, 0.0], 0.1)
+
+
 def test_the_turn_search_starts_nearest_the_prediction_first() -> None:
     from bufferx_o3d.pipelines.odometry import turn_offsets
 

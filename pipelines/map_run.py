@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from .results import Results
-from .runs import EXIT_NOTHING_ALIGNED, EXIT_OK, BadInput, Run, ground_truth
+from .runs import EXIT_NOTHING_ALIGNED, EXIT_OK, BadInput, Run, ground_truth, odometry_summary
 from .sequence import Track
 from .writers import write_frames, write_graph, write_map_closures, write_pose_files
 
@@ -102,6 +102,7 @@ class MapRun(Run):
         self.tracks: list[Track] = []
         self.sessions: list[Session] = []
         self.replayed = 0
+        self.odometry_lines: list[str] = []
         kiss_configs = []
         with self.progress() as bar:
             for s, recording in enumerate(self.recordings):
@@ -123,6 +124,7 @@ class MapRun(Run):
                     used += 1
                     bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
                 self.timings["odometry"] = self.timings.get("odometry", 0.0) + odometry.seconds
+                self.odometry_lines += odometry_summary(odometry.live, f"session {s} ")
                 self.replayed += odometry.replayed
                 if not scans:
                     raise BadInput(f"{self.paths[s]}: no readable scans")
@@ -266,6 +268,7 @@ class MapRun(Run):
             )
         for s, why in sorted(result.unaligned.items()):
             summary.append(f"session {s} left out: it matches no other session ({why})")
+        summary += self.odometry_lines
         summary += self.errors
         summary += [
             f"registrations: {result.num_verifications} verified ({o.engine})"

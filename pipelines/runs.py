@@ -325,3 +325,40 @@ def ground_truth(recording: Any, track: Track, gt_file: Any, trajectory: Optiona
     except ValueError as exc:
         warnings.warn(f"no trajectory error: {exc}", UserWarning)
         return None
+
+
+def odometry_summary(odometry: Any, label: str = "") -> list[str]:
+    """The summary's lines on a live odometry (``None``: every pose replayed from the cache, no line): what its step
+    check flagged and how each flagged step was repaired, and how the scans with per-point times were deskewed;
+    ``label`` starts each line (``'session 1 '`` in ``bufferx map``)."""
+    if odometry is None:
+        return []
+    lines = []
+    settings = getattr(odometry, "settings", None)
+    if settings is not None and settings.safety_net:
+        lines.append(
+            f"odometry: {len(odometry.suspects)} of {max(len(odometry.fits), 1)} steps flagged by the step check, "
+            f"{len(getattr(odometry, 'turned', ()))} repaired by the turn search "
+            f"({getattr(odometry, 'turn_seconds', 0.0):.1f} s), "
+            f"{len(odometry.rescued)} re-registered by BUFFER-X {settings.rescue_preset} "
+            f"({odometry.rescue_seconds:.1f} s)"
+        )
+    lines += deskew_summary(odometry)
+    return [label + line for line in lines]
+
+
+def deskew_summary(odometry: Any) -> list[str]:
+    """How the odometry deskewed the scans that have per-point times (no line where none has them)."""
+    shares, skipped = getattr(odometry, "sweep_shares", []), getattr(odometry, "not_deskewed", [])
+    lines = []
+    if shares:
+        lines.append(
+            f"deskew: {len(shares)} scans deskewed with their per-point times, each sweep spanning a median "
+            f"{np.median(shares):.2f} of the time since the scan before"
+        )
+    if skipped:
+        lines.append(
+            f"deskew: {len(skipped)} scans with per-point times not deskewed: the time between scans is unknown "
+            "(no timestamps, and point times relative to their sweep; --scan-period gives it)"
+        )
+    return lines

@@ -11,7 +11,7 @@ from typing import Optional
 import numpy as np
 
 from .results import Results
-from .runs import EXIT_OK, BadInput, Run, ground_truth, release_freed_memory
+from .runs import EXIT_OK, BadInput, Run, ground_truth, odometry_summary, release_freed_memory
 from .sequence import Track
 from .writers import write_closures, write_frames, write_graph, write_pose_files
 
@@ -191,16 +191,7 @@ class SlamRun(Run):
             f"{len(slam.closures) - len(self.accepted)} rejected" + rejection_reasons(slam.closures),
         ]
         summary += self.errors
-        live = odometry.live
-        if live is not None and getattr(live, "settings", None) is not None and live.settings.safety_net:
-            summary.append(
-                f"odometry: {len(live.suspects)} of {max(len(live.fits), 1)} steps flagged by the step check, "
-                f"{len(getattr(live, 'turned', ()))} repaired by the turn search "
-                f"({getattr(live, 'turn_seconds', 0.0):.1f} s), "
-                f"{len(live.rescued)} re-registered by BUFFER-X {live.settings.rescue_preset} "
-                f"({live.rescue_seconds:.1f} s)"
-            )
-        summary += deskew_summary(live)
+        summary += odometry_summary(odometry.live)
         summary += [
             f"map: {len(self.map_points)} points, voxel {self.builder.voxel_size:.3f} m, "
             f"from {self.keyframe_count} keyframes",
@@ -209,23 +200,6 @@ class SlamRun(Run):
             else f"cache: {self.cache}",
         ]
         self.summary = self.results.finish(summary, self.notes, self.timings, self.t_start)
-
-
-def deskew_summary(odometry) -> list[str]:
-    """How the odometry deskewed the scans that have per-point times (no line where none has them)."""
-    shares, skipped = getattr(odometry, "sweep_shares", []), getattr(odometry, "not_deskewed", [])
-    lines = []
-    if shares:
-        lines.append(
-            f"deskew: {len(shares)} scans deskewed with their per-point times, each sweep spanning a median "
-            f"{np.median(shares):.2f} of the time since the scan before"
-        )
-    if skipped:
-        lines.append(
-            f"deskew: {len(skipped)} scans with per-point times not deskewed: the time between scans is unknown "
-            "(no timestamps, and point times relative to their sweep; --scan-period gives it)"
-        )
-    return lines
 
 
 def rejection_reasons(closures: list) -> str:

@@ -393,6 +393,39 @@ def test_help_documents_every_option() -> None:
                 assert param.name in r.stdout and param.help
 
 
+def test_map_deskews_each_sessions_keyframes_by_their_point_times(tmp_path) -> None:
+    """Two sessions of the same bent PCD scans (a 0.1 s sweep, scans 0.5 s apart, turns of 50 deg a scan): each
+    session's summary says how its scans were deskewed and repaired, and the merged map is built from deskewed
+    keyframes: 0.5 % of its points lie more than 0.15 m from the true surfaces (measured), where the bent scans
+    placed at their true poses put 15.6 % there."""
+    from bufferx_o3d.io import read_point_cloud, write_point_cloud
+    from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed
+    from bufferx_o3d.sampling import nearest_neighbours
+    from bufferx_o3d.transforms import inverse, transform_points
+
+    drive = simulate_handheld("vlp16", frames=12, seed=0)
+    bent = sweep_skewed(drive, 0.2)
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        for k, (pts, t) in enumerate(bent):
+            write_point_cloud(tmp_path / name / f"{1.7e9 + 0.5 * k:.6f}.pcd", pts, fields={"t": t})
+    r = run("map", tmp_path / "a", tmp_path / "b", "--out", tmp_path / "out", "--no-progress")
+    assert r.exit_code == 0, r.output
+    assert "session 1: " in r.stdout and "aligned" in r.stdout
+    for s in (0, 1):
+        assert f"session {s} deskew: 11 scans deskewed with their per-point times" in r.stdout
+        assert f"session {s} odometry: " in r.stdout and "repaired by the turn search" in r.stdout
+    first = inverse(drive.poses[0])
+    truth = np.concatenate([transform_points(first @ T, scan) for T, scan in zip(drive.poses, drive.scans)])
+
+    def off(points: np.ndarray) -> float:  # share of points more than 0.15 m from the true surfaces
+        return float(np.mean(nearest_neighbours(truth, points, 1)[1][:, 0] > 0.15))
+
+    raw = np.concatenate([transform_points(first @ T, pts) for T, (pts, _) in zip(drive.poses, bent)])
+    assert off(raw) > 0.06
+    assert off(np.asarray(read_point_cloud(tmp_path / "out" / "map.ply"))) < 0.03
+
+
 def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_names_give_the_period(tmp_path) -> None:
     """Ouster-like PCD scans with a per-point ``t`` field (a 0.1 s sweep, scans 0.5 s apart): with file names that
     are times the summary reports each sweep spanning 0.2 of the time between scans; with counters for names

@@ -7,9 +7,11 @@ one step added between the ICP and the map update: the **step check**. A step wh
 overlaps the local map far less than the recent steps did (:func:`map_fit`: the share of the scan's points that
 fall in voxels of the map) is suspect: on a fast turn the constant-velocity prediction is tens of degrees off and
 ICP settles in a wrong minimum, and once such a scan is in the map every later step is off too. A suspect step is
-re-registered onto the previous scan by global registration (BUFFER-X's fast preset: no initial guess needed), that
-pose is polished by the same point-to-map ICP, and whichever of the two poses fits the map better is kept; the
-constant-velocity prediction is reseeded from it. Two more signs make a step suspect: ICP moved it many voxels from
+first searched for by ICP from the prediction turned by +-20, 40, 60 degrees about the walk's turn axis (the **turn
+search**: a few iterations from each start on a subset of the points, the best start by map fit, then ICP on all
+points); where that fits the map no better, it is re-registered onto the previous scan by global registration
+(BUFFER-X's fast preset: no initial guess needed), that pose is polished by the same point-to-map ICP, and whichever
+pose fits the map better is kept; the constant-velocity prediction is reseeded from it. Two more signs make a step suspect: ICP moved it many voxels from
 the prediction (a slide along a corridor, which fits the map as well as the truth), or the step is far longer than
 the recent trusted steps (a jump: once a wrong step is in, the constant-velocity prediction repeats it, and ICP
 settles beside the repeat, fitting a map those scans have just filled). On a quiet step the check costs one voxel

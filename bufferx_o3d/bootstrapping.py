@@ -80,7 +80,9 @@ def voxel_size_from_sphericity(axes: PrincipalAxes, cfg: BootstrappingConfig) ->
     return max(v, cfg.min_voxel_size)
 
 
-def density_aware_radii(points: np.ndarray, cfg: BootstrappingConfig, rng: np.random.Generator) -> dict[str, float]:
+def density_aware_radii(
+    points: np.ndarray, cfg: BootstrappingConfig, rng: np.random.Generator, compute: bool = True
+) -> dict[str, float]:
     """Eq. 5 for each scale: the radius at which the mean neighbour share equals tau.
 
     The mean share over query points of ``card(N(p_q, P, r)) / |P|`` is the share of all
@@ -88,9 +90,15 @@ def density_aware_radii(points: np.ndarray, cfg: BootstrappingConfig, rng: np.ra
     tau-quantile of those pairwise distances: no bisection needed. Queries are ``N_r`` farthest
     point samples (as the keypoints will be); the support is a random subset of the cloud, which
     leaves the share unbiased. Radii are truncated at ``r_max``.
+
+    ``compute=False``: no radius (an empty dict), but the same random draws, so that what ``rng`` samples next is
+    what it would have sampled after the estimate (a caller whose radius is fixed skips the estimate's cost, 90 ms
+    of a 40k-point scan, and gets the keypoints it would have got).
     """
-    queries = farthest_point_sampling(points, cfg.num_radius_points, rng, cfg.radius_fps_candidates)
+    queries = farthest_point_sampling(points, cfg.num_radius_points, rng, cfg.radius_fps_candidates, compute=compute)
     support = random_subset(points, cfg.max_radius_support, rng)
+    if not compute:
+        return {}
     q = torch.from_numpy(queries).float()
     s = torch.from_numpy(support).float()
     d = torch.cdist(q, s).flatten().numpy()  # N_r x support (10 M) float32 distances
@@ -127,12 +135,17 @@ def is_gravity_aligned(axes_p: PrincipalAxes, axes_q: PrincipalAxes, cfg: Bootst
 
 
 def estimate(
-    source: np.ndarray, target: np.ndarray, cfg: BootstrappingConfig, rng: np.random.Generator | None = None
+    source: np.ndarray,
+    target: np.ndarray,
+    cfg: BootstrappingConfig,
+    rng: np.random.Generator | None = None,
+    radii: bool = True,
 ) -> Bootstrap:
     """Voxel size, per-scale radii and the gravity test for a pair of clouds (Algorithm 1, step 1).
 
     Both clouds should be centred already (see :mod:`bufferx_o3d.pipeline`); the inputs are raw
-    (not voxelized) points.
+    (not voxelized) points. ``radii=False``: no radius estimate (``Bootstrap.radii`` empty), for a caller whose
+    radius is fixed; ``rng`` is left where the estimate would have left it.
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     source_larger = len(source) >= len(target)
@@ -141,7 +154,7 @@ def estimate(
     axes = principal_axes(random_subset(larger, n_pca, rng))
     voxel = voxel_size_from_sphericity(axes, cfg)
     down = voxel_down(larger, voxel)
-    radii = density_aware_radii(down, cfg, rng)
+    radius_per_scale = density_aware_radii(down, cfg, rng, compute=radii)
     gravity = False
     if cfg.gravity_alignment:
         axes_small = principal_axes(
@@ -150,7 +163,7 @@ def estimate(
         gravity = is_gravity_aligned(axes, axes_small, cfg)
     return Bootstrap(
         voxel_size=voxel,
-        radii=radii,
+        radii=radius_per_scale,
         sphericity=axes.sphericity,
         spread=axes.spread,
         gravity_aligned=gravity,

@@ -3,7 +3,7 @@ extension)."""
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 import open3d as o3d
@@ -150,21 +150,24 @@ def random_subset(points: np.ndarray, n: int, rng: np.random.Generator) -> np.nd
 
 
 def farthest_point_sampling(
-    points: np.ndarray, n: int, rng: np.random.Generator, candidates_per_point: int = 0
-) -> np.ndarray:
+    points: np.ndarray, n: int, rng: np.random.Generator, candidates_per_point: int = 0, compute: bool = True
+) -> Optional[np.ndarray]:
     """``n`` keypoints by farthest point sampling from a random start point.
 
     A random start per call gives independent keypoints per scale, as the paper asks (Sec. 4.2).
     FPS costs O(N n); with ``candidates_per_point > 0`` it runs on a random subset of at most
     ``candidates_per_point * n`` points, which covers the cloud as evenly (the farthest point of a dense
     random subset is within its spacing of the farthest point of the cloud) at a fraction of the cost.
-    Returns all points when the cloud has ``n`` or fewer.
+    Returns all points when the cloud has ``n`` or fewer. ``compute=False`` makes the same random draws and
+    returns ``None`` without sampling: a caller that skips a sample keeps ``rng`` where the sample would have left it.
     """
     if len(points) <= n:
-        return points.copy()
+        return points.copy() if compute else None
     if candidates_per_point > 0:
         points = random_subset(points, max(n + 1, candidates_per_point * n), rng)
     start = int(rng.integers(len(points)))
+    if not compute:
+        return None
     sampled = to_open3d(points).farthest_point_down_sample(n, start_index=start)
     return np.asarray(sampled.points)
 

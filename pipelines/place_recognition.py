@@ -231,7 +231,8 @@ class BufferXPlaceDescriptor:
         pts = random_subset_of(pts, cfg.max_points, rng)
         mu = pts.mean(axis=0)
         centred = pts - mu
-        boot = estimate(centred, centred, self.registrar.config.bootstrapping, rng)
+        # a fixed radius (for_reference) needs no radius estimate: the voxel size and the gravity test only
+        boot = estimate(centred, centred, self.registrar.config.bootstrapping, rng, radii=cfg.radius is None)
         down = boot.larger_voxelized if boot.larger_voxelized is not None else voxel_down(centred, boot.voxel_size)
         radius = float(cfg.radius or boot.radii[cfg.scale])
         patches = self.registrar.sample_patches(

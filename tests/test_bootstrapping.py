@@ -137,3 +137,43 @@ def test_radii_select_the_quantiles_in_the_distances_own_buffer():
     finally:
         tracemalloc.stop()
     assert peak < 300 * 2000 * 4 / 4
+
+
+@pytest.mark.parametrize("make", [room_like, disc_like])
+def test_estimate_without_radii_decides_the_rest_alike_and_leaves_the_rng_where_the_estimate_would(make):
+    """A caller whose patch radius is fixed (the place descriptor's, after ``for_reference``) skips the radius
+    estimate; the voxel size, the gravity test, the voxelized cloud and the next random draws are those of a full
+    estimate, so its keypoints and descriptors do not change."""
+    cloud = make(np.random.default_rng(7))
+    cloud = cloud - cloud.mean(0)
+    cfg = BootstrappingConfig()
+    full_rng, skip_rng = np.random.default_rng(11), np.random.default_rng(11)
+    full = estimate(cloud, cloud, cfg, full_rng)
+    skip = estimate(cloud, cloud, cfg, skip_rng, radii=False)
+    assert full.radii and skip.radii == {}
+    assert (skip.voxel_size, skip.gravity_aligned) == (full.voxel_size, full.gravity_aligned)
+    np.testing.assert_array_equal(skip.larger_voxelized, full.larger_voxelized)
+    np.testing.assert_array_equal(skip_rng.integers(1 << 30, size=8), full_rng.integers(1 << 30, size=8))
+
+
+def test_a_place_descriptor_at_a_fixed_radius_is_the_one_the_full_estimate_gives():
+    from bufferx_o3d.pipelines.place_recognition import BufferXPlaceDescriptor
+
+    rng = np.random.default_rng(3)
+    scan, reference = disc_like(rng, extent=40.0, height=8.0), disc_like(rng, extent=40.0, height=8.0)
+    fixed = BufferXPlaceDescriptor().for_reference(reference)
+    assert fixed.config.radius is not None
+
+    class Unskipped(BufferXPlaceDescriptor):  # the radius estimated and discarded, as before
+        def patch_descriptors(self, points):
+            import bufferx_o3d.bootstrapping as boot
+
+            original = boot.estimate
+            boot.estimate = lambda *a, radii=True, **k: original(*a, **k)
+            try:
+                return super().patch_descriptors(points)
+            finally:
+                boot.estimate = original
+
+    before = Unskipped(fixed.config, fixed.registrar)
+    np.testing.assert_array_equal(fixed.describe(scan), before.describe(scan))

@@ -157,8 +157,9 @@ def prepare(name: str, seed: int, frames: int, data: Path, bags: Path) -> Record
         for k, (scan, t) in enumerate(sweep_skewed(drive, SWEEP_SECONDS / period, int(SWEEP_SECONDS * 1e9))):
             stamp = SWEPT_START + k * period
             write_point_cloud(folder / "scans" / f"{stamp:.6f}.pcd", scan, fields={"t": t})
-    for k, scan in enumerate(drive.scans if not name.startswith("swept-") else []):
-        write_point_cloud(folder / "scans" / f"{k:06d}.bin", scan)
+    else:
+        for k, scan in enumerate(drive.scans):
+            write_point_cloud(folder / "scans" / f"{k:06d}.bin", scan)
     write_poses(folder / "gt_kitti.txt", drive.poses)
     points = np.mean([len(s) for s in drive.scans])
     rec = Recording(

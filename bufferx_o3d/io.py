@@ -128,7 +128,10 @@ def read_timed_point_cloud(path: PathLike) -> tuple[np.ndarray, Optional[np.ndar
     field = point_time_field(_header_fields(p)) if p.suffix.lower() in (".pcd", ".ply") and p.is_file() else ()
     if not field:
         return read_point_cloud(p), None
-    _check_ply_header(p) if p.suffix.lower() == ".ply" else _check_pcd_ascii(p)
+    if p.suffix.lower() == ".ply":
+        _check_ply_header(p)
+    else:
+        _check_pcd_ascii(p)
     with native_output_captured() as said:
         attributes = o3d.t.io.read_point_cloud(str(p)).point
     failed = any(re.search(r"fail|error", line, re.IGNORECASE) for line in said)

@@ -164,11 +164,7 @@ def motion_power(T: Any, fraction: float) -> np.ndarray:
     w, v = motion_twist(T)
     w, v = fraction * w, fraction * v
     theta = float(np.linalg.norm(w))
-    W = _hat(w)
-    if theta < 1e-8:
-        Rf = np.eye(3) + W
-    else:
-        Rf = np.eye(3) + np.sin(theta) / theta * W + (1.0 - np.cos(theta)) / theta**2 * (W @ W)
+    Rf = np.eye(3) + _hat(w) if theta < 1e-8 else rotation_about(w, theta)
     return make_transform(Rf, _left_jacobian(w) @ v)
 
 

@@ -20,6 +20,7 @@ look-up of the scan.
 
 from __future__ import annotations
 
+import time
 from typing import Any, Callable, Iterable, Optional
 
 import numpy as np
@@ -543,8 +544,9 @@ class KissOdometry:
                     pose, fit, trusted = rescued, rescued_fit, True
         self.fits.append(fit)
         if trusted:  # quiet or repaired: the jump test's measure of the recent motion, the turn search's axis
-            self.steps.append(self._step_length(pose))
-            self._learn_turn(inverse(self.last_pose) @ pose)
+            step = inverse(self.last_pose) @ pose
+            self.steps.append(float(np.linalg.norm(step[:3, 3])))
+            self._learn_turn(step)
         return pose
 
     def _step_length(self, pose: np.ndarray) -> float:
@@ -580,8 +582,6 @@ class KissOdometry:
         ICP on all of ``source``; ``None`` when the search is off. A fast turn at 2 Hz leaves the constant-velocity
         prediction tens of degrees off in yaw, out of ICP's reach from there; one of the turned starts is within
         it."""
-        import time
-
         offsets = turn_offsets(self.settings.turn_search_deg, self.settings.turn_search_step_deg)
         if not offsets:
             return None
@@ -619,8 +619,6 @@ class KissOdometry:
     def _rescued_pose(self, pts: np.ndarray, source: np.ndarray) -> Optional[np.ndarray]:
         """The pose of the scan by global registration onto the previous scan, polished against the map; ``None``
         where the registration found no pose."""
-        import time
-
         t0 = time.perf_counter()
         result = self.rescue_registration()(pts, self._previous)
         self.rescue_seconds += time.perf_counter() - t0

@@ -222,6 +222,9 @@ def weigh_rivals(
     with their hypotheses and the consensus ``winner_mask``. Returns the :class:`Rivalry` (poses still centred)
     and the runner-up's inlier mask (None without a runner-up). ``radius`` (the smallest patch radius) sets the scale
     of :func:`translated_rivals`, run when ``ambiguity.min_repetition_margin`` > 0."""
+    # the repetition check draws from a generator of its own, so that its margin (which success uses) does not
+    # depend on whether the fits below (which it does not) drew from ``rng``: fit_rivals on or off, the same flag
+    repetition_rng = np.random.default_rng(int(rng.integers(2**63)))
     anchors = search_source[winner_mask]
     rival_mask = runner_up_support(
         search_source, search_target, rotations, translations, winner_mask, T_winner, distance, config
@@ -265,7 +268,7 @@ def weigh_rivals(
         min_repetition_margin=config.ambiguity.min_repetition_margin,
     )
     if config.ambiguity.min_repetition_margin > 0 and radius is not None:
-        rivalry.repetition = translated_rivals(source_voxels, target_voxels, T_winner, radius, config, rng)
+        rivalry.repetition = translated_rivals(source_voxels, target_voxels, T_winner, radius, config, repetition_rng)
     return rivalry, (rival_mask if T_rival is not None else None)
 
 
@@ -390,7 +393,7 @@ def translated_rivals(
     (margin inf) when either cloud has fewer structure points than ``repetition_neighbors``."""
     a = config.ambiguity
     voxel = a.repetition_voxel_factor * radius
-    src, tgt = voxel_down(source, voxel), voxel_down(target, voxel)
+    src, tgt = voxel_down(source, voxel, voxel_order=True), voxel_down(target, voxel, voxel_order=True)
     k = a.repetition_neighbors
     none = Repetition(None, 0.0, 0.0, voxel)
     if len(src) < k or len(tgt) < k:

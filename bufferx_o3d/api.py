@@ -139,7 +139,7 @@ def compute_bufferx_feature(
         gravity = False
     if voxel_size <= 0 or radius <= 0:
         raise ValueError(f"voxel_size and radius must be positive, got {voxel_size} and {radius}")
-    down = voxel_down(centred, float(voxel_size))
+    down = voxel_down(centred, float(voxel_size), voxel_order=True)
     feats = registrar.compute_features(down, float(radius), scale, rng, gravity, cloud.viewpoint, {})
     keypoints = to_open3d(feats.keypoints + mu)
     feature = reg.Feature()

@@ -54,7 +54,8 @@ class Bootstrap:
         """Both clouds voxelized at ``voxel_size``, reusing the one computed for the radius estimate."""
         done = {0 if self.larger_is_source else 1: self.larger_voxelized} if self.larger_voxelized is not None else {}
         src, tgt = (
-            done[k] if k in done else voxel_down(cloud, self.voxel_size) for k, cloud in enumerate((source, target))
+            done[k] if k in done else voxel_down(cloud, self.voxel_size, voxel_order=True)
+            for k, cloud in enumerate((source, target))
         )
         return src, tgt
 
@@ -153,7 +154,7 @@ def estimate(
     n_pca = max(int(round(cfg.delta_v * len(larger))), min(len(larger), 100))
     axes = principal_axes(random_subset(larger, n_pca, rng))
     voxel = voxel_size_from_sphericity(axes, cfg)
-    down = voxel_down(larger, voxel)
+    down = voxel_down(larger, voxel, voxel_order=True)
     radius_per_scale = density_aware_radii(down, cfg, rng, compute=radii)
     gravity = False
     if cfg.gravity_alignment:

@@ -375,7 +375,9 @@ class BufferXConfig(_Section):
           pairs go on to the global and local scales.
         - ``'fast'``: the middle scale only, N_FPS 1000, its keypoint budget decisive at 30 consensus inliers (one
           scale's consensus): 0.64x / 0.71x the time of all 1,000 keypoints (0.88x / 0.82x at 40) at the same success on
-          tuning seeds 5002 / 5003 (docs/results/keypoint-budget.md).
+          tuning seeds 5002 / 5003 (docs/results/keypoint-budget.md). It does not score the runner-up by its fit
+          (``ambiguity.fit_rivals`` off: the runner-up's fitness and the fitness margin are NaN, success and every
+          margin it uses are the same), which was a tenth to a fifth of its time.
         """
         if name == "accurate":
             return cls()
@@ -393,5 +395,6 @@ class BufferXConfig(_Section):
                 scales=("middle",),
                 patch=PatchConfig(num_keypoints=1000),
                 keypoint_budget=KeypointBudgetConfig(decisive_inliers=30),
+                ambiguity=AmbiguityConfig(fit_rivals=False),
             )
         raise ValueError(f"unknown preset {name!r}; choose accurate, paper, balanced or fast")

@@ -242,7 +242,7 @@ def sweep_seconds(times: np.ndarray) -> Optional[float]:
 def source_points(points: np.ndarray, voxel_size: float) -> int:
     """How many registration points KISS-ICP keeps of a scan at ``voxel_size``: its source, the scan voxelized at
     half a voxel and then at 1.5 voxels (Open3D's voxel grid here; KISS-ICP's own differs by its grid origin)."""
-    return len(voxel_down(voxel_down(points, 0.5 * voxel_size), 1.5 * voxel_size))
+    return len(voxel_down(voxel_down(points, 0.5 * voxel_size, voxel_order=True), 1.5 * voxel_size, voxel_order=True))
 
 
 def budget_voxel(points: np.ndarray, voxel_size: float, budget: int) -> float:

@@ -233,7 +233,11 @@ class BufferXPlaceDescriptor:
         centred = pts - mu
         # a fixed radius (for_reference) needs no radius estimate: the voxel size and the gravity test only
         boot = estimate(centred, centred, self.registrar.config.bootstrapping, rng, radii=cfg.radius is None)
-        down = boot.larger_voxelized if boot.larger_voxelized is not None else voxel_down(centred, boot.voxel_size)
+        down = (
+            boot.larger_voxelized
+            if boot.larger_voxelized is not None
+            else voxel_down(centred, boot.voxel_size, voxel_order=True)
+        )
         radius = float(cfg.radius or boot.radii[cfg.scale])
         patches = self.registrar.sample_patches(
             down, radius, rng, boot.gravity_aligned, sensor_viewpoint(centred, mu), RadiusIndex(down, radius)

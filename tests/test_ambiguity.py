@@ -58,17 +58,30 @@ def test_a_corridor_of_identical_doors_is_refused_as_ambiguous():
     _refused_as_ambiguous(BufferX(BufferXConfig.preset("accurate"), device="cpu").register(pair.source, pair.target))
 
 
-def test_the_fast_preset_refuses_a_corridor_of_identical_doors(fast):
-    """With the keypoint budget, 'fast' stops at 400 keypoints on this corridor with a pose one door pair (6 m) off
-    and a support margin of 1.77 (1.94 with all 1000): the descriptors cannot tell the doors apart. A placement
-    shifted by one door (3 m) lays the door frames onto door frames again, and the repetition check refuses it."""
+def test_the_fast_preset_refuses_a_corridor_of_identical_doors():
+    """The descriptors cannot tell the doors apart: over six random draws (the config's seed) 'fast' ends every time
+    on a pose one door pair off, refused each time. Where its support margin over the runner-up is decisive (seed 5:
+    1.82 at 400 keypoints; with Open3D's voxel order, whose draws differed, seed 0: 1.77), a placement shifted by
+    one door (3 m) lays the door frames onto door frames again and the repetition check refuses it; without the
+    check that draw is a silent wrong pose."""
     pair = fooling_pair("door-corridor", TEST_SEED)
-    result = fast.register(pair.source, pair.target)
-    _refused_as_ambiguous(result, by="repetition")
-    assert result.margin >= BufferXConfig().ambiguity.min_margin  # the support check alone would pass it
-    assert not score_registration(result.rivalry.winner.transformation, pair.T_gt, pair.criteria).success
+    amb = BufferXConfig().ambiguity
+    passed_support = []
+    for seed in range(6):
+        cfg = BufferXConfig.preset("fast").model_copy(update={"seed": seed})
+        result = BufferX(cfg, device="cpu").register(pair.source, pair.target)
+        assert not result.success and result.cause == "ambiguous", (seed, result.message)
+        assert not score_registration(result.rivalry.winner.transformation, pair.T_gt, pair.criteria).success
+        if result.margin >= amb.min_margin:  # the support check alone would pass it
+            _refused_as_ambiguous(result, by="repetition")
+            passed_support.append(seed)
+    assert passed_support, "no draw had a decisive support margin: the repetition check was not tested"
+    seed = passed_support[0]
     unchecked = BufferX(
-        BufferXConfig.preset("fast").with_overrides([("ambiguity", "min_repetition_margin", 0.0)]), device="cpu"
+        BufferXConfig.preset("fast")
+        .model_copy(update={"seed": seed})
+        .with_overrides([("ambiguity", "min_repetition_margin", 0.0)]),
+        device="cpu",
     ).register(pair.source, pair.target)
     assert unchecked.success  # without the check: a silent wrong pose
     assert not score_registration(unchecked.transformation, pair.T_gt, pair.criteria).success
@@ -96,9 +109,10 @@ def test_the_budget_stops_on_the_margin_the_success_flag_asks_for():
 
 
 def test_the_budget_grows_past_a_consensus_whose_margin_is_not_decisive():
-    """The budget's stop rule asks for the support margin as well as for inliers. On the corridor the first 200
-    keypoints give 23 consensus inliers led by a margin of 1.35 over a pose one door further: enough inliers at
-    decisive_inliers 20, not a decisive margin, so the scale grows; by inliers alone it would stop at 200."""
+    """The budget's stop rule asks for the support margin as well as for inliers. On the corridor the first 400
+    keypoints give enough consensus inliers at decisive_inliers 20, led by a margin of 1.1 over a pose one door
+    further (seed 0): not a decisive margin, so the scale grows to all 1,000; by inliers alone it stops there (with
+    Open3D's voxel order, whose random draws differed, at 200 keypoints and a margin of 1.35)."""
     pair = fooling_pair("door-corridor", TEST_SEED)
     over = [("keypoint_budget", "decisive_inliers", 20)]
     cfg = BufferXConfig.preset("fast").with_overrides(over)
@@ -106,8 +120,8 @@ def test_the_budget_grows_past_a_consensus_whose_margin_is_not_decisive():
     by_inliers = BufferX(cfg.with_overrides([("keypoint_budget", "decisive_margin", 0.0)]), device="cpu").register(
         pair.source, pair.target
     )
-    assert by_inliers.keypoints_used == {"middle": 200}
-    assert by_margin.keypoints_used["middle"] > 200
+    assert by_inliers.keypoints_used["middle"] < by_margin.keypoints_used["middle"] == 1000
+    assert by_inliers.margin < cfg.keypoint_budget.decisive_margin
 
 
 def _posts(xs, ys, sizes, heights, rng):
@@ -297,8 +311,8 @@ def test_the_repetition_check_settles_only_the_placements_that_could_come_near_t
 
 def test_without_the_rivals_fit_the_verdicts_and_margins_stay_and_the_runner_up_is_not_refined(monkeypatch):
     """``ambiguity.fit_rivals`` off (the pipelines' registrations): the same pose, success and support margin on a
-    distinct pair, the same refusal of a room against its own quarter turn; the runner-up is not refined (one
-    refinement per registration, the winner's) and its fitness is NaN."""
+    distinct pair, the same refusal of a room against its own quarter turn, the same repetition margins; the runner-up
+    is not refined (one refinement per registration, the winner's) and its fitness is NaN."""
     import bufferx_o3d.ambiguity as ambiguity
     import bufferx_o3d.pipeline as pipeline
 
@@ -306,8 +320,9 @@ def test_without_the_rivals_fit_the_verdicts_and_margins_stay_and_the_runner_up_
     for module in (ambiguity, pipeline):
         original = module.refine_pose
         monkeypatch.setattr(module, "refine_pose", lambda *a, _f=original, **k: refined.append(1) or _f(*a, **k))
-    fast = BufferXConfig.preset("fast")
-    unfit = fast.with_overrides([("ambiguity", "fit_rivals", False)])
+    unfit = BufferXConfig.preset("fast")  # the fast preset does not fit the rivals
+    assert not unfit.ambiguity.fit_rivals
+    fast = unfit.with_overrides([("ambiguity", "fit_rivals", True)])
     (ds,) = get_suite("sim", ["3dmatch"], None, 1, TEST_SEED)
     pair = ds.load(0)
     turned = fooling_pair("turned-room-90", TEST_SEED)
@@ -322,3 +337,6 @@ def test_without_the_rivals_fit_the_verdicts_and_margins_stay_and_the_runner_up_
     assert (n_fit, n_unfit) == (2, 1)
     _refused_as_ambiguous(room_b)
     assert room_a.margin == room_b.margin
+    # the repetition check draws its own random points: its margin does not depend on the fits drawing theirs
+    assert a.rivalry.repetition_margin == b.rivalry.repetition_margin
+    assert room_a.rivalry.repetition_margin == room_b.rivalry.repetition_margin

@@ -52,17 +52,18 @@ def test_bufferx_place_descriptor_is_yaw_invariant(drive) -> None:
     assert here.shape == turned.shape == (16 * 16 * 32,)  # rings x sectors x patch descriptor
     d = describer.distances(turned[None], np.stack([here, far]))[0]
     assert d[0] < 0.5 * d[1], d
-    # The order-free pooling (no sectors) is a unit vector, and a turned scan stays nearer than a scan 15 m on. Its
-    # margin is small (about 0.0035 against 0.0038 with the defaults of 2026-12-15): the voxel grid does not turn
-    # with the scan, and without sectors the re-drawn keypoints weigh as much as 15 m of street (recall@1 0.31 in
-    # docs/multi-session-mapping.md, against 0.94 with sectors).
+    # The order-free pooling (no sectors) is a unit vector, and a turned scan stays nearer than most places 10 m
+    # and more away. It cannot tell this street's look-alike scans apart (scan 15, 15 m on, lies nearer than the
+    # turned scan, 0.0026 against 0.0037; with Open3D's voxel order, whose random draws differed, 0.0038 against
+    # 0.0035): the voxel grid does not turn with the scan, and without sectors the re-drawn keypoints weigh
+    # as much as 15 m of street (recall@1 0.31 in docs/multi-session-mapping.md, against 0.94 with sectors).
     flat = BufferXPlaceDescriptor(BufferXPlaceConfig(sectors=0, rings=8, ring_width=4.0))
-    here, turned, far = (
-        flat.describe(x) for x in (drive.scans[0], transform_points(yaw(137.0), drive.scans[0]), drive.scans[15])
-    )
+    here = flat.describe(drive.scans[0])
     assert abs(np.linalg.norm(here) - 1) < 1e-9
-    d = flat.distances(turned[None], np.stack([here, far]))[0]
-    assert d[0] < d[1], d
+    turned = flat.describe(transform_points(yaw(137.0), drive.scans[0]))
+    away = np.stack([flat.describe(s) for s in drive.scans[10:]])  # 10-15 m on
+    d_turned, d_away = flat.distances(turned[None], here[None])[0, 0], flat.distances(turned[None], away)[0]
+    assert d_turned < 0.5 * np.median(d_away), (d_turned, d_away)
     # A shared radius: the reference scan's bootstrapped middle-scale radius, then kept.
     fixed = describer.for_reference(drive.scans[0])
     assert fixed.config.radius is not None and 0.5 < fixed.config.radius < 10

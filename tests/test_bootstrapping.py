@@ -177,3 +177,23 @@ def test_a_place_descriptor_at_a_fixed_radius_is_the_one_the_full_estimate_gives
 
     before = Unskipped(fixed.config, fixed.registrar)
     np.testing.assert_array_equal(fixed.describe(scan), before.describe(scan))
+
+
+def test_the_clouds_are_voxelized_in_voxel_order_with_open3ds_voxels():
+    """The registration's voxel grid is Open3D's (the same centroids) but stored sorted by voxel, so the random
+    draws that follow do not depend on Open3D's hash-map order."""
+    from bufferx_o3d.io import to_open3d
+
+    rng = np.random.default_rng(3)
+    src, tgt = room_like(rng, 20000), room_like(rng, 15000)
+    src, tgt = src - src.mean(axis=0), tgt - tgt.mean(axis=0)
+    boot = estimate(src, tgt, BootstrappingConfig(), np.random.default_rng(0))
+    for cloud, down in zip((src, tgt), boot.voxelized(src, tgt)):
+        lo, v = cloud.min(axis=0), boot.voxel_size
+        ref = np.asarray(to_open3d(cloud - lo).voxel_down_sample(v).points) + lo
+        assert len(down) == len(ref) and not np.array_equal(down, ref)  # Open3D's order differs
+        np.testing.assert_allclose(np.unique(down.round(9), axis=0), np.unique(ref.round(9), axis=0), atol=1e-9)
+        cell = np.floor((down - lo + 0.5 * v) / v).astype(np.int64)
+        span = cell.max(axis=0) + 1
+        keys = (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2]
+        assert np.all(np.diff(keys) > 0)  # sorted by voxel, one centroid each

@@ -222,7 +222,7 @@ class BufferXPlaceDescriptor:
         gravity-aligned, ``(K, 3)`` from the centroid otherwise."""
         from bufferx_o3d.bootstrapping import estimate
         from bufferx_o3d.pipeline import check_geometry, sensor_viewpoint
-        from bufferx_o3d.sampling import RadiusIndex, voxel_down
+        from bufferx_o3d.sampling import RadiusIndex
 
         cfg = self.config
         pts = as_points(points, "scan", MIN_POINTS)
@@ -233,11 +233,7 @@ class BufferXPlaceDescriptor:
         centred = pts - mu
         # a fixed radius (for_reference) needs no radius estimate: the voxel size and the gravity test only
         boot = estimate(centred, centred, self.registrar.config.bootstrapping, rng, radii=cfg.radius is None)
-        down = (
-            boot.larger_voxelized
-            if boot.larger_voxelized is not None
-            else voxel_down(centred, boot.voxel_size, voxel_order=True)
-        )
+        down = boot.larger_voxelized  # estimate voxelizes the (one) cloud for its radii and keeps it
         radius = float(cfg.radius or boot.radii[cfg.scale])
         patches = self.registrar.sample_patches(
             down, radius, rng, boot.gravity_aligned, sensor_viewpoint(centred, mu), RadiusIndex(down, radius)

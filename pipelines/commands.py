@@ -177,13 +177,17 @@ def slam(
         "(default: every scan). Every scan gets odometry and a pose; memory grows with the keyframes only.",
     ),
     max_range: Optional[float] = typer.Option(
-        None, "--max-range", min=0.0, help="Odometry: farthest range used, metres (default: from the first scan)."
+        None, "--max-range", min=0.0, help="Odometry: farthest range used, metres (default: KISS-ICP's 100)."
     ),
     min_range: Optional[float] = typer.Option(
         None, "--min-range", min=0.0, help="Odometry: returns closer than this are dropped, metres (default 0)."
     ),
     voxel_size: Optional[float] = typer.Option(
-        None, "--voxel-size", min=0.0, help="Odometry: KISS-ICP's voxel, metres (default: max range / 100)."
+        None,
+        "--voxel-size",
+        min=0.0,
+        help="Odometry: KISS-ICP's voxel, metres (default: from the first scan, "
+        "a hundredth of its farthest return, at least a tenth of its median range, at most 1).",
     ),
     deskew: Optional[bool] = typer.Option(
         None, "--deskew/--no-deskew", help="Odometry: motion-compensate scans that carry per-point times (default: on)."

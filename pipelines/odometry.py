@@ -72,13 +72,18 @@ class OdometryConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     max_range: Optional[float] = Field(
-        None, gt=0, description="metres; default: the first scan's farthest return, capped at KISS-ICP's 100 m"
+        None,
+        gt=0,
+        description="metres; returns farther than this are dropped; default: KISS-ICP's 100 m. Not the first "
+        "scan's farthest return: a drive that starts in a garage (10 m) would drop everything beyond 10 m for the "
+        "rest of the recording",
     )
     min_range: float = Field(0.0, ge=0, description="metres; returns closer than this are dropped (KISS-ICP's 0)")
     voxel_size: Optional[float] = Field(
         None,
         gt=0,
-        description="metres; default: KISS-ICP's max_range / 100, but at least a tenth of the first scan's median "
+        description="metres; default: KISS-ICP's max_range / 100 rule on the first scan's reach (its farthest return "
+        "within max_range), but at least a tenth of the first scan's median "
         "range and at most 1 m (indoors, where the farthest return is 20 m and the median 6 m, 0.6 m rather "
         "than 0.2 m: ICP's cost falls with the voxel's square, and the step check tells failed steps from right "
         "ones as well there), coarser where the first scan would keep more than max_source_points registration "
@@ -191,19 +196,20 @@ class OdometryConfig(BaseModel):
     threads: int = Field(0, ge=0, description="KISS-ICP's registration threads (0: all cores, KISS-ICP's default)")
 
     def resolve(self, first_scan: Any) -> "OdometryConfig":
-        """A copy with ``max_range`` and ``voxel_size`` set: given values kept, the others derived from
-        ``first_scan`` (its farthest return, KISS-ICP's 100 m cap, its voxel rule)."""
-        max_range, voxel = self.max_range, self.voxel_size
-        if max_range is None or voxel is None:
+        """A copy with ``max_range`` and ``voxel_size`` set: given values kept, ``max_range`` else KISS-ICP's 100 m,
+        the voxel else derived from ``first_scan`` (:attr:`voxel_size`'s rule on its reach: its farthest return
+        within ``max_range``)."""
+        max_range = self.max_range if self.max_range is not None else KISS_MAX_RANGE
+        voxel = self.voxel_size
+        if voxel is None:
             pts = as_points(first_scan, name="first scan", min_points=MIN_POINTS)
             ranges = np.linalg.norm(pts, axis=1)
-            if max_range is None:
-                max_range = min(float(ranges.max()), KISS_MAX_RANGE)
-                if max_range <= 0:
-                    raise ValueError("first scan: all points are at the sensor origin")
-            if voxel is None:
-                voxel = min(max(max_range / 100.0, float(np.median(ranges)) / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
-                voxel = budget_voxel(pts[ranges <= max_range], voxel, self.max_source_points)
+            pts, ranges = pts[ranges <= max_range], ranges[ranges <= max_range]
+            reach = float(ranges.max()) if len(ranges) else 0.0
+            if reach <= 0:
+                raise ValueError(f"first scan: no point between the sensor origin and max_range ({max_range:g} m)")
+            voxel = min(max(reach / 100.0, float(np.median(ranges)) / MEDIAN_RANGE_VOXELS), MAX_VOXEL)
+            voxel = budget_voxel(pts, voxel, self.max_source_points)
         density = self.max_points_per_voxel or map_points_per_voxel(voxel)
         return self.model_copy(update={"max_range": max_range, "voxel_size": voxel, "max_points_per_voxel": density})
 

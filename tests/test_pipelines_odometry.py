@@ -9,8 +9,8 @@ pytest.importorskip("kiss_icp")
 
 from bufferx_o3d.metrics import absolute_trajectory_error  # noqa: E402
 from bufferx_o3d.pipelines.odometry import KissOdometry, OdometryConfig, map_fit  # noqa: E402
-from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed  # noqa: E402
-from bufferx_o3d.transforms import inverse, relative_pose, rotation_error  # noqa: E402
+from bufferx_o3d.pipelines.simulation import simulate_drives, simulate_handheld, sweep_skewed  # noqa: E402
+from bufferx_o3d.transforms import inverse, relative_pose, rotation_error, translation_error  # noqa: E402
 
 from conftest import shared_data  # noqa: E402
 
@@ -157,11 +157,13 @@ def test_map_fit_separates_a_placed_scan_from_a_turned_one(handheld) -> None:
 
 
 def test_settings_resolve_on_the_first_scan(handheld) -> None:
+    from bufferx_o3d.pipelines.odometry import KISS_MAX_RANGE
+
     settings = OdometryConfig().resolve(handheld.scans[0])
     ranges = np.linalg.norm(handheld.scans[0], axis=1)
-    assert settings.max_range == pytest.approx(ranges.max())
-    # indoors KISS-ICP's max_range / 100 (0.2 m here) gives way to a tenth of the median range
-    assert settings.max_range / 100 < 0.25 < settings.voxel_size == pytest.approx(np.median(ranges) / 10)
+    assert settings.max_range == KISS_MAX_RANGE == 100.0  # KISS-ICP's range: the first scan does not crop the rest
+    # indoors KISS-ICP's rule, a hundredth of the first scan's reach (0.17 m here), gives way to a tenth of the median
+    assert ranges.max() / 100 < 0.25 < settings.voxel_size == pytest.approx(np.median(ranges) / 10)
     outdoors = handheld.scans[0] * 20.0  # a scene 20 times larger: KISS-ICP's own rule, 1 m at 100 m
     assert OdometryConfig().resolve(outdoors).voxel_size == pytest.approx(1.0)
     given = OdometryConfig(max_range=50.0, voxel_size=0.5, min_range=1.0).resolve(handheld.scans[0])
@@ -169,6 +171,27 @@ def test_settings_resolve_on_the_first_scan(handheld) -> None:
     assert (kiss.data.max_range, kiss.mapping.voxel_size, kiss.data.min_range) == (50.0, 0.5, 1.0)
     with pytest.raises(ValueError, match="resolve"):
         OdometryConfig().kiss_config()
+
+
+def test_a_recording_that_starts_in_a_garage_keeps_the_far_returns_of_later_scans() -> None:
+    """A drive whose first scan reaches 10 m (a garage), the next ones 96-100 m (a kitti-like street): the first
+    scan sizes the voxel; it does not set the range, or every later scan would be cut to 10 m (the old rule, which
+    this test fails: ``max_range`` = the first scan's farthest return)."""
+    drive = simulate_drives("kitti-like", [("vlp16", 0, 0, 8)], seed=3)[0]
+    first = drive.scans[0][np.linalg.norm(drive.scans[0], axis=1) < 10.0]
+    odometry = KissOdometry(OdometryConfig())
+    poses = [odometry.register(scan) for scan in [first] + list(drive.scans[1:])]
+    assert odometry.kiss_config.data.max_range == 100.0
+    assert odometry.kiss_config.mapping.voxel_size == pytest.approx(OdometryConfig().resolve(first).voxel_size)
+    reach = np.linalg.norm(odometry._parts["map"].point_cloud(), axis=1).max()
+    assert reach > 5 * 10.0  # the later scans' returns beyond the first scan's 10 m are in the map
+    truth = _truth(drive)
+    errors = [
+        translation_error(relative_pose(poses[k], poses[k - 1]), relative_pose(truth[k], truth[k - 1]))
+        for k in range(2, len(poses))
+    ]  # step 1 registers onto the 10 m first scan alone (mostly ground rings): about 1 m off with either rule
+    # every return to 100 m: 2-9 cm a step (median 3 cm); cut to the first scan's 10 m: 22-41 cm (median 32 cm)
+    assert np.median(errors) < 0.1
 
 
 def test_the_map_keeps_kiss_icps_point_spacing_at_a_finer_voxel(handheld) -> None:

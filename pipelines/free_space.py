@@ -97,22 +97,65 @@ class RangeImage:
         return seen & (r < near - np.maximum(tolerance, relative_tolerance * near) - spread), seen
 
 
+def _every_kth(points: np.ndarray, most: "int | None") -> np.ndarray:
+    """Every k-th of ``points``, at most ``most`` of them (all where ``most`` is None or not exceeded)."""
+    if most is None or len(points) <= most:
+        return points
+    return points[:: -(-len(points) // most)]
+
+
+BIN_DEG = 1.0
+"""degrees: the azimuth and elevation bins of a scan's view (:class:`RangeImage`)"""
+MAX_VIOLATION = 0.015
+"""the share of a scan a right pose may put in space the other scan's sensor saw through: the loop closures' and the
+odometry's step check's default (closures of the handheld walks, lap and real KITTI scans of the tuning seeds: right
+poses at most 0.6 %, wrong ones at least 3.9 %; the Livox walk's consecutive scans: right steps at most 1.0 %)"""
+
+
+class ScanPair:
+    """Two scans in their sensor's frames, each binned once (:class:`RangeImage`), for the free-space violation of
+    any number of poses between them (the odometry weighs several poses of each scan). ``target_view`` /
+    ``source_view``: range images made before, with the same ``bin_deg`` (the odometry keeps a scan's for the next
+    step, where that scan is the target). ``max_points``: the shares are measured on every k-th point of each scan,
+    at most this many (the range images keep every point); None: on all."""
+
+    def __init__(
+        self,
+        target: np.ndarray,
+        source: np.ndarray,
+        bin_deg: float = BIN_DEG,
+        tolerance: float = 0.1,
+        relative_tolerance: float = 0.05,
+        target_view: "RangeImage | None" = None,
+        source_view: "RangeImage | None" = None,
+        max_points: "int | None" = None,
+    ) -> None:
+        source, target = np.asarray(source, dtype=np.float64), np.asarray(target, dtype=np.float64)
+        if not len(source) or not len(target):
+            raise ValueError("the free-space check needs two non-empty scans")
+        self.target_view = target_view or RangeImage(target, bin_deg)
+        self.source_view = source_view or RangeImage(source, bin_deg)
+        self.source, self.target = _every_kth(source, max_points), _every_kth(target, max_points)
+        self.tolerance, self.relative_tolerance = tolerance, relative_tolerance
+
+    def violation(self, T_target_source: np.ndarray) -> FreeSpace:
+        """How much of each scan ``T_target_source`` puts in space the other's sensor saw through."""
+        T = np.asarray(T_target_source, dtype=np.float64)
+        tol, rel = self.tolerance, self.relative_tolerance
+        s_in_t, seen = self.target_view.violations(transform_points(T, self.source), tol, rel)
+        t_in_s, _ = self.source_view.violations(transform_points(inverse(T), self.target), tol, rel)
+        a, b = float(s_in_t.mean()), float(t_in_s.mean())
+        return FreeSpace(max(a, b), a, b, float(seen.mean()))
+
+
 def free_space_violation(
     target: np.ndarray,
     source: np.ndarray,
     T_target_source: np.ndarray,
-    bin_deg: float = 1.0,
+    bin_deg: float = BIN_DEG,
     tolerance: float = 0.1,
     relative_tolerance: float = 0.05,
 ) -> FreeSpace:
     """How much of each scan ``T_target_source`` puts in space the other's sensor saw through (both scans in their
     sensor's frame; see the module doc). ``tolerance`` in metres, ``relative_tolerance`` a share of the range."""
-    src = np.asarray(source, dtype=np.float64)
-    tgt = np.asarray(target, dtype=np.float64)
-    T = np.asarray(T_target_source, dtype=np.float64)
-    if not len(src) or not len(tgt):
-        raise ValueError("the free-space check needs two non-empty scans")
-    s_in_t, seen = RangeImage(tgt, bin_deg).violations(transform_points(T, src), tolerance, relative_tolerance)
-    t_in_s, _ = RangeImage(src, bin_deg).violations(transform_points(inverse(T), tgt), tolerance, relative_tolerance)
-    a, b = float(s_in_t.mean()), float(t_in_s.mean())
-    return FreeSpace(max(a, b), a, b, float(seen.mean()))
+    return ScanPair(target, source, bin_deg, tolerance, relative_tolerance).violation(T_target_source)

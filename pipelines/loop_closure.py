@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from bufferx_o3d.transforms import as_transform, relative_pose, rotation_error, translation_error
 
 from .closure_consistency import ClosureConsistencyConfig, select_consistent
-from .free_space import free_space_violation
+from .free_space import MAX_VIOLATION, free_space_violation
 from .global_registration import GlobalRegistration, default_global_registration
 from .refine import PipelineRefinementConfig, refine_registration
 from .scale import RegistrationScale
@@ -59,7 +59,7 @@ class LoopClosureConfig(BaseModel):
     min_fitness: float = Field(0.3, ge=0, le=1)
     min_correspondences: int = Field(100, ge=3)
     max_free_space_violation: Optional[float] = Field(
-        0.015,
+        MAX_VIOLATION,
         ge=0,
         le=1,
         description="reject a closure whose pose puts more than this share of either scan in space the other scan's "

@@ -11,11 +11,14 @@ first searched for by ICP from the prediction turned by +-20, 40, 60 degrees abo
 search**: a few iterations from each start on a subset of the points, the best start by map fit, then ICP on all
 points); where that fits the map no better, it is re-registered onto the previous scan by global registration
 (BUFFER-X's fast preset: no initial guess needed), that pose is polished by the same point-to-map ICP, and whichever
-pose fits the map better is kept; the constant-velocity prediction is reseeded from it. Two more signs make a step suspect: ICP moved it many voxels from
-the prediction (a slide along a corridor, which fits the map as well as the truth), or the step is far longer than
+pose fits the map better is kept; the constant-velocity prediction is reseeded from it. Three more signs make a step suspect: ICP moved it many voxels from
+the prediction (a slide along a corridor, which fits the map as well as the truth), the step is far longer than
 the recent trusted steps (a jump: once a wrong step is in, the constant-velocity prediction repeats it, and ICP
-settles beside the repeat, fitting a map those scans have just filled). On a quiet step the check costs one voxel
-look-up of the scan.
+settles beside the repeat, fitting a map those scans have just filled), or the pose puts the scan where the
+previous scan's sensor saw through, or the other way round (the **free-space test**, :mod:`.free_space`: a scan
+laid onto walls seen before fits the map as well as the truth, but crosses space the previous scan saw empty). On a
+quiet step the check costs one voxel look-up of the scan and the two scans' range images (about 10 ms for 25k
+points).
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ from bufferx_o3d.transforms import (
 )
 from bufferx_o3d.validation import MIN_POINTS
 
+from .free_space import BIN_DEG, RangeImage, ScanPair
+
 KISS_MAX_RANGE = 100.0
 MEDIAN_RANGE_VOXELS = 10.0
 """the default voxel is at least the first scan's median range over this"""
@@ -56,6 +61,9 @@ MIN_POINTS_PER_VOXEL = 5
 MIN_TRUSTED_STEPS = 3
 """the jump test waits for this many trusted steps to measure the recent motion by"""
 TURN_AXIS_MIN_DEG = 5.0
+FREE_SPACE_POINTS = 20_000
+"""the free-space test measures its shares on at most this many points of each scan (every k-th; the range images
+keep every point): 2 ms instead of 20 ms a pose for two OS0-128 scans of 123k points, the same share to 0.05 %"""
 """trusted steps turning more than this many degrees teach the turn search its axis (:attr:`KissOdometry.turn_axis`)"""
 DESKEW_RULE = "sweep share"
 """how scans are deskewed (:meth:`KissOdometry._deskewing`), part of the odometry cache's key: a cache made under
@@ -162,6 +170,21 @@ class OdometryConfig(BaseModel):
     )
     suspect_step_voxels: float = Field(
         2.0, ge=0, description="the jump test's allowance beyond suspect_step_factor x the recent median, in voxels"
+    )
+    max_free_space_violation: Optional[float] = Field(
+        None,
+        ge=0,
+        le=1,
+        description="the free-space test, off by default (None); on (free_space.MAX_VIOLATION, 0.015, the loop "
+        "closures' threshold) a step is suspect too when its pose puts more than this share of the scan, or of the "
+        "previous scan, in space the other scan's sensor saw through (free_space.ScanPair: a wrong step that fits "
+        "the map as well as the truth, laying the scan onto walls seen before, crosses the space the previous scan "
+        "saw empty; the turn search then prefers the starts that pass it). Tuning seed 0: on the Livox Avia walk "
+        "it flags 70 of the 80 KISS-ICP steps more than 0.3 m or 3 deg off and none of the 39 right ones; on the "
+        "kitti-like lap 5 steps 0.9-3.5 deg off that nothing else flags, whose re-registration takes the lap's "
+        "odometry from 1.39 to 0.10 m. Off by default because a handheld sensor's turning sweep bends its scans: "
+        "on the swept OS1-64 and VLP-16 walks (scans bent by a fifth of the motion between them) it marks 8-11 "
+        "right steps not trusted, deskewed or not, which the closures then do not judge through",
     )
     turn_search_deg: float = Field(
         60.0,
@@ -381,6 +404,15 @@ class KissOdometry:
         """each deskewed scan's sweep length over the time since the scan before (1: a sweep per scan)"""
         self.clock = SweepClock()
         self._sweep: Optional[tuple] = None
+        self._view = None  # the last scan's free_space.RangeImage: the next step's free-space test's target
+        self._previous_frame: Optional[np.ndarray] = None  # the last scan as KISS-ICP preprocessed (deskewed) it
+        self._view_of: Optional[np.ndarray] = None  # the points self._view was made of
+        self.violations: list[float] = []
+        """each step's free-space violation against the previous scan, of the pose kept (0 with the free-space test
+        off, NaN with the step check off)"""
+        self.distrusted: list[int] = []
+        """repaired steps whose pose fits the map better than ICP's but fails the free-space test: kept, not
+        trusted"""
 
     @property
     def deskewed_scan(self) -> Optional[np.ndarray]:
@@ -405,9 +437,9 @@ class KissOdometry:
 
     @property
     def unrepaired(self) -> list[int]:
-        """The flagged steps whose pose stayed ICP's (neither the turn search nor the re-registration fitted the
-        map better): not trusted."""
-        repaired = set(self.rescued) | set(self.turned)
+        """The flagged steps not trusted: their pose stayed ICP's (neither the turn search nor the re-registration
+        fitted the map better), or the repair that fitted better fails the free-space test (:attr:`distrusted`)."""
+        repaired = (set(self.rescued) | set(self.turned)) - set(self.distrusted)
         return [k for k in self.suspects if k not in repaired]
 
     @property
@@ -456,7 +488,15 @@ class KissOdometry:
             pose = guess
         else:
             pose = self._align(source, guess)
-            pose = self._check(k, pts, source, guess, pose)
+            deskew = None
+            if len(stamps):
+                share = self.sweep_shares[-1]
+
+                def deskew(T: np.ndarray) -> np.ndarray:
+                    """The scan as KISS-ICP preprocesses it, deskewed by the motion to the pose ``T``."""
+                    return p["preprocessor"].preprocess(pts, stamps, motion_power(inverse(self.last_pose) @ T, share))
+
+            pose = self._check(k, pts, source, guess, pose, frame, deskew)
             for _ in range(self.settings.deskew_passes - 1 if len(stamps) else 0):
                 # deskewed by the predicted motion: again by the motion the step found, and ICP from there
                 step = motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])
@@ -474,6 +514,7 @@ class KissOdometry:
         self.last_delta = inverse(self.last_pose) @ pose
         self.last_pose = pose
         self._previous = pts
+        self._previous_frame = frame
         return as_transform(pose, name="odometry pose")
 
     def _deskewing(
@@ -522,20 +563,33 @@ class KissOdometry:
             )
         )
 
-    def _check(self, k: int, pts: np.ndarray, source: np.ndarray, guess: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """The step check of scan ``k``: ``pose`` (ICP's from the prediction ``guess``) kept, or the rescued pose
-        where it fits the map better."""
+    def _check(
+        self,
+        k: int,
+        pts: np.ndarray,
+        source: np.ndarray,
+        guess: np.ndarray,
+        pose: np.ndarray,
+        frame: np.ndarray,
+        deskew: Optional[Callable[[np.ndarray], np.ndarray]] = None,
+    ) -> np.ndarray:
+        """The step check of scan ``k`` (``pts`` as recorded, ``frame`` as KISS-ICP preprocessed it: cut to the range
+        and deskewed by the prediction; ``deskew``: pose -> the scan deskewed by the motion to that pose, for a scan
+        with per-point times): ``pose`` (ICP's from the prediction ``guess``) kept, or the repaired pose (the turn
+        search's, else the re-registration's) where it fits the map better."""
         if not self.settings.safety_net:
             self.fits.append(float("nan"))
+            self.violations.append(float("nan"))
             return pose
         map_points = self._parts["map"].point_cloud()
         voxel = self._kiss_config.mapping.voxel_size
         occupied = np.unique(_voxel_keys(map_points, voxel))  # once a step, for both poses' fits
-        fit = _fit(source, pose, occupied, voxel)
-        trusted = not self.suspicion(fit, guess, pose)
+        violation = self._free_space(frame, deskew)
+        icp_pose, fit, free = pose, _fit(source, pose, occupied, voxel), violation(pose)
+        trusted = not self.suspicion(fit, guess, pose, violation=free)
         if not trusted:
             self.suspects.append(k)
-            turned = self._turned_pose(source, guess, occupied, voxel)
+            turned = self._turned_pose(source, guess, occupied, voxel, violation)
             if turned is not None:
                 turned_fit = _fit(source, turned, occupied, voxel)
                 if turned_fit > fit and not self.suspicion(turned_fit, guess, turned, slide=False):
@@ -549,22 +603,61 @@ class KissOdometry:
                     self.rescued.append(k)
                     pose, fit, trusted = rescued, rescued_fit, True
         self.fits.append(fit)
+        if pose is not icp_pose:
+            free = violation(pose)
+        self.violations.append(free)
+        limit = self.settings.max_free_space_violation
+        if trusted and limit is not None and free > limit:
+            # the repair fits the map better, but still puts the scan where the previous one saw through
+            self.distrusted.append(k)
+            trusted = False
         if trusted:  # quiet or repaired: the jump test's measure of the recent motion, the turn search's axis
             step = inverse(self.last_pose) @ pose
             self.steps.append(float(np.linalg.norm(step[:3, 3])))
             self._learn_turn(step)
         return pose
 
+    def _free_space(
+        self, frame: np.ndarray, deskew: Optional[Callable[[np.ndarray], np.ndarray]]
+    ) -> Callable[[np.ndarray], float]:
+        """The free-space test of the step to the scan ``frame`` (:meth:`_check`): pose -> the share of the scan, or
+        of the previous scan, that the pose puts in space the other's sensor saw through (both in their sensor frame,
+        deskewed; :class:`.free_space.ScanPair`). A scan with per-point times is deskewed by each pose's own motion
+        (``deskew``): one bent by a wrong prediction's (a fifth of a 50 deg error at 2 Hz) violates the free space of
+        its neighbour. 0 for every pose where the test is off. A scan without times keeps its range image for the
+        next step."""
+        if self.settings.max_free_space_violation is None:
+            return lambda pose: 0.0
+        previous = self._previous_frame
+        target_view = self._view if self._view_of is previous else None
+        if deskew is None:  # no per-point times: one scan for every pose
+            pair = ScanPair(previous, frame, target_view=target_view, max_points=FREE_SPACE_POINTS)
+            self._view, self._view_of = pair.source_view, frame
+            return lambda pose: pair.violation(inverse(self.last_pose) @ pose).violation
+        target_view = target_view or RangeImage(previous, BIN_DEG)
+
+        def violation(pose: np.ndarray) -> float:
+            pair = ScanPair(previous, deskew(pose), target_view=target_view, max_points=FREE_SPACE_POINTS)
+            return pair.violation(inverse(self.last_pose) @ pose).violation
+
+        return violation
+
     def _step_length(self, pose: np.ndarray) -> float:
         """Metres from the last pose to ``pose``."""
         return float(np.linalg.norm((inverse(self.last_pose) @ pose)[:3, 3]))
 
-    def suspicion(self, fit: float, guess: np.ndarray, pose: np.ndarray, slide: bool = True) -> str:
-        """Why the step to ``pose`` (ICP's, from the prediction ``guess``, fitting the map by ``fit``) is suspect:
-        ``'fit'`` (it fits the map far less than the recent steps), ``'slide'`` (ICP moved it far from the
-        prediction; not asked with ``slide=False``, for a pose searched away from the prediction on purpose),
-        ``'jump'`` (far longer than the recent trusted steps), or ``''`` when it is not."""
+    def suspicion(
+        self, fit: float, guess: np.ndarray, pose: np.ndarray, slide: bool = True, violation: float = 0.0
+    ) -> str:
+        """Why the step to ``pose`` (ICP's, from the prediction ``guess``, fitting the map by ``fit``, putting
+        ``violation`` of a scan in the previous scan's free space or the other way round) is suspect: ``'free
+        space'`` (more than ``max_free_space_violation``), ``'fit'`` (it fits the map far less than the recent
+        steps), ``'slide'`` (ICP moved it far from the prediction; not asked with ``slide=False``, for a pose
+        searched away from the prediction on purpose), ``'jump'`` (far longer than the recent trusted steps), or
+        ``''`` when it is not."""
         cfg, voxel = self.settings, self._kiss_config.mapping.voxel_size
+        if cfg.max_free_space_violation is not None and violation > cfg.max_free_space_violation:
+            return "free space"
         recent = [f for f in self.fits[-cfg.recent_steps :] if np.isfinite(f)]
         if recent and fit < cfg.suspect_fit_ratio * float(np.median(recent)):
             return "fit"
@@ -580,12 +673,18 @@ class KissOdometry:
         return ""
 
     def _turned_pose(
-        self, source: np.ndarray, guess: np.ndarray, occupied: np.ndarray, voxel: float
+        self,
+        source: np.ndarray,
+        guess: np.ndarray,
+        occupied: np.ndarray,
+        voxel: float,
+        violation: Callable[[np.ndarray], float] = lambda pose: 0.0,
     ) -> Optional[np.ndarray]:
         """The turn search of a suspect step: ICP of the coarse subset from the prediction ``guess`` turned about
         :attr:`turn_axis` (the sensor's z axis until the walk has turned) by each of :func:`turn_offsets`
-        (``turn_search_iterations`` iterations each), the placement fitting the map's ``occupied`` voxels best then
-        ICP on all of ``source``; ``None`` when the search is off. A fast turn at 2 Hz leaves the constant-velocity
+        (``turn_search_iterations`` iterations each), the placement fitting the map's ``occupied`` voxels best of those
+        that pass the free-space test (``violation``: pose -> share; of all where none does), then ICP on all of
+        ``source``; ``None`` when the search is off. A fast turn at 2 Hz leaves the constant-velocity
         prediction tens of degrees off in yaw, out of ICP's reach from there; one of the turned starts is within
         it."""
         offsets = turn_offsets(self.settings.turn_search_deg, self.settings.turn_search_step_deg)
@@ -593,14 +692,15 @@ class KissOdometry:
             return None
         t0 = time.perf_counter()
         coarse, axis = self._coarse(source), self.turn_axis
-        best, best_fit = guess, -1.0
+        limit = self.settings.max_free_space_violation
+        best, best_rank = guess, (False, -1.0)
         for degrees in offsets:
             T = self._icp(
                 coarse, guess @ make_transform(rotation_about(axis, np.radians(degrees))), "quick registration"
             )
-            fit = _fit(coarse, T, occupied, voxel)
-            if fit > best_fit:
-                best, best_fit = T, fit
+            rank = (limit is None or violation(T) <= limit, _fit(coarse, T, occupied, voxel))
+            if rank > best_rank:
+                best, best_rank = T, rank
         pose = self._icp(source, best)
         self.turn_seconds += time.perf_counter() - t0
         return pose

@@ -341,7 +341,7 @@ def odometry_summary(odometry: Any, label: str = "") -> list[str]:
             f"{len(getattr(odometry, 'turned', ()))} repaired by the turn search "
             f"({getattr(odometry, 'turn_seconds', 0.0):.1f} s), "
             f"{len(odometry.rescued)} re-registered by BUFFER-X {settings.rescue_preset} "
-            f"({odometry.rescue_seconds:.1f} s)"
+            f"({odometry.rescue_seconds:.1f} s), {len(getattr(odometry, 'unrepaired', ()))} not trusted"
         )
     lines += deskew_summary(odometry)
     return [label + line for line in lines]

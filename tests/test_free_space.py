@@ -154,3 +154,23 @@ def test_closure_registrations_skip_the_repetition_check_only_where_free_space_i
     assert on["config"]["ambiguity"]["min_repetition_margin"] > 0
     ray_factory = RegistrationFactory("bufferx", "fast", repetition_check=False)
     assert ray_factory().registrar.config.ambiguity.min_repetition_margin == 0
+
+
+def test_a_scan_pair_binned_once_weighs_many_poses_as_the_one_off_check_does(walk) -> None:
+    """``ScanPair`` (the odometry's free-space test: range images made once, reused for the next step) gives the
+    violation of :func:`free_space_violation`; measured on every k-th point (``max_points``), nearly the same."""
+    from bufferx_o3d.pipelines.free_space import MAX_VIOLATION, ScanPair
+
+    assert MAX_VIOLATION == THRESHOLD
+    a, b = walk.scans[20], walk.scans[0]
+    T_true = relative_pose(walk.poses[0], walk.poses[20])  # scan 0 in scan 20's frame
+    first = ScanPair(a, b)
+    reused = ScanPair(a, b, target_view=first.target_view, source_view=first.source_view)
+    sampled = ScanPair(a, b, target_view=first.target_view, source_view=first.source_view, max_points=5_000)
+    assert len(sampled.source) <= 5_000 < len(b)
+    for T in (T_true, T_true @ _yaw(90.0), T_true @ _shift(1.5)):
+        exact = free_space_violation(a, b, T).violation
+        assert first.violation(T).violation == exact == reused.violation(T).violation
+        assert sampled.violation(T).violation == pytest.approx(exact, abs=0.005)
+    assert free_space_violation(a, b, T_true).violation < 0.5 * THRESHOLD
+    assert free_space_violation(a, b, T_true @ _yaw(90.0)).violation > 2 * THRESHOLD

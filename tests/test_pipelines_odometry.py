@@ -147,6 +147,65 @@ def test_a_step_far_longer_than_the_recent_ones_is_suspect(handheld) -> None:
     assert odometry.suspicion(fit, step(2.0 * bar), step(2.0 * bar)) == ""
 
 
+@pytest.fixture(scope="module")
+def narrow_view():
+    """The first 8 scans of a handheld Livox Avia walk (70 deg field of view), turning 40-50 deg a scan."""
+    walk = simulate_handheld("livox_avia", frames=24, seed=0)
+    return type(walk)(**{**vars(walk), "scans": walk.scans[:8], "poses": walk.poses[:8]})
+
+
+def test_the_free_space_test_tells_a_wrong_step_on_a_narrow_view_from_the_true_one(narrow_view) -> None:
+    """KISS-ICP alone turns 16-48 deg short on the walk's fast turns and lays the scan onto walls seen before: those
+    poses put 5-13 % of a scan where the other scan's sensor saw through, the true steps at most 0.1 %."""
+    from bufferx_o3d.pipelines.free_space import MAX_VIOLATION, ScanPair
+
+    scans, truth = narrow_view.scans, _truth(narrow_view)
+    odometry = KissOdometry(OdometryConfig(safety_net=False))
+    poses = [odometry.register(scan) for scan in scans]
+    for k in range(2, len(scans)):
+        step, true = relative_pose(poses[k], poses[k - 1]), relative_pose(truth[k], truth[k - 1])
+        assert rotation_error(step, true) > 10, f"step {k}"  # the scenario: every step from 2 on is off
+        pair = ScanPair(scans[k - 1], scans[k])
+        assert pair.violation(step).violation > 2 * MAX_VIOLATION, f"step {k}"
+        assert pair.violation(true).violation < 0.5 * MAX_VIOLATION, f"step {k}"
+
+
+def test_no_step_that_fails_the_free_space_test_is_trusted(narrow_view) -> None:
+    """Every step whose kept pose puts more than twice the limit of a scan in the other's free space was flagged
+    and is not trusted (:attr:`KissOdometry.unrepaired`, also where the turn search's pose fitted the map better
+    and was kept). Without the test (its default) KISS-ICP's step 4, 48 deg short and fitting the map, goes
+    unflagged."""
+    from bufferx_o3d.pipelines.free_space import MAX_VIOLATION, ScanPair
+
+    scans = narrow_view.scans
+    odometry = KissOdometry(OdometryConfig(max_free_space_violation=MAX_VIOLATION))
+    poses = [odometry.register(scan) for scan in scans]
+    violating = [
+        k
+        for k in range(1, len(scans))
+        if ScanPair(scans[k - 1], scans[k]).violation(relative_pose(poses[k], poses[k - 1])).violation
+        > 2 * MAX_VIOLATION
+    ]
+    assert violating  # the walk is lost here: some kept poses violate free space (nothing repaired them)
+    assert set(violating) <= set(odometry.suspects)
+    assert set(violating) <= set(odometry.unrepaired)
+    assert odometry.violations[violating[0] - 1] > 2 * MAX_VIOLATION
+
+
+def test_the_free_space_test_makes_a_step_suspect_unless_it_is_off(handheld) -> None:
+    from bufferx_o3d.pipelines.free_space import MAX_VIOLATION
+
+    assert OdometryConfig().max_free_space_violation is None  # off by default: bent scans fail it (docs/odometry.md)
+    odometry = KissOdometry(OdometryConfig(max_free_space_violation=MAX_VIOLATION))
+    for scan in handheld.scans[:2]:
+        odometry.register(scan)
+    pose = odometry.last_pose
+    assert odometry.suspicion(1.0, pose, pose, violation=0.02) == "free space"
+    assert odometry.suspicion(1.0, pose, pose, violation=0.01) == ""
+    odometry.settings = odometry.settings.model_copy(update={"max_free_space_violation": None})
+    assert odometry.suspicion(1.0, pose, pose, violation=0.5) == ""
+
+
 def test_map_fit_separates_a_placed_scan_from_a_turned_one(handheld) -> None:
     scan = handheld.scans[0]
     assert map_fit(scan, np.eye(4), scan, 0.2) == 1.0

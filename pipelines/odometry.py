@@ -40,6 +40,7 @@ from bufferx_o3d.transforms import (
     motion_twist,
     move_by_powers,
     rotation_about,
+    rotation_angle,
 )
 from bufferx_o3d.validation import MIN_POINTS
 
@@ -113,7 +114,16 @@ class OdometryConfig(BaseModel):
         gt=0,
         description="seconds from one scan of the recording to the next, for a recording without timestamps (a "
         "folder of full0.pcd, full1.pcd ...): deskewing needs the share of the motion between two scans that a "
-        "sweep spans. Unset, such scans are not deskewed; the recording's own timestamps are used where it has them",
+        "sweep spans. Unset, such scans are deskewed by the share estimated from them (estimate_sweep_share) once it "
+        "is known, and not before; the recording's own timestamps are used where it has them",
+    )
+    estimate_sweep_share: bool = Field(
+        True,
+        description="where the scans carry per-point times but nothing says how far apart the scans are (no "
+        "timestamps, times relative to the sweep, no scan_period), estimate the share of the motion between two "
+        "scans that a sweep spans from the scans themselves (odometry.sweep_share_curve: over the first turning "
+        "steps, the share whose deskewing makes consecutive scans keep each other's free space best) and deskew "
+        "with it from then on",
     )
     max_source_points: int = Field(
         KISS_SOURCE_POINTS,
@@ -357,6 +367,65 @@ def deskew_points(points: np.ndarray, times: np.ndarray, sweep_motion: np.ndarra
     return move_by_powers(points, sweep_motion, normalized_times(times) - 1.0)
 
 
+SHARE_CANDIDATES = (1.0, 1 / 2, 1 / 3, 1 / 4, 1 / 5, 1 / 6, 1 / 8, 1 / 10, 0.0)
+"""the sweep shares :func:`sweep_share_curve` weighs: a sweep per scan, a 10 Hz sensor recorded at 5, 3.3, 2.5, 2,
+1.7, 1.25, 1 Hz, and no motion within the sweep"""
+SHARE_TURN_DEG = 10.0
+"""a step weighs the sweep's share only where it turned more than this: a straight walk's sweep bends a scan too
+little to tell the shares apart"""
+SHARE_STEPS = 5
+"""the estimate sums the curves of this many steps"""
+SHARE_MAX_VIOLATION = 0.01
+"""a step's curve counts only where its best share leaves at most this much in free space (a step that is itself
+wrong violates at every share) and its worst at least this much more (a share makes a difference)"""
+
+
+def sweep_share_curve(
+    previous: np.ndarray, previous_times: np.ndarray, scan: np.ndarray, times: np.ndarray, step: np.ndarray
+) -> Optional[np.ndarray]:
+    """For each of :data:`SHARE_CANDIDATES`, how much of two consecutive scans (both with per-point ``times``, as
+    recorded: not deskewed) lies in the other's free space under the motion ``step`` between them, both deskewed
+    by that share of ``step`` (constant velocity over two scans; :class:`.free_space.ScanPair`). A scan bent by its
+    sweep's turn puts a slice of itself where its neighbour saw through; deskewed by too large a share it bends the
+    other way. ``None`` where the step turned less than :data:`SHARE_TURN_DEG`, or the curve does not tell
+    (:data:`SHARE_MAX_VIOLATION`)."""
+    if rotation_angle(step[:3, :3]) < SHARE_TURN_DEG:
+        return None
+    curve = []
+    for share in SHARE_CANDIDATES:
+        motion = motion_power(step, share)
+        a = deskew_points(previous, previous_times, motion) if share else previous
+        b = deskew_points(scan, times, motion) if share else scan
+        curve.append(ScanPair(a, b, max_points=FREE_SPACE_POINTS).violation(step).violation)
+    curve = np.array(curve)
+    if curve.min() > SHARE_MAX_VIOLATION or curve.max() - curve.min() < SHARE_MAX_VIOLATION:
+        return None
+    return curve
+
+
+class SweepShareEstimate:
+    """The sweep's share of the motion between scans, from the scans of a recording that does not say how far apart
+    they are: :meth:`add` each step between two scans that were not deskewed; after :data:`SHARE_STEPS` steps whose
+    :func:`sweep_share_curve` tells, :attr:`share` is the candidate with the least summed violation (``None``
+    before). The same steps give the same estimate, so a run replayed from a cache finds it again."""
+
+    def __init__(self) -> None:
+        self.curves: list[np.ndarray] = []
+        self.share: Optional[float] = None
+
+    def add(
+        self, previous: np.ndarray, previous_times: Optional[np.ndarray], scan: np.ndarray, times: np.ndarray,
+        step: np.ndarray,
+    ) -> None:  # fmt: skip
+        if self.share is not None or previous_times is None or len(previous_times) != len(previous):
+            return
+        curve = sweep_share_curve(previous, previous_times, scan, times, step)
+        if curve is not None:
+            self.curves.append(curve)
+            if len(self.curves) >= SHARE_STEPS:
+                self.share = SHARE_CANDIDATES[int(np.argmin(np.sum(self.curves, axis=0)))]
+
+
 GlobalRegistration = Callable[[np.ndarray, np.ndarray], Any]
 
 
@@ -404,6 +473,10 @@ class KissOdometry:
         """each deskewed scan's sweep length over the time since the scan before (1: a sweep per scan)"""
         self.clock = SweepClock()
         self._sweep: Optional[tuple] = None
+        self.sweep_estimate = SweepShareEstimate()
+        """the sweep's share of the motion between scans, estimated from the scans where the recording does not say
+        how far apart they are (:attr:`estimated_share`)"""
+        self._previous_times: Optional[np.ndarray] = None
         self._view = None  # the last scan's free_space.RangeImage: the next step's free-space test's target
         self._previous_frame: Optional[np.ndarray] = None  # the last scan as KISS-ICP preprocessed (deskewed) it
         self._view_of: Optional[np.ndarray] = None  # the points self._view was made of
@@ -419,6 +492,13 @@ class KissOdometry:
         """The last scan deskewed by the share of its step that its sweep spans (:func:`deskew_points`), the keyframe
         a loop closure or a map should use; ``None`` where it was not deskewed."""
         return None if self._sweep is None else deskew_points(*self._sweep)
+
+    @property
+    def estimated_share(self) -> Optional[float]:
+        """The sweep's share of the motion between scans, estimated from the first turning steps of a recording
+        whose scans carry per-point times but not how far apart they are (:class:`SweepShareEstimate`); every scan
+        after the estimate is deskewed with it. ``None`` until then, or where the recording says it."""
+        return self.sweep_estimate.share
 
     @property
     def turn_axis(self) -> np.ndarray:
@@ -511,9 +591,12 @@ class KissOdometry:
             # a repaired step's deviation is the prediction's failure, not the sensor's noise
             p["threshold"].update_model_deviation(deviation)
         p["map"].update(down, pose)
+        if k in self.not_deskewed and self.settings.estimate_sweep_share:
+            self.sweep_estimate.add(self._previous, self._previous_times, pts, times, inverse(self.last_pose) @ pose)
         self.last_delta = inverse(self.last_pose) @ pose
         self.last_pose = pose
         self._previous = pts
+        self._previous_times = times
         self._previous_frame = frame
         return as_transform(pose, name="odometry pose")
 
@@ -528,6 +611,8 @@ class KissOdometry:
         share = self.clock.share(pts, times, stamp)
         if times is None or self._previous is None or not self._kiss_config.data.deskew:
             return np.empty(0), self.last_delta  # no times, or the first scan: no motion to deskew with
+        if share is None and self.clock.timed and self.estimated_share:
+            share = self.estimated_share  # from the scans (a share of 0: the sweep does not move, nothing to deskew)
         if share is None:
             if self.clock.timed:
                 self.not_deskewed.append(len(self.fits) + 1)

@@ -26,7 +26,7 @@ import open3d as o3d
 from bufferx_o3d.transforms import as_transform, inverse, motion_power
 
 from .global_registration import GlobalRegistration
-from .odometry import SweepClock, deskew_points
+from .odometry import SweepClock, SweepShareEstimate, deskew_points
 
 QUIET, RESCUED, KEPT = 0, 1, 2
 """what an odometry row's flag says of its step: the check passed it; flagged and re-registered; flagged and
@@ -115,7 +115,9 @@ class ReplayOdometry:
     by the motion of its step where it has per-point times (``deskew``: the odometry's setting), else ``None``: the
     keyframe the loop closures and the map use."""
 
-    def __init__(self, cache: OdometryCache, make_odometry: Callable[[], Any], deskew: bool = True) -> None:
+    def __init__(
+        self, cache: OdometryCache, make_odometry: Callable[[], Any], deskew: bool = True, estimate: bool = True
+    ) -> None:
         self.cache = cache
         self._make = make_odometry
         self.deskew = deskew
@@ -125,7 +127,9 @@ class ReplayOdometry:
         self._anchor = np.eye(4)
         self._k = 0
         self._index: Optional[int] = None
-        self._last: Optional[tuple[np.ndarray, np.ndarray]] = None  # previous (scan, pose)
+        self._last: Optional[tuple] = None  # previous (scan, its point times, pose)
+        self.estimate = estimate
+        self._estimate = SweepShareEstimate()
         self.replayed = 0
         self.seconds = 0.0
         self._suspects: list[int] = []
@@ -157,7 +161,7 @@ class ReplayOdometry:
         self._sweep = self._sweep_of(scan, times, stamp, T)
         self._k += 1
         self._index = None
-        self._last = (scan, T)
+        self._last = (scan, times, T)
         self.seconds += time.perf_counter() - t0
         return as_transform(T, name="odometry pose")
 
@@ -167,9 +171,14 @@ class ReplayOdometry:
         """What :attr:`deskewed_scan` deskews ``scan`` by: the share of its step (from the pose before to ``T``,
         replayed or live) that its sweep spans; ``None`` where it is not deskewed."""
         share = self._clock.share(scan, times, stamp)
+        if self.deskew and share is None and self._clock.timed and self._last is not None and self.estimate:
+            # the recording does not say how far apart its scans are: the live odometry's estimate, found again
+            # from the same scans and poses
+            self._estimate.add(*self._last[:2], scan, times, inverse(self._last[2]) @ T)
+            share = self._estimate.share or None
         if not self.deskew or share is None or self._last is None:
             return None
-        return scan, times, motion_power(inverse(self._last[1]) @ T, share)
+        return scan, times, motion_power(inverse(self._last[2]) @ T, share)
 
     @property
     def deskewed_scan(self) -> Optional[np.ndarray]:
@@ -202,7 +211,7 @@ class ReplayOdometry:
         if self._kiss is None:
             self._kiss = self._make()
             if self._last is not None:  # after replayed poses: the odometry's map rebuilt from the last of them
-                last_scan, self._anchor = self._last
+                last_scan, _, self._anchor = self._last
                 self._kiss.register(last_scan)
         names = ("suspects", "rescued", "turned")  # flagged; repaired by BUFFER-X or by the turn search
         before = [len(getattr(self._kiss, name, ())) for name in names]

@@ -257,7 +257,10 @@ class Run:
             "deskew": DESKEW_RULE,
         }
         cache = OdometryCache(self.cache / cache_name, key, self.options.resume)
-        return ReplayOdometry(cache, lambda: self.make_odometry(kiss), deskew=kiss.deskew), kiss
+        replay = ReplayOdometry(
+            cache, lambda: self.make_odometry(kiss), deskew=kiss.deskew, estimate=kiss.estimate_sweep_share
+        )
+        return replay, kiss
 
     def write_settings(self, **resolved: Any) -> None:
         """``OUT/settings.json`` (into ``self.results``): the command, its options, the registration's resolved
@@ -356,9 +359,16 @@ def deskew_summary(odometry: Any) -> list[str]:
             f"deskew: {len(shares)} scans deskewed with their per-point times, each sweep spanning a median "
             f"{np.median(shares):.2f} of the time since the scan before"
         )
+    estimated = getattr(odometry, "estimated_share", None)
+    if estimated is not None:
+        lines.append(
+            f"deskew: the sweep's share of the motion between scans estimated from the scans' turning steps: "
+            f"{estimated:.2f} (the recording does not say how far apart its scans are)"
+        )
     if skipped:
         lines.append(
             f"deskew: {len(skipped)} scans with per-point times not deskewed: the time between scans is unknown "
             "(no timestamps, and point times relative to their sweep; --scan-period gives it)"
+            + (", before the estimate" if estimated is not None else "")
         )
     return lines

@@ -429,8 +429,9 @@ def test_map_deskews_each_sessions_keyframes_by_their_point_times(tmp_path) -> N
 def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_names_give_the_period(tmp_path) -> None:
     """Ouster-like PCD scans with a per-point ``t`` field (a 0.1 s sweep, scans 0.5 s apart): with file names that
     are times the summary reports each sweep spanning 0.2 of the time between scans; with counters for names
-    (``full0.pcd`` ...) the time between scans is unknown and the scans are not deskewed, which it says, until
-    ``--scan-period`` or the config's ``odometry.scan_period`` gives it."""
+    (``full0.pcd`` ...) the time between scans is unknown: the scans are not deskewed, which it says, until the
+    turning steps have told the share (``odometry.estimate_sweep_share``) or ``--scan-period`` or the config's
+    ``odometry.scan_period`` gives it."""
     from bufferx_o3d.io import write_point_cloud
     from bufferx_o3d.pipelines.simulation import simulate_handheld, sweep_skewed
 
@@ -446,8 +447,10 @@ def test_slam_deskews_a_folder_of_pcd_scans_by_their_point_times_where_their_nam
             assert "deskew: 11 scans deskewed with their per-point times" in r.stdout
             assert "spanning a median 0.20 of the time since the scan before" in r.stdout
         else:
-            assert "deskew: 11 scans with per-point times not deskewed: the time between scans is unknown" in r.stdout
+            assert "with per-point times not deskewed: the time between scans is unknown" in r.stdout
             assert "--scan-period" in r.stdout
+            # the first turning steps tell the share; the scans after the estimate are deskewed with it
+            assert "estimated from the scans' turning steps: 0.20" in r.stdout
             r = run("slam", folder, "--out", tmp_path / "out-flag", "--no-progress", "--query-every", "100",
                     "--scan-period", "0.5")  # fmt: skip
             assert r.exit_code == 0, r.output

@@ -392,10 +392,36 @@ def test_a_sweep_shorter_than_the_time_between_scans_is_deskewed_by_its_share_of
     off = {name: np.linalg.norm(cloud - truth, axis=1).mean() for name, cloud in
            (("bent", bent), ("deskewed", odometry.deskewed_scan))}  # fmt: skip
     assert off["deskewed"] < 0.5 * off["bent"], off
-    unstamped = KissOdometry(OdometryConfig())
+    unstamped = KissOdometry(OdometryConfig(estimate_sweep_share=False))
     for pts, t in scans:
         unstamped.register(pts, t)
     assert unstamped.not_deskewed == list(range(1, len(scans))) and unstamped.sweep_shares == []
+
+
+def test_without_stamps_the_sweeps_share_is_estimated_from_the_turning_steps(handheld) -> None:
+    """The same bent walk with no stamps: nothing says the scans are 0.5 s apart. The first turning steps tell the
+    share (0.2: the deskewing that makes consecutive scans keep each other's free space), the scans after them are
+    deskewed with it, and the last one, as the closures and the map get it, lies near the simulator's unbent scan
+    (without the estimate: not deskewed, bent)."""
+    scans = sweep_skewed(handheld, 0.2)
+    odometry = KissOdometry(OdometryConfig(estimate_sweep_share=False))
+    for pts, t in scans:
+        odometry.register(pts, t)
+    assert odometry.estimated_share is None and odometry.deskewed_scan is None
+    odometry = KissOdometry(OdometryConfig())
+    for pts, t in scans:
+        odometry.register(pts, t)
+    assert odometry.estimated_share == pytest.approx(0.2, abs=0.05)  # 1/6 here: the shares near 0.2 all but tie
+    first = odometry.not_deskewed[-1] + 1  # deskewed from the scan after the estimate on
+    assert first <= 14 and odometry.not_deskewed == list(range(1, first))  # 13 here: five turning steps
+    assert (
+        np.allclose(odometry.sweep_shares, odometry.estimated_share)
+        and len(odometry.sweep_shares) == len(scans) - first
+    )
+    bent, truth = scans[-1][0], handheld.scans[-1]
+    off = {name: np.linalg.norm(cloud - truth, axis=1).mean() for name, cloud in
+           (("bent", bent), ("deskewed", odometry.deskewed_scan))}  # fmt: skip
+    assert off["deskewed"] < 0.5 * off["bent"], off
 
 
 def test_a_sweeps_length_is_read_in_the_unit_that_makes_it_one():

@@ -375,6 +375,8 @@ SHARE_TURN_DEG = 10.0
 little to tell the shares apart"""
 SHARE_STEPS = 5
 """the estimate sums the curves of this many steps"""
+SHARE_PENDING = 64
+"""scans before the estimate whose times and steps are kept for deskewing their keyframes later"""
 SHARE_MAX_VIOLATION = 0.01
 """a step's curve counts only where its best share leaves at most this much in free space (a step that is itself
 wrong violates at every share) and its worst at least this much more (a share makes a difference)"""
@@ -407,23 +409,47 @@ class SweepShareEstimate:
     """The sweep's share of the motion between scans, from the scans of a recording that does not say how far apart
     they are: :meth:`add` each step between two scans that were not deskewed; after :data:`SHARE_STEPS` steps whose
     :func:`sweep_share_curve` tells, :attr:`share` is the candidate with the least summed violation (``None``
-    before). The same steps give the same estimate, so a run replayed from a cache finds it again."""
+    before). The same steps give the same estimate, so a run replayed from a cache finds it again. The scans added
+    before it (``index``) keep their times and steps, at most :data:`SHARE_PENDING` of them, so that their keyframes
+    can be deskewed once it is known (:meth:`deskew_pending`)."""
 
     def __init__(self) -> None:
         self.curves: list[np.ndarray] = []
         self.share: Optional[float] = None
+        self._pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def add(
         self, previous: np.ndarray, previous_times: Optional[np.ndarray], scan: np.ndarray, times: np.ndarray,
-        step: np.ndarray,
+        step: np.ndarray, index: Optional[int] = None,
     ) -> None:  # fmt: skip
-        if self.share is not None or previous_times is None or len(previous_times) != len(previous):
+        if self.share is not None:
             return
-        curve = sweep_share_curve(previous, previous_times, scan, times, step)
-        if curve is not None:
-            self.curves.append(curve)
-            if len(self.curves) >= SHARE_STEPS:
-                self.share = SHARE_CANDIDATES[int(np.argmin(np.sum(self.curves, axis=0)))]
+        if previous_times is not None and len(previous_times) == len(previous):
+            curve = sweep_share_curve(previous, previous_times, scan, times, step)
+            if curve is not None:
+                self.curves.append(curve)
+                if len(self.curves) >= SHARE_STEPS:
+                    self.share = SHARE_CANDIDATES[int(np.argmin(np.sum(self.curves, axis=0)))]
+        if index is not None and len(self._pending) < SHARE_PENDING:  # not deskewed: the share was not known yet
+            self._pending[index] = (times, step)
+
+    def discard(self, index: int) -> None:
+        """Forget a scan added before the share was known that was deskewed after all (the one whose step made the
+        estimate, where its keyframe is taken after it)."""
+        self._pending.pop(index, None)
+
+    def deskew_pending(self, keyframes: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """Once :attr:`share` is known (and not 0): the ``keyframes`` (index -> points as recorded) of the scans
+        added before it, deskewed by it (float32), each once; else nothing."""
+        if not self.share or not self._pending:
+            return {}
+        out = {
+            k: deskew_points(keyframes[k], times, motion_power(step, self.share)).astype(np.float32)
+            for k, (times, step) in self._pending.items()
+            if k in keyframes
+        }
+        self._pending.clear()
+        return out
 
 
 GlobalRegistration = Callable[[np.ndarray, np.ndarray], Any]
@@ -492,6 +518,11 @@ class KissOdometry:
         """The last scan deskewed by the share of its step that its sweep spans (:func:`deskew_points`), the keyframe
         a loop closure or a map should use; ``None`` where it was not deskewed."""
         return None if self._sweep is None else deskew_points(*self._sweep)
+
+    def redeskew(self, keyframes: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """The keyframes (index -> points) of the scans not deskewed before :attr:`estimated_share` was known,
+        deskewed by it, each once (:meth:`SweepShareEstimate.deskew_pending`); nothing before."""
+        return self.sweep_estimate.deskew_pending(keyframes)
 
     @property
     def estimated_share(self) -> Optional[float]:
@@ -592,7 +623,8 @@ class KissOdometry:
             p["threshold"].update_model_deviation(deviation)
         p["map"].update(down, pose)
         if k in self.not_deskewed and self.settings.estimate_sweep_share:
-            self.sweep_estimate.add(self._previous, self._previous_times, pts, times, inverse(self.last_pose) @ pose)
+            step = inverse(self.last_pose) @ pose
+            self.sweep_estimate.add(self._previous, self._previous_times, pts, times, step, index=k)
         self.last_delta = inverse(self.last_pose) @ pose
         self.last_pose = pose
         self._previous = pts

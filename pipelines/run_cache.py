@@ -174,11 +174,19 @@ class ReplayOdometry:
         if self.deskew and share is None and self._clock.timed and self._last is not None and self.estimate:
             # the recording does not say how far apart its scans are: the live odometry's estimate, found again
             # from the same scans and poses
-            self._estimate.add(*self._last[:2], scan, times, inverse(self._last[2]) @ T)
+            self._estimate.add(*self._last[:2], scan, times, inverse(self._last[2]) @ T, index=self._k)
             share = self._estimate.share or None
+            if share is not None:  # this scan's keyframe is deskewed by it already
+                self._estimate.discard(self._k)
         if not self.deskew or share is None or self._last is None:
             return None
         return scan, times, motion_power(inverse(self._last[2]) @ T, share)
+
+    def redeskew(self, keyframes: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+        """The keyframes (index -> points, counted from the first scan registered here) of the scans not deskewed
+        before the sweep share was estimated, deskewed by it, each once; nothing before
+        (:meth:`.odometry.SweepShareEstimate.deskew_pending`)."""
+        return self._estimate.deskew_pending(keyframes)
 
     @property
     def deskewed_scan(self) -> Optional[np.ndarray]:

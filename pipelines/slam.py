@@ -126,6 +126,9 @@ class LoopClosingSLAM:
             pts = deskewed
         if k % self.config.keyframe_every == 0:
             self.keyframes[k] = pts.astype(np.float32)
+        redeskew = getattr(self._odometry, "redeskew", None) if times is not None else None
+        if redeskew is not None:  # the sweep's share just estimated: the keyframes taken before it, deskewed
+            self.keyframes.update(redeskew(self.keyframes))
         self.odometry_poses.append(T_odo)
         if k == 0:
             self.graph.add_node(0, T_odo, fixed=True)

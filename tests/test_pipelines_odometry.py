@@ -422,6 +422,14 @@ def test_without_stamps_the_sweeps_share_is_estimated_from_the_turning_steps(han
     off = {name: np.linalg.norm(cloud - truth, axis=1).mean() for name, cloud in
            (("bent", bent), ("deskewed", odometry.deskewed_scan))}  # fmt: skip
     assert off["deskewed"] < 0.5 * off["bent"], off
+    # the keyframes taken before the estimate, deskewed by it afterwards (LoopClosingSLAM swaps them in), once
+    raw = {k: pts for k, (pts, _) in enumerate(scans)}
+    later = odometry.redeskew(raw)
+    assert sorted(later) == list(range(1, first)) and odometry.redeskew(raw) == {}
+    off = {k: (np.linalg.norm(raw[k] - handheld.scans[k], axis=1).mean(),
+               np.linalg.norm(later[k] - handheld.scans[k], axis=1).mean()) for k in later}  # fmt: skip
+    bent_off, deskewed_off = np.mean(list(off.values()), axis=0)  # 0.40 and 0.09 m here
+    assert deskewed_off < 0.5 * bent_off, off
 
 
 def test_a_sweeps_length_is_read_in_the_unit_that_makes_it_one():
@@ -431,3 +439,20 @@ def test_a_sweeps_length_is_read_in_the_unit_that_makes_it_one():
         assert sweep_seconds(np.linspace(0.0, 0.1, 50) * scale + 7 * scale) == pytest.approx(0.1)
     assert sweep_seconds(np.linspace(-0.1, 0.0, 50)) == pytest.approx(0.1)  # Velodyne: seconds before the last point
     assert sweep_seconds(np.zeros(10)) is None and sweep_seconds(np.array([0.0, 3.0])) is None
+
+
+def test_the_slam_keyframes_taken_before_the_estimate_are_deskewed_by_it(handheld) -> None:
+    """LoopClosingSLAM swaps in the keyframes the odometry deskews once the sweep's share is known: the scans
+    before the estimate are no longer kept as bent as recorded (the loop closes on a walk's first scans)."""
+    from bufferx_o3d.pipelines.slam import LoopClosingSLAM
+
+    scans = sweep_skewed(handheld, 0.2)
+    slam = LoopClosingSLAM(global_registration=_no_pose)
+    for pts, t in scans:
+        slam.add_scan(pts, t)
+    odometry = slam._odometry
+    assert odometry.estimated_share == pytest.approx(0.2, abs=0.05)
+    before = range(1, odometry.not_deskewed[-1] + 1)
+    bent = np.mean([np.linalg.norm(scans[k][0] - handheld.scans[k], axis=1).mean() for k in before])
+    kept = np.mean([np.linalg.norm(slam.keyframes[k] - handheld.scans[k], axis=1).mean() for k in before])
+    assert kept < 0.5 * bent, (kept, bent)  # 0.09 against 0.40 m

@@ -114,13 +114,18 @@ class MapRun(Run):
                 kiss_configs.append(kiss.kiss_config().model_dump(mode="json"))
                 task = bar.add_task(f"session {s} odometry", total=total)
                 track, scans, used = Track(), [], 0
+                keyed: dict[int, int] = {}  # the odometry's count of a keyframe's scan -> its place in scans
                 for frame in frames:
                     odometry.next_frame(frame.index)
                     T = odometry.register(frame.points, frame.times, self.scan_time(frame))
                     if used % every == 0:
                         track.add(frame, T)
                         deskewed = odometry.deskewed_scan if frame.times is not None else None
+                        keyed[used] = len(scans)
                         scans.append(frame.points if deskewed is None else deskewed)  # without its sweep's motion
+                    if frame.times is not None:  # the sweep's share just estimated: the keyframes before it, deskewed
+                        for k, points in odometry.redeskew({k: scans[i] for k, i in keyed.items()}).items():
+                            scans[keyed[k]] = points
                     used += 1
                     bar.update(task, completed=(frame.index - select.start) // select.stride + 1)
                 self.timings["odometry"] = self.timings.get("odometry", 0.0) + odometry.seconds

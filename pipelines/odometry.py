@@ -14,11 +14,11 @@ points); where that fits the map no better, it is re-registered onto the previou
 pose fits the map better is kept; the constant-velocity prediction is reseeded from it. Three more signs make a step suspect: ICP moved it many voxels from
 the prediction (a slide along a corridor, which fits the map as well as the truth), the step is far longer than
 the recent trusted steps (a jump: once a wrong step is in, the constant-velocity prediction repeats it, and ICP
-settles beside the repeat, fitting a map those scans have just filled), or the pose puts the scan where the
-previous scan's sensor saw through, or the other way round (the **free-space test**, :mod:`.free_space`: a scan
-laid onto walls seen before fits the map as well as the truth, but crosses space the previous scan saw empty). On a
-quiet step the check costs one voxel look-up of the scan and the two scans' range images (about 10 ms for 25k
-points).
+settles beside the repeat, fitting a map those scans have just filled), or, with the **free-space test** on
+(``max_free_space_violation``, off by default), the pose puts the scan where the previous scan's sensor saw
+through, or the other way round (:mod:`.free_space`: a scan laid onto walls seen before fits the map as well as the
+truth, but crosses space the previous scan saw empty). On a quiet step the check costs one voxel look-up of the
+scan (and with the free-space test a range image of it and two look-ups, 3-10 ms).
 """
 
 from __future__ import annotations
@@ -62,10 +62,10 @@ MIN_POINTS_PER_VOXEL = 5
 MIN_TRUSTED_STEPS = 3
 """the jump test waits for this many trusted steps to measure the recent motion by"""
 TURN_AXIS_MIN_DEG = 5.0
+"""trusted steps turning more than this many degrees teach the turn search its axis (:attr:`KissOdometry.turn_axis`)"""
 FREE_SPACE_POINTS = 20_000
 """the free-space test measures its shares on at most this many points of each scan (every k-th; the range images
 keep every point): 2 ms instead of 20 ms a pose for two OS0-128 scans of 123k points, the same share to 0.05 %"""
-"""trusted steps turning more than this many degrees teach the turn search its axis (:attr:`KissOdometry.turn_axis`)"""
 DESKEW_RULE = "sweep share"
 """how scans are deskewed (:meth:`KissOdometry._deskewing`), part of the odometry cache's key: a cache made under
 another rule is not replayed"""
@@ -420,12 +420,15 @@ class SweepShareEstimate:
 
     def add(
         self, previous: np.ndarray, previous_times: Optional[np.ndarray], scan: np.ndarray, times: np.ndarray,
-        step: np.ndarray, index: Optional[int] = None,
+        step: np.ndarray, index: Optional[int] = None, curve: Any = "compute",
     ) -> None:  # fmt: skip
+        """Add the step between ``previous`` and ``scan`` (``curve``: its :func:`sweep_share_curve`, or ``None``,
+        where an odometry that saw the same two scans and step made it already)."""
         if self.share is not None:
             return
         if previous_times is not None and len(previous_times) == len(previous):
-            curve = sweep_share_curve(previous, previous_times, scan, times, step)
+            if isinstance(curve, str):
+                curve = sweep_share_curve(previous, previous_times, scan, times, step)
             if curve is not None:
                 self.curves.append(curve)
                 if len(self.curves) >= SHARE_STEPS:

@@ -130,6 +130,7 @@ class ReplayOdometry:
         self._last: Optional[tuple] = None  # previous (scan, its point times, pose)
         self.estimate = estimate
         self._estimate = SweepShareEstimate()
+        self._live_curve: Any = "compute"  # the sweep-share curve the live odometry made of the last step (or None)
         self.replayed = 0
         self.seconds = 0.0
         self._suspects: list[int] = []
@@ -174,7 +175,9 @@ class ReplayOdometry:
         if self.deskew and share is None and self._clock.timed and self._last is not None and self.estimate:
             # the recording does not say how far apart its scans are: the live odometry's estimate, found again
             # from the same scans and poses
-            self._estimate.add(*self._last[:2], scan, times, inverse(self._last[2]) @ T, index=self._k)
+            # a live odometry that has seen every scan made this step's curve already: the same scans, the same step
+            curve = self._live_curve if self.replayed == 0 and self._kiss is not None else "compute"
+            self._estimate.add(*self._last[:2], scan, times, inverse(self._last[2]) @ T, index=self._k, curve=curve)
             share = self._estimate.share or None
             if share is not None:  # this scan's keyframe is deskewed by it already
                 self._estimate.discard(self._k)
@@ -223,7 +226,13 @@ class ReplayOdometry:
                 self._kiss.register(last_scan)
         names = ("suspects", "rescued", "turned")  # flagged; repaired by BUFFER-X or by the turn search
         before = [len(getattr(self._kiss, name, ())) for name in names]
+        estimate = getattr(self._kiss, "sweep_estimate", None)
+        curves = len(estimate.curves) if estimate is not None else 0
         live = self._kiss.register(scan, **timing(times, stamp))
+        if estimate is None or not getattr(self._kiss.settings, "estimate_sweep_share", False):
+            self._live_curve = "compute"  # an odometry that estimates nothing: the replay computes the curve itself
+        else:
+            self._live_curve = estimate.curves[curves] if len(estimate.curves) > curves else None
         flagged, rescued, turned = (len(getattr(self._kiss, name, ())) > n for name, n in zip(names, before))
         return self._anchor @ live, (RESCUED if rescued or turned else KEPT) if flagged else QUIET
 

@@ -192,9 +192,10 @@ class OdometryConfig(BaseModel):
         "saw empty; the turn search then prefers the starts that pass it). Tuning seed 0: on the Livox Avia walk "
         "it flags 70 of the 80 KISS-ICP steps more than 0.3 m or 3 deg off and none of the 39 right ones; on the "
         "kitti-like lap 5 steps 0.9-3.5 deg off that nothing else flags, whose re-registration takes the lap's "
-        "odometry from 1.39 to 0.10 m. Off by default because a handheld sensor's turning sweep bends its scans: "
-        "on the swept OS1-64 and VLP-16 walks (scans bent by a fifth of the motion between them) it marks 8-11 "
-        "right steps not trusted, deskewed or not, which the closures then do not judge through",
+        "odometry from 1.39 to 0.10 m. It judges the pose the deskewing passes end at, so a scan with per-point "
+        "times bent by a turning sweep passes (swept walks of tuning seed 0: 1 and 0 right steps not trusted). Off "
+        "by default because a bent scan without per-point times is never deskewed: on those walks it marks 14 and "
+        "5 right steps not trusted, and the closures do not judge through a step not trusted",
     )
     turn_search_deg: float = Field(
         60.0,
@@ -601,7 +602,6 @@ class KissOdometry:
         if k == 0:
             pose = guess
         else:
-            pose = self._align(source, guess)
             deskew = None
             if len(stamps):
                 share = self.sweep_shares[-1]
@@ -610,13 +610,14 @@ class KissOdometry:
                     """The scan as KISS-ICP preprocesses it, deskewed by the motion to the pose ``T``."""
                     return p["preprocessor"].preprocess(pts, stamps, motion_power(inverse(self.last_pose) @ T, share))
 
-            pose = self._check(k, pts, source, guess, pose, frame, deskew)
-            for _ in range(self.settings.deskew_passes - 1 if len(stamps) else 0):
-                # deskewed by the predicted motion: again by the motion the step found, and ICP from there
-                step = motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])
-                frame = p["preprocessor"].preprocess(pts, stamps, step)
-                down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
-                pose = self._align(p["voxelize"](down, cfg.mapping.voxel_size * 1.5), pose)
+            # the step check judges ICP's pose after the deskewing passes: a fast turn bends the scan deskewed by
+            # the prediction, and ICP's first pose on it is off by that bend until the next pass corrects it
+            pose, frame, down, source = self._deskew_again(pts, stamps, self._align(source, guess), frame, down, source)
+            checked, trusted, violation, free = self._check(k, pts, source, guess, pose, frame, deskew)
+            if checked is not pose:  # repaired: deskewed again by the repaired pose's motion, and judged there
+                checked, frame, down, source = self._deskew_again(pts, stamps, checked, frame, down, source)
+                free = None
+            pose = self._settle(k, checked, trusted, violation, free)
         self._sweep = (
             (pts, times, motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])) if len(stamps) else None
         )
@@ -634,6 +635,28 @@ class KissOdometry:
         self._previous_times = times
         self._previous_frame = frame
         return as_transform(pose, name="odometry pose")
+
+    def _deskew_again(
+        self,
+        pts: np.ndarray,
+        stamps: np.ndarray,
+        pose: np.ndarray,
+        frame: np.ndarray,
+        down: np.ndarray,
+        source: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The deskewing passes after the first (``deskew_passes - 1``; none for a scan without per-point times):
+        the scan ``pts`` deskewed again by the share of the motion to ``pose`` its sweep spans, and ICP from
+        ``pose`` on it. Returns the pose, the deskewed scan, its map points and its registration points (``frame``,
+        ``down`` and ``source`` as they are where no pass runs)."""
+        p, cfg = self._parts, self._kiss_config
+        for _ in range(self.settings.deskew_passes - 1 if len(stamps) else 0):
+            step = motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])
+            frame = p["preprocessor"].preprocess(pts, stamps, step)
+            down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
+            source = p["voxelize"](down, cfg.mapping.voxel_size * 1.5)
+            pose = self._align(source, pose)
+        return pose, frame, down, source
 
     def _deskewing(
         self, pts: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float]
@@ -692,15 +715,17 @@ class KissOdometry:
         pose: np.ndarray,
         frame: np.ndarray,
         deskew: Optional[Callable[[np.ndarray], np.ndarray]] = None,
-    ) -> np.ndarray:
+    ) -> tuple[np.ndarray, bool, Optional[Callable[[np.ndarray], float]], float]:
         """The step check of scan ``k`` (``pts`` as recorded, ``frame`` as KISS-ICP preprocessed it: cut to the range
-        and deskewed by the prediction; ``deskew``: pose -> the scan deskewed by the motion to that pose, for a scan
-        with per-point times): ``pose`` (ICP's from the prediction ``guess``) kept, or the repaired pose (the turn
-        search's, else the re-registration's) where it fits the map better."""
+        and deskewed by ``pose``'s motion, after the deskewing passes; ``deskew``: pose -> the scan deskewed by the
+        motion to that pose, for a scan with per-point times): ``pose`` (ICP's from the prediction ``guess``) kept,
+        or the repaired pose (the turn search's, else the re-registration's) where it fits the map better. Returns
+        that pose, whether it is trusted so far, the free-space test (pose -> violation; ``None`` with the check
+        off) that :meth:`_settle` asks of the final pose, and ICP's pose's violation."""
         if not self.settings.safety_net:
             self.fits.append(float("nan"))
             self.violations.append(float("nan"))
-            return pose
+            return pose, True, None, float("nan")
         map_points = self._parts["map"].point_cloud()
         voxel = self._kiss_config.mapping.voxel_size
         occupied = np.unique(_voxel_keys(map_points, voxel))  # once a step, for both poses' fits
@@ -723,7 +748,23 @@ class KissOdometry:
                     self.rescued.append(k)
                     pose, fit, trusted = rescued, rescued_fit, True
         self.fits.append(fit)
-        if pose is not icp_pose:
+        return pose, trusted, violation, free if pose is icp_pose else float("nan")
+
+    def _settle(
+        self,
+        k: int,
+        pose: np.ndarray,
+        trusted: bool,
+        violation: Optional[Callable[[np.ndarray], float]],
+        free: Optional[float],
+    ) -> np.ndarray:
+        """The verdict on scan ``k``'s final ``pose`` (after the check and the deskewing passes; ``free``: its
+        free-space violation where the check measured it already, else ``None``): the violation recorded, a repair
+        that still fails the test not trusted (:attr:`distrusted`), and a trusted step added to the jump test's
+        steps and the turn axis."""
+        if violation is None:  # the step check is off
+            return pose
+        if free is None or not np.isfinite(free):
             free = violation(pose)
         self.violations.append(free)
         limit = self.settings.max_free_space_violation

@@ -398,6 +398,22 @@ def test_a_sweep_shorter_than_the_time_between_scans_is_deskewed_by_its_share_of
     assert unstamped.not_deskewed == list(range(1, len(scans))) and unstamped.sweep_shares == []
 
 
+def test_the_free_space_test_judges_a_bent_scan_at_the_pose_its_deskewing_passes_end_at(handheld) -> None:
+    """A turning sweep bends each scan (a fifth of the motion between scans here). Deskewed by the prediction,
+    a fast turn's scan is still bent and ICP's first pose on it is off by the bend; judged there, right steps
+    violate the previous scan's free space by 2-10 %. Judged after the second pass, no right step is refused."""
+    from bufferx_o3d.pipelines.free_space import MAX_VIOLATION
+
+    scans = sweep_skewed(handheld, 0.2)
+    odometry = KissOdometry(OdometryConfig(max_free_space_violation=MAX_VIOLATION))
+    poses = [odometry.register(pts, t, stamp=0.5 * k) for k, (pts, t) in enumerate(scans)]
+    _every_step_right(poses, _truth(handheld), degrees=3.0)
+    assert odometry.suspects, "no step was checked beyond the quiet ones"
+    assert odometry.unrepaired == [] and odometry.distrusted == []
+    # measured 0.0011 at most (0.024 when judged after the first pass only): 13x inside the bar
+    assert max(odometry.violations) < 0.5 * MAX_VIOLATION, max(odometry.violations)
+
+
 def test_without_stamps_the_sweeps_share_is_estimated_from_the_turning_steps(handheld) -> None:
     """The same bent walk with no stamps: nothing says the scans are 0.5 s apart. The first turning steps tell the
     share (0.2: the deskewing that makes consecutive scans keep each other's free space), the scans after them are

@@ -14,7 +14,9 @@ whatever the drift over the lap. The tolerance grows with that path, as odometry
 consistent (a maximum clique; ties: the higher total fitness). A closure that agrees with no other (a loop
 closed by one revisit) is accepted alone only when its registration is confident (fitness and correspondence
 count, ``single_*``) and it is the most confident of the closures left; the robust pose graph
-(:mod:`bufferx_o3d.pipelines.pose_graph`) stays the second line of defence.
+(:mod:`bufferx_o3d.pipelines.pose_graph`) stays the second line of defence. Through an odometry step known to be
+wrong no two closures vouch for or contradict each other, so the closures beyond it form a set of their own
+(:func:`choose`).
 
 The same test serves :func:`~bufferx_o3d.pipelines.loop_closure.find_loop_closures`,
 :class:`~bufferx_o3d.pipelines.slam.LoopClosingSLAM`, multiway registration, the revisits of
@@ -141,6 +143,11 @@ class ConsistencyMatrix:
     def consistent(self) -> np.ndarray:
         return self._cycles & ~self._crossed
 
+    @property
+    def contradicts(self) -> np.ndarray:
+        """The pairs whose cycle test fails through odometry that is trusted (not crossing an untrusted step)."""
+        return ~self._cycles & ~self._crossed
+
     def add(
         self,
         closures: Sequence[Any],
@@ -235,7 +242,10 @@ def select_consistent(
 
     ``untrusted``: odometry steps (step ``k`` from pose ``k - 1`` to pose ``k``) that are not to be believed (the
     odometry's own check flagged them and could not repair them). Two closures whose cycle runs through such a
-    step cannot vouch for each other: their agreement would rest on odometry known to be wrong.
+    step cannot vouch for each other: their agreement would rest on odometry known to be wrong. Nor can they
+    contradict each other, so a further mutually consistent set from two places or more, which the closures
+    accepted cannot judge, is accepted too (:func:`choose`): the closures beyond an odometry failure are the ones
+    that repair it.
 
     ``matrix``: a :class:`ConsistencyMatrix` that holds ``closures`` in this order, already tested (the
     incremental use: :class:`~bufferx_o3d.pipelines.slam.LoopClosingSLAM` decides again after every closure);
@@ -250,15 +260,17 @@ def select_consistent(
         if len(matrix.closures) != len(closures) or any(a is not b for a, b in zip(matrix.closures, closures)):
             raise ValueError("select_consistent: the matrix holds other closures than those given")
         consistent = matrix.consistent[np.ix_(verified, verified)]
+        contradicts = matrix.contradicts[np.ix_(verified, verified)]
     else:
-        consistent = consistency_matrix(
+        cycles = consistency_matrix(
             [correction(c.T_i_j, poses[c.i], poses[c.j]) for c in chosen],
             [poses[c.j][:3, 3] for c in chosen],
             path_between([lengths[c.i] for c in chosen], [lengths[c.j] for c in chosen]),
             cfg,
         )
-        consistent &= ~crosses(chosen, untrusted)
-    keep, reasons = choose(chosen, consistent, cfg)
+        crossed = crosses(chosen, untrusted)
+        consistent, contradicts = cycles & ~crossed, ~cycles & ~crossed
+    keep, reasons = choose(chosen, consistent, cfg, contradicts)
     for idx, k in enumerate(verified):
         if idx not in keep:
             out[k] = replace(closures[k], accepted=False, reason=reasons[idx])
@@ -293,18 +305,40 @@ def distinct_places(closures: Sequence[Any], group: Sequence[int]) -> int:
 
 
 def choose(
-    closures: Sequence[Any], consistent: np.ndarray, config: ClosureConsistencyConfig
+    closures: Sequence[Any],
+    consistent: np.ndarray,
+    config: ClosureConsistencyConfig,
+    contradicts: Optional[np.ndarray] = None,
 ) -> tuple[set[int], dict[int, str]]:
     """Indices of the accepted closures among verified ``closures`` with their ``consistent`` matrix, and the
-    reason for each of the others."""
-    cliques = maximal_cliques(consistent)
-    # distinct places first: one keyframe that a wrong registration matches to several neighbouring scans, or several
-    # keyframes to one scan, backs a set once (a repetitive scene's look-alike), then the set's size and fitness
-    best = max(cliques, key=lambda g: (distinct_places(closures, g), len(g), sum(closures[k].fitness for k in g)))
-    others = [k for k in range(len(closures)) if k not in best]
+    reason for each of the others.
+
+    ``contradicts``: the pairs whose cycle test failed through trusted odometry (the others that are not
+    ``consistent`` cross a step not trusted: neither proven nor refuted). With it, after the best set, the best
+    mutually consistent set from two places or more among the closures no accepted one contradicts is accepted
+    too, and so on: beyond an odometry failure the closures accepted before cannot judge the later ones."""
+
+    def rank(g: Sequence[int]) -> tuple:
+        # distinct places first: one keyframe that a wrong registration matches to several neighbouring scans, or
+        # several keyframes to one scan, backs a set once (a repetitive scene's look-alike), then size and fitness
+        return distinct_places(closures, g), len(g), sum(closures[k].fitness for k in g)
+
+    best = max(maximal_cliques(consistent), key=rank)
     if distinct_places(closures, best) >= 2:
-        why = f"not consistent with the {len(best)} mutually consistent closures accepted (PCM)"
-        return set(best), {k: why for k in others}
+        accepted = set(best)
+        while contradicts is not None:
+            free = [k for k in range(len(closures)) if k not in accepted and not contradicts[k, sorted(accepted)].any()]
+            if not free:
+                break
+            group = [
+                free[v]
+                for v in max(maximal_cliques(consistent[np.ix_(free, free)]), key=lambda g: rank([free[v] for v in g]))
+            ]
+            if distinct_places(closures, group) < 2:
+                break
+            accepted |= set(group)
+        why = f"not consistent with the {len(accepted)} mutually consistent closures accepted (PCM)"
+        return accepted, {k: why for k in range(len(closures)) if k not in accepted}
     confident = [
         k
         for k, c in enumerate(closures)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal, Optional, Sequence
 
 import numpy as np
 import open3d as o3d
@@ -58,6 +58,13 @@ class PoseGraphConfig(BaseModel):
     optimizer: Literal["lm", "gnc", "isam2"] = "lm"
     odometry_noise: EdgeNoise = EdgeNoise(rotation_deg=0.5, translation=0.05)
     loop_noise: EdgeNoise = EdgeNoise(rotation_deg=1.0, translation=0.1)
+    untrusted_odometry_noise: EdgeNoise = Field(
+        EdgeNoise(rotation_deg=60.0, translation=10.0),
+        description="an odometry step its own check flagged and could not repair: looser than the failures a "
+        "missed fast turn leaves (11-36 deg, 2-4 m), so where closures reach beyond it they, not the step, place "
+        "what follows (a walk failed by 20 deg: 0.016 m off the truth after the closures, 0.13 m at 30 deg / 3 m); "
+        "where none does, the step alone holds it as it was",
+    )
     loop_kernel: Kernel = Field("cauchy", description="M-estimator on loop closures for 'lm' and 'isam2'")
     kernel_threshold: float = Field(
         3.0, gt=0, description="kernel width in whitened units (standard deviations of the edge noise)"
@@ -114,15 +121,21 @@ class PoseGraph:
             self._isam = gtsam.ISAM2(params)
 
     @classmethod
-    def from_odometry(cls, poses, closures=(), config: Optional[PoseGraphConfig] = None) -> "PoseGraph":
+    def from_odometry(
+        cls, poses, closures=(), config: Optional[PoseGraphConfig] = None, untrusted: Sequence[int] = ()
+    ) -> "PoseGraph":
         """A graph of one trajectory: nodes at the odometry ``poses`` (the first fixed), an odometry edge between
         consecutive ones and a loop edge for each accepted closure (anything with ``i``, ``j``, ``T_i_j`` and
-        ``accepted``, such as :class:`~bufferx_o3d.pipelines.loop_closure.LoopClosure`); not yet optimized."""
+        ``accepted``, such as :class:`~bufferx_o3d.pipelines.loop_closure.LoopClosure`); not yet optimized.
+        ``untrusted``: odometry steps (step ``k`` joins poses ``k - 1`` and ``k``) held with
+        ``untrusted_odometry_noise``."""
         graph = cls(config)
+        loose = graph.config.untrusted_odometry_noise.information()
+        steps = set(int(s) for s in untrusted)
         for k, T in enumerate(poses):
             graph.add_node(k, T, fixed=k == 0)
             if k:
-                graph.add_edge(k - 1, k, relative_pose(T, poses[k - 1]))
+                graph.add_edge(k - 1, k, relative_pose(T, poses[k - 1]), information=loose if k in steps else None)
         for c in closures:
             if c.accepted:
                 graph.add_edge(c.i, c.j, c.T_i_j, kind="loop")

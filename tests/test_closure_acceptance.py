@@ -8,9 +8,14 @@ import pytest
 
 pytest.importorskip("gtsam")
 
-from bufferx_o3d.pipelines.closure_consistency import ClosureConsistencyConfig, select_consistent  # noqa: E402
+from bufferx_o3d.pipelines.closure_consistency import (  # noqa: E402
+    ClosureConsistencyConfig,
+    ConsistencyMatrix,
+    select_consistent,
+)
 from bufferx_o3d.pipelines.global_registration import make_global_registration  # noqa: E402
 from bufferx_o3d.pipelines.loop_closure import LoopClosure, LoopClosureConfig, path_lengths  # noqa: E402
+from bufferx_o3d.pipelines.pose_graph import PoseGraph  # noqa: E402
 from bufferx_o3d.pipelines.simulation import simulate_handheld  # noqa: E402
 from bufferx_o3d.pipelines.slam import LoopClosingSLAM, SLAMConfig  # noqa: E402
 from bufferx_o3d.transforms import inverse, make_transform, relative_pose, rotation_error  # noqa: E402
@@ -135,6 +140,67 @@ def test_closures_do_not_vouch_for_each_other_through_odometry_the_check_could_n
     # a flagged step outside both closures' cycle changes nothing
     outside = select_consistent([right, wrong], odometry, lengths, ClosureConsistencyConfig(), untrusted=[85])
     assert [c.accepted for c in outside] == [True, True]
+
+
+def _beyond_a_failure():
+    """A straight walk whose odometry turned 20 deg and slid 1 m at step 70 without noticing, and four right
+    closures: two that reach back from before the failure (scans 50 and 54), two from beyond it (80 and 84)."""
+    truth = [make_transform(np.eye(3), [float(k), 0.0, 0.0]) for k in range(90)]
+    failure = make_transform(_yaw(20.0), [0.0, 1.0, 0.0])
+    odometry = truth[:70] + [truth[69] @ failure @ relative_pose(T, truth[69]) for T in truth[70:]]
+    closures = [_closure(i, j, relative_pose(truth[j], truth[i])) for i, j in ((10, 50), (14, 54), (20, 80), (24, 84))]
+    return truth, odometry, closures
+
+
+def test_closures_beyond_an_odometry_failure_are_accepted_as_a_set_of_their_own() -> None:
+    """Through a step the odometry's check flagged and could not repair, the closures before it and those beyond
+    it can neither vouch for nor contradict each other: each pair, consistent within itself, is accepted. Taken
+    for trusted, the failure makes the pairs contradict each other and one pair is thrown away."""
+    truth, odometry, closures = _beyond_a_failure()
+    lengths = path_lengths(odometry)
+    flagged = select_consistent(closures, odometry, lengths, ClosureConsistencyConfig(), untrusted=[70])
+    assert [c.accepted for c in flagged] == [True] * 4, [c.reason for c in flagged]
+    trusted = select_consistent(closures, odometry, lengths, ClosureConsistencyConfig())
+    assert sum(c.accepted for c in trusted) == 2, [c.reason for c in trusted]
+    # incremental, as LoopClosingSLAM decides: the same
+    matrix = ConsistencyMatrix()
+    matrix.add(closures, odometry, lengths, untrusted=[70])
+    again = select_consistent(closures, odometry, lengths, ClosureConsistencyConfig(), [70], matrix=matrix)
+    assert [c.accepted for c in again] == [True] * 4
+    # a set beyond the failure that contradicts the accepted ones through trusted odometry is still rejected
+    wrong = [_closure(30, j, make_transform(_yaw(90.0), [0.0, 4.0, 0.0]) @ relative_pose(truth[j], truth[30]))
+             for j in (56, 60)]  # fmt: skip
+    mixed = select_consistent(closures + wrong, odometry, lengths, ClosureConsistencyConfig(), untrusted=[70])
+    assert [c.accepted for c in mixed] == [True] * 4 + [False] * 2, [c.reason for c in mixed]
+
+
+def test_the_pose_graph_lets_closures_beyond_a_flagged_step_place_what_follows() -> None:
+    """The four closures of the failed walk in the pose graph: with the flagged step held loosely the walk beyond
+    it returns onto the truth; held as tightly as any step, the closures and the failed step share the error."""
+    truth, odometry, closures = _beyond_a_failure()
+    error = {}
+    for name, untrusted in (("loose", [70]), ("tight", [])):
+        graph = PoseGraph.from_odometry(odometry, closures, untrusted=untrusted)
+        estimate = graph.optimize()
+        error[name] = max(float(np.linalg.norm(estimate[k][:3, 3] - truth[k][:3, 3])) for k in range(90))
+    # measured: 0.016 m loose, 1.45 m tight (each about 3x inside its bar)
+    assert error["loose"] < 0.05 and error["tight"] > 0.5, error
+
+
+def test_slam_holds_the_steps_its_odometry_could_not_repair_loosely(walk) -> None:
+    import open3d as o3d
+
+    class Unrepaired(Replayed):
+        unrepaired = [6]
+
+    def no_pose(source, target):
+        return o3d.pipelines.registration.RegistrationResult()
+
+    slam = _run(walk, Unrepaired(_truth(walk), suspects=(6,)), _config(), no_pose)
+    loose = slam.config.pose_graph.untrusted_odometry_noise.information()
+    tight = slam.config.pose_graph.odometry_noise.information()
+    steps = {e.j: e.information for e in slam.graph.edges if e.kind == "odometry"}
+    assert np.allclose(steps[6], loose) and all(np.allclose(steps[k], tight) for k in steps if k != 6)
 
 
 def test_the_consistency_matrix_tests_each_pair_once_and_agrees_with_testing_all() -> None:

@@ -192,10 +192,10 @@ class OdometryConfig(BaseModel):
         "saw empty; the turn search then prefers the starts that pass it). Tuning seed 0: on the Livox Avia walk "
         "it flags 70 of the 80 KISS-ICP steps more than 0.3 m or 3 deg off and none of the 39 right ones; on the "
         "kitti-like lap 5 steps 0.9-3.5 deg off that nothing else flags, whose re-registration takes the lap's "
-        "odometry from 1.39 to 0.10 m. It judges the pose the deskewing passes end at, so a scan with per-point "
-        "times bent by a turning sweep passes (swept walks of tuning seed 0: 1 and 0 right steps not trusted). Off "
-        "by default because a bent scan without per-point times is never deskewed: on those walks it marks 14 and "
-        "5 right steps not trusted, and the closures do not judge through a step not trusted",
+        "odometry from 1.39 to 0.10 m. Its verdict is taken at the pose the deskewing passes end at, so a scan "
+        "with per-point times bent by a turning sweep passes (swept walks of tuning seeds 0-2: 0-1 right steps not "
+        "trusted). Off by default because a bent scan without per-point times is never deskewed: on those walks it "
+        "marks 5-14 right steps not trusted",
     )
     turn_search_deg: float = Field(
         60.0,
@@ -514,8 +514,11 @@ class KissOdometry:
         """each step's free-space violation against the previous scan, of the pose kept (0 with the free-space test
         off, NaN with the step check off)"""
         self.distrusted: list[int] = []
-        """repaired steps whose pose fits the map better than ICP's but fails the free-space test: kept, not
-        trusted"""
+        """steps whose pose, after the deskewing passes, fails the free-space test (a repair that fits the map better
+        than ICP's, or ICP's pose that passed on the scan deskewed by the prediction): kept, not trusted"""
+        self.cleared: list[int] = []
+        """steps flagged by the free-space test alone on the scan deskewed by the prediction whose pose passes it after
+        the deskewing passes: ICP's pose kept, trusted"""
 
     @property
     def deskewed_scan(self) -> Optional[np.ndarray]:
@@ -553,8 +556,9 @@ class KissOdometry:
     @property
     def unrepaired(self) -> list[int]:
         """The flagged steps not trusted: their pose stayed ICP's (neither the turn search nor the re-registration
-        fitted the map better), or the repair that fitted better fails the free-space test (:attr:`distrusted`)."""
-        repaired = (set(self.rescued) | set(self.turned)) - set(self.distrusted)
+        fitted the map better, and the free-space test, where it alone flagged the step, does not pass it after the
+        deskewing passes: :attr:`cleared`), or the final pose fails the free-space test (:attr:`distrusted`)."""
+        repaired = (set(self.rescued) | set(self.turned) | set(self.cleared)) - set(self.distrusted)
         return [k for k in self.suspects if k not in repaired]
 
     @property
@@ -610,14 +614,15 @@ class KissOdometry:
                     """The scan as KISS-ICP preprocesses it, deskewed by the motion to the pose ``T``."""
                     return p["preprocessor"].preprocess(pts, stamps, motion_power(inverse(self.last_pose) @ T, share))
 
-            # the step check judges ICP's pose after the deskewing passes: a fast turn bends the scan deskewed by
-            # the prediction, and ICP's first pose on it is off by that bend until the next pass corrects it
-            pose, frame, down, source = self._deskew_again(pts, stamps, self._align(source, guess), frame, down, source)
-            checked, trusted, violation, free = self._check(k, pts, source, guess, pose, frame, deskew)
-            if checked is not pose:  # repaired: deskewed again by the repaired pose's motion, and judged there
-                checked, frame, down, source = self._deskew_again(pts, stamps, checked, frame, down, source)
+            judged, trusted, why, violation, free = self._check(k, pts, source, guess, self._align(source, guess),
+                                                                frame, deskew)  # fmt: skip
+            pose = judged
+            if len(stamps):  # deskewed by the predicted motion: again by the motion the step found, ICP from there
+                pose, frame, down, source = self._deskew_again(pts, stamps, judged, frame, down, source)
                 free = None
-            pose = self._settle(k, checked, trusted, violation, free)
+            # the free-space verdict on the pose the passes end at: a fast turn bends the scan deskewed by the
+            # prediction, and ICP's pose on it is off by that bend until the next pass corrects it
+            self._settle(k, pose, judged, trusted, why, violation, free)
         self._sweep = (
             (pts, times, motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])) if len(stamps) else None
         )
@@ -715,23 +720,25 @@ class KissOdometry:
         pose: np.ndarray,
         frame: np.ndarray,
         deskew: Optional[Callable[[np.ndarray], np.ndarray]] = None,
-    ) -> tuple[np.ndarray, bool, Optional[Callable[[np.ndarray], float]], float]:
+    ) -> tuple[np.ndarray, bool, str, Optional[Callable[[np.ndarray], float]], Optional[float]]:
         """The step check of scan ``k`` (``pts`` as recorded, ``frame`` as KISS-ICP preprocessed it: cut to the range
-        and deskewed by ``pose``'s motion, after the deskewing passes; ``deskew``: pose -> the scan deskewed by the
-        motion to that pose, for a scan with per-point times): ``pose`` (ICP's from the prediction ``guess``) kept,
-        or the repaired pose (the turn search's, else the re-registration's) where it fits the map better. Returns
-        that pose, whether it is trusted so far, the free-space test (pose -> violation; ``None`` with the check
-        off) that :meth:`_settle` asks of the final pose, and ICP's pose's violation."""
+        and deskewed by the prediction; ``deskew``: pose -> the scan deskewed by the motion to that pose, for a scan
+        with per-point times): ``pose`` (ICP's from the prediction ``guess``) kept, or the repaired pose (the turn
+        search's, else the re-registration's) where it fits the map better. Returns that pose, whether it is
+        trusted so far, why ICP's pose was suspect (:meth:`suspicion`), the free-space test (pose -> violation;
+        ``None`` with the check off) that :meth:`_settle` asks of the final pose, and the returned pose's violation
+        (``None`` where not measured)."""
         if not self.settings.safety_net:
             self.fits.append(float("nan"))
             self.violations.append(float("nan"))
-            return pose, True, None, float("nan")
+            return pose, True, "", None, None
         map_points = self._parts["map"].point_cloud()
         voxel = self._kiss_config.mapping.voxel_size
         occupied = np.unique(_voxel_keys(map_points, voxel))  # once a step, for both poses' fits
         violation = self._free_space(frame, deskew)
         icp_pose, fit, free = pose, _fit(source, pose, occupied, voxel), violation(pose)
-        trusted = not self.suspicion(fit, guess, pose, violation=free)
+        why = self.suspicion(fit, guess, pose, violation=free)
+        trusted = not why
         if not trusted:
             self.suspects.append(k)
             turned = self._turned_pose(source, guess, occupied, voxel, violation)
@@ -748,35 +755,43 @@ class KissOdometry:
                     self.rescued.append(k)
                     pose, fit, trusted = rescued, rescued_fit, True
         self.fits.append(fit)
-        return pose, trusted, violation, free if pose is icp_pose else float("nan")
+        return pose, trusted, why, violation, free if pose is icp_pose else None
 
     def _settle(
         self,
         k: int,
         pose: np.ndarray,
+        judged: np.ndarray,
         trusted: bool,
+        why: str,
         violation: Optional[Callable[[np.ndarray], float]],
         free: Optional[float],
-    ) -> np.ndarray:
-        """The verdict on scan ``k``'s final ``pose`` (after the check and the deskewing passes; ``free``: its
-        free-space violation where the check measured it already, else ``None``): the violation recorded, a repair
-        that still fails the test not trusted (:attr:`distrusted`), and a trusted step added to the jump test's
-        steps and the turn axis."""
+    ) -> None:
+        """The verdict on scan ``k``'s final ``pose`` (after the check, on ``judged``, and the deskewing passes;
+        ``trusted`` and ``why``: the check's; ``free``: the final pose's free-space violation where the check
+        measured it already, else ``None``). With the free-space test on, a pose that fails it there is not
+        trusted (:attr:`distrusted`, and a suspect), and ICP's pose suspect only by the test on the scan deskewed
+        by the prediction is trusted where it passes there (:attr:`cleared`). A trusted step's ``judged`` pose goes
+        to the jump test's steps and the turn axis."""
         if violation is None:  # the step check is off
-            return pose
-        if free is None or not np.isfinite(free):
+            return
+        if free is None:
             free = violation(pose)
         self.violations.append(free)
         limit = self.settings.max_free_space_violation
-        if trusted and limit is not None and free > limit:
-            # the repair fits the map better, but still puts the scan where the previous one saw through
+        if limit is not None and trusted and free > limit:
+            # it fits the map (a repair: better than ICP's), but still puts the scan where the previous one saw through
             self.distrusted.append(k)
+            if k not in self.suspects:  # ICP's pose passed on the scan deskewed by the prediction, fails deskewed
+                self.suspects.append(k)
             trusted = False
+        elif limit is not None and not trusted and why == "free space" and free <= limit:
+            self.cleared.append(k)  # the bend of the prediction's deskewing failed it, not the pose
+            trusted = True
         if trusted:  # quiet or repaired: the jump test's measure of the recent motion, the turn search's axis
-            step = inverse(self.last_pose) @ pose
+            step = inverse(self.last_pose) @ judged
             self.steps.append(float(np.linalg.norm(step[:3, 3])))
             self._learn_turn(step)
-        return pose
 
     def _free_space(
         self, frame: np.ndarray, deskew: Optional[Callable[[np.ndarray], np.ndarray]]

@@ -400,8 +400,9 @@ def test_a_sweep_shorter_than_the_time_between_scans_is_deskewed_by_its_share_of
 
 def test_the_free_space_test_judges_a_bent_scan_at_the_pose_its_deskewing_passes_end_at(handheld) -> None:
     """A turning sweep bends each scan (a fifth of the motion between scans here). Deskewed by the prediction,
-    a fast turn's scan is still bent and ICP's first pose on it is off by the bend; judged there, right steps
-    violate the previous scan's free space by 2-10 %. Judged after the second pass, no right step is refused."""
+    a fast turn's scan is still bent and ICP's pose on it is off by the bend; judged there, right steps violate the
+    previous scan's free space by 2-10 %. Judged at the pose the second pass ends at, no right step is refused:
+    those the test alone flagged on the first pass are cleared."""
     from bufferx_o3d.pipelines.free_space import MAX_VIOLATION
 
     scans = sweep_skewed(handheld, 0.2)
@@ -410,6 +411,7 @@ def test_the_free_space_test_judges_a_bent_scan_at_the_pose_its_deskewing_passes
     _every_step_right(poses, _truth(handheld), degrees=3.0)
     assert odometry.suspects, "no step was checked beyond the quiet ones"
     assert odometry.unrepaired == [] and odometry.distrusted == []
+    assert odometry.cleared, "the first pass's bend flagged no step: the walk no longer tests the verdict's timing"
     # measured 0.0011 at most (0.024 when judged after the first pass only): 13x inside the bar
     assert max(odometry.violations) < 0.5 * MAX_VIOLATION, max(odometry.violations)
 

@@ -39,7 +39,7 @@ from .inlier_search import ScaleMatches, consensus_maximization
 from .refinement import Surface, refine_pose
 from .sampling import extent, neighbourhood_eigenvalues, random_subset, voxel_down
 from .solvers import kabsch, solve_consensus
-from .transforms import make_transform, rotation_angle, rotation_z, transform_points
+from .transforms import make_transform, rotation_about, rotation_angle, transform_points
 
 
 @dataclass
@@ -111,7 +111,12 @@ class Rivalry:
         rep = self.repetition
         if rep is None or rep.shift is None:
             return ""
-        moved = f"turned by {rep.turn_deg:.0f} deg" if rep.turn_deg else f"shifted by {np.linalg.norm(rep.shift):.3g}"
+        about = "" if rep.turn_axis is None else " about ({:.2f}, {:.2f}, {:.2f})".format(*rep.turn_axis)
+        moved = (
+            f"turned by {rep.turn_deg:.0f} deg{about}"
+            if rep.turn_deg
+            else f"shifted by {np.linalg.norm(rep.shift):.3g}"
+        )
         return (
             f"; repetition margin {rep.margin:.3g} (the placement {moved} "
             f"fits {rep.shifted_fitness:.3f} of the structure, the winner {rep.winner_fitness:.3f})"
@@ -134,7 +139,9 @@ class Repetition:
     """the coarse voxel the structure is taken at"""
     turn_deg: float = 0.0
     """the best far placement's turn from the winner's in degrees: 0 for a translation, 90 / 180 / 270 for the
-    winner turned about the target's z axis (``ambiguity.repetition_turns``)"""
+    winner turned about one of the axes of :func:`turns` (``ambiguity.repetition_turns``)"""
+    turn_axis: Optional[np.ndarray] = None
+    """the axis of that turn (unit, target frame); None for a translation"""
 
     @property
     def margin(self) -> float:
@@ -403,8 +410,9 @@ def translated_rivals(
     if len(S) < k or len(Q) < k:
         return none
     reach = 1.5 * voxel
+    target_surface = Surface(tgt, 1, 0.0)
     if a.repetition_overlap_only:
-        S = S[Surface(tgt, 1, 0.0).nearest(S)[1] < reach]  # the part of the source the winner overlaps
+        S = S[target_surface.nearest(S)[1] < reach]  # the part of the source the winner overlaps
         if len(S) < k:
             return none
     index = Surface(Q, 1, 0.0)
@@ -438,7 +446,7 @@ def translated_rivals(
         return float(np.mean(index.nearest(transform_points(G0, few_s))[1] < 2 * reach))
 
     tried: list[np.ndarray] = []
-    best, best_shift, best_turn = 0.0, None, 0.0
+    best, best_shift, best_turn, best_axis = 0.0, None, 0.0, None
     for cell in cells:
         if len(tried) >= a.repetition_candidates:
             break
@@ -460,8 +468,10 @@ def translated_rivals(
         # peaks of the same histogram for the turned points (all shifts), settled like the translations where enough
         # of the turned points are within ICP's reach of the target's structure to matter
         centre = S.mean(axis=0)
-        for deg in (90.0, 180.0, 270.0):
-            R = rotation_z(np.radians(deg))
+        placed = transform_points(T_winner, src)  # the winner's overlap, every coarse point: the object's axes
+        overlap = placed[target_surface.nearest(placed)[1] < reach] if a.repetition_turn_axes != "vertical" else S
+        for axis, deg in turns(overlap if len(overlap) >= k else S, a.repetition_turn_axes):
+            R = rotation_about(axis, np.radians(deg))
             turn = make_transform(R, centre - R @ centre)
             peaks, _ = shift_histogram(
                 transform_points(turn, few_s), few_q, bin_, 0.0, top=a.repetition_turn_candidates
@@ -475,7 +485,25 @@ def translated_rivals(
                     continue  # ICP turned back onto the winner
                 if f > best:
                     best, best_shift, best_turn = f, np.median(transform_points(G, S) - S, axis=0), deg
-    return Repetition(best_shift, winner, best, voxel, best_turn)
+                    best_axis = axis
+    return Repetition(best_shift, winner, best, voxel, best_turn, best_axis if best_turn else None)
+
+
+def turns(points: np.ndarray, which: str) -> list[tuple[np.ndarray, float]]:
+    """The turns (axis, degrees) the repetition check weighs the winner under: 90, 180 and 270 deg about the
+    target's z axis (a LiDAR's or an upright camera's vertical: a rectangular room, a square hall) and, for
+    ``'principal'``, 180 deg about each principal axis of ``points`` (the part of the source the winner overlaps, at
+    the check's coarse voxel): an object seen from all sides, laid on its other side (a plank flipped about its
+    normal, a box about its length), whatever way up it lies."""
+    z = np.array([0.0, 0.0, 1.0])
+    out = [(z, deg) for deg in (90.0, 180.0, 270.0)]
+    if which == "vertical":
+        return out
+    if which != "principal":
+        raise ValueError(f"repetition_turn_axes must be 'vertical' or 'principal', got {which!r}")
+    _, vectors = np.linalg.eigh(np.cov(np.asarray(points, dtype=np.float64).T))
+    # an axis within 5 deg of z is the vertical's half turn, already weighed
+    return out + [(v / np.linalg.norm(v), 180.0) for v in vectors.T if abs(float(v @ z)) < np.cos(np.radians(5.0))]
 
 
 def _ratio(a: float, b: float) -> float:

@@ -150,6 +150,7 @@ def _repetition(rep) -> Optional[dict]:
         "winner_fitness": float(rep.winner_fitness),
         "shifted_fitness": float(rep.shifted_fitness),
         "turn_deg": float(rep.turn_deg),
+        "turn_axis": None if rep.turn_axis is None else [float(x) for x in rep.turn_axis],
     }
 
 

@@ -262,6 +262,12 @@ class AmbiguityConfig(_Section):
         "a turned placement with less than 1/min_repetition_margin of the winner's fit within ICP's reach is not "
         "settled",
     )
+    repetition_turn_axes: Literal["vertical", "principal"] = Field(
+        "principal",
+        description="the axes of those turns: 'vertical', the target's z axis only; 'principal', also a half turn "
+        "about each principal axis of the structure the winner overlaps (an object seen from all sides, laid on its "
+        "other side: a plank flipped about its normal)",
+    )
     repetition_turn_points: int = Field(500, ge=10, description="structure points per cloud voting for a turn's shift")
     repetition_turn_candidates: int = Field(2, ge=1, description="histogram peaks refined and scored per turn")
     repetition_neighbors: int = Field(16, ge=4, description="neighbours of a point for its planarity")

@@ -53,6 +53,27 @@ def test_a_scene_that_repeats_itself_is_refused_as_ambiguous(name, fast):
     _refused_as_ambiguous(fast.register(pair.source, pair.target))
 
 
+def test_a_part_the_same_after_a_half_turn_about_its_own_axis_is_refused_by_the_turned_winner():
+    """A flat part scanned all around, moved and tilted between the scans, the same after a half turn about its
+    normal: the winner flipped about that axis fits as well. The turns about the target's vertical alone do not
+    see it (the part lies tilted), and the winner passes; with the half turns about the overlap's principal axes
+    the repetition check refuses it. Draw 777006 is a silent wrong pose without them (a half turn off)."""
+    accurate = BufferXConfig.preset("accurate")
+    vertical = accurate.with_overrides([("ambiguity", "repetition_turn_axes", "vertical")])
+    assert accurate.ambiguity.repetition_turn_axes == "principal"
+    bar = accurate.ambiguity.min_repetition_margin
+    for seed in (777002, 777006):
+        pair = fooling_pair("flipped-part", seed)
+        turned = BufferX(accurate, device="cpu").register(pair.source, pair.target)
+        _refused_as_ambiguous(turned, by="repetition")
+        assert turned.rivalry.repetition.turn_deg == 180.0 and turned.rivalry.repetition.turn_axis is not None
+        upright = BufferX(vertical, device="cpu").register(pair.source, pair.target)
+        assert upright.success and upright.rivalry.repetition.margin > bar  # measured 2.39, 2.00
+        assert turned.rivalry.repetition.margin < bar  # measured 0.98, 1.31
+        if seed == 777006:
+            assert not score_registration(upright.transformation, pair.T_gt, pair.criteria).success
+
+
 def test_a_corridor_of_identical_doors_is_refused_as_ambiguous():
     pair = fooling_pair("door-corridor", TEST_SEED)
     _refused_as_ambiguous(BufferX(BufferXConfig.preset("accurate"), device="cpu").register(pair.source, pair.target))

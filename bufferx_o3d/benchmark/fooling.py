@@ -6,7 +6,9 @@ true one (the calibration of ``success``, ``benchmarks/calibration.py``, and its
 * :func:`turned_room`: a square room with the same furniture in each corner, scanned from one spot before and after
   the scanner turned by 90 or 180 deg (the room looks the same after the turn);
 * :func:`door_corridor`: a long corridor with identical doors every 3 m, scanned two door spacings apart;
-* :func:`building_street`: a street of identical buildings every 15 m, scanned one building apart.
+* :func:`building_street`: a street of identical buildings every 15 m, scanned one building apart;
+* :func:`flipped_part`: a flat part that is the same after a half turn about its normal, scanned all around
+  before and after it was moved (tilted and turned).
 
 Each returns a :class:`bufferx_o3d.datasets.base.RegistrationPair` whose ``T_gt`` maps the source scan into the
 target scan's frame (the true motion of the sensor) and whose ``meta['answerable']`` is False: the geometry
@@ -23,11 +25,13 @@ from ..sim.raycast import RayCaster
 from ..sim.scenes.buildings import building
 from ..sim.scenes.furniture import cabinet, table
 from ..sim.sensors import get_sensor
-from ..transforms import inverse, make_transform, rotation_z
+from ..sim.trajectories import look_at
+from ..transforms import inverse, make_transform, rotation_z, transform_points
 
 INDOOR = {"rte": 0.3, "rre": 15.0}
 OUTDOOR = {"rte": 2.0, "rre": 5.0}
-FOOLING = ("uniform-cubes", "turned-room-90", "turned-room-180", "door-corridor", "building-street")
+FOOLING = ("uniform-cubes", "turned-room-90", "turned-room-180", "door-corridor", "building-street", "flipped-part")
+OBJECT = {"rte": 0.01, "rre": 5.0}
 
 
 def uniform_cubes(points: int = 300_000, seed: int = 0) -> RegistrationPair:
@@ -131,6 +135,38 @@ def building_street(seed: int = 0, spacing: float = 15.0, buildings: int = 12) -
     return RegistrationPair("fooling", f"building-street/{seed}", src, tgt, T, as_criteria(OUTDOOR), meta=meta)
 
 
+def flipped_part(seed: int = 0, shots: int = 6) -> RegistrationPair:
+    """A 30 x 16 cm plate with two blocks at opposite corners and a boss in the middle, the same after a half turn
+    about the plate's normal, scanned all around twice (``shots`` structured-light shots from around it, 45 cm
+    away, fused into one cloud), tilted and turned at random between the two scans: the truth and the truth
+    flipped about the normal fit equally well. A LiDAR's vertical is no axis of it, so a check that turns the
+    winner about the vertical only does not see it."""
+    rng = np.random.default_rng(seed)
+    part = MeshBuilder()
+    part.add_box((0.0, 0.0, 0.01), (0.30, 0.16, 0.02))
+    for sign in (1.0, -1.0):
+        part.add_box((sign * 0.08, sign * 0.04, 0.04), (0.06, 0.05, 0.04))
+    part.add_cylinder((0.0, 0.0, 0.045), 0.02, 0.05)
+    caster, sensor = RayCaster(part.build()), get_sensor("structured_light_scanner")
+
+    def scanned_all_around() -> np.ndarray:
+        clouds = []
+        for azimuth in np.linspace(0.0, 2 * np.pi, shots, endpoint=False) + rng.uniform(0.0, 2 * np.pi):
+            elevation = rng.uniform(-0.9, 0.9)
+            view = np.array(
+                [np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
+            )
+            P = look_at(0.45 * view, np.zeros(3), rng.normal(0.0, 0.1))
+            clouds.append(transform_points(P, sensor.scan(caster, P, rng)))
+        return np.concatenate(clouds)
+
+    source = scanned_all_around()
+    moved = make_transform(rotation_xyz(*rng.uniform(-np.pi, np.pi, 3)), rng.uniform(-0.2, 0.2, 3))
+    target = transform_points(moved, scanned_all_around())
+    meta = {"answerable": False, "construction": f"plate the same after a half turn about its normal, {shots} shots"}
+    return RegistrationPair("fooling", f"flipped-part/{seed}", source, target, moved, as_criteria(OBJECT), meta=meta)
+
+
 def fooling_pair(name: str, seed: int = 0) -> RegistrationPair:
     """One of :data:`FOOLING` by name."""
     builders = {
@@ -139,6 +175,7 @@ def fooling_pair(name: str, seed: int = 0) -> RegistrationPair:
         "turned-room-180": lambda: turned_room(180.0, seed),
         "door-corridor": lambda: door_corridor(seed),
         "building-street": lambda: building_street(seed),
+        "flipped-part": lambda: flipped_part(seed),
     }
     if name not in builders:
         raise ValueError(f"unknown fooling pair {name!r}; choose one of: {', '.join(FOOLING)}")

@@ -614,8 +614,8 @@ class KissOdometry:
                     """The scan as KISS-ICP preprocesses it, deskewed by the motion to the pose ``T``."""
                     return p["preprocessor"].preprocess(pts, stamps, motion_power(inverse(self.last_pose) @ T, share))
 
-            judged, trusted, why, violation, free = self._check(k, pts, source, guess, self._align(source, guess),
-                                                                frame, deskew)  # fmt: skip
+            icp_pose = self._align(source, guess)
+            judged, trusted, why, violation, free = self._check(k, pts, source, guess, icp_pose, frame, deskew)
             pose = judged
             if len(stamps):  # deskewed by the predicted motion: again by the motion the step found, ICP from there
                 pose, frame, down, source = self._deskew_again(pts, stamps, judged, frame, down, source)

@@ -123,7 +123,8 @@ class MapRun(Run):
                         deskewed = odometry.deskewed_scan if frame.times is not None else None
                         keyed[used] = len(scans)
                         scans.append(frame.points if deskewed is None else deskewed)  # without its sweep's motion
-                    if frame.times is not None:  # the sweep's share just estimated: the keyframes before it, deskewed
+                    if frame.times is not None and odometry.redeskew_due:  # the share just estimated: the keyframes
+                        # before it, deskewed (the dict made only then: at every frame it would cost O(keyframes))
                         for k, points in odometry.redeskew({k: scans[i] for k, i in keyed.items()}).items():
                             scans[keyed[k]] = points
                     used += 1

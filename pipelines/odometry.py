@@ -442,6 +442,12 @@ class SweepShareEstimate:
         estimate, where its keyframe is taken after it)."""
         self._pending.pop(index, None)
 
+    @property
+    def due(self) -> bool:
+        """Whether :meth:`deskew_pending` has keyframes to deskew: the share is known (and not 0) and scans added
+        before it wait."""
+        return bool(self.share) and bool(self._pending)
+
     def deskew_pending(self, keyframes: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
         """Once :attr:`share` is known (and not 0): the ``keyframes`` (index -> points as recorded) of the scans
         added before it, deskewed by it (float32), each once; else nothing."""
@@ -530,6 +536,11 @@ class KissOdometry:
         """The keyframes (index -> points) of the scans not deskewed before :attr:`estimated_share` was known,
         deskewed by it, each once (:meth:`SweepShareEstimate.deskew_pending`); nothing before."""
         return self.sweep_estimate.deskew_pending(keyframes)
+
+    @property
+    def redeskew_due(self) -> bool:
+        """Whether :meth:`redeskew` has keyframes to deskew now (:attr:`SweepShareEstimate.due`)."""
+        return self.sweep_estimate.due
 
     @property
     def estimated_share(self) -> Optional[float]:

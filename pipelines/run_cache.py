@@ -192,6 +192,11 @@ class ReplayOdometry:
         return self._estimate.deskew_pending(keyframes)
 
     @property
+    def redeskew_due(self) -> bool:
+        """Whether :meth:`redeskew` has keyframes to deskew now (:attr:`.odometry.SweepShareEstimate.due`)."""
+        return self._estimate.due
+
+    @property
     def deskewed_scan(self) -> Optional[np.ndarray]:
         """The last scan deskewed as the odometry's last pass deskews it (:func:`.odometry.deskew_points`), computed
         when asked for (a keyframe's, not every scan's); the same for a replayed scan as for a live one, so a resumed

@@ -442,8 +442,9 @@ def test_without_stamps_the_sweeps_share_is_estimated_from_the_turning_steps(han
     assert off["deskewed"] < 0.5 * off["bent"], off
     # the keyframes taken before the estimate, deskewed by it afterwards (LoopClosingSLAM swaps them in), once
     raw = {k: pts for k, (pts, _) in enumerate(scans)}
+    assert odometry.redeskew_due  # bufferx map builds its keyframe dict only then
     later = odometry.redeskew(raw)
-    assert sorted(later) == list(range(1, first)) and odometry.redeskew(raw) == {}
+    assert sorted(later) == list(range(1, first)) and odometry.redeskew(raw) == {} and not odometry.redeskew_due
     off = {k: (np.linalg.norm(raw[k] - handheld.scans[k], axis=1).mean(),
                np.linalg.norm(later[k] - handheld.scans[k], axis=1).mean()) for k in later}  # fmt: skip
     bent_off, deskewed_off = np.mean(list(off.values()), axis=0)  # 0.40 and 0.09 m here

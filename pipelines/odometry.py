@@ -451,7 +451,7 @@ class SweepShareEstimate:
     def deskew_pending(self, keyframes: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
         """Once :attr:`share` is known (and not 0): the ``keyframes`` (index -> points as recorded) of the scans
         added before it, deskewed by it (float32), each once; else nothing."""
-        if not self.share or not self._pending:
+        if not self.due:
             return {}
         out = {
             k: deskew_points(keyframes[k], times, motion_power(step, self.share)).astype(np.float32)
@@ -629,7 +629,7 @@ class KissOdometry:
             judged, trusted, why, violation, free = self._check(k, pts, source, guess, icp_pose, frame, deskew)
             pose = judged
             if len(stamps):  # deskewed by the predicted motion: again by the motion the step found, ICP from there
-                pose, frame, down, source = self._deskew_again(pts, stamps, judged, frame, down, source)
+                pose, frame, down = self._deskew_again(pts, stamps, judged, frame, down)
                 free = None
             # the free-space verdict on the pose the passes end at: a fast turn bends the scan deskewed by the
             # prediction, and ICP's pose on it is off by that bend until the next pass corrects it
@@ -659,20 +659,18 @@ class KissOdometry:
         pose: np.ndarray,
         frame: np.ndarray,
         down: np.ndarray,
-        source: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The deskewing passes after the first (``deskew_passes - 1``; none for a scan without per-point times):
         the scan ``pts`` deskewed again by the share of the motion to ``pose`` its sweep spans, and ICP from
-        ``pose`` on it. Returns the pose, the deskewed scan, its map points and its registration points (``frame``,
-        ``down`` and ``source`` as they are where no pass runs)."""
+        ``pose`` on it. Returns the pose, the deskewed scan and its map points (``frame`` and ``down`` as they are
+        where no pass runs)."""
         p, cfg = self._parts, self._kiss_config
         for _ in range(self.settings.deskew_passes - 1 if len(stamps) else 0):
             step = motion_power(inverse(self.last_pose) @ pose, self.sweep_shares[-1])
             frame = p["preprocessor"].preprocess(pts, stamps, step)
             down = p["voxelize"](frame, cfg.mapping.voxel_size * 0.5)
-            source = p["voxelize"](down, cfg.mapping.voxel_size * 1.5)
-            pose = self._align(source, pose)
-        return pose, frame, down, source
+            pose = self._align(p["voxelize"](down, cfg.mapping.voxel_size * 1.5), pose)
+        return pose, frame, down
 
     def _deskewing(
         self, pts: np.ndarray, times: Optional[np.ndarray], stamp: Optional[float]

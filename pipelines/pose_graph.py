@@ -130,12 +130,11 @@ class PoseGraph:
         ``untrusted``: odometry steps (step ``k`` joins poses ``k - 1`` and ``k``) held with
         ``untrusted_odometry_noise``."""
         graph = cls(config)
-        loose = graph.config.untrusted_odometry_noise.information()
         steps = set(int(s) for s in untrusted)
         for k, T in enumerate(poses):
             graph.add_node(k, T, fixed=k == 0)
             if k:
-                graph.add_edge(k - 1, k, relative_pose(T, poses[k - 1]), information=loose if k in steps else None)
+                graph.add_edge(k - 1, k, relative_pose(T, poses[k - 1]), trusted=k not in steps)
         for c in closures:
             if c.accepted:
                 graph.add_edge(c.i, c.j, c.T_i_j, kind="loop")
@@ -162,10 +161,12 @@ class PoseGraph:
         T_i_j: np.ndarray,
         kind: EdgeKind = "odometry",
         information: Optional[np.ndarray] = None,
+        trusted: bool = True,
     ) -> Edge:
         """Add the measurement ``T_i_j`` (pose of ``j`` in frame ``i``) between two existing nodes.
 
-        ``information`` (6x6, rotation first) defaults to the config's noise for ``kind``.
+        ``information`` (6x6, rotation first) defaults to the config's noise for ``kind``; for an odometry step
+        that is not ``trusted`` (its check flagged it and could not repair it), ``untrusted_odometry_noise``.
         """
         for node in (i, j):
             if node not in self._initial:
@@ -174,7 +175,8 @@ class PoseGraph:
             raise ValueError(f"edge ({i}, {j}) connects a node to itself")
         cfg = self.config
         if information is None:
-            information = (cfg.odometry_noise if kind == "odometry" else cfg.loop_noise).information()
+            odometry = cfg.odometry_noise if trusted else cfg.untrusted_odometry_noise
+            information = (odometry if kind == "odometry" else cfg.loop_noise).information()
         info = np.asarray(information, dtype=np.float64)
         if info.shape != (6, 6) or not np.isfinite(info).all():
             raise ValueError(f"edge ({i}, {j}): information must be a finite 6x6 matrix, got shape {info.shape}")

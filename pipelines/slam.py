@@ -135,9 +135,8 @@ class LoopClosingSLAM:
         else:
             delta = relative_pose(T_odo, self.odometry_poses[k - 1])
             self.graph.add_node(k, self.graph.poses[k - 1] @ delta)
-            loose = k in getattr(self._odometry, "unrepaired", ())  # flagged and not repaired: closures may move it
-            noise = self.config.pose_graph.untrusted_odometry_noise.information() if loose else None
-            self.graph.add_edge(k - 1, k, delta, kind="odometry", information=noise)
+            trusted = k not in getattr(self._odometry, "unrepaired", ())  # flagged, not repaired: closures may move it
+            self.graph.add_edge(k - 1, k, delta, kind="odometry", trusted=trusted)
         if k == 1:
             self.scale = compute_registration_scale(pts, self.keyframes[0])
         changed = False
